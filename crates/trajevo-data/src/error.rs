@@ -1,0 +1,38 @@
+use std::path::PathBuf;
+
+/// Everything that can go wrong while reading benchmark data. Messages name the file (and line)
+/// and say what to do.
+#[derive(Debug, thiserror::Error)]
+pub enum DataError {
+    #[error("{path}:{line}: expected 4 tab-separated columns (frame ped_id x y), found {found}")]
+    ColumnCount { path: PathBuf, line: usize, found: usize },
+    #[error("{path}:{line}: column {column} ({name}) is not a number: {value:?}")]
+    NotNumeric { path: PathBuf, line: usize, column: usize, name: &'static str, value: String },
+    #[error("{path}:{line}: column {column} ({name}) is not finite: {value:?}")]
+    NotFinite { path: PathBuf, line: usize, column: usize, name: &'static str, value: String },
+    #[error("{path}:{line}: pedestrian {ped} appears twice in frame {frame} (first at line {first_line})")]
+    DuplicateRow { path: PathBuf, line: usize, first_line: usize, frame: f64, ped: f64 },
+    #[error("{path}: no data rows")]
+    EmptyFile { path: PathBuf },
+    #[error("cannot read {path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error(
+        "data folder {path} does not exist; download the benchmark with `trajevo-rs data fetch`, \
+         or point --data-dir / TRAJEVO_DATA at a folder that has it"
+    )]
+    MissingDir { path: PathBuf },
+    #[error("data folder {path} has no .txt files; run `trajevo-rs data check` to see what is missing")]
+    EmptyDir { path: PathBuf },
+    #[error("unknown split {0:?}; expected one of eth, hotel, univ, zara1, zara2, sdd")]
+    UnknownSplit(String),
+    #[error("unknown part {0:?}; expected one of train, val, test")]
+    UnknownPart(String),
+    #[error("split sdd has only a test part (it is never trained on), not {0}")]
+    SddPart(String),
+    #[error("{path}:{line}: bad manifest line (expected `<sha256>  <relative path>`)")]
+    BadManifest { path: PathBuf, line: usize },
+    #[error("download of {url} failed: {message}")]
+    Download { url: String, message: String },
+    #[error("checksum mismatch for {path}: expected sha256 {expected}, got {actual}; the file was not kept")]
+    Checksum { path: PathBuf, expected: String, actual: String },
+}

@@ -1,0 +1,22 @@
+//! Benchmark data for trajevo-rs: the ETH-UCY leave-one-out splits and the SDD test scenes.
+//!
+//! [`parse_file`] reads one Social-GAN text file (`frame ped_id x y`, tab-separated) into [`Row`]s;
+//! [`build_scenes`] cuts it into 20-frame windows by the Social-GAN `TrajectoryDataset` rule;
+//! [`load_split`] does both for every file of a [`Split`] × [`Part`] and returns a [`SceneSet`]: all
+//! scenes of the split in flat, contiguous buffers (observations and futures kept apart, so the future
+//! can stay in the scoring process). [`Manifest`] verifies a data folder against the committed
+//! checksums, and [`fetch`] downloads the files from the pinned public copy.
+
+pub use error::DataError;
+pub use fetch::{FetchEvent, FetchReport, fetch};
+pub use manifest::{FileStatus, Manifest, ManifestEntry};
+pub use parse::{Row, parse_file, parse_str};
+pub use scenes::{FUT_LEN, OBS_LEN, SEQ_LEN, SceneMeta, SceneSet, build_scenes, load_split, split_dir};
+pub use split::{Part, Split};
+
+mod error;
+mod fetch;
+mod manifest;
+mod parse;
+mod scenes;
+mod split;

@@ -1,0 +1,108 @@
+use std::path::Path;
+
+use crate::DataError;
+
+/// One observation: pedestrian `ped` at (`x`, `y`) in `frame`. `line` is 1-based, for error messages.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Row {
+    pub frame: f64,
+    pub ped: f64,
+    pub x: f64,
+    pub y: f64,
+    pub line: usize,
+}
+
+const COLUMNS: [&str; 4] = ["frame", "ped_id", "x", "y"];
+
+/// Reads a Social-GAN text file: four whitespace-separated (normally tab) numeric columns
+/// `frame ped_id x y` per line. Blank lines are allowed; anything else malformed is an error naming
+/// the file and line.
+pub fn parse_file(path: &Path) -> Result<Vec<Row>, DataError> {
+    let text = std::fs::read_to_string(path).map_err(|source| DataError::Io { path: path.to_path_buf(), source })?;
+    parse_str(&text, path)
+}
+
+/// [`parse_file`] on text already in memory; `path` is only used in messages.
+pub fn parse_str(text: &str, path: &Path) -> Result<Vec<Row>, DataError> {
+    let mut rows = Vec::new();
+    for (index, raw) in text.lines().enumerate() {
+        let line = index + 1;
+        if raw.trim().is_empty() {
+            continue;
+        }
+        let fields: Vec<&str> = raw.split_whitespace().collect();
+        if fields.len() != COLUMNS.len() {
+            return Err(DataError::ColumnCount { path: path.to_path_buf(), line, found: fields.len() });
+        }
+        let mut values = [0.0f64; 4];
+        for (column, (field, value)) in fields.iter().zip(values.iter_mut()).enumerate() {
+            let parsed: f64 = field.parse().map_err(|_| DataError::NotNumeric {
+                path: path.to_path_buf(),
+                line,
+                column: column + 1,
+                name: COLUMNS[column],
+                value: field.to_string(),
+            })?;
+            if !parsed.is_finite() {
+                return Err(DataError::NotFinite {
+                    path: path.to_path_buf(),
+                    line,
+                    column: column + 1,
+                    name: COLUMNS[column],
+                    value: field.to_string(),
+                });
+            }
+            *value = parsed;
+        }
+        let [frame, ped, x, y] = values;
+        rows.push(Row { frame, ped, x, y, line });
+    }
+    if rows.is_empty() {
+        return Err(DataError::EmptyFile { path: path.to_path_buf() });
+    }
+    Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<Vec<Row>, DataError> {
+        parse_str(text, Path::new("t.txt"))
+    }
+
+    #[test]
+    fn reads_tabs_and_skips_blank_lines() {
+        let rows = parse("10\t1.0\t8.46\t3.59\n\n20\t2.0\t-1.5\t0\n").unwrap();
+        assert_eq!(rows.len(), 2);
+        assert_eq!(rows[1], Row { frame: 20.0, ped: 2.0, x: -1.5, y: 0.0, line: 3 });
+    }
+
+    #[test]
+    fn wrong_column_count_names_line() {
+        let err = parse("10\t1\t2\t3\n10\t1\t2\n").unwrap_err();
+        assert!(matches!(err, DataError::ColumnCount { line: 2, found: 3, .. }), "{err:?}");
+        assert!(err.to_string().starts_with("t.txt:2:"), "{err}");
+    }
+
+    #[test]
+    fn non_numeric_field_names_column() {
+        let err = parse("10\t1\tabc\t3\n").unwrap_err();
+        assert!(matches!(err, DataError::NotNumeric { line: 1, column: 3, name: "x", .. }), "{err:?}");
+        assert!(err.to_string().contains("\"abc\""), "{err}");
+    }
+
+    #[test]
+    fn nan_and_inf_are_rejected() {
+        for bad in ["nan", "inf", "-inf", "NaN"] {
+            let err = parse(&format!("10\t1\t2\t{bad}\n")).unwrap_err();
+            assert!(matches!(err, DataError::NotFinite { column: 4, .. }), "{bad}: {err:?}");
+        }
+    }
+
+    #[test]
+    fn empty_file_is_an_error() {
+        assert!(matches!(parse(""), Err(DataError::EmptyFile { .. })));
+        assert!(matches!(parse("\n \n"), Err(DataError::EmptyFile { .. })));
+    }
+}

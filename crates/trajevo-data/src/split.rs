@@ -1,0 +1,119 @@
+use std::fmt;
+use std::str::FromStr;
+
+use crate::DataError;
+
+/// A benchmark split: the five ETH-UCY leave-one-out scenes and the SDD cross-dataset test.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Split {
+    Eth,
+    Hotel,
+    Univ,
+    Zara1,
+    Zara2,
+    Sdd,
+}
+
+impl Split {
+    pub const ALL: [Split; 6] = [Split::Eth, Split::Hotel, Split::Univ, Split::Zara1, Split::Zara2, Split::Sdd];
+    pub const ETH_UCY: [Split; 5] = [Split::Eth, Split::Hotel, Split::Univ, Split::Zara1, Split::Zara2];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Split::Eth => "eth",
+            Split::Hotel => "hotel",
+            Split::Univ => "univ",
+            Split::Zara1 => "zara1",
+            Split::Zara2 => "zara2",
+            Split::Sdd => "sdd",
+        }
+    }
+
+    /// Parts this split has: SDD is test-only.
+    pub fn parts(self) -> &'static [Part] {
+        match self {
+            Split::Sdd => &[Part::Test],
+            _ => &[Part::Train, Part::Val, Part::Test],
+        }
+    }
+
+    /// SDD coordinates are pixels / 100; errors × 100 are pixels.
+    pub fn pixel_scale(self) -> Option<f64> {
+        (self == Split::Sdd).then_some(100.0)
+    }
+}
+
+impl fmt::Display for Split {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Split {
+    type Err = DataError;
+    fn from_str(s: &str) -> Result<Self, DataError> {
+        Split::ALL
+            .into_iter()
+            .find(|split| split.name().eq_ignore_ascii_case(s.trim()))
+            .ok_or_else(|| DataError::UnknownSplit(s.to_string()))
+    }
+}
+
+/// Which files of a split: `train`/`val` are the other scenes, `test` the held-out one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Part {
+    Train,
+    Val,
+    Test,
+}
+
+impl Part {
+    pub const ALL: [Part; 3] = [Part::Train, Part::Val, Part::Test];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Part::Train => "train",
+            Part::Val => "val",
+            Part::Test => "test",
+        }
+    }
+}
+
+impl fmt::Display for Part {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Part {
+    type Err = DataError;
+    fn from_str(s: &str) -> Result<Self, DataError> {
+        Part::ALL
+            .into_iter()
+            .find(|part| part.name().eq_ignore_ascii_case(s.trim()))
+            .ok_or_else(|| DataError::UnknownPart(s.to_string()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip() {
+        for split in Split::ALL {
+            assert_eq!(split.name().parse::<Split>().unwrap(), split);
+        }
+        for part in Part::ALL {
+            assert_eq!(part.name().parse::<Part>().unwrap(), part);
+        }
+        assert!(matches!("ZARA1".parse::<Split>(), Ok(Split::Zara1)));
+    }
+
+    #[test]
+    fn unknown_names_are_errors() {
+        let err = "zara3".parse::<Split>().unwrap_err();
+        assert!(err.to_string().contains("zara3"), "{err}");
+        assert!(matches!("dev".parse::<Part>(), Err(DataError::UnknownPart(_))));
+    }
+}
