@@ -4,7 +4,8 @@ use std::str::FromStr;
 use crate::DataError;
 
 /// A benchmark split: the five ETH-UCY leave-one-out scenes and the SDD cross-dataset test.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Split {
     Eth,
     Hotel,
@@ -60,7 +61,8 @@ impl FromStr for Split {
 }
 
 /// Which files of a split: `train`/`val` are the other scenes, `test` the held-out one.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Part {
     Train,
     Val,

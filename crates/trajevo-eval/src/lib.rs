@@ -1,1 +1,13 @@
-//! placeholder
+//! Scores a candidate heuristic on a benchmark split, as the published protocol does.
+//!
+//! An [`EvalTarget`] is a split's scenes prepared once (observations for the candidates, futures kept
+//! here). [`Evaluator::evaluate`] runs a source through any [`trajevo_python::CandidateExecutor`],
+//! scores the predictions in place with the `trajevo-metrics` kernel, and returns an [`EvalReport`]:
+//! the [`trajevo_metrics::Summary`] or a typed [`trajevo_python::Failure`], timings and captured
+//! output. [`baselines`] lists the heuristics shipped in `python/baselines/`.
+
+pub use baselines::{BASELINES, Baseline};
+pub use evaluator::{EvalError, EvalReport, EvalTarget, Evaluator, Status};
+
+mod baselines;
+mod evaluator;

@@ -1,0 +1,109 @@
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+use trajevo_data::{Part, Split};
+use trajevo_metrics::MetricMode;
+
+#[derive(Debug, Parser)]
+#[command(name = "trajevo-rs", version, about = "Discover trajectory-prediction heuristics with LLM-driven evolution")]
+pub(crate) struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub(crate) enum Command {
+    /// Score one heuristic file on a benchmark split.
+    Eval(EvalArgs),
+    /// Score every shipped baseline on the five ETH-UCY splits and SDD.
+    Baselines(BaselinesArgs),
+    /// Download or verify the benchmark data.
+    #[command(subcommand)]
+    Data(DataCommand),
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct DataDirArg {
+    /// Benchmark folder (default: $TRAJEVO_DATA, else the checkout's data/ folder).
+    #[arg(long, value_name = "DIR")]
+    pub data_dir: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct EvaluatorArgs {
+    /// Selection among the 20 samples: joint (the reference protocol), single, per-agent.
+    #[arg(long, default_value = "joint", value_parser = parse_metric)]
+    pub metric: MetricMode,
+    /// numpy's global RNG is reset to this before every scene (the reference uses 3).
+    #[arg(long, default_value_t = 3)]
+    pub seed: u32,
+    /// Wall-clock limit per candidate and split, seconds [default: 20 for eval, 120 for baselines].
+    #[arg(long, value_name = "SECONDS")]
+    pub timeout_s: Option<f64>,
+    /// Address-space cap per candidate, MiB.
+    #[arg(long, default_value_t = 4096, value_name = "MIB")]
+    pub memory_mb: u64,
+    /// Candidates evaluated at once (default: one per core).
+    #[arg(long)]
+    pub workers: Option<usize>,
+    #[command(flatten)]
+    pub data: DataDirArg,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct EvalArgs {
+    /// The heuristic: a Python file defining predict_trajectory(trajectory) -> [20, N, 12, 2].
+    #[arg(long, value_name = "FILE")]
+    pub heuristic: PathBuf,
+    #[arg(long, value_parser = parse_split)]
+    pub split: Split,
+    #[arg(long, default_value = "test", value_parser = parse_part)]
+    pub part: Part,
+    #[command(flatten)]
+    pub evaluator: EvaluatorArgs,
+    /// Print exactly one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct BaselinesArgs {
+    #[arg(long, default_value = "test", value_parser = parse_part)]
+    pub part: Part,
+    #[command(flatten)]
+    pub evaluator: EvaluatorArgs,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Subcommand)]
+pub(crate) enum DataCommand {
+    /// Download the benchmark files and verify their checksums.
+    Fetch {
+        #[command(flatten)]
+        data: DataDirArg,
+        /// Where the files are downloaded from (the pinned public copy by default).
+        #[arg(long, default_value = crate::commands::data::DEFAULT_BASE_URL)]
+        base_url: String,
+    },
+    /// Verify a data folder against the checksum manifest and print the scene counts.
+    Check {
+        #[command(flatten)]
+        data: DataDirArg,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn parse_split(s: &str) -> Result<Split, String> {
+    s.parse().map_err(|e: trajevo_data::DataError| e.to_string())
+}
+
+fn parse_part(s: &str) -> Result<Part, String> {
+    s.parse().map_err(|e: trajevo_data::DataError| e.to_string())
+}
+
+fn parse_metric(s: &str) -> Result<MetricMode, String> {
+    s.parse()
+}

@@ -1,0 +1,50 @@
+use anyhow::Context;
+use serde_json::json;
+use trajevo_eval::{EvalTarget, Status};
+
+use crate::ExitCode;
+use crate::cli::EvalArgs;
+use crate::exit::{CANDIDATE_FAILED, usage};
+use crate::render;
+
+pub(crate) async fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
+    let source = std::fs::read_to_string(&args.heuristic)
+        .map_err(|e| usage(format!("cannot read heuristic {}: {e}", args.heuristic.display())))?;
+    let root = super::data_dir(&args.evaluator.data);
+    let scenes = trajevo_data::load_split(&root, args.split, args.part)?;
+    let target = EvalTarget::new(args.split, args.part, scenes);
+    let evaluator = super::evaluator(&args.evaluator, 1, 20.0)?;
+    let report = evaluator.evaluate(&source, &target).await.context("evaluation failed")?;
+
+    if args.json {
+        let summary = report.summary.as_ref();
+        let object = json!({
+            "heuristic": args.heuristic.display().to_string(),
+            "split": report.split.name(),
+            "part": report.part.name(),
+            "metric": report.metric.name(),
+            "seed": report.seed,
+            "scenes": report.scenes,
+            "agents": report.agents,
+            "min_ade": summary.map(|s| s.min_ade),
+            "min_fde": summary.map(|s| s.min_fde),
+            "objective": summary.map(|s| s.objective),
+            "best_index_counts": summary.map(|s| s.best_index_counts.clone()),
+            "pixel_scale": report.split.pixel_scale(),
+            "status": report.status,
+            "failure": report.failure,
+            "seconds": report.seconds,
+            "ms_per_scene": report.ms_per_scene,
+            "output": report.output,
+            "output_bytes": report.output_bytes,
+            "max_rss_kb": report.max_rss_kb,
+        });
+        println!("{object}");
+    } else {
+        print!("{}", render::eval_report(&args.heuristic.display().to_string(), &report));
+    }
+    Ok(match report.status {
+        Status::Ok => ExitCode::SUCCESS,
+        Status::Failed => ExitCode::from(CANDIDATE_FAILED),
+    })
+}

@@ -1,0 +1,60 @@
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+use trajevo_eval::Evaluator;
+use trajevo_python::{ExecutorConfig, ForkServer, Limits};
+
+use crate::ExitCode;
+use crate::cli::{Cli, Command, DataDirArg, EvaluatorArgs};
+use crate::exit::usage;
+
+mod baselines;
+pub(crate) mod data;
+mod eval;
+
+pub(crate) async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        Command::Eval(args) => eval::run(args).await,
+        Command::Baselines(args) => baselines::run(args).await,
+        Command::Data(cmd) => data::run(cmd).await,
+    }
+}
+
+/// `--data-dir`, else `$TRAJEVO_DATA`, else the `data/` folder of the checkout this binary was built in.
+pub(crate) fn data_dir(arg: &DataDirArg) -> PathBuf {
+    arg.data_dir.clone().or_else(|| std::env::var_os("TRAJEVO_DATA").map(PathBuf::from)).unwrap_or_else(|| {
+        let checkout = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).ancestors().nth(2).expect("crates/<name>");
+        checkout.join("data")
+    })
+}
+
+/// An evaluator whose workers are this very binary, started as `__worker`.
+/// `default_timeout_s` applies when `--timeout-s` is not given.
+pub(crate) fn evaluator(
+    args: &EvaluatorArgs,
+    max_workers: usize,
+    default_timeout_s: f64,
+) -> anyhow::Result<Evaluator<ForkServer>> {
+    let timeout_s = args.timeout_s.unwrap_or(default_timeout_s);
+    if !(timeout_s.is_finite() && timeout_s > 0.0) {
+        return Err(usage(format!("--timeout-s must be a positive number of seconds, not {timeout_s}")));
+    }
+    if args.memory_mb < 256 {
+        return Err(usage(format!("--memory-mb {} is too small: numpy alone needs about 256 MiB", args.memory_mb)));
+    }
+    let program = std::env::current_exe().context("cannot locate the trajevo-rs binary to start workers")?;
+    let mut config = ExecutorConfig::new(program);
+    config.workers = match args.workers {
+        Some(0) => return Err(usage("--workers must be at least 1")),
+        Some(n) => n,
+        None => config.workers.min(max_workers),
+    };
+    let limits = Limits {
+        timeout: Duration::from_secs_f64(timeout_s),
+        memory_bytes: args.memory_mb << 20,
+        seed: args.seed,
+        ..Limits::default()
+    };
+    Ok(Evaluator::new(ForkServer::new(config), limits, args.metric))
+}

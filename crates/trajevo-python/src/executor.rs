@@ -1,0 +1,471 @@
+//! The scoring process's side: a pool of worker processes (see `worker.rs`) behind the
+//! [`CandidateExecutor`] trait.
+
+use std::collections::VecDeque;
+use std::ffi::OsString;
+use std::future::Future;
+use std::os::fd::{AsRawFd, OwnedFd};
+use std::path::PathBuf;
+use std::process::Stdio;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use tokio::process::{Child, ChildStdin, ChildStdout};
+use tokio::sync::{OwnedSemaphorePermit, Semaphore};
+
+use crate::protocol::{self, RunOutcome, RunRequest, WorkerInfo};
+use crate::sys::{self, OUTPUT_FD};
+use crate::worker::MAX_DATASETS;
+use crate::{Failure, FailureKind};
+
+/// Samples per prediction (K).
+pub const SAMPLES: usize = 20;
+/// Floats per agent in a prediction of one sample (`[12, 2]`).
+const TRACK: usize = 24;
+/// Time a worker gets beyond the candidate timeout to report before it is presumed hung.
+const REPLY_GRACE: Duration = Duration::from_secs(10);
+const STARTUP_TIMEOUT: Duration = Duration::from_secs(60);
+
+/// Evaluator-side failures (not the candidate's fault): the run cannot go on without a fix.
+#[derive(Debug, thiserror::Error)]
+pub enum ExecutorError {
+    #[error("cannot start the evaluator worker {program}: {source}")]
+    Spawn { program: PathBuf, source: std::io::Error },
+    #[error("the evaluator worker did not start: {0}")]
+    Startup(String),
+    #[error("evaluator worker error: {0}")]
+    Worker(String),
+    #[error("cannot create the worker's output buffer ({capacity} bytes): {source}")]
+    OutputBuffer { capacity: u64, source: std::io::Error },
+}
+
+/// How to start workers.
+#[derive(Debug, Clone)]
+pub struct ExecutorConfig {
+    /// The program to run as a worker: the `trajevo-rs` binary itself.
+    pub program: PathBuf,
+    /// Arguments that make it a worker.
+    pub args: Vec<OsString>,
+    /// Candidates run at once (one worker each).
+    pub workers: usize,
+    /// Bytes of each worker's shared output buffer (the largest split's predictions must fit).
+    pub output_capacity: u64,
+    /// `PYTHONPATH` for the embedded interpreter; `None` uses `TRAJEVO_PYTHONPATH`, else the
+    /// site-packages of the Python this binary was built against. (`PYTHONHOME` likewise comes from
+    /// `TRAJEVO_PYTHONHOME`, else the build interpreter's base prefix.)
+    pub python_path: Option<OsString>,
+}
+
+impl ExecutorConfig {
+    /// Workers run `program __worker`, one per core.
+    pub fn new(program: PathBuf) -> ExecutorConfig {
+        ExecutorConfig {
+            program,
+            args: vec!["__worker".into()],
+            workers: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+            output_capacity: 512 << 20,
+            python_path: None,
+        }
+    }
+}
+
+/// Per-candidate limits.
+#[derive(Debug, Clone)]
+pub struct Limits {
+    /// Wall-clock time for the whole split.
+    pub timeout: Duration,
+    /// Address-space cap (RLIMIT_AS) of the candidate's process.
+    pub memory_bytes: u64,
+    /// stdout/stderr kept for the report; the rest is counted and dropped.
+    pub max_capture_bytes: usize,
+    /// numpy's global RNG is reset to this before every scene's call (the reference uses 3).
+    pub seed: u32,
+    /// Name of the function to call.
+    pub entry: String,
+}
+
+impl Default for Limits {
+    fn default() -> Limits {
+        Limits {
+            timeout: Duration::from_secs(20),
+            memory_bytes: 4 << 30,
+            max_capture_bytes: 64 << 10,
+            seed: 3,
+            entry: "predict_trajectory".into(),
+        }
+    }
+}
+
+/// The observations of a split, as candidates see them: `obs` is `[sum(agents), 8, 2]` float32.
+/// Built once and loaded into each worker once (the id says which split a worker already has).
+#[derive(Debug)]
+pub struct ObsBatch {
+    id: u64,
+    pub agents: Vec<u32>,
+    pub obs: Vec<f32>,
+}
+
+static NEXT_BATCH: AtomicU64 = AtomicU64::new(1);
+
+impl ObsBatch {
+    pub fn new(agents: Vec<u32>, obs: Vec<f32>) -> ObsBatch {
+        let total: usize = agents.iter().map(|&a| a as usize).sum();
+        assert_eq!(obs.len(), total * 16, "observations must be [agents, 8, 2]");
+        ObsBatch { id: NEXT_BATCH.fetch_add(1, Ordering::Relaxed), agents, obs }
+    }
+
+    pub fn total_agents(&self) -> usize {
+        self.agents.iter().map(|&a| a as usize).sum()
+    }
+
+    /// Floats of a whole prediction: scene after scene, each `[20, agents, 12, 2]`.
+    pub fn prediction_len(&self) -> usize {
+        SAMPLES * TRACK * self.total_agents()
+    }
+}
+
+/// A candidate's run: what happened and, when it succeeded, its predictions.
+pub struct Execution {
+    pub outcome: RunOutcome,
+    pub predictions: Option<Predictions>,
+}
+
+/// A finished candidate's predictions, read in place from the worker's shared buffer. Holding it
+/// holds the worker; dropping it clears the buffer and gives the worker back to the pool.
+pub struct Predictions {
+    worker: Option<Worker>,
+    pool: Arc<Pool>,
+    len: usize,
+    _permit: OwnedSemaphorePermit,
+}
+
+impl Predictions {
+    /// Scene after scene, each `[20, agents, 12, 2]` float32, row-major.
+    pub fn as_slice(&self) -> &[f32] {
+        let worker = self.worker.as_ref().expect("present until drop");
+        let bytes = &worker.output[..self.len * 4];
+        // SAFETY: the mapping is page-aligned, and the child that wrote it has been reaped (nothing
+        // writes to it while this lease lives: the worker is idle until it is returned).
+        unsafe { std::slice::from_raw_parts(bytes.as_ptr().cast::<f32>(), self.len) }
+    }
+}
+
+impl Drop for Predictions {
+    fn drop(&mut self) {
+        if let Some(mut worker) = self.worker.take() {
+            if worker.clear_output(self.len * 4).is_ok() {
+                self.pool.put(worker);
+            }
+        }
+    }
+}
+
+/// Runs candidate sources over a split's observations. The fork-server is the backend today; an
+/// own-GIL subinterpreter backend can implement this trait once numpy and pyo3 support it.
+pub trait CandidateExecutor: Send + Sync {
+    fn execute(
+        &self,
+        source: &str,
+        batch: &Arc<ObsBatch>,
+        limits: &Limits,
+    ) -> impl Future<Output = Result<Execution, ExecutorError>> + Send;
+}
+
+/// A pool of warm embedded interpreters that fork one child per candidate.
+#[derive(Clone)]
+pub struct ForkServer {
+    pool: Arc<Pool>,
+}
+
+struct Pool {
+    config: ExecutorConfig,
+    idle: Mutex<Vec<Worker>>,
+    permits: Arc<Semaphore>,
+}
+
+impl Pool {
+    fn put(&self, worker: Worker) {
+        self.idle.lock().expect("pool lock").push(worker);
+    }
+
+    fn take(&self) -> Option<Worker> {
+        self.idle.lock().expect("pool lock").pop()
+    }
+}
+
+impl ForkServer {
+    pub fn new(config: ExecutorConfig) -> ForkServer {
+        let permits = Arc::new(Semaphore::new(config.workers.max(1)));
+        ForkServer { pool: Arc::new(Pool { config, idle: Mutex::new(Vec::new()), permits }) }
+    }
+
+    pub fn workers(&self) -> usize {
+        self.pool.config.workers.max(1)
+    }
+
+    /// Starts every worker now (instead of on first use) and returns their versions.
+    pub async fn warm_up(&self) -> Result<WorkerInfo, ExecutorError> {
+        let mut info = None;
+        let mut started = Vec::new();
+        for _ in 0..self.workers() {
+            let worker = Worker::spawn(&self.pool.config).await?;
+            info = Some(worker.info.clone());
+            started.push(worker);
+        }
+        for worker in started {
+            self.pool.put(worker);
+        }
+        Ok(info.expect("at least one worker"))
+    }
+}
+
+impl CandidateExecutor for ForkServer {
+    async fn execute(&self, source: &str, batch: &Arc<ObsBatch>, limits: &Limits) -> Result<Execution, ExecutorError> {
+        let permit = self.pool.permits.clone().acquire_owned().await.expect("semaphore never closed");
+        let mut worker = match self.pool.take() {
+            Some(worker) => worker,
+            None => Worker::spawn(&self.pool.config).await?,
+        };
+        let len = batch.prediction_len();
+        let capacity = self.pool.config.output_capacity;
+        if (len * 4) as u64 > capacity {
+            self.pool.put(worker);
+            return Err(ExecutorError::Worker(format!(
+                "the predictions of this split need {} MiB but the output buffer holds {} MiB; raise the output capacity",
+                (len * 4) >> 20,
+                capacity >> 20
+            )));
+        }
+        let request = RunRequest {
+            dataset: batch.id,
+            source: source.to_string(),
+            entry: limits.entry.clone(),
+            seed: limits.seed,
+            samples: SAMPLES as u32,
+            timeout_ms: limits.timeout.as_millis() as u64,
+            memory_bytes: limits.memory_bytes,
+            max_capture_bytes: limits.max_capture_bytes,
+        };
+        let reply = tokio::time::timeout(limits.timeout + REPLY_GRACE, worker.run(batch, &request)).await;
+        match reply {
+            Ok(Ok(outcome)) if outcome.failure.is_none() => Ok(Execution {
+                outcome,
+                predictions: Some(Predictions { worker: Some(worker), pool: self.pool.clone(), len, _permit: permit }),
+            }),
+            Ok(Ok(outcome)) => {
+                if worker.clear_output(len as u64 as usize * 4).is_ok() {
+                    self.pool.put(worker);
+                }
+                Ok(Execution { outcome, predictions: None })
+            }
+            Ok(Err(WorkerFault::Refused(message))) => {
+                self.pool.put(worker);
+                Err(ExecutorError::Worker(message))
+            }
+            // The worker died or hung (a candidate may kill its parent): drop it (kill_on_drop) and
+            // report the candidate as failed; the next candidate gets a fresh worker.
+            Ok(Err(WorkerFault::Lost(message))) => Ok(lost(message)),
+            Err(_) => Ok(lost(format!(
+                "the evaluator worker did not answer within {:.0} s of the timeout; it was killed",
+                REPLY_GRACE.as_secs_f64()
+            ))),
+        }
+    }
+}
+
+fn lost(message: String) -> Execution {
+    Execution {
+        outcome: RunOutcome {
+            failure: Some(Failure { kind: FailureKind::WorkerLost, message }),
+            ..RunOutcome::default()
+        },
+        predictions: None,
+    }
+}
+
+enum WorkerFault {
+    /// The worker is fine but refused the request (an evaluator configuration problem).
+    Refused(String),
+    /// The worker is gone.
+    Lost(String),
+}
+
+struct Worker {
+    child: Child,
+    stdin: ChildStdin,
+    stdout: ChildStdout,
+    memfd: OwnedFd,
+    output: memmap2::Mmap,
+    /// Batches loaded in the worker, oldest first (the worker keeps the same MAX_DATASETS).
+    loaded: VecDeque<u64>,
+    info: WorkerInfo,
+    /// Removed when the worker is dropped: candidates' temp dirs live inside.
+    _tmp: TempDir,
+}
+
+impl Worker {
+    async fn spawn(config: &ExecutorConfig) -> Result<Worker, ExecutorError> {
+        let memfd = sys::sealed_memfd(config.output_capacity)
+            .map_err(|source| ExecutorError::OutputBuffer { capacity: config.output_capacity, source })?;
+        // SAFETY: a read-only shared mapping of a memfd that cannot shrink (sealed).
+        let output = unsafe { memmap2::MmapOptions::new().len(config.output_capacity as usize).map(&memfd) }
+            .map_err(|source| ExecutorError::OutputBuffer { capacity: config.output_capacity, source })?;
+        let tmp = TempDir::new().map_err(|source| ExecutorError::Spawn { program: config.program.clone(), source })?;
+
+        let mut cmd = tokio::process::Command::new(&config.program);
+        cmd.args(&config.args)
+            .env_clear()
+            .envs(worker_env(config, &tmp.0))
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .kill_on_drop(true);
+        let fd = memfd.as_raw_fd();
+        // SAFETY: only async-signal-safe calls between fork and exec.
+        unsafe {
+            cmd.pre_exec(move || {
+                if fd == OUTPUT_FD {
+                    sys::check(libc::fcntl(fd, libc::F_SETFD, 0))?;
+                } else {
+                    sys::check(libc::dup2(fd, OUTPUT_FD))?;
+                }
+                // The worker dies with this process. PDEATHSIG follows the spawning *thread*: spawn
+                // only from async code (runtime threads live as long as the runtime), never from
+                // spawn_blocking.
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong);
+                // Own process group: a terminal's Ctrl-C reaches us, and we stop workers ourselves.
+                libc::setpgid(0, 0);
+                Ok(())
+            });
+        }
+        let mut child =
+            cmd.spawn().map_err(|source| ExecutorError::Spawn { program: config.program.clone(), source })?;
+        let stdin = child.stdin.take().expect("piped");
+        let mut stdout = child.stdout.take().expect("piped");
+        let first = tokio::time::timeout(STARTUP_TIMEOUT, protocol::read_frame_async(&mut stdout)).await;
+        let info = match first {
+            Ok(Ok((protocol::READY, payload))) => serde_json::from_slice::<WorkerInfo>(&payload)
+                .map_err(|e| ExecutorError::Startup(format!("bad READY message: {e}")))?,
+            Ok(Ok((protocol::ERROR, payload))) => {
+                return Err(ExecutorError::Startup(String::from_utf8_lossy(&payload).into_owned()));
+            }
+            Ok(Ok((kind, _))) => return Err(ExecutorError::Startup(format!("unexpected frame {kind}"))),
+            Ok(Err(e)) => {
+                let status = child.wait().await.map(|s| s.to_string()).unwrap_or_default();
+                return Err(ExecutorError::Startup(format!(
+                    "{e}; the worker exited ({status}); see its messages above (is {} a trajevo-rs binary?)",
+                    config.program.display()
+                )));
+            }
+            Err(_) => return Err(ExecutorError::Startup(format!("no answer within {STARTUP_TIMEOUT:?}"))),
+        };
+        Ok(Worker { child, stdin, stdout, memfd, output, loaded: VecDeque::new(), info, _tmp: tmp })
+    }
+
+    async fn run(&mut self, batch: &ObsBatch, request: &RunRequest) -> Result<RunOutcome, WorkerFault> {
+        let lost =
+            |what: &str, e: std::io::Error| WorkerFault::Lost(format!("the evaluator worker died ({what}: {e})"));
+        if !self.loaded.contains(&batch.id) {
+            let header = protocol::encode_load_header(batch.id, &batch.agents);
+            protocol::write_frame_async(&mut self.stdin, protocol::LOAD, &[&header, protocol::f32_bytes(&batch.obs)])
+                .await
+                .map_err(|e| lost("load", e))?;
+            match protocol::read_frame_async(&mut self.stdout).await.map_err(|e| lost("load", e))? {
+                (protocol::LOADED, _) => {}
+                (kind, _) => return Err(WorkerFault::Lost(format!("unexpected reply {kind} to LOAD"))),
+            }
+            if self.loaded.len() == MAX_DATASETS {
+                self.loaded.pop_front();
+            }
+            self.loaded.push_back(batch.id);
+        }
+        let body = serde_json::to_vec(request).expect("request serialises");
+        protocol::write_frame_async(&mut self.stdin, protocol::RUN, &[&body]).await.map_err(|e| lost("run", e))?;
+        match protocol::read_frame_async(&mut self.stdout).await.map_err(|e| lost("run", e))? {
+            (protocol::RESULT, payload) => serde_json::from_slice(&payload)
+                .map_err(|e| WorkerFault::Lost(format!("bad RESULT from the worker: {e}"))),
+            (protocol::ERROR, payload) => Err(WorkerFault::Refused(String::from_utf8_lossy(&payload).into_owned())),
+            (kind, _) => Err(WorkerFault::Lost(format!("unexpected reply {kind} to RUN"))),
+        }
+    }
+
+    fn clear_output(&mut self, bytes: usize) -> std::io::Result<()> {
+        sys::punch_hole(self.memfd.as_raw_fd(), bytes as u64)
+    }
+}
+
+impl Drop for Worker {
+    fn drop(&mut self) {
+        let _ = self.child.start_kill();
+    }
+}
+
+fn worker_env(config: &ExecutorConfig, tmp: &std::path::Path) -> Vec<(OsString, OsString)> {
+    let python_path = config
+        .python_path
+        .clone()
+        .or_else(|| std::env::var_os("TRAJEVO_PYTHONPATH"))
+        .unwrap_or_else(|| env!("TRAJEVO_BUILD_SITE_PACKAGES").into());
+    let python_home = std::env::var_os("TRAJEVO_PYTHONHOME").unwrap_or_else(|| env!("TRAJEVO_BUILD_PYTHONHOME").into());
+    // A scrubbed environment: no API keys or tokens reach the worker or its children.
+    let mut env: Vec<(OsString, OsString)> = vec![
+        ("PYTHONHOME".into(), python_home),
+        ("PYTHONPATH".into(), python_path),
+        ("PYTHONNOUSERSITE".into(), "1".into()),
+        ("PYTHONDONTWRITEBYTECODE".into(), "1".into()),
+        ("PYTHONHASHSEED".into(), "0".into()),
+        // The worker must stay single-threaded to fork safely, and one candidate = one core.
+        ("OPENBLAS_NUM_THREADS".into(), "1".into()),
+        ("OMP_NUM_THREADS".into(), "1".into()),
+        ("MKL_NUM_THREADS".into(), "1".into()),
+        ("LANG".into(), "C.UTF-8".into()),
+        ("PATH".into(), "/usr/bin:/bin".into()),
+        ("HOME".into(), tmp.into()),
+        ("TMPDIR".into(), tmp.into()),
+        ("TRAJEVO_WORKER_TMP".into(), tmp.into()),
+    ];
+    // Machine-specific OpenBLAS settings that keep numpy correct on some CPUs.
+    for key in ["OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE"] {
+        if let Some(value) = std::env::var_os(key) {
+            env.push((key.into(), value));
+        }
+    }
+    env
+}
+
+/// A private temp folder, removed on drop.
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new() -> std::io::Result<TempDir> {
+        static NEXT: AtomicU64 = AtomicU64::new(0);
+        let base = std::env::temp_dir();
+        loop {
+            let n = NEXT.fetch_add(1, Ordering::Relaxed);
+            let path = base.join(format!("trajevo-worker-{}-{n}", std::process::id()));
+            match std::fs::DirBuilder::new().mode_0700().create(&path) {
+                Ok(()) => return Ok(TempDir(path)),
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+                Err(e) => return Err(e),
+            }
+        }
+    }
+}
+
+trait Mode0700 {
+    fn mode_0700(&mut self) -> &mut Self;
+}
+
+impl Mode0700 for std::fs::DirBuilder {
+    fn mode_0700(&mut self) -> &mut Self {
+        use std::os::unix::fs::DirBuilderExt;
+        self.mode(0o700)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}

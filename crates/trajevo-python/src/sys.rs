@@ -1,0 +1,138 @@
+//! Thin, checked wrappers over the libc calls the worker and its children need.
+
+use std::io;
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
+
+/// The fd on which a worker finds the shared output buffer (a sealed memfd).
+pub(crate) const OUTPUT_FD: RawFd = 3;
+/// The fd on which a candidate child writes its JSON status.
+pub(crate) const STATUS_FD: RawFd = 4;
+
+pub(crate) fn check(ret: libc::c_int) -> io::Result<libc::c_int> {
+    if ret < 0 { Err(io::Error::last_os_error()) } else { Ok(ret) }
+}
+
+/// A pipe whose both ends are close-on-exec.
+pub(crate) fn pipe() -> io::Result<(OwnedFd, OwnedFd)> {
+    let mut fds = [0; 2];
+    // SAFETY: fds is a valid 2-element array.
+    check(unsafe { libc::pipe2(fds.as_mut_ptr(), libc::O_CLOEXEC) })?;
+    // SAFETY: pipe2 returned two fresh fds that nothing else owns.
+    Ok(unsafe { (OwnedFd::from_raw_fd(fds[0]), OwnedFd::from_raw_fd(fds[1])) })
+}
+
+pub(crate) fn set_nonblocking(fd: &OwnedFd) -> io::Result<()> {
+    // SAFETY: fcntl on an fd we own.
+    unsafe {
+        let flags = check(libc::fcntl(fd.as_raw_fd(), libc::F_GETFL))?;
+        check(libc::fcntl(fd.as_raw_fd(), libc::F_SETFL, flags | libc::O_NONBLOCK))?;
+    }
+    Ok(())
+}
+
+/// A memfd of `capacity` bytes that nobody (a candidate included) can shrink or grow: the scoring
+/// process maps it and must never see it truncated under its feet (that would be SIGBUS).
+pub(crate) fn sealed_memfd(capacity: u64) -> io::Result<OwnedFd> {
+    // SAFETY: plain syscalls on a fresh fd that we wrap at once.
+    unsafe {
+        let fd = check(libc::memfd_create(c"trajevo-output".as_ptr(), libc::MFD_CLOEXEC | libc::MFD_ALLOW_SEALING))?;
+        let fd = OwnedFd::from_raw_fd(fd);
+        check(libc::ftruncate(fd.as_raw_fd(), capacity as libc::off_t))?;
+        check(libc::fcntl(
+            fd.as_raw_fd(),
+            libc::F_ADD_SEALS,
+            libc::F_SEAL_SHRINK | libc::F_SEAL_GROW | libc::F_SEAL_SEAL,
+        ))?;
+        Ok(fd)
+    }
+}
+
+/// Gives the first `len` bytes of the memfd back to the kernel; they read as zeros afterwards, so a
+/// candidate that claims success without writing cannot be scored on a previous candidate's output.
+pub(crate) fn punch_hole(fd: RawFd, len: u64) -> io::Result<()> {
+    if len == 0 {
+        return Ok(());
+    }
+    // SAFETY: fallocate on an fd the caller owns.
+    check(unsafe {
+        libc::fallocate(fd, libc::FALLOC_FL_PUNCH_HOLE | libc::FALLOC_FL_KEEP_SIZE, 0, len as libc::off_t)
+    })?;
+    Ok(())
+}
+
+pub(crate) fn fd_size(fd: RawFd) -> io::Result<u64> {
+    // SAFETY: fstat into a zeroed stat struct.
+    unsafe {
+        let mut st: libc::stat = std::mem::zeroed();
+        check(libc::fstat(fd, &mut st))?;
+        Ok(st.st_size as u64)
+    }
+}
+
+pub(crate) fn set_rlimit(resource: libc::__rlimit_resource_t, soft: u64, hard: u64) -> io::Result<()> {
+    let limit = libc::rlimit { rlim_cur: soft, rlim_max: hard };
+    // SAFETY: setrlimit with a valid struct.
+    check(unsafe { libc::setrlimit(resource, &limit) })?;
+    Ok(())
+}
+
+/// Closes every fd from `first` up.
+pub(crate) fn close_from(first: RawFd) {
+    // SAFETY: close_range only closes fds; nothing in this process uses those fds afterwards.
+    unsafe {
+        libc::syscall(libc::SYS_close_range, first as libc::c_uint, libc::c_uint::MAX, 0 as libc::c_uint);
+    }
+}
+
+/// How a reaped child ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum ExitStatus {
+    Exited(i32),
+    Signaled(i32),
+}
+
+/// Reaps `pid`: `Ok(None)` with `block = false` when it is still running. Also returns the child's
+/// peak RSS (KiB).
+pub(crate) fn wait(pid: libc::pid_t, block: bool) -> io::Result<Option<(ExitStatus, u64)>> {
+    let mut status = 0;
+    // SAFETY: wait4 with valid out-pointers.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    let flags = if block { 0 } else { libc::WNOHANG };
+    loop {
+        let ret = unsafe { libc::wait4(pid, &mut status, flags, &mut usage) };
+        if ret < 0 {
+            let err = io::Error::last_os_error();
+            if err.kind() == io::ErrorKind::Interrupted {
+                continue;
+            }
+            return Err(err);
+        }
+        if ret == 0 {
+            return Ok(None);
+        }
+        let exit = if libc::WIFSIGNALED(status) {
+            ExitStatus::Signaled(libc::WTERMSIG(status))
+        } else {
+            ExitStatus::Exited(libc::WEXITSTATUS(status))
+        };
+        return Ok(Some((exit, usage.ru_maxrss as u64)));
+    }
+}
+
+pub(crate) fn signal_name(sig: i32) -> String {
+    let name = match sig {
+        libc::SIGSEGV => "SIGSEGV",
+        libc::SIGBUS => "SIGBUS",
+        libc::SIGABRT => "SIGABRT",
+        libc::SIGFPE => "SIGFPE",
+        libc::SIGILL => "SIGILL",
+        libc::SIGKILL => "SIGKILL",
+        libc::SIGTERM => "SIGTERM",
+        libc::SIGINT => "SIGINT",
+        libc::SIGXCPU => "SIGXCPU",
+        libc::SIGXFSZ => "SIGXFSZ",
+        libc::SIGPIPE => "SIGPIPE",
+        _ => return format!("signal {sig}"),
+    };
+    format!("{name} (signal {sig})")
+}
