@@ -16,7 +16,8 @@ const MAX_FILE_BYTES: u64 = 64 << 20;
 /// Open-file cap.
 const MAX_OPEN_FILES: u64 = 256;
 
-/// Runs in the child right after `fork`: never returns.
+/// Runs in the child right after `fork`: never returns. Set-up failures exit with 111-114, which the
+/// worker reports as an evaluator problem, not the candidate's.
 ///
 /// # Safety
 /// Must be called only in a freshly forked child of the single-threaded worker, after

@@ -79,6 +79,8 @@ pub struct Limits {
     pub memory_bytes: u64,
     /// stdout/stderr kept for the report; the rest is counted and dropped.
     pub max_capture_bytes: usize,
+    /// stdout/stderr beyond this kills the candidate (output_limit).
+    pub max_output_bytes: u64,
     /// numpy's global RNG is reset to this before every scene's call (the reference uses 3).
     pub seed: u32,
     /// Name of the function to call.
@@ -91,6 +93,7 @@ impl Default for Limits {
             timeout: Duration::from_secs(20),
             memory_bytes: 4 << 30,
             max_capture_bytes: 64 << 10,
+            max_output_bytes: 8 << 20,
             seed: 3,
             entry: "predict_trajectory".into(),
         }
@@ -246,6 +249,7 @@ impl CandidateExecutor for ForkServer {
             timeout_ms: limits.timeout.as_millis() as u64,
             memory_bytes: limits.memory_bytes,
             max_capture_bytes: limits.max_capture_bytes,
+            max_output_bytes: limits.max_output_bytes,
         };
         let reply = tokio::time::timeout(limits.timeout + REPLY_GRACE, worker.run(batch, &request)).await;
         match reply {

@@ -23,6 +23,8 @@ pub enum FailureKind {
     CpuLimit,
     /// Memory cap (RLIMIT_AS) reached: MemoryError, or killed while allocating.
     MemoryLimit,
+    /// The candidate wrote more to stdout/stderr than the output limit: it was killed.
+    OutputLimit,
     /// The child died from a signal (segfault, abort, ...).
     Crashed,
     /// The child exited (os._exit, ...) before reporting a result.
@@ -43,6 +45,7 @@ impl FailureKind {
             FailureKind::Timeout => "timeout",
             FailureKind::CpuLimit => "cpu_limit",
             FailureKind::MemoryLimit => "memory_limit",
+            FailureKind::OutputLimit => "output_limit",
             FailureKind::Crashed => "crashed",
             FailureKind::Exited => "exited",
             FailureKind::WorkerLost => "worker_lost",

@@ -28,6 +28,7 @@ pub(crate) struct RunRequest {
     pub timeout_ms: u64,
     pub memory_bytes: u64,
     pub max_capture_bytes: usize,
+    pub max_output_bytes: u64,
 }
 
 /// What happened to one candidate run, as the worker saw it.

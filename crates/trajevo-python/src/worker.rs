@@ -224,10 +224,15 @@ fn supervise(
         };
     let mut reaped = None;
     let mut timed_out = false;
+    let mut too_loud = false;
     while status.open || capture.open {
         let now = Instant::now();
         if now >= deadline {
             timed_out = true;
+            break;
+        }
+        if capture.total > request.max_output_bytes {
+            too_loud = true;
             break;
         }
         // The child normally closes both pipes by exiting; a grandchild may keep them open, so look
@@ -282,6 +287,14 @@ fn supervise(
                 request.timeout_ms as f64 / 1000.0
             ),
         })
+    } else if too_loud {
+        Some(Failure {
+            kind: FailureKind::OutputLimit,
+            message: format!(
+                "wrote more than {} bytes to stdout/stderr; the process was killed (print less)",
+                request.max_output_bytes
+            ),
+        })
     } else if let Some(r) = report {
         if r.ok {
             outcome.call_seconds = r.call_seconds;
@@ -299,6 +312,12 @@ fn supervise(
             ExitStatus::Signaled(sig) => Failure {
                 kind: FailureKind::Crashed,
                 message: format!("the candidate's process was killed by {}", sys::signal_name(sig)),
+            },
+            ExitStatus::Exited(code @ 111..=114) => Failure {
+                kind: FailureKind::WorkerLost,
+                message: format!(
+                    "the candidate's process could not be set up (step {code}); this is an evaluator problem"
+                ),
             },
             ExitStatus::Exited(code) => Failure {
                 kind: FailureKind::Exited,
