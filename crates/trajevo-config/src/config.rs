@@ -1,0 +1,459 @@
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use trajevo_data::{Part, Split};
+use trajevo_metrics::MetricMode;
+
+use crate::ConfigError;
+
+/// A whole run. Every section and key is optional except `run.split`; defaults are below.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub run: RunConfig,
+    pub data: DataConfig,
+    pub evolution: EvolutionConfig,
+    pub evaluator: EvaluatorConfig,
+    pub llm: LlmConfig,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Prefix of the run folder `<output_dir>/<name>-<timestamp>`.
+    pub name: String,
+    pub output_dir: PathBuf,
+    /// Seed of every random decision of the search (selection, CGES).
+    pub seed: u64,
+    /// Candidates to evaluate (seed and failed ones included); checked before each generation.
+    pub budget: u32,
+    /// The held-out ETH-UCY split: fitness comes from its train (or val) part, its test part is scored
+    /// once at the end.
+    pub split: Option<Split>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DataConfig {
+    /// Benchmark folder; default: `$TRAJEVO_DATA`, else the checkout's `data/`.
+    pub dir: Option<PathBuf>,
+    /// Which part of the held-out split gives the fitness: `train` (the other four scenes) or `val`.
+    pub fitness_part: Part,
+    /// Keep at most this many scenes per file (a seeded, deterministic subsample in sorted file order).
+    pub max_scenes_per_file: Option<usize>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvolutionConfig {
+    pub pop_size: usize,
+    pub init_pop_size: usize,
+    /// Mutants per generation = round(mutation_rate × pop_size).
+    pub mutation_rate: f64,
+    /// Probability that a parent pair is drawn uniformly; otherwise rank-biased towards the best.
+    pub random_selection_prob: f64,
+    /// Temperature of the CGES softmax over −J of the generation bests.
+    pub cges_temperature: f64,
+    /// Word limit asked of short-term reflections.
+    pub reflection_max_words: usize,
+    /// Word limit asked of the long-term reflection.
+    pub long_term_max_words: usize,
+    /// The seed heuristic (a Python file); default: the constant-velocity baseline.
+    pub seed_heuristic: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvaluatorConfig {
+    /// Candidates evaluated at once; default one per core.
+    pub workers: Option<usize>,
+    pub timeout_s: f64,
+    pub memory_mb: u64,
+    /// numpy's RNG is reset to this before every scene (the reference uses 3).
+    pub rng_seed: u32,
+    pub metric: MetricMode,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Provider {
+    /// Any OpenAI-compatible chat-completions endpoint: OpenAI, Gemini, Ollama, vLLM, llama.cpp, OpenRouter.
+    Openai,
+    /// The built-in mock server, started in-process: a demo and test provider, not a real LLM.
+    Mock,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LlmConfig {
+    pub provider: Provider,
+    /// Base URL of the API, up to and including the version (`.../v1`).
+    pub base_url: String,
+    pub model: String,
+    /// Name of the environment variable holding the API key; empty for servers without keys.
+    pub api_key_env: String,
+    pub temperature: f64,
+    /// LLM requests in flight at once.
+    pub max_concurrency: usize,
+    pub request_timeout_s: f64,
+    /// Retries of a transient failure (429, 5xx, timeout, connection error) before it counts as failed.
+    pub max_retries: u32,
+    /// USD per million prompt tokens.
+    pub price_input_per_mtok: f64,
+    /// USD per million completion tokens.
+    pub price_output_per_mtok: f64,
+    /// No new call is made once this much was spent; the run then ends cleanly.
+    pub max_cost_usd: Option<f64>,
+    /// Largest accepted response body, bytes.
+    pub max_response_bytes: usize,
+    /// Model and temperature for reflections, when they differ.
+    pub reflector: Option<ReflectorConfig>,
+    /// Settings of the mock server (provider = "mock").
+    pub mock: MockConfig,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReflectorConfig {
+    pub model: Option<String>,
+    pub temperature: Option<f64>,
+}
+
+/// The mock LLM's behaviour: latency and the rate of each injected fault (0..1 per request).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MockConfig {
+    pub seed: u64,
+    pub latency_ms: u64,
+    pub rate_429: f64,
+    /// `Retry-After` seconds sent with injected 429s (none when negative).
+    pub retry_after_s: i64,
+    pub rate_500: f64,
+    pub rate_slow: f64,
+    pub slow_ms: u64,
+    pub rate_malformed: f64,
+    pub rate_no_code: f64,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig { name: "trajevo".into(), output_dir: "runs".into(), seed: 0, budget: 50, split: None }
+    }
+}
+
+impl Default for DataConfig {
+    fn default() -> Self {
+        DataConfig { dir: None, fitness_part: Part::Train, max_scenes_per_file: None }
+    }
+}
+
+impl Default for EvolutionConfig {
+    fn default() -> Self {
+        // The published TrajEvo hyperparameters.
+        EvolutionConfig {
+            pop_size: 10,
+            init_pop_size: 8,
+            mutation_rate: 0.5,
+            random_selection_prob: 0.7,
+            cges_temperature: 1.0,
+            reflection_max_words: 200,
+            long_term_max_words: 300,
+            seed_heuristic: None,
+        }
+    }
+}
+
+impl Default for EvaluatorConfig {
+    fn default() -> Self {
+        EvaluatorConfig { workers: None, timeout_s: 20.0, memory_mb: 4096, rng_seed: 3, metric: MetricMode::Joint }
+    }
+}
+
+impl Default for LlmConfig {
+    fn default() -> Self {
+        LlmConfig {
+            provider: Provider::Openai,
+            base_url: "https://api.openai.com/v1".into(),
+            model: "gpt-4o-mini".into(),
+            api_key_env: "OPENAI_API_KEY".into(),
+            temperature: 1.0,
+            max_concurrency: 4,
+            request_timeout_s: 120.0,
+            max_retries: 6,
+            price_input_per_mtok: 0.0,
+            price_output_per_mtok: 0.0,
+            max_cost_usd: None,
+            max_response_bytes: 1 << 20,
+            reflector: None,
+            mock: MockConfig::default(),
+        }
+    }
+}
+
+impl Default for MockConfig {
+    fn default() -> Self {
+        MockConfig {
+            seed: 0,
+            latency_ms: 20,
+            rate_429: 0.0,
+            retry_after_s: 1,
+            rate_500: 0.0,
+            rate_slow: 0.0,
+            slow_ms: 2000,
+            rate_malformed: 0.0,
+            rate_no_code: 0.0,
+        }
+    }
+}
+
+impl Config {
+    /// Reads, parses and validates a config file.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.into(), source })?;
+        Config::parse(&text, path)
+    }
+
+    /// Parses and validates TOML text; `path` is for messages.
+    pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
+        let config: Config =
+            toml::from_str(text).map_err(|e| ConfigError::Parse { path: path.into(), message: e.to_string() })?;
+        config.validate().map_err(|(key, message)| ConfigError::Invalid {
+            path: path.into(),
+            line: line_of(text, &key),
+            key,
+            message,
+        })?;
+        Ok(config)
+    }
+
+    /// The resolved config, as TOML (what a run directory records).
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("config serialises")
+    }
+
+    /// Every rule a config must satisfy: `Err((key, what is wrong))`.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |key: &str, message: String| Err((key.to_string(), message));
+        match self.run.split {
+            None => {
+                return bad("run.split", "is required: the held-out split (eth, hotel, univ, zara1 or zara2)".into());
+            }
+            Some(Split::Sdd) => {
+                return bad("run.split", "cannot be sdd: SDD is test-only; hold out an ETH-UCY split".into());
+            }
+            Some(_) => {}
+        }
+        if self.run.name.is_empty() || self.run.name.contains('/') {
+            return bad("run.name", format!("must be a non-empty name without '/', not {:?}", self.run.name));
+        }
+        let e = &self.evolution;
+        if e.pop_size < 2 {
+            return bad(
+                "evolution.pop_size",
+                format!("must be at least 2 (crossover needs pairs), not {}", e.pop_size),
+            );
+        }
+        if e.init_pop_size == 0 {
+            return bad("evolution.init_pop_size", "must be at least 1".into());
+        }
+        if self.run.budget <= e.init_pop_size as u32 {
+            return bad(
+                "run.budget",
+                format!(
+                    "must exceed 1 + init_pop_size ({}) to leave room for a generation, not {}",
+                    e.init_pop_size + 1,
+                    self.run.budget
+                ),
+            );
+        }
+        for (key, value) in
+            [("evolution.mutation_rate", e.mutation_rate), ("evolution.random_selection_prob", e.random_selection_prob)]
+        {
+            if !(0.0..=1.0).contains(&value) {
+                return bad(key, format!("must be between 0 and 1, not {value}"));
+            }
+        }
+        if !(e.cges_temperature.is_finite() && e.cges_temperature > 0.0) {
+            return bad("evolution.cges_temperature", format!("must be positive, not {}", e.cges_temperature));
+        }
+        if e.reflection_max_words == 0 || e.long_term_max_words == 0 {
+            return bad("evolution.reflection_max_words", "word limits must be at least 1".into());
+        }
+        if self.data.fitness_part == Part::Test {
+            return bad(
+                "data.fitness_part",
+                "cannot be test: the test part is scored once, at the end (use train or val)".into(),
+            );
+        }
+        if self.data.max_scenes_per_file == Some(0) {
+            return bad("data.max_scenes_per_file", "must be at least 1 (or left out for all scenes)".into());
+        }
+        let v = &self.evaluator;
+        if v.workers == Some(0) {
+            return bad("evaluator.workers", "must be at least 1".into());
+        }
+        if !(v.timeout_s.is_finite() && v.timeout_s > 0.0) {
+            return bad("evaluator.timeout_s", format!("must be a positive number of seconds, not {}", v.timeout_s));
+        }
+        if v.memory_mb < 256 {
+            return bad(
+                "evaluator.memory_mb",
+                format!("must be at least 256 (numpy alone needs about that), not {}", v.memory_mb),
+            );
+        }
+        let l = &self.llm;
+        if l.provider == Provider::Openai {
+            if !(l.base_url.starts_with("http://") || l.base_url.starts_with("https://")) {
+                return bad("llm.base_url", format!("must be an http(s) URL, not {:?}", l.base_url));
+            }
+            if l.model.is_empty() {
+                return bad("llm.model", "must name a model".into());
+            }
+        }
+        if !(0.0..=2.0).contains(&l.temperature) {
+            return bad("llm.temperature", format!("must be between 0 and 2, not {}", l.temperature));
+        }
+        if l.max_concurrency == 0 {
+            return bad("llm.max_concurrency", "must be at least 1".into());
+        }
+        if !(l.request_timeout_s.is_finite() && l.request_timeout_s > 0.0) {
+            return bad("llm.request_timeout_s", format!("must be positive, not {}", l.request_timeout_s));
+        }
+        for (key, value) in [
+            ("llm.price_input_per_mtok", l.price_input_per_mtok),
+            ("llm.price_output_per_mtok", l.price_output_per_mtok),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return bad(key, format!("must be zero or more, not {value}"));
+            }
+        }
+        if let Some(cap) = l.max_cost_usd {
+            if !(cap.is_finite() && cap > 0.0) {
+                return bad("llm.max_cost_usd", format!("must be positive, not {cap}"));
+            }
+        }
+        if let Some(t) = l.reflector.as_ref().and_then(|r| r.temperature) {
+            if !(0.0..=2.0).contains(&t) {
+                return bad("llm.reflector.temperature", format!("must be between 0 and 2, not {t}"));
+            }
+        }
+        let m = &l.mock;
+        for (key, value) in [
+            ("llm.mock.rate_429", m.rate_429),
+            ("llm.mock.rate_500", m.rate_500),
+            ("llm.mock.rate_slow", m.rate_slow),
+            ("llm.mock.rate_malformed", m.rate_malformed),
+            ("llm.mock.rate_no_code", m.rate_no_code),
+        ] {
+            if !(0.0..=1.0).contains(&value) {
+                return bad(key, format!("must be between 0 and 1, not {value}"));
+            }
+        }
+        Ok(())
+    }
+
+    pub fn split(&self) -> Split {
+        self.run.split.expect("validated")
+    }
+
+    /// Mutants per generation.
+    pub fn mutants(&self) -> usize {
+        (self.evolution.mutation_rate * self.evolution.pop_size as f64).round() as usize
+    }
+}
+
+/// The line where `section.key` is set in `text`, if it is (for messages about valid TOML with a bad
+/// value).
+fn line_of(text: &str, dotted: &str) -> Option<usize> {
+    let (section, key) = dotted.rsplit_once('.')?;
+    let mut current = String::new();
+    for (i, raw) in text.lines().enumerate() {
+        let line = raw.trim();
+        if let Some(header) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+            current = header.trim().to_string();
+        } else if current == section {
+            if let Some((k, _)) = line.split_once('=') {
+                if k.trim() == key {
+                    return Some(i + 1);
+                }
+            }
+        }
+    }
+    None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<Config, ConfigError> {
+        Config::parse(text, Path::new("c.toml"))
+    }
+
+    #[test]
+    fn minimal_config_gets_the_published_defaults() {
+        let c = parse("[run]\nsplit = \"zara1\"\n").unwrap();
+        assert_eq!(c.split(), Split::Zara1);
+        assert_eq!((c.evolution.pop_size, c.evolution.init_pop_size, c.mutants()), (10, 8, 5));
+        assert_eq!((c.run.budget, c.evaluator.rng_seed, c.llm.temperature), (50, 3, 1.0));
+        assert_eq!(c.data.fitness_part, Part::Train);
+    }
+
+    #[test]
+    fn unknown_key_is_an_error_with_its_line() {
+        let err = parse("[run]\nsplit = \"zara1\"\n\n[evolution]\npop_sise = 4\n").unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("pop_sise") && msg.contains("line 5"), "{msg}");
+    }
+
+    #[test]
+    fn wrong_type_and_negative_budget_are_parse_errors_with_lines() {
+        let msg = parse("[run]\nsplit = \"zara1\"\nbudget = -5\n").unwrap_err().to_string();
+        assert!(msg.contains("budget") || msg.contains("line 3"), "{msg}");
+        assert!(msg.contains("line 3"), "{msg}");
+        let msg = parse("[run]\nsplit = \"zara1\"\n[evolution]\npop_size = \"ten\"\n").unwrap_err().to_string();
+        assert!(msg.contains("line 4"), "{msg}");
+    }
+
+    #[test]
+    fn invalid_values_name_the_key_and_line() {
+        let err = parse("[run]\nsplit = \"eth\"\n\n[evolution]\npop_size = 0\n").unwrap_err();
+        match &err {
+            ConfigError::Invalid { key, line, .. } => {
+                assert_eq!((key.as_str(), *line), ("evolution.pop_size", Some(5)))
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(err.to_string().starts_with("config c.toml:5: `evolution.pop_size`"), "{err}");
+        for (text, key) in [
+            ("[run]\n", "run.split"),
+            ("[run]\nsplit = \"sdd\"\n", "run.split"),
+            ("[run]\nsplit = \"eth\"\nbudget = 5\n", "run.budget"),
+            ("[run]\nsplit = \"eth\"\n[data]\nfitness_part = \"test\"\n", "data.fitness_part"),
+            ("[run]\nsplit = \"eth\"\n[llm]\ntemperature = 3.0\n", "llm.temperature"),
+            ("[run]\nsplit = \"eth\"\n[llm]\nbase_url = \"api.openai.com\"\n", "llm.base_url"),
+            ("[run]\nsplit = \"eth\"\n[llm.mock]\nrate_429 = 2\n", "llm.mock.rate_429"),
+            ("[run]\nsplit = \"eth\"\n[evaluator]\nworkers = 0\n", "evaluator.workers"),
+        ] {
+            match parse(text) {
+                Err(ConfigError::Invalid { key: k, .. }) => assert_eq!(k, key, "{text}"),
+                other => panic!("{text}: {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn resolved_config_round_trips() {
+        let c = parse("[run]\nsplit = \"hotel\"\n[llm]\nprovider = \"mock\"\n[llm.reflector]\nmodel = \"small\"\n")
+            .unwrap();
+        let again = parse(&c.to_toml()).unwrap();
+        assert_eq!(c, again);
+    }
+
+    #[test]
+    fn missing_file_is_a_read_error() {
+        let err = Config::load(Path::new("/nonexistent/run.toml")).unwrap_err();
+        assert!(matches!(err, ConfigError::Read { .. }), "{err:?}");
+        assert!(err.to_string().contains("/nonexistent/run.toml"));
+    }
+}
