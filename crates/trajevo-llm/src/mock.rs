@@ -1,0 +1,374 @@
+//! An OpenAI-compatible mock LLM over HTTP, for the quickstart demo and the tests. Prompts that ask
+//! for code get a valid heuristic built from a small pool of real strategies with randomised
+//! constants; prompts that ask for an answer without code (reflections) get short hints. Latency and
+//! faults (429 with or without `Retry-After`, 500, slow answers, malformed JSON, answers without code)
+//! are injected at the configured rates, reproducibly from the seed.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
+
+use axum::Json;
+use axum::extract::State;
+use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum::routing::post;
+use trajevo_config::MockConfig;
+
+/// A running mock server; stopped when dropped.
+pub struct MockServer {
+    addr: SocketAddr,
+    state: Arc<MockState>,
+    task: tokio::task::JoinHandle<()>,
+}
+
+struct MockState {
+    config: MockConfig,
+    requests: AtomicU64,
+}
+
+impl MockServer {
+    /// Listens on 127.0.0.1:`port` (0 = any free port).
+    pub async fn start(config: MockConfig, port: u16) -> std::io::Result<MockServer> {
+        let listener = tokio::net::TcpListener::bind(("127.0.0.1", port)).await?;
+        let addr = listener.local_addr()?;
+        let state = Arc::new(MockState { config, requests: AtomicU64::new(0) });
+        let app = axum::Router::new().route("/v1/chat/completions", post(chat)).with_state(state.clone());
+        let task = tokio::spawn(async move {
+            let _ = axum::serve(listener, app).await;
+        });
+        Ok(MockServer { addr, state, task })
+    }
+
+    /// The base URL to put in `llm.base_url`.
+    pub fn base_url(&self) -> String {
+        format!("http://{}/v1", self.addr)
+    }
+
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// Requests received so far (faulty ones included).
+    pub fn requests(&self) -> u64 {
+        self.state.requests.load(Ordering::Relaxed)
+    }
+
+    /// Serves until the task ends (for `trajevo-rs mock-llm`).
+    pub async fn wait(self) {
+        let _ = (&mut { self }.task).await;
+    }
+}
+
+impl Drop for MockServer {
+    fn drop(&mut self) {
+        self.task.abort();
+    }
+}
+
+/// SplitMix64: small, seedable, and the same on every platform.
+struct Rng(u64);
+
+impl Rng {
+    fn new(seed: u64, n: u64) -> Rng {
+        let mut r = Rng(seed ^ n.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        r.next();
+        r
+    }
+
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    fn unit(&mut self) -> f64 {
+        (self.next() >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    fn range(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.unit()
+    }
+
+    fn pick(&mut self, n: usize) -> usize {
+        (self.next() % n as u64) as usize
+    }
+}
+
+async fn chat(State(state): State<Arc<MockState>>, body: String) -> Response {
+    let n = state.requests.fetch_add(1, Ordering::Relaxed);
+    let c = &state.config;
+    let mut rng = Rng::new(c.seed, n);
+    tokio::time::sleep(Duration::from_millis(c.latency_ms)).await;
+    let request: serde_json::Value = match serde_json::from_str(&body) {
+        Ok(v) => v,
+        Err(e) => {
+            return (StatusCode::BAD_REQUEST, format!("{{\"error\":{{\"message\":\"bad JSON: {e}\"}}}}"))
+                .into_response();
+        }
+    };
+    // `model = "status-401"` (and so on) answers with that error: a way for tests to reach every
+    // permanent-error path. `status-429-quota` is OpenAI's out-of-quota 429.
+    if let Some(code) = request["model"].as_str().and_then(|m| m.strip_prefix("status-")) {
+        let (code, body) = match code {
+            "429-quota" => {
+                (429, r#"{"error":{"message":"You exceeded your current quota","code":"insufficient_quota"}}"#)
+            }
+            other => (other.parse().unwrap_or(500), r#"{"error":{"message":"refused by the mock"}}"#),
+        };
+        return (StatusCode::from_u16(code).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR), body).into_response();
+    }
+    // Faults, each drawn in a fixed order so a seed gives the same sequence.
+    let (f429, f500, fslow, fmal, fnocode) = (rng.unit(), rng.unit(), rng.unit(), rng.unit(), rng.unit());
+    if f429 < c.rate_429 {
+        let mut headers = HeaderMap::new();
+        if c.retry_after_s >= 0 {
+            headers.insert(header::RETRY_AFTER, HeaderValue::from(c.retry_after_s));
+        }
+        let body = r#"{"error":{"message":"Rate limit reached (mock)","type":"rate_limit_error"}}"#;
+        return (StatusCode::TOO_MANY_REQUESTS, headers, body).into_response();
+    }
+    if f500 < c.rate_500 {
+        return (StatusCode::INTERNAL_SERVER_ERROR, r#"{"error":{"message":"internal error (mock)"}}"#).into_response();
+    }
+    if fslow < c.rate_slow {
+        tokio::time::sleep(Duration::from_millis(c.slow_ms)).await;
+    }
+    if fmal < c.rate_malformed {
+        return (
+            [(header::CONTENT_TYPE, "application/json")],
+            r#"{"id":"mock","choices":[{"message":{"content":"def predi"#,
+        )
+            .into_response();
+    }
+    let prompt: String = request["messages"]
+        .as_array()
+        .map(|m| m.iter().filter_map(|x| x["content"].as_str()).collect::<Vec<_>>().join("\n"))
+        .unwrap_or_default();
+    let content = if prompt.contains("without code") {
+        hints(&mut rng)
+    } else if fnocode < c.rate_no_code {
+        "I would improve the heuristic by considering the social context of each pedestrian.".to_string()
+    } else {
+        format!("Here is an improved heuristic.\n\n```python\n{}```\n", heuristic(&mut rng))
+    };
+    let model = request["model"].as_str().unwrap_or("mock").to_string();
+    let prompt_tokens = (prompt.len() / 4) as u64;
+    let completion_tokens = (content.len() / 4) as u64;
+    Json(serde_json::json!({
+        "id": format!("mock-{n}"),
+        "object": "chat.completion",
+        "model": model,
+        "choices": [{"index": 0, "message": {"role": "assistant", "content": content}, "finish_reason": "stop"}],
+        "usage": {"prompt_tokens": prompt_tokens, "completion_tokens": completion_tokens, "total_tokens": prompt_tokens + completion_tokens},
+    }))
+    .into_response()
+}
+
+const HINTS: &[&str] = &[
+    "Average the velocity over the last few observed steps instead of using only the last displacement: it removes jitter.",
+    "Spread the 20 samples over a range of headings; most scenes reward at least one slightly turning hypothesis.",
+    "Use a few speed scales below and above the observed speed: pedestrians often slow down.",
+    "Dampen the velocity over the horizon; long extrapolations overshoot.",
+    "Keep sample 0 as the plain constant-velocity guess; it wins most scenes.",
+    "Combine heading and speed variations in a grid so the samples cover both kinds of error.",
+];
+
+fn hints(rng: &mut Rng) -> String {
+    let a = rng.pick(HINTS.len());
+    let b = (a + 1 + rng.pick(HINTS.len() - 1)) % HINTS.len();
+    format!("1. {}\n2. {}", HINTS[a], HINTS[b])
+}
+
+/// A valid heuristic from the strategy pool, with random constants.
+fn heuristic(rng: &mut Rng) -> String {
+    let k = 1 + rng.pick(4);
+    match rng.pick(4) {
+        0 => {
+            let (lo, hi, damp) = (rng.range(0.6, 0.95), rng.range(1.0, 1.3), rng.range(0.9, 1.0));
+            format!(
+                r#"import numpy as np
+
+
+def predict_trajectory(trajectory: np.ndarray) -> np.ndarray:
+    """Velocity averaged over the last {k} steps, 20 speed scales, damped over the horizon."""
+    v = (trajectory[:, -1] - trajectory[:, -1 - {k}]) / {k}
+    scales = np.linspace({lo:.3}, {hi:.3}, 20)
+    steps = np.cumsum({damp:.3} ** np.arange(1, 13))
+    start = trajectory[:, -1][None, :, None, :]
+    return start + scales[:, None, None, None] * v[None, :, None, :] * steps[None, None, :, None]
+"#
+            )
+        }
+        1 => {
+            let spread = rng.range(8.0, 40.0);
+            format!(
+                r#"import numpy as np
+
+
+def predict_trajectory(trajectory: np.ndarray) -> np.ndarray:
+    """Velocity averaged over the last {k} steps, rotated by 20 evenly spread headings."""
+    v = (trajectory[:, -1] - trajectory[:, -1 - {k}]) / {k}
+    angles = np.deg2rad(np.linspace(-{spread:.1}, {spread:.1}, 20))
+    order = np.argsort(np.abs(angles), kind="stable")
+    angles = angles[order]
+    c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
+    rotated = np.stack([c * v[None, :, 0] - s * v[None, :, 1], s * v[None, :, 0] + c * v[None, :, 1]], axis=-1)
+    steps = np.arange(1, 13)[None, None, :, None]
+    return trajectory[:, -1][None, :, None, :] + rotated[:, :, None, :] * steps
+"#
+            )
+        }
+        2 => {
+            let (spread, lo, hi) = (rng.range(8.0, 30.0), rng.range(0.7, 0.95), rng.range(1.0, 1.25));
+            format!(
+                r#"import numpy as np
+
+
+def predict_trajectory(trajectory: np.ndarray) -> np.ndarray:
+    """A 5 x 4 grid of headings and speed scales around the averaged velocity."""
+    v = (trajectory[:, -1] - trajectory[:, -1 - {k}]) / {k}
+    angles = np.repeat(np.deg2rad(np.array([0.0, -{spread:.1}, {spread:.1}, -{spread:.1} / 2, {spread:.1} / 2])), 4)
+    scales = np.tile(np.array([1.0, {lo:.3}, {hi:.3}, ({lo:.3} + 1.0) / 2]), 5)
+    c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
+    rotated = np.stack([c * v[None, :, 0] - s * v[None, :, 1], s * v[None, :, 0] + c * v[None, :, 1]], axis=-1)
+    rotated = rotated * scales[:, None, None]
+    steps = np.arange(1, 13)[None, None, :, None]
+    return trajectory[:, -1][None, :, None, :] + rotated[:, :, None, :] * steps
+"#
+            )
+        }
+        _ => {
+            let sigma = rng.range(10.0, 35.0);
+            format!(
+                r#"import numpy as np
+
+
+def predict_trajectory(trajectory: np.ndarray) -> np.ndarray:
+    """Constant velocity (averaged over {k} steps) with random headings, N(0, {sigma:.1} deg); sample 0 unrotated."""
+    v = (trajectory[:, -1] - trajectory[:, -1 - {k}]) / {k}
+    angles = np.deg2rad(np.random.normal(0, {sigma:.1}, 20))
+    angles[0] = 0.0
+    c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
+    rotated = np.stack([c * v[None, :, 0] + s * v[None, :, 1], -s * v[None, :, 0] + c * v[None, :, 1]], axis=-1)
+    steps = np.arange(1, 13)[None, None, :, None]
+    return trajectory[:, -1][None, :, None, :] + rotated[:, :, None, :] * steps
+"#
+            )
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+
+    use trajevo_config::LlmConfig;
+
+    use super::*;
+    use crate::{ChatRequest, CostMeter, LlmClient, LlmError, Message, OpenAiClient, Operator, RetryPolicy};
+
+    fn client(server: &MockServer, retries: u32) -> OpenAiClient {
+        let config = LlmConfig { api_key_env: String::new(), ..LlmConfig::default() };
+        let meter = Arc::new(CostMeter::new(1.0, 1.0, None));
+        let policy =
+            RetryPolicy { max_retries: retries, base: Duration::from_millis(1), max_delay: Duration::from_millis(5) };
+        OpenAiClient::new(&config, &server.base_url(), meter).unwrap().with_policy(policy)
+    }
+
+    fn request(text: &str) -> ChatRequest {
+        ChatRequest {
+            operator: Operator::Mutation,
+            model: "m".into(),
+            temperature: 1.0,
+            messages: vec![Message::user(text)],
+        }
+    }
+
+    #[tokio::test]
+    async fn answers_code_or_hints() {
+        let server = MockServer::start(MockConfig { latency_ms: 0, ..MockConfig::default() }, 0).await.unwrap();
+        let c = client(&server, 0);
+        let code = c.chat(request("Write a heuristic.")).await.unwrap();
+        assert!(
+            code.content.contains("```python\nimport numpy as np") && code.content.contains("def predict_trajectory")
+        );
+        assert!(code.prompt_tokens > 0 && code.completion_tokens > 0 && code.cost_usd > 0.0);
+        let hints = c.chat(request("Compare them. Answer in plain text, without code.")).await.unwrap();
+        assert!(hints.content.starts_with("1. ") && !hints.content.contains("```"), "{}", hints.content);
+    }
+
+    #[tokio::test]
+    async fn injected_faults_are_retried_and_counted() {
+        let config = MockConfig {
+            latency_ms: 0,
+            rate_429: 0.3,
+            retry_after_s: 0,
+            rate_500: 0.2,
+            rate_malformed: 0.1,
+            ..MockConfig::default()
+        };
+        let server = MockServer::start(config, 0).await.unwrap();
+        let c = client(&server, 20);
+        for _ in 0..20 {
+            c.chat(request("code please")).await.unwrap();
+        }
+        let totals = c.meter().totals();
+        assert_eq!(totals.calls, 20);
+        assert!(totals.retries > 0, "{totals:?}");
+        assert_eq!(server.requests(), 20 + totals.retries);
+        assert!(
+            totals.faults.keys().all(|f| matches!(
+                f,
+                crate::Fault::RateLimited | crate::Fault::ServerError | crate::Fault::MalformedJson
+            ))
+        );
+    }
+
+    #[tokio::test]
+    async fn unreachable_server_fails_fast_with_a_hint() {
+        let server = MockServer::start(MockConfig::default(), 0).await.unwrap();
+        let url = server.base_url();
+        drop(server);
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        let config = LlmConfig { api_key_env: String::new(), ..LlmConfig::default() };
+        let c = OpenAiClient::new(&config, &url, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap();
+        let started = std::time::Instant::now();
+        let err = c.chat(request("x")).await.unwrap_err();
+        assert!(matches!(err, LlmError::Permanent { status: 0, .. }), "{err:?}");
+        assert!(err.to_string().contains("llm.base_url"), "{err}");
+        assert!(started.elapsed() < Duration::from_secs(5));
+    }
+
+    #[tokio::test]
+    async fn permanent_errors_stop_at_once_with_what_to_fix() {
+        let server = MockServer::start(MockConfig { latency_ms: 0, ..MockConfig::default() }, 0).await.unwrap();
+        let c = client(&server, 5);
+        for (model, status, hint) in [
+            ("status-401", 401, "API key"),
+            ("status-403", 403, "no access"),
+            ("status-404", 404, "llm.model"),
+            ("status-400", 400, "rejected"),
+            ("status-429-quota", 429, "quota"),
+        ] {
+            let mut r = request("x");
+            r.model = model.into();
+            let err = c.chat(r).await.unwrap_err();
+            assert!(matches!(err, LlmError::Permanent { status: s, .. } if s == status), "{model}: {err:?}");
+            assert!(err.to_string().contains(hint), "{model}: {err}");
+        }
+        // One request each: no retries on permanent errors.
+        assert_eq!(server.requests(), 5);
+    }
+
+    #[tokio::test]
+    async fn missing_key_variable_is_a_setup_error_that_does_not_show_a_key() {
+        let config = LlmConfig { api_key_env: "TRAJEVO_TEST_NO_SUCH_KEY".into(), ..LlmConfig::default() };
+        let err =
+            OpenAiClient::new(&config, "http://127.0.0.1:9/v1", Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap_err();
+        assert!(err.to_string().contains("TRAJEVO_TEST_NO_SUCH_KEY"), "{err}");
+    }
+}
