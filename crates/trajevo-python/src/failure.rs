@@ -2,7 +2,7 @@ use std::fmt;
 
 /// Why a candidate failed. Every kind is distinct so that reports and the LLM feedback can say what
 /// went wrong; the string forms are stable (they appear in JSON output and journals).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum FailureKind {
     /// The source does not compile.
@@ -31,6 +31,10 @@ pub enum FailureKind {
     Exited,
     /// The worker process itself died or stopped answering while running the candidate.
     WorkerLost,
+    /// The LLM's answer held no usable code (set by the search, not the executor).
+    NoCode,
+    /// The LLM call failed after every retry (set by the search).
+    LlmFailed,
 }
 
 impl FailureKind {
@@ -49,6 +53,8 @@ impl FailureKind {
             FailureKind::Crashed => "crashed",
             FailureKind::Exited => "exited",
             FailureKind::WorkerLost => "worker_lost",
+            FailureKind::NoCode => "no_code",
+            FailureKind::LlmFailed => "llm_failed",
         }
     }
 }

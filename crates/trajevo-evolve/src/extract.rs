@@ -1,0 +1,148 @@
+//! Getting the heuristic out of an LLM answer.
+
+use sha2::{Digest, Sha256};
+
+pub const ENTRY: &str = "predict_trajectory";
+
+/// The Python code of an answer: the first fenced block (```python, ```py or bare ```) that defines
+/// a function, else unfenced code starting at the first top-level `import`/`def`. When no function is
+/// called `predict_trajectory`, the last top-level function (helpers usually come first) is aliased
+/// to that name. `Err` says why nothing usable was found.
+pub fn extract_code(answer: &str) -> Result<String, String> {
+    let answer = answer.replace("\r\n", "\n");
+    let blocks = fenced_blocks(&answer);
+    let code = match blocks.iter().find(|b| defines_function(b)) {
+        Some(block) => block.clone(),
+        None => {
+            let start = answer
+                .lines()
+                .position(|l| l.starts_with("def ") || l.starts_with("import ") || l.starts_with("from "))
+                .ok_or_else(|| "the answer contains no Python function".to_string())?;
+            let code: String = answer.lines().skip(start).collect::<Vec<_>>().join("\n");
+            if !defines_function(&code) {
+                return Err("the answer contains no Python function".into());
+            }
+            code
+        }
+    };
+    let mut code: String =
+        code.lines().map(str::trim_end).collect::<Vec<_>>().join("\n").trim_matches('\n').to_string();
+    code.push('\n');
+    let functions = top_level_functions(&code);
+    if !functions.iter().any(|f| f == ENTRY) {
+        let last = functions.last().expect("defines_function checked");
+        code.push_str(&format!("\n\n{ENTRY} = {last}\n"));
+    }
+    Ok(code)
+}
+
+/// Contents of ```python (or ```py, or bare ```) fences; other languages are skipped. An unclosed last
+/// fence (a truncated answer) runs to the end.
+fn fenced_blocks(text: &str) -> Vec<String> {
+    enum State<'a> {
+        Outside,
+        Python(Vec<&'a str>),
+        Other,
+    }
+    let mut blocks = Vec::new();
+    let mut state = State::Outside;
+    for line in text.lines() {
+        let fence = line.trim_start().strip_prefix("```");
+        state = match (state, fence) {
+            (State::Outside, Some(lang)) => {
+                let lang = lang.trim().to_ascii_lowercase();
+                if matches!(lang.as_str(), "" | "python" | "py" | "python3") {
+                    State::Python(Vec::new())
+                } else {
+                    State::Other
+                }
+            }
+            (State::Python(lines), Some(_)) => {
+                blocks.push(lines.join("\n"));
+                State::Outside
+            }
+            (State::Other, Some(_)) => State::Outside,
+            (State::Python(mut lines), None) => {
+                lines.push(line);
+                State::Python(lines)
+            }
+            (other, None) => other,
+        };
+    }
+    if let State::Python(lines) = state {
+        blocks.push(lines.join("\n"));
+    }
+    blocks
+}
+
+fn defines_function(code: &str) -> bool {
+    !top_level_functions(code).is_empty()
+}
+
+/// Names of `def name(` at column 0.
+fn top_level_functions(code: &str) -> Vec<String> {
+    code.lines()
+        .filter_map(|l| l.strip_prefix("def "))
+        .filter_map(|rest| rest.split_once('(').map(|(name, _)| name.trim().to_string()))
+        .filter(|name| !name.is_empty() && name.chars().all(|c| c.is_alphanumeric() || c == '_'))
+        .collect()
+}
+
+/// A hash that ignores what cannot change behaviour: trailing spaces, blank lines, comment-only lines.
+pub fn code_hash(code: &str) -> String {
+    let normal: Vec<&str> =
+        code.lines().map(str::trim_end).filter(|l| !l.trim().is_empty() && !l.trim_start().starts_with('#')).collect();
+    let digest = Sha256::digest(normal.join("\n").as_bytes());
+    digest[..8].iter().map(|b| format!("{b:02x}")).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn takes_the_python_block() {
+        let answer = "Sure! Here it is:\n\n```python\nimport numpy as np\n\ndef predict_trajectory(t):\n    return t\n```\nHope it helps.";
+        assert_eq!(extract_code(answer).unwrap(), "import numpy as np\n\ndef predict_trajectory(t):\n    return t\n");
+    }
+
+    #[test]
+    fn skips_blocks_without_functions_and_other_languages() {
+        let answer = "```bash\npip install numpy\n```\n```python\nx = 1\n```\n```py\ndef predict_trajectory(t):\n    return t\n```";
+        assert_eq!(extract_code(answer).unwrap(), "def predict_trajectory(t):\n    return t\n");
+    }
+
+    #[test]
+    fn renamed_function_gets_an_alias() {
+        let answer = "```python\ndef _helper(v):\n    return v\n\ndef forecast(trajectory):\n    return _helper(trajectory)\n```";
+        let code = extract_code(answer).unwrap();
+        assert!(code.ends_with("\npredict_trajectory = forecast\n"), "{code}");
+    }
+
+    #[test]
+    fn unfenced_and_truncated_answers() {
+        let bare = "Here:\nimport numpy as np\ndef predict_trajectory(t):\n    return t";
+        assert!(extract_code(bare).unwrap().starts_with("import numpy as np\ndef predict_trajectory"));
+        let truncated = "```python\ndef predict_trajectory(t):\n    return t";
+        assert_eq!(extract_code(truncated).unwrap(), "def predict_trajectory(t):\n    return t\n");
+        let crlf = "```python\r\ndef predict_trajectory(t):  \r\n    return t\r\n```";
+        assert_eq!(extract_code(crlf).unwrap(), "def predict_trajectory(t):\n    return t\n");
+    }
+
+    #[test]
+    fn answers_without_code_are_errors() {
+        for answer in ["I think you should use a Kalman filter.", "```python\nprint('hi')\n```", ""] {
+            assert!(extract_code(answer).is_err(), "{answer:?}");
+        }
+    }
+
+    #[test]
+    fn hash_ignores_comments_blank_lines_and_trailing_space() {
+        let a = "import numpy as np\n\ndef predict_trajectory(t):\n    return t\n";
+        let b = "import numpy as np\n# a comment\n\n\ndef predict_trajectory(t):   \n    return t\n";
+        let c = "import numpy as np\ndef predict_trajectory(t):\n    return t * 2\n";
+        assert_eq!(code_hash(a), code_hash(b));
+        assert_ne!(code_hash(a), code_hash(c));
+        assert_eq!(code_hash(a).len(), 16);
+    }
+}

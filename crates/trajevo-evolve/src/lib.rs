@@ -1,0 +1,27 @@
+//! The evolutionary search of trajevo-rs (TrajEvo, SPEC §4) for one held-out split.
+//!
+//! A [`Search`] owns the LLM client, the evaluator, the split's fitness and test scenes and the
+//! [`RunDir`]. It asks the LLM through the prompt templates of `prompts/`, pulls code out of the
+//! answers ([`extract_code`]), evaluates each child as soon as it arrives, selects parents and draws
+//! CGES bases with its own seeded [`Rng`], journals every call and candidate ([`Event`]), and ends
+//! with a [`RunSummary`]. Resuming is replaying the journal ([`Replay`]); [`plan`] tells what a budget
+//! implies, [`fitness_scenes`] builds the (optionally subsampled) fitness set.
+
+pub use data::fitness_scenes;
+pub use extract::{code_hash, extract_code};
+pub use journal::{CandidateRecord, Event, Origin, Replay, RunDir, read_journal};
+pub use plan::{Plan, plan};
+pub use rng::Rng;
+pub use search::{Individual, Progress, Search};
+pub use select::{cges_probabilities, select_pairs};
+pub use summary::{EvolveError, RunSummary};
+
+mod data;
+mod extract;
+mod journal;
+mod plan;
+mod prompts;
+mod rng;
+mod search;
+mod select;
+mod summary;

@@ -1,0 +1,124 @@
+//! The prompts, from the template files in `prompts/` (compiled in). Placeholders are `{name}`.
+
+use trajevo_llm::Message;
+use trajevo_metrics::Summary;
+
+const SYSTEM: &str = include_str!("../prompts/system.md");
+const TASK: &str = include_str!("../prompts/task.md");
+const INIT: &str = include_str!("../prompts/init.md");
+const REFLECTION: &str = include_str!("../prompts/reflection.md");
+const CROSSOVER: &str = include_str!("../prompts/crossover.md");
+const LONG_TERM: &str = include_str!("../prompts/long_term.md");
+const MUTATION: &str = include_str!("../prompts/mutation.md");
+
+fn fill(template: &str, values: &[(&str, &str)]) -> String {
+    let mut out = template.to_string();
+    for (key, value) in values {
+        out = out.replace(&format!("{{{key}}}"), value);
+    }
+    out
+}
+
+fn messages(user: String) -> Vec<Message> {
+    vec![Message::system(SYSTEM.trim()), Message::user(user.trim())]
+}
+
+/// The statistics block of an evaluated heuristic, as the LLM sees it.
+pub fn stats_block(summary: &Summary) -> String {
+    format!(
+        "minADE {:.4}, minFDE {:.4}, J {:.4}; how often each of the 20 prediction indices gave the lowest ADE: {}",
+        summary.min_ade,
+        summary.min_fde,
+        summary.objective,
+        summary.best_index_text()
+    )
+}
+
+pub fn init(seed_code: &str) -> Vec<Message> {
+    messages(fill(INIT, &[("task", TASK.trim()), ("seed_code", seed_code.trim_end())]))
+}
+
+pub struct Parents<'a> {
+    pub worse_code: &'a str,
+    pub worse_stats: &'a str,
+    pub better_code: &'a str,
+    pub better_stats: &'a str,
+}
+
+impl Parents<'_> {
+    fn values<'a>(&'a self) -> [(&'static str, &'a str); 4] {
+        [
+            ("worse_code", self.worse_code.trim_end()),
+            ("worse_stats", self.worse_stats),
+            ("better_code", self.better_code.trim_end()),
+            ("better_stats", self.better_stats),
+        ]
+    }
+}
+
+pub fn reflection(parents: &Parents<'_>, max_words: usize) -> Vec<Message> {
+    let words = max_words.to_string();
+    let mut values = vec![("task", TASK.trim()), ("max_words", words.as_str())];
+    values.extend(parents.values());
+    messages(fill(REFLECTION, &values))
+}
+
+pub fn crossover(parents: &Parents<'_>, reflection: &str) -> Vec<Message> {
+    let mut values = vec![("task", TASK.trim()), ("reflection", reflection.trim())];
+    values.extend(parents.values());
+    messages(fill(CROSSOVER, &values))
+}
+
+pub fn long_term(previous: &str, short_term: &[String], max_words: usize) -> Vec<Message> {
+    let previous = if previous.trim().is_empty() { "(none yet)" } else { previous.trim() };
+    let short: Vec<String> = short_term.iter().enumerate().map(|(i, r)| format!("{}. {}", i + 1, r.trim())).collect();
+    let short = if short.is_empty() { "(none)".to_string() } else { short.join("\n") };
+    let words = max_words.to_string();
+    messages(fill(LONG_TERM, &[("previous", previous), ("short_term", &short), ("max_words", &words)]))
+}
+
+pub fn mutation(long_term: &str, code: &str, stats: &str) -> Vec<Message> {
+    let long_term = if long_term.trim().is_empty() { "(none yet)" } else { long_term.trim() };
+    messages(fill(
+        MUTATION,
+        &[("task", TASK.trim()), ("long_term", long_term), ("code", code.trim_end()), ("stats", stats)],
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use trajevo_metrics::MetricMode;
+
+    #[test]
+    fn every_placeholder_is_filled() {
+        let summary = Summary {
+            mode: MetricMode::Joint,
+            scenes: 3,
+            agents: 9,
+            min_ade: 0.5,
+            min_fde: 1.0,
+            objective: 0.7,
+            best_index_counts: vec![3, 0],
+        };
+        let stats = stats_block(&summary);
+        assert!(stats.contains("{0: 3, 1: 0}") && stats.contains("J 0.7000"), "{stats}");
+        let parents = Parents { worse_code: "W", worse_stats: "ws", better_code: "B", better_stats: "bs" };
+        let all = [
+            init("SEED"),
+            reflection(&parents, 200),
+            crossover(&parents, "HINTS"),
+            long_term("", &["r1".into()], 300),
+            mutation("LT", "CODE", &stats),
+        ];
+        for m in &all {
+            assert!(!m[1].content.contains('{') || m[1].content.contains("{0: 3"), "unfilled: {}", m[1].content);
+        }
+        // Reflection prompts ask for text; code prompts ask for a code block.
+        assert!(all[1][1].content.contains("without code") && all[3][1].content.contains("without code"));
+        for i in [0, 2, 4] {
+            assert!(all[i][1].content.contains("```python code block") && !all[i][1].content.contains("without code"));
+        }
+        assert!(all[4][1].content.contains("how often each of the 20 prediction indices"));
+    }
+}

@@ -1,0 +1,550 @@
+//! The TrajEvo loop (SPEC §4): seed, initial population, then generations of selection, short-term
+//! reflection, crossover, long-term reflection and CGES mutation; the held-out test part is scored
+//! once, at the end, for the final best.
+//!
+//! Resumability is by replay: every LLM call and every candidate has a key fixed by its place in the
+//! search (`g2/crossover/7`, `g2-x7`), every random decision comes from the seeded [`Rng`] in a fixed
+//! order, and decisions depend only on journaled values. A resumed run re-walks the search from the
+//! start, taking answers and evaluations from the journal where they exist, so nothing is repeated
+//! and, with the same answers, every decision comes out the same.
+
+use std::collections::{BTreeMap, HashMap};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use tokio::sync::OnceCell;
+use trajevo_config::Config;
+use trajevo_eval::{EvalTarget, Evaluator};
+use trajevo_llm::{ChatRequest, ChatResponse, CostMeter, LlmClient, LlmError, Message, Operator, Totals};
+use trajevo_metrics::Summary;
+use trajevo_python::{CandidateExecutor, Failure, FailureKind};
+
+use crate::extract::{code_hash, extract_code};
+use crate::journal::{CandidateRecord, Event, Origin, Replay, RunDir};
+use crate::prompts::{self, Parents};
+use crate::rng::Rng;
+use crate::select::{cges_probabilities, select_pairs};
+use crate::{EvolveError, RunSummary};
+
+/// An evaluated (or failed) individual.
+#[derive(Debug, Clone)]
+pub struct Individual {
+    pub record: CandidateRecord,
+    pub code: Option<String>,
+}
+
+impl Individual {
+    pub fn objective(&self) -> f64 {
+        self.record.objective()
+    }
+
+    fn stats(&self) -> String {
+        self.record.summary.as_ref().map(prompts::stats_block).unwrap_or_else(|| "failed".into())
+    }
+}
+
+/// What the search reports as it goes (for a progress display).
+#[derive(Debug, Clone)]
+pub enum Progress {
+    /// A new phase: `generation` 0 is the seed and initial population.
+    Phase {
+        generation: u32,
+        label: &'static str,
+        candidates: usize,
+    },
+    Candidate {
+        record: CandidateRecord,
+        evaluations: u32,
+        budget: u32,
+        best: Option<f64>,
+        llm: Totals,
+    },
+    /// Something the user should know (a torn journal line, a stop).
+    Notice(String),
+}
+
+type ProgressFn = Arc<dyn Fn(Progress) + Send + Sync>;
+
+/// A search over one held-out split.
+pub struct Search<L, E> {
+    config: Config,
+    llm: L,
+    meter: Arc<CostMeter>,
+    evaluator: Evaluator<E>,
+    fitness: EvalTarget,
+    test: EvalTarget,
+    run: RunDir,
+    replay: Replay,
+    progress: ProgressFn,
+    seed_code: String,
+    state: Mutex<State>,
+    /// Evaluations shared by identical code (normalised hash).
+    cache: Mutex<HashMap<String, Arc<OnceCell<(Option<Summary>, Option<Failure>)>>>>,
+    started: Instant,
+}
+
+#[derive(Default)]
+struct State {
+    evaluations: u32,
+    best: Option<f64>,
+    failures: BTreeMap<FailureKind, u64>,
+    /// Why the search stops early (a permanent LLM error, the cost cap).
+    stop: Option<LlmError>,
+}
+
+impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
+    /// `fitness` and `test` are the held-out split's fitness part and test part.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        config: Config,
+        llm: L,
+        meter: Arc<CostMeter>,
+        evaluator: Evaluator<E>,
+        fitness: EvalTarget,
+        test: EvalTarget,
+        run: RunDir,
+        seed_code: String,
+        progress: ProgressFn,
+    ) -> Result<Search<L, E>, EvolveError> {
+        let replay = run.replay()?;
+        Ok(Search {
+            config,
+            llm,
+            meter,
+            evaluator,
+            fitness,
+            test,
+            run,
+            replay,
+            progress,
+            seed_code,
+            state: Mutex::new(State::default()),
+            cache: Mutex::new(HashMap::new()),
+            started: Instant::now(),
+        })
+    }
+
+    pub fn run_dir(&self) -> &RunDir {
+        &self.run
+    }
+
+    /// Runs (or resumes) the search to the end and writes `best.py` and `summary.json`.
+    pub async fn run(&self) -> Result<RunSummary, EvolveError> {
+        let resumed = !self.replay.llm.is_empty() || !self.replay.candidates.is_empty();
+        if let Some(last) = self.replay.skipped_lines.last() {
+            (self.progress)(Progress::Notice(format!(
+                "warning: skipped {} unreadable journal line(s) (last: {last}); a crash tore the line being written",
+                self.replay.skipped_lines.len()
+            )));
+        }
+        self.run.append(&Event::RunStarted { time: now(), version: env!("CARGO_PKG_VERSION").into(), resumed })?;
+        let mut rng = Rng::new(self.config.run.seed);
+        let evo = &self.config.evolution;
+
+        // Seed: a failure here is fatal.
+        (self.progress)(Progress::Phase { generation: 0, label: "seed", candidates: 1 });
+        let seed = self.evaluate("seed".into(), 0, Origin::Seed, vec![], Ok(self.seed_code.clone())).await?;
+        if let Some(failure) = &seed.record.failure {
+            return Err(EvolveError::SeedFailed(failure.clone()));
+        }
+
+        // Initial population, all asked at once; each evaluated as its code arrives.
+        (self.progress)(Progress::Phase { generation: 0, label: "initial population", candidates: evo.init_pop_size });
+        let init = futures_util::future::join_all((0..evo.init_pop_size).map(|i| {
+            let messages = prompts::init(&self.seed_code);
+            async move {
+                let answer = self.ask(format!("init/{i}"), Operator::Init, messages).await;
+                self.child(format!("g0-init{i}"), 0, Origin::Init, vec!["seed".into()], answer).await
+            }
+        }))
+        .await;
+        let init: Vec<Individual> = init.into_iter().collect::<Result<Vec<_>, _>>()?.into_iter().flatten().collect();
+        let mut population: Vec<Individual> = init.iter().filter(|i| i.record.summary.is_some()).cloned().collect();
+        if population.is_empty() {
+            population.push(seed.clone());
+        }
+        let mut elitist = best_of(std::iter::once(&seed).chain(&init)).cloned().expect("the seed scored");
+        // One entry per generation: the best individual it produced (None if none was valid).
+        let mut archive: Vec<Option<Individual>> = vec![Some(elitist.clone())];
+        let mut long_term = String::new();
+        self.generation_done(0, &elitist)?;
+
+        let mut generation = 0u32;
+        while self.state().evaluations < self.config.run.budget && self.state().stop.is_none() {
+            generation += 1;
+            let g = generation;
+            // Selection: from the valid individuals and the elitist.
+            let mut pool: Vec<&Individual> = population.iter().filter(|i| i.record.summary.is_some()).collect();
+            if !pool.iter().any(|i| i.record.id == elitist.record.id) {
+                pool.push(&elitist);
+            }
+            let ranked: Vec<(usize, f64)> = pool.iter().enumerate().map(|(k, i)| (k, i.objective())).collect();
+            let pairs = select_pairs(&ranked, evo.pop_size, evo.random_selection_prob, &mut rng);
+
+            let mut short_term = Vec::new();
+            if let Some(pairs) = pairs {
+                (self.progress)(Progress::Phase {
+                    generation: g,
+                    label: "reflection + crossover",
+                    candidates: pairs.len(),
+                });
+                let results = futures_util::future::join_all(pairs.iter().enumerate().map(|(p, &(w, b))| {
+                    let (worse, better) = (pool[w].clone(), pool[b].clone());
+                    async move { self.crossover(g, p, &worse, &better).await }
+                }))
+                .await;
+                let mut children = Vec::new();
+                for result in results {
+                    let (reflection, child) = result?;
+                    short_term.extend(reflection);
+                    children.extend(child);
+                }
+                if !children.is_empty() {
+                    population = children;
+                }
+            } else {
+                (self.progress)(Progress::Notice(format!(
+                    "generation {g}: fewer than two distinct valid objectives, so no crossover; mutation only"
+                )));
+            }
+            archive.push(best_of(population.iter().filter(|i| i.record.generation == g)).cloned());
+
+            // Long-term reflection over this generation's short-term ones.
+            if !short_term.is_empty() && self.state().stop.is_none() {
+                (self.progress)(Progress::Phase { generation: g, label: "long-term reflection", candidates: 0 });
+                let messages = prompts::long_term(&long_term, &short_term, evo.long_term_max_words);
+                if let Ok(text) = self.ask(format!("g{g}/long_term"), Operator::Reflection, messages).await {
+                    long_term = text.content;
+                }
+            }
+
+            // Elitist mutation, bases drawn by CGES from every generation's best.
+            if self.state().stop.is_none() {
+                let objectives: Vec<Option<f64>> = archive.iter().map(|a| a.as_ref().map(|i| i.objective())).collect();
+                let probabilities = cges_probabilities(&objectives, evo.cges_temperature);
+                let bases: Vec<Individual> = (0..self.config.mutants())
+                    .map(|_| {
+                        if probabilities.iter().any(|&p| p > 0.0) {
+                            archive[rng.weighted(&probabilities)].clone().expect("positive probability means present")
+                        } else {
+                            elitist.clone()
+                        }
+                    })
+                    .collect();
+                self.run.append(&Event::Cges {
+                    generation: g,
+                    archive: archive.iter().map(|a| a.as_ref().map(|i| i.record.id.clone())).collect(),
+                    objectives,
+                    probabilities,
+                    picks: bases.iter().map(|b| b.record.id.clone()).collect(),
+                })?;
+                (self.progress)(Progress::Phase { generation: g, label: "CGES mutation", candidates: bases.len() });
+                let mutants = futures_util::future::join_all(bases.iter().enumerate().map(|(m, base)| {
+                    let messages =
+                        prompts::mutation(&long_term, base.code.as_deref().unwrap_or_default(), &base.stats());
+                    async move {
+                        let answer = self.ask(format!("g{g}/mutate/{m}"), Operator::Mutation, messages).await;
+                        self.child(format!("g{g}-m{m}"), g, Origin::Mutation, vec![base.record.id.clone()], answer)
+                            .await
+                    }
+                }))
+                .await;
+                for mutant in mutants {
+                    population.extend(mutant?);
+                }
+            }
+            let generation_best = best_of(population.iter().filter(|i| i.record.generation == g)).cloned();
+            archive[g as usize] = generation_best.clone();
+            if let Some(best) = generation_best.filter(|b| b.objective() < elitist.objective()) {
+                elitist = best;
+            }
+            self.generation_done(g, &elitist)?;
+        }
+
+        // The held-out test part, once, for the final best.
+        let test = self.test_best(&elitist).await?;
+        let status = match &self.state().stop {
+            None => "completed".to_string(),
+            Some(LlmError::CostCap { .. }) => "cost_cap".to_string(),
+            Some(_) => "llm_error".to_string(),
+        };
+        let summary = self.summary(&status, &seed, &elitist, generation, test);
+        if let Some(code) = &elitist.code {
+            self.run.write_file("best.py", code.as_bytes())?;
+        }
+        self.run.write_file("summary.json", &serde_json::to_vec_pretty(&summary).expect("summary serialises"))?;
+        self.run.append(&Event::RunFinished { time: now(), status })?;
+        Ok(summary)
+    }
+
+    /// Reflection then crossover for pair `p`; returns the reflection text (if any) and the child.
+    async fn crossover(
+        &self,
+        g: u32,
+        p: usize,
+        worse: &Individual,
+        better: &Individual,
+    ) -> Result<(Option<String>, Option<Individual>), EvolveError> {
+        let (worse_stats, better_stats) = (worse.stats(), better.stats());
+        let parents = Parents {
+            worse_code: worse.code.as_deref().unwrap_or_default(),
+            worse_stats: &worse_stats,
+            better_code: better.code.as_deref().unwrap_or_default(),
+            better_stats: &better_stats,
+        };
+        let words = self.config.evolution.reflection_max_words;
+        let reflection = self
+            .ask(format!("g{g}/reflect/{p}"), Operator::Reflection, prompts::reflection(&parents, words))
+            .await
+            .ok()
+            .map(|r| r.content);
+        if self.state().stop.is_some() {
+            return Ok((reflection, None));
+        }
+        let messages = prompts::crossover(&parents, reflection.as_deref().unwrap_or("(no hints available)"));
+        let answer = self.ask(format!("g{g}/crossover/{p}"), Operator::Crossover, messages).await;
+        let ids = vec![worse.record.id.clone(), better.record.id.clone()];
+        let child = self.child(format!("g{g}-x{p}"), g, Origin::Crossover, ids, answer).await?;
+        Ok((reflection, child))
+    }
+
+    /// Turns an LLM answer into an evaluated individual. `None` when the call never happened (the run
+    /// is stopping); a failed call or an answer without code is a failed individual.
+    async fn child(
+        &self,
+        id: String,
+        generation: u32,
+        origin: Origin,
+        parents: Vec<String>,
+        answer: Result<ChatResponse, AskError>,
+    ) -> Result<Option<Individual>, EvolveError> {
+        let code = match answer {
+            Ok(response) => extract_code(&response.content).map_err(|why| Failure {
+                kind: FailureKind::NoCode,
+                message: format!("{why}; the answer began: {:.200}", response.content),
+            }),
+            Err(AskError::Stopped) => return Ok(None),
+            Err(AskError::Failed(message)) => Err(Failure { kind: FailureKind::LlmFailed, message }),
+        };
+        self.evaluate(id, generation, origin, parents, code).await.map(Some)
+    }
+
+    /// Evaluates `code` on the fitness scenes (or takes the journaled result) and journals it.
+    async fn evaluate(
+        &self,
+        id: String,
+        generation: u32,
+        origin: Origin,
+        parents: Vec<String>,
+        code: Result<String, Failure>,
+    ) -> Result<Individual, EvolveError> {
+        let hash = code.as_ref().ok().map(|c| code_hash(c));
+        if let Some(record) = self.replay.candidates.get(&id).filter(|r| r.code_hash == hash) {
+            self.count(record);
+            return Ok(Individual { record: record.clone(), code: code.ok() });
+        }
+        let started = Instant::now();
+        let (summary, failure, cached) = match &code {
+            Err(failure) => (None, Some(failure.clone()), false),
+            Ok(code) => {
+                self.run.write_candidate(&id, code)?;
+                let hash = hash.clone().expect("code has a hash");
+                let cell = self.cache.lock().expect("cache lock").entry(hash).or_default().clone();
+                let mut evaluated_here = false;
+                let result = cell
+                    .get_or_try_init(|| async {
+                        evaluated_here = true;
+                        let report = self.evaluator.evaluate(code, &self.fitness).await?;
+                        Ok::<_, EvolveError>((report.summary, report.failure))
+                    })
+                    .await?
+                    .clone();
+                (result.0, result.1, !evaluated_here)
+            }
+        };
+        let record = CandidateRecord {
+            id,
+            generation,
+            origin,
+            parents,
+            code_hash: hash,
+            summary,
+            failure,
+            cached,
+            seconds: started.elapsed().as_secs_f64(),
+        };
+        self.run.append(&Event::Candidate(record.clone()))?;
+        self.count(&record);
+        Ok(Individual { record, code: code.ok() })
+    }
+
+    /// Books an individual in the counters and reports it.
+    fn count(&self, record: &CandidateRecord) {
+        let (evaluations, best) = {
+            let mut s = self.state();
+            s.evaluations += 1;
+            if let Some(f) = &record.failure {
+                *s.failures.entry(f.kind).or_default() += 1;
+            }
+            if record.summary.is_some() && s.best.is_none_or(|b| record.objective() < b) {
+                s.best = Some(record.objective());
+            }
+            (s.evaluations, s.best)
+        };
+        (self.progress)(Progress::Candidate {
+            record: record.clone(),
+            evaluations,
+            budget: self.config.run.budget,
+            best,
+            llm: self.meter.totals(),
+        });
+    }
+
+    /// One LLM call, answered from the journal when it was made before.
+    async fn ask(&self, key: String, operator: Operator, messages: Vec<Message>) -> Result<ChatResponse, AskError> {
+        if let Some(previous) = self.replay.llm.get(&key) {
+            if let Ok(response) = previous {
+                self.meter.replay(operator, response);
+            }
+            return previous.clone().map_err(AskError::Failed);
+        }
+        if self.state().stop.is_some() {
+            return Err(AskError::Stopped);
+        }
+        let llm = &self.config.llm;
+        let reflector = llm.reflector.as_ref().filter(|_| operator == Operator::Reflection);
+        let model = reflector.and_then(|r| r.model.clone()).unwrap_or_else(|| llm.model.clone());
+        let temperature = reflector.and_then(|r| r.temperature).unwrap_or(llm.temperature);
+        let request = ChatRequest { operator, model: model.clone(), temperature, messages: messages.clone() };
+        let result = self.llm.chat(request).await;
+        let event = |answer: Option<String>, error: Option<String>, r: Option<&ChatResponse>| Event::Llm {
+            key: key.clone(),
+            operator,
+            model: model.clone(),
+            prompt: messages.clone(),
+            answer,
+            error,
+            prompt_tokens: r.map_or(0, |r| r.prompt_tokens),
+            completion_tokens: r.map_or(0, |r| r.completion_tokens),
+            cost_usd: r.map_or(0.0, |r| r.cost_usd),
+            attempts: r.map_or(0, |r| r.attempts),
+            faults: r.map(|r| r.faults.clone()).unwrap_or_default(),
+            latency_s: r.map_or(0.0, |r| r.latency_s),
+        };
+        match result {
+            Ok(response) => {
+                // Journaled before use: a crash after this line never repeats the call.
+                if self.run.append(&event(Some(response.content.clone()), None, Some(&response))).is_err() {
+                    return Err(AskError::Failed("cannot write the journal".into()));
+                }
+                Ok(response)
+            }
+            Err(err) if err.is_fatal() => {
+                // Not journaled: after a fix (key, cap) a resumed run makes this call.
+                let mut state = self.state();
+                if state.stop.is_none() {
+                    (self.progress)(Progress::Notice(format!("stopping: {err}")));
+                    state.stop = Some(err);
+                }
+                Err(AskError::Stopped)
+            }
+            Err(err) => {
+                let message = err.to_string();
+                let _ = self.run.append(&event(None, Some(message.clone()), None));
+                Err(AskError::Failed(message))
+            }
+        }
+    }
+
+    fn generation_done(&self, generation: u32, elitist: &Individual) -> Result<(), EvolveError> {
+        let evaluations = self.state().evaluations;
+        self.run.append(&Event::Generation {
+            generation,
+            best_id: Some(elitist.record.id.clone()),
+            best_objective: Some(elitist.objective()),
+            evaluations,
+        })
+    }
+
+    async fn test_best(&self, best: &Individual) -> Result<Option<Summary>, EvolveError> {
+        if let Some((id, summary, _)) = &self.replay.test {
+            if *id == best.record.id {
+                return Ok(summary.clone());
+            }
+        }
+        let Some(code) = &best.code else { return Ok(None) };
+        (self.progress)(Progress::Phase { generation: 0, label: "held-out test (once)", candidates: 1 });
+        let report = self.evaluator.evaluate(code, &self.test).await?;
+        self.run.append(&Event::Test {
+            id: best.record.id.clone(),
+            summary: report.summary.clone(),
+            failure: report.failure,
+        })?;
+        Ok(report.summary)
+    }
+
+    fn summary(
+        &self,
+        status: &str,
+        seed: &Individual,
+        best: &Individual,
+        generations: u32,
+        test: Option<Summary>,
+    ) -> RunSummary {
+        let s = self.state();
+        let llm = self.meter.totals();
+        let best_summary = best.record.summary.clone();
+        RunSummary {
+            status: status.to_string(),
+            stop_reason: s.stop.as_ref().map(|e| e.to_string()),
+            run_dir: self.run.path.display().to_string(),
+            split: self.config.split(),
+            fitness_part: self.config.data.fitness_part,
+            fitness_scenes: self.fitness.scenes.len(),
+            metric: self.config.evaluator.metric,
+            seed_objective: seed.objective(),
+            best_id: best.record.id.clone(),
+            best_objective: best.objective(),
+            best_min_ade: best_summary.as_ref().map(|s| s.min_ade),
+            best_min_fde: best_summary.as_ref().map(|s| s.min_fde),
+            test_min_ade: test.as_ref().map(|t| t.min_ade),
+            test_min_fde: test.as_ref().map(|t| t.min_fde),
+            test_objective: test.as_ref().map(|t| t.objective),
+            evaluations: s.evaluations,
+            generations,
+            failures_by_kind: s.failures.iter().map(|(k, v)| (k.as_str().to_string(), *v)).collect(),
+            llm_calls: llm.calls,
+            llm_failed_calls: llm.failed_calls,
+            llm_calls_by_operator: llm.calls_by_operator.iter().map(|(k, v)| (k.as_str().to_string(), *v)).collect(),
+            retries: llm.retries,
+            faults_by_kind: llm.faults.iter().map(|(k, v)| (k.as_str().to_string(), *v)).collect(),
+            prompt_tokens: llm.prompt_tokens,
+            completion_tokens: llm.completion_tokens,
+            cost_usd: llm.cost_usd,
+            wall_seconds: self.started.elapsed().as_secs_f64(),
+        }
+    }
+
+    fn state(&self) -> std::sync::MutexGuard<'_, State> {
+        self.state.lock().expect("state lock")
+    }
+}
+
+#[derive(Debug)]
+enum AskError {
+    /// The run is stopping (permanent error or cost cap): the call was not made.
+    Stopped,
+    /// The call failed after its retries (journaled).
+    Failed(String),
+}
+
+fn best_of<'a>(individuals: impl IntoIterator<Item = &'a Individual>) -> Option<&'a Individual> {
+    individuals
+        .into_iter()
+        .filter(|i| i.record.summary.is_some())
+        .min_by(|a, b| a.objective().total_cmp(&b.objective()))
+}
+
+fn now() -> String {
+    chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Secs, true)
+}
