@@ -13,6 +13,12 @@ pub(crate) struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub(crate) enum Command {
+    /// Evolve a heuristic for one held-out split, as the config says (the main job).
+    Run(RunArgs),
+    /// Continue a stopped or crashed run without repeating any journaled LLM call or evaluation.
+    Resume(ResumeArgs),
+    /// Serve the mock LLM (OpenAI-compatible) on localhost, for demos and tests.
+    MockLlm(MockArgs),
     /// Score one heuristic file on a benchmark split.
     Eval(EvalArgs),
     /// Score every shipped baseline on the five ETH-UCY splits and SDD.
@@ -20,6 +26,46 @@ pub(crate) enum Command {
     /// Download or verify the benchmark data.
     #[command(subcommand)]
     Data(DataCommand),
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct RunArgs {
+    /// The run configuration (TOML); see configs/.
+    pub config: PathBuf,
+    /// Write the run folder here instead of the configured run.output_dir.
+    #[arg(long, value_name = "DIR")]
+    pub output_dir: Option<PathBuf>,
+    /// Print the resolved config and what the budget implies, then stop.
+    #[arg(long)]
+    pub dry_run: bool,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct ResumeArgs {
+    /// A folder made by `trajevo-rs run` (it holds config.toml and events.jsonl).
+    pub run_dir: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct MockArgs {
+    #[arg(long, default_value_t = 8000)]
+    pub port: u16,
+    #[arg(long, default_value_t = 20)]
+    pub latency_ms: u64,
+    /// Share of requests answered 429 (with Retry-After: 1).
+    #[arg(long, default_value_t = 0.0)]
+    pub rate_429: f64,
+    /// Share of requests answered 500.
+    #[arg(long, default_value_t = 0.0)]
+    pub rate_500: f64,
+    /// Share of answers that hold no code.
+    #[arg(long, default_value_t = 0.0)]
+    pub rate_no_code: f64,
+    /// Share of truncated (malformed) JSON answers.
+    #[arg(long, default_value_t = 0.0)]
+    pub rate_malformed: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
 }
 
 #[derive(Debug, Args)]

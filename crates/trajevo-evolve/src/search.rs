@@ -86,7 +86,9 @@ pub struct Search<L, E> {
 #[derive(Default)]
 struct State {
     evaluations: u32,
-    best: Option<f64>,
+    generation: u32,
+    seed_objective: Option<f64>,
+    best: Option<CandidateRecord>,
     failures: BTreeMap<FailureKind, u64>,
     /// Why the search stops early (a permanent LLM error, the cost cap).
     stop: Option<LlmError>,
@@ -172,6 +174,7 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
         let mut generation = 0u32;
         while self.state().evaluations < self.config.run.budget && self.state().stop.is_none() {
             generation += 1;
+            self.state().generation = generation;
             let g = generation;
             // Selection: from the valid individuals and the elitist.
             let mut pool: Vec<&Individual> = population.iter().filter(|i| i.record.summary.is_some()).collect();
@@ -261,19 +264,33 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
             self.generation_done(g, &elitist)?;
         }
 
-        // The held-out test part, once, for the final best.
-        let test = self.test_best(&elitist).await?;
         let status = match &self.state().stop {
-            None => "completed".to_string(),
-            Some(LlmError::CostCap { .. }) => "cost_cap".to_string(),
-            Some(_) => "llm_error".to_string(),
+            None => "completed",
+            Some(LlmError::CostCap { .. }) => "cost_cap",
+            Some(_) => "llm_error",
         };
-        let summary = self.summary(&status, &seed, &elitist, generation, test);
+        // The held-out test part, once, for the final best; not after a permanent LLM error (the run
+        // is to be fixed and resumed, and will be tested then).
+        let test = if status == "llm_error" { None } else { self.test_best(&elitist).await? };
+        let summary = self.summary(status, Some(&elitist.record), generation, test);
         if let Some(code) = &elitist.code {
             self.run.write_file("best.py", code.as_bytes())?;
         }
         self.run.write_file("summary.json", &serde_json::to_vec_pretty(&summary).expect("summary serialises"))?;
-        self.run.append(&Event::RunFinished { time: now(), status })?;
+        self.run.append(&Event::RunFinished { time: now(), status: status.into() })?;
+        Ok(summary)
+    }
+
+    /// For a run stopped from outside (Ctrl-C): writes `summary.json` with status `interrupted` and
+    /// the best so far. `trajevo-rs resume` continues the run.
+    pub fn write_interrupted(&self) -> Result<RunSummary, EvolveError> {
+        let (best, generation) = {
+            let s = self.state();
+            (s.best.clone(), s.generation)
+        };
+        let summary = self.summary("interrupted", best.as_ref(), generation, None);
+        self.run.write_file("summary.json", &serde_json::to_vec_pretty(&summary).expect("summary serialises"))?;
+        self.run.append(&Event::RunFinished { time: now(), status: "interrupted".into() })?;
         Ok(summary)
     }
 
@@ -386,10 +403,13 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
             if let Some(f) = &record.failure {
                 *s.failures.entry(f.kind).or_default() += 1;
             }
-            if record.summary.is_some() && s.best.is_none_or(|b| record.objective() < b) {
-                s.best = Some(record.objective());
+            if record.origin == Origin::Seed {
+                s.seed_objective = Some(record.objective());
             }
-            (s.evaluations, s.best)
+            if record.summary.is_some() && s.best.as_ref().is_none_or(|b| record.objective() < b.objective()) {
+                s.best = Some(record.clone());
+            }
+            (s.evaluations, s.best.as_ref().map(|b| b.objective()))
         };
         (self.progress)(Progress::Candidate {
             record: record.clone(),
@@ -486,14 +506,13 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
     fn summary(
         &self,
         status: &str,
-        seed: &Individual,
-        best: &Individual,
+        best: Option<&CandidateRecord>,
         generations: u32,
         test: Option<Summary>,
     ) -> RunSummary {
         let s = self.state();
         let llm = self.meter.totals();
-        let best_summary = best.record.summary.clone();
+        let best_summary = best.and_then(|b| b.summary.clone());
         RunSummary {
             status: status.to_string(),
             stop_reason: s.stop.as_ref().map(|e| e.to_string()),
@@ -502,9 +521,9 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
             fitness_part: self.config.data.fitness_part,
             fitness_scenes: self.fitness.scenes.len(),
             metric: self.config.evaluator.metric,
-            seed_objective: seed.objective(),
-            best_id: best.record.id.clone(),
-            best_objective: best.objective(),
+            seed_objective: s.seed_objective.unwrap_or(f64::INFINITY),
+            best_id: best.map(|b| b.id.clone()).unwrap_or_default(),
+            best_objective: best.map_or(f64::INFINITY, |b| b.objective()),
             best_min_ade: best_summary.as_ref().map(|s| s.min_ade),
             best_min_fde: best_summary.as_ref().map(|s| s.min_fde),
             test_min_ade: test.as_ref().map(|t| t.min_ade),

@@ -12,9 +12,13 @@ use crate::exit::usage;
 mod baselines;
 pub(crate) mod data;
 mod eval;
+mod evolve;
 
 pub(crate) async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
+        Command::Run(args) => evolve::run(args).await,
+        Command::Resume(args) => evolve::resume(args).await,
+        Command::MockLlm(args) => evolve::mock(args).await,
         Command::Eval(args) => eval::run(args).await,
         Command::Baselines(args) => baselines::run(args).await,
         Command::Data(cmd) => data::run(cmd).await,
@@ -23,14 +27,17 @@ pub(crate) async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
 
 /// `--data-dir`, else `$TRAJEVO_DATA`, else the `data/` folder of the checkout this binary was built in.
 pub(crate) fn data_dir(arg: &DataDirArg) -> PathBuf {
-    arg.data_dir.clone().or_else(|| std::env::var_os("TRAJEVO_DATA").map(PathBuf::from)).unwrap_or_else(|| {
+    resolve_data_dir(arg.data_dir.clone())
+}
+
+pub(crate) fn resolve_data_dir(explicit: Option<PathBuf>) -> PathBuf {
+    explicit.or_else(|| std::env::var_os("TRAJEVO_DATA").map(PathBuf::from)).unwrap_or_else(|| {
         let checkout = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).ancestors().nth(2).expect("crates/<name>");
         checkout.join("data")
     })
 }
 
-/// An evaluator whose workers are this very binary, started as `__worker`.
-/// `default_timeout_s` applies when `--timeout-s` is not given.
+/// An evaluator from the command-line options; `default_timeout_s` applies without `--timeout-s`.
 pub(crate) fn evaluator(
     args: &EvaluatorArgs,
     max_workers: usize,
@@ -43,18 +50,33 @@ pub(crate) fn evaluator(
     if args.memory_mb < 256 {
         return Err(usage(format!("--memory-mb {} is too small: numpy alone needs about 256 MiB", args.memory_mb)));
     }
+    if args.workers == Some(0) {
+        return Err(usage("--workers must be at least 1"));
+    }
+    let workers = args.workers.unwrap_or_else(|| cores().min(max_workers));
+    build_evaluator(workers, timeout_s, args.memory_mb, args.seed, args.metric)
+}
+
+pub(crate) fn cores() -> usize {
+    std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+}
+
+/// An evaluator whose workers are this very binary, started as `__worker`.
+pub(crate) fn build_evaluator(
+    workers: usize,
+    timeout_s: f64,
+    memory_mb: u64,
+    seed: u32,
+    metric: trajevo_metrics::MetricMode,
+) -> anyhow::Result<Evaluator<ForkServer>> {
     let program = std::env::current_exe().context("cannot locate the trajevo-rs binary to start workers")?;
     let mut config = ExecutorConfig::new(program);
-    config.workers = match args.workers {
-        Some(0) => return Err(usage("--workers must be at least 1")),
-        Some(n) => n,
-        None => config.workers.min(max_workers),
-    };
+    config.workers = workers.max(1);
     let limits = Limits {
         timeout: Duration::from_secs_f64(timeout_s),
-        memory_bytes: args.memory_mb << 20,
-        seed: args.seed,
+        memory_bytes: memory_mb << 20,
+        seed,
         ..Limits::default()
     };
-    Ok(Evaluator::new(ForkServer::new(config), limits, args.metric))
+    Ok(Evaluator::new(ForkServer::new(config), limits, metric))
 }

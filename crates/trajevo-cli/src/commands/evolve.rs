@@ -1,0 +1,269 @@
+//! `run`, `resume` and `mock-llm`.
+
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
+use trajevo_config::{Config, Provider};
+use trajevo_data::Part;
+use trajevo_eval::{BASELINES, EvalTarget};
+use trajevo_evolve::{EvolveError, Progress, RunDir, RunSummary, Search, fitness_scenes, plan};
+use trajevo_llm::{CostMeter, MockServer, OpenAiClient};
+
+use crate::ExitCode;
+use crate::cli::{MockArgs, ResumeArgs, RunArgs};
+use crate::exit::usage;
+
+const INTERRUPTED: u8 = 130;
+
+pub(crate) async fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
+    let mut config = Config::load(&args.config).map_err(|e| usage(e.to_string()))?;
+    if let Some(dir) = &args.output_dir {
+        config.run.output_dir = dir.clone();
+    }
+    // Relative paths in a config are relative to the config file.
+    let base = args.config.parent().map(Path::to_path_buf).unwrap_or_default();
+    if let Some(seed) = &config.evolution.seed_heuristic {
+        config.evolution.seed_heuristic = Some(base.join(seed));
+    }
+    if let Some(dir) = &config.data.dir {
+        config.data.dir = Some(base.join(dir));
+    }
+    if args.dry_run {
+        print!("{}", dry_run(&config));
+        return Ok(ExitCode::SUCCESS);
+    }
+    let seed_code = seed_code(&config)?;
+    let (fitness, test) = targets(&config)?;
+    let run_dir = RunDir::create(&config.run.output_dir, &config.run.name, &config.to_toml())?;
+    eprintln!("run folder: {}", run_dir.path.display());
+    execute(config, run_dir, seed_code, fitness, test).await
+}
+
+pub(crate) async fn resume(args: ResumeArgs) -> anyhow::Result<ExitCode> {
+    let config = Config::load(&args.run_dir.join("config.toml")).map_err(|e| usage(e.to_string()))?;
+    let run_dir = RunDir::open(&args.run_dir).map_err(|e| usage(e.to_string()))?;
+    let seed_code = seed_code(&config)?;
+    let (fitness, test) = targets(&config)?;
+    eprintln!("resuming {}", run_dir.path.display());
+    execute(config, run_dir, seed_code, fitness, test).await
+}
+
+pub(crate) async fn mock(args: MockArgs) -> anyhow::Result<ExitCode> {
+    let config = trajevo_config::MockConfig {
+        seed: args.seed,
+        latency_ms: args.latency_ms,
+        rate_429: args.rate_429,
+        rate_500: args.rate_500,
+        rate_no_code: args.rate_no_code,
+        rate_malformed: args.rate_malformed,
+        ..trajevo_config::MockConfig::default()
+    };
+    let server =
+        MockServer::start(config, args.port).await.with_context(|| format!("cannot listen on port {}", args.port))?;
+    println!("mock LLM listening: base_url = \"{}\" (any model name; Ctrl-C stops)", server.base_url());
+    tokio::select! {
+        _ = server.wait() => {}
+        _ = tokio::signal::ctrl_c() => {}
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn seed_code(config: &Config) -> anyhow::Result<String> {
+    match &config.evolution.seed_heuristic {
+        Some(path) => std::fs::read_to_string(path)
+            .map_err(|e| usage(format!("cannot read evolution.seed_heuristic {}: {e}", path.display()))),
+        None => Ok(BASELINES.iter().find(|b| b.name == "CVM").expect("CVM ships").source.to_string()),
+    }
+}
+
+fn targets(config: &Config) -> anyhow::Result<(EvalTarget, EvalTarget)> {
+    let root = super::resolve_data_dir(config.data.dir.clone());
+    let split = config.split();
+    let fitness = EvalTarget::new(split, config.data.fitness_part, fitness_scenes(config, &root)?);
+    let test = EvalTarget::new(split, Part::Test, trajevo_data::load_split(&root, split, Part::Test)?);
+    Ok((fitness, test))
+}
+
+fn dry_run(config: &Config) -> String {
+    let p = plan(config);
+    let provider = match config.llm.provider {
+        Provider::Mock => "the built-in mock LLM (a demo: no real model answers)".to_string(),
+        Provider::Openai => format!(
+            "{} at {} (key from ${})",
+            config.llm.model,
+            config.llm.base_url,
+            if config.llm.api_key_env.is_empty() { "<none>" } else { &config.llm.api_key_env }
+        ),
+    };
+    format!(
+        "{}\n# provider: {provider}\n# budget {} → {} generation(s): {} candidates evaluated on {} {}, {} LLM calls, \
+         the final best scored {} time on {} test\n",
+        config.to_toml().trim_end(),
+        config.run.budget,
+        p.generations,
+        p.evaluations,
+        config.split(),
+        config.data.fitness_part,
+        p.llm_calls,
+        p.test_evaluations,
+        config.split()
+    )
+}
+
+async fn execute(
+    config: Config,
+    run_dir: RunDir,
+    seed_code: String,
+    fitness: EvalTarget,
+    test: EvalTarget,
+) -> anyhow::Result<ExitCode> {
+    let llm_config = &config.llm;
+    let meter = Arc::new(CostMeter::new(
+        llm_config.price_input_per_mtok,
+        llm_config.price_output_per_mtok,
+        llm_config.max_cost_usd,
+    ));
+    // The mock runs in-process, over real HTTP, and needs no key.
+    let (_mock, client) = match llm_config.provider {
+        Provider::Mock => {
+            let server = MockServer::start(llm_config.mock.clone(), 0).await.context("cannot start the mock LLM")?;
+            eprintln!(
+                "demo: answers come from the built-in mock LLM, not a real model (set [llm] provider = \"openai\")"
+            );
+            let keyless = trajevo_config::LlmConfig { api_key_env: String::new(), ..llm_config.clone() };
+            let client = OpenAiClient::new(&keyless, &server.base_url(), meter.clone())?;
+            (Some(server), client)
+        }
+        Provider::Openai => {
+            let client =
+                OpenAiClient::new(llm_config, &llm_config.base_url, meter.clone()).map_err(|e| usage(e.to_string()))?;
+            (None, client)
+        }
+    };
+    let ev = &config.evaluator;
+    let workers = ev.workers.unwrap_or_else(super::cores);
+    let evaluator = super::build_evaluator(workers, ev.timeout_s, ev.memory_mb, ev.rng_seed, ev.metric)?;
+    let progress = progress_display();
+    let search =
+        Search::new(config.clone(), client, meter, evaluator, fitness, test, run_dir, seed_code, progress.clone())?;
+
+    let result = tokio::select! {
+        result = search.run() => Some(result),
+        _ = tokio::signal::ctrl_c() => None,
+    };
+    progress(Progress::Phase { generation: 0, label: "", candidates: 0 });
+    let dir = search.run_dir().path.clone();
+    match result {
+        None => {
+            let summary = search.write_interrupted()?;
+            print!("{}", render_summary(&summary));
+            eprintln!("interrupted; continue with: trajevo-rs resume {}", dir.display());
+            Ok(ExitCode::from(INTERRUPTED))
+        }
+        Some(Err(EvolveError::SeedFailed(f))) => {
+            Err(usage(format!("the seed heuristic failed ({f}); fix evolution.seed_heuristic")))
+        }
+        Some(Err(e)) => Err(e.into()),
+        Some(Ok(summary)) => {
+            print!("{}", render_summary(&summary));
+            if summary.status == "llm_error" {
+                let reason = summary.stop_reason.clone().unwrap_or_default();
+                return Err(usage(format!(
+                    "{reason}\nfix the [llm] section, then continue with: trajevo-rs resume {}",
+                    dir.display()
+                )));
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+/// One bar per phase of the search, with best J, evaluations, failures, tokens and cost.
+fn progress_display() -> Arc<dyn Fn(Progress) + Send + Sync> {
+    let bar: Mutex<Option<ProgressBar>> = Mutex::new(None);
+    let failures = Mutex::new(0u64);
+    Arc::new(move |event| {
+        let mut bar = bar.lock().expect("bar lock");
+        match event {
+            Progress::Phase { generation, label, candidates } => {
+                if let Some(old) = bar.take() {
+                    old.finish();
+                }
+                if label.is_empty() {
+                    return;
+                }
+                let style = ProgressStyle::with_template("{prefix:>32} [{bar:20}] {pos}/{len} {msg}")
+                    .expect("valid template")
+                    .progress_chars("=> ");
+                let b = ProgressBar::new(candidates as u64).with_style(style);
+                b.set_prefix(format!("gen {generation} {label}"));
+                *bar = Some(b);
+            }
+            Progress::Candidate { record, evaluations, budget, best, llm } => {
+                let mut f = failures.lock().expect("failures lock");
+                *f += u64::from(record.failure.is_some());
+                if let Some(b) = bar.as_ref() {
+                    b.inc(1);
+                    b.set_message(format!(
+                        "best J {} | evals {evaluations}/{budget} | failed {f} | {} tokens | ${:.4}",
+                        best.map(|b| format!("{b:.4}")).unwrap_or_else(|| "-".into()),
+                        llm.prompt_tokens + llm.completion_tokens,
+                        llm.cost_usd
+                    ));
+                }
+            }
+            Progress::Notice(text) => match bar.as_ref() {
+                Some(b) => b.println(text),
+                None => eprintln!("{text}"),
+            },
+        }
+    })
+}
+
+fn render_summary(s: &RunSummary) -> String {
+    let opt = |v: Option<f64>| v.map(|v| format!("{v:.4}")).unwrap_or_else(|| "-".into());
+    let failures = if s.failures_by_kind.is_empty() {
+        "none".to_string()
+    } else {
+        s.failures_by_kind.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", ")
+    };
+    let faults = if s.faults_by_kind.is_empty() {
+        String::new()
+    } else {
+        format!(" ({})", s.faults_by_kind.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", "))
+    };
+    format!(
+        "\nrun         {} ({})\n\
+         split       {} held out; fitness on {} ({} scenes), metric {}\n\
+         seed J      {:.4}\n\
+         best J      {:.4}  ({}; minADE {} / minFDE {})\n\
+         test        minADE {} / minFDE {}  ({} test, scored once at the end)\n\
+         candidates  {} in {} generation(s); failures: {failures}\n\
+         LLM         {} calls ({} failed), {} retries{faults}, {} tokens, ${:.4}\n\
+         time        {:.1} s\n",
+        s.run_dir,
+        s.status,
+        s.split,
+        s.fitness_part,
+        s.fitness_scenes,
+        s.metric,
+        s.seed_objective,
+        s.best_objective,
+        s.best_id,
+        opt(s.best_min_ade),
+        opt(s.best_min_fde),
+        opt(s.test_min_ade),
+        opt(s.test_min_fde),
+        s.split,
+        s.evaluations,
+        s.generations,
+        s.llm_calls,
+        s.llm_failed_calls,
+        s.retries,
+        s.prompt_tokens + s.completion_tokens,
+        s.cost_usd,
+        s.wall_seconds,
+    )
+}
