@@ -46,7 +46,7 @@ pub struct Parents<'a> {
 }
 
 impl Parents<'_> {
-    fn values<'a>(&'a self) -> [(&'static str, &'a str); 4] {
+    fn values(&self) -> [(&'static str, &str); 4] {
         [
             ("worse_code", self.worse_code.trim_end()),
             ("worse_stats", self.worse_stats),

@@ -53,17 +53,19 @@ pub enum Progress {
         candidates: usize,
     },
     Candidate {
-        record: CandidateRecord,
+        record: Box<CandidateRecord>,
         evaluations: u32,
         budget: u32,
         best: Option<f64>,
-        llm: Totals,
+        llm: Box<Totals>,
     },
     /// Something the user should know (a torn journal line, a stop).
     Notice(String),
 }
 
 type ProgressFn = Arc<dyn Fn(Progress) + Send + Sync>;
+/// An evaluation's outcome: the summary, or why it failed.
+type Scored = (Option<Summary>, Option<Failure>);
 
 /// A search over one held-out split.
 pub struct Search<L, E> {
@@ -79,7 +81,7 @@ pub struct Search<L, E> {
     seed_code: String,
     state: Mutex<State>,
     /// Evaluations shared by identical code (normalised hash).
-    cache: Mutex<HashMap<String, Arc<OnceCell<(Option<Summary>, Option<Failure>)>>>>,
+    cache: Mutex<HashMap<String, Arc<OnceCell<Scored>>>>,
     started: Instant,
 }
 
@@ -412,11 +414,11 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
             (s.evaluations, s.best.as_ref().map(|b| b.objective()))
         };
         (self.progress)(Progress::Candidate {
-            record: record.clone(),
+            record: Box::new(record.clone()),
             evaluations,
             budget: self.config.run.budget,
             best,
-            llm: self.meter.totals(),
+            llm: Box::new(self.meter.totals()),
         });
     }
 

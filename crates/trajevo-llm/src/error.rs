@@ -27,8 +27,9 @@ impl Fault {
 
 #[derive(Debug, Clone, thiserror::Error)]
 pub enum LlmError {
-    /// The provider refused in a way retrying cannot fix; the run must stop.
-    #[error("the LLM API refused the request (HTTP {status}): {message}. {hint}")]
+    /// The provider refused in a way retrying cannot fix (status 0: it could not be reached at all);
+    /// the run must stop.
+    #[error("{}: {message}. {hint}", if *status == 0 { "the LLM API cannot be reached".to_string() } else { format!("the LLM API refused the request (HTTP {status})") })]
     Permanent { status: u16, message: String, hint: String },
     /// The cost cap is reached: no new calls.
     #[error("the cost cap of ${cap:.2} is reached (${spent:.4} spent); no new LLM calls are made")]

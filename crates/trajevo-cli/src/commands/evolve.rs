@@ -36,9 +36,15 @@ pub(crate) async fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     }
     let seed_code = seed_code(&config)?;
     let (fitness, test) = targets(&config)?;
-    let run_dir = RunDir::create(&config.run.output_dir, &config.run.name, &config.to_toml())?;
-    eprintln!("run folder: {}", run_dir.path.display());
-    execute(config, run_dir, seed_code, fitness, test).await
+    // Everything that can be checked is checked before the run folder exists.
+    let output_dir = config.run.output_dir.clone();
+    let (name, toml) = (config.run.name.clone(), config.to_toml());
+    execute(config, seed_code, fitness, test, move || {
+        let run_dir = RunDir::create(&output_dir, &name, &toml)?;
+        eprintln!("run folder: {}", run_dir.path.display());
+        Ok(run_dir)
+    })
+    .await
 }
 
 pub(crate) async fn resume(args: ResumeArgs) -> anyhow::Result<ExitCode> {
@@ -47,7 +53,7 @@ pub(crate) async fn resume(args: ResumeArgs) -> anyhow::Result<ExitCode> {
     let seed_code = seed_code(&config)?;
     let (fitness, test) = targets(&config)?;
     eprintln!("resuming {}", run_dir.path.display());
-    execute(config, run_dir, seed_code, fitness, test).await
+    execute(config, seed_code, fitness, test, move || Ok(run_dir)).await
 }
 
 pub(crate) async fn mock(args: MockArgs) -> anyhow::Result<ExitCode> {
@@ -114,10 +120,10 @@ fn dry_run(config: &Config) -> String {
 
 async fn execute(
     config: Config,
-    run_dir: RunDir,
     seed_code: String,
     fitness: EvalTarget,
     test: EvalTarget,
+    run_dir: impl FnOnce() -> Result<RunDir, EvolveError>,
 ) -> anyhow::Result<ExitCode> {
     let llm_config = &config.llm;
     let meter = Arc::new(CostMeter::new(
@@ -147,7 +153,7 @@ async fn execute(
     let evaluator = super::build_evaluator(workers, ev.timeout_s, ev.memory_mb, ev.rng_seed, ev.metric)?;
     let progress = progress_display();
     let search =
-        Search::new(config.clone(), client, meter, evaluator, fitness, test, run_dir, seed_code, progress.clone())?;
+        Search::new(config.clone(), client, meter, evaluator, fitness, test, run_dir()?, seed_code, progress.clone())?;
 
     let result = tokio::select! {
         result = search.run() => Some(result),

@@ -1,0 +1,253 @@
+//! Whole evolutions against the mock LLM over real HTTP, through the `trajevo-rs` binary: the CI
+//! smoke test, injected faults, kill and resume, replay determinism, the cost cap, bad configs.
+
+mod common;
+
+use std::collections::{BTreeMap, HashSet};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::Duration;
+
+use serde_json::Value;
+
+fn trajevo(args: &[&str]) -> Output {
+    Command::new(common::worker_program()).args(args).env("TRAJEVO_DATA", common::data_dir()).output().unwrap()
+}
+
+/// The quickstart config with each `(from, to)` text substitution applied once.
+fn config(dir: &Path, patches: &[(&str, &str)]) -> PathBuf {
+    let mut text = common::repo_file("configs/quickstart.toml");
+    for (from, to) in patches {
+        assert!(text.contains(from), "patch target {from:?} not in quickstart.toml");
+        text = text.replacen(from, to, 1);
+    }
+    let path = dir.join("run.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn only_run_dir(output: &Path) -> PathBuf {
+    let dirs: Vec<PathBuf> = std::fs::read_dir(output).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(dirs.len(), 1, "{dirs:?}");
+    dirs[0].clone()
+}
+
+fn events(run: &Path) -> Vec<Value> {
+    std::fs::read_to_string(run.join("events.jsonl"))
+        .unwrap()
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect()
+}
+
+fn of_kind<'a>(events: &'a [Value], kind: &str) -> Vec<&'a Value> {
+    events.iter().filter(|e| e["event"] == kind).collect()
+}
+
+fn summary(run: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap()
+}
+
+/// No LLM call and no candidate appears twice in a journal.
+fn assert_nothing_repeated(events: &[Value]) {
+    let mut keys = HashSet::new();
+    for e in of_kind(events, "llm") {
+        assert!(keys.insert(e["key"].as_str().unwrap().to_string()), "LLM call {} journaled twice", e["key"]);
+    }
+    let mut ids = HashSet::new();
+    for e in of_kind(events, "candidate") {
+        assert!(ids.insert(e["id"].as_str().unwrap().to_string()), "candidate {} journaled twice", e["id"]);
+    }
+}
+
+#[test]
+fn smoke_whole_run_against_the_mock() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("runs");
+    let cfg = config(tmp.path(), &[]);
+    let o = trajevo(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(o.status.code(), Some(0), "{stdout}{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("mock LLM, not a real model"));
+    assert!(stdout.contains("seed J") && stdout.contains("best J") && stdout.contains("test "), "{stdout}");
+
+    let run = only_run_dir(&out);
+    for file in ["config.toml", "events.jsonl", "best.py", "summary.json"] {
+        assert!(run.join(file).is_file(), "{file} missing");
+    }
+    // Every journal line parses.
+    let text = std::fs::read_to_string(run.join("events.jsonl")).unwrap();
+    let events = events(&run);
+    assert_eq!(events.len(), text.lines().count());
+    assert_nothing_repeated(&events);
+
+    let s = summary(&run);
+    assert_eq!(s["status"], "completed");
+    for op in ["init", "reflection", "crossover", "mutation"] {
+        assert!(s["llm_calls_by_operator"][op].as_u64().unwrap() > 0, "{op} never ran: {s}");
+    }
+    assert!(s["best_objective"].as_f64().unwrap() <= s["seed_objective"].as_f64().unwrap());
+    assert!(s["evaluations"].as_u64().unwrap() >= 30);
+    assert!(s["test_min_ade"].as_f64().is_some());
+
+    let cges = of_kind(&events, "cges");
+    assert!(cges.iter().any(|c| c["archive"].as_array().unwrap().len() >= 2), "CGES never drew from 2+ generations");
+    for c in &cges {
+        let p: f64 = c["probabilities"].as_array().unwrap().iter().map(|p| p.as_f64().unwrap()).sum();
+        assert!((p - 1.0).abs() < 1e-9);
+        assert_eq!(c["picks"].as_array().unwrap().len(), 5);
+    }
+    assert_eq!(of_kind(&events, "test").len(), 1, "the test split must be scored exactly once");
+    let candidates = of_kind(&events, "candidate");
+    for c in &candidates {
+        if c["code_hash"].is_string() {
+            assert!(run.join("candidates").join(format!("{}.py", c["id"].as_str().unwrap())).is_file());
+        }
+        for p in c["parents"].as_array().unwrap() {
+            assert!(candidates.iter().any(|o| o["id"] == *p), "unknown parent {p}");
+        }
+    }
+    let best_id = s["best_id"].as_str().unwrap();
+    assert_eq!(
+        std::fs::read_to_string(run.join("best.py")).unwrap(),
+        std::fs::read_to_string(run.join(format!("candidates/{best_id}.py"))).unwrap()
+    );
+
+    // With the same seed and the recorded answers, a rerun makes the same decisions: replay only
+    // the LLM answers into a fresh folder (every candidate is evaluated again).
+    let replayed = tmp.path().join("replayed");
+    std::fs::create_dir_all(&replayed).unwrap();
+    std::fs::copy(run.join("config.toml"), replayed.join("config.toml")).unwrap();
+    let llm_only: Vec<&str> = text.lines().filter(|l| l.contains("\"event\":\"llm\"")).collect();
+    std::fs::write(replayed.join("events.jsonl"), llm_only.join("\n") + "\n").unwrap();
+    let o = trajevo(&["resume", replayed.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let again = self::events(&replayed);
+    assert_eq!(of_kind(&again, "llm").len(), llm_only.len(), "a replayed run must not call the LLM");
+    let decisions = |ev: &[Value]| -> (Vec<Value>, BTreeMap<String, Value>) {
+        let cges = of_kind(ev, "cges").into_iter().map(|c| serde_json::json!([c["archive"], c["picks"]])).collect();
+        let parents = of_kind(ev, "candidate")
+            .into_iter()
+            .map(|c| (c["id"].as_str().unwrap().to_string(), c["parents"].clone()))
+            .collect();
+        (cges, parents)
+    };
+    assert_eq!(decisions(&events), decisions(&again));
+    assert_eq!(summary(&replayed)["best_objective"], s["best_objective"]);
+}
+
+#[test]
+fn twenty_percent_injected_faults_still_complete_the_budget() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("runs");
+    let cfg = config(
+        tmp.path(),
+        &[(
+            "latency_ms = 50",
+            "latency_ms = 5\nrate_429 = 0.1\nretry_after_s = 0\nrate_500 = 0.1\nrate_malformed = 0.03\nrate_no_code = 0.05",
+        )],
+    );
+    let o = trajevo(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = summary(&only_run_dir(&out));
+    assert_eq!(s["status"], "completed");
+    assert!(s["evaluations"].as_u64().unwrap() >= 30, "{s}");
+    assert!(s["retries"].as_u64().unwrap() > 0, "{s}");
+    for fault in ["rate_limited", "server_error"] {
+        assert!(s["faults_by_kind"][fault].as_u64().unwrap_or(0) > 0, "{fault} not counted: {s}");
+    }
+    // Answers without code are failed individuals, not crashes.
+    assert!(s["failures_by_kind"]["no_code"].as_u64().unwrap_or(0) > 0, "{s}");
+}
+
+#[test]
+fn sigkill_mid_run_then_resume_finishes_without_repeating_anything() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("runs");
+    let cfg =
+        config(tmp.path(), &[("latency_ms = 50", "latency_ms = 400"), ("max_concurrency = 8", "max_concurrency = 4")]);
+    let mut child = Command::new(common::worker_program())
+        .args(["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()])
+        .env("TRAJEVO_DATA", common::data_dir())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Kill once some of the work is journaled.
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    loop {
+        std::thread::sleep(Duration::from_millis(100));
+        let run = std::fs::read_dir(&out).ok().and_then(|mut d| d.next()).map(|e| e.unwrap().path());
+        let n = run.map(|r| events(&r).iter().filter(|e| e["event"] == "llm").count()).unwrap_or(0);
+        if n >= 12 || std::time::Instant::now() > deadline {
+            break;
+        }
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let run = only_run_dir(&out);
+    let before = events(&run);
+    assert!(!before.iter().any(|e| e["event"] == "run_finished"), "killed too late to test anything");
+    let answered: HashSet<String> =
+        of_kind(&before, "llm").iter().map(|e| e["key"].as_str().unwrap().to_string()).collect();
+
+    let o = trajevo(&["resume", run.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let after = events(&run);
+    assert_nothing_repeated(&after);
+    assert_eq!(summary(&run)["status"], "completed");
+    assert_eq!(of_kind(&after, "test").len(), 1);
+    let keys: HashSet<String> = of_kind(&after, "llm").iter().map(|e| e["key"].as_str().unwrap().to_string()).collect();
+    assert!(answered.is_subset(&keys));
+    assert_eq!(of_kind(&after, "run_started").iter().filter(|e| e["resumed"] == true).count(), 1);
+}
+
+#[test]
+fn cost_cap_ends_the_run_cleanly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("runs");
+    // About 1000 tokens a call at $1000 per million tokens: ~$1 a call, capped at $3.
+    let cfg = config(
+        tmp.path(),
+        &[(
+            "max_concurrency = 8",
+            "max_concurrency = 1\nprice_input_per_mtok = 1000.0\nprice_output_per_mtok = 1000.0\nmax_cost_usd = 3.0",
+        )],
+    );
+    let o = trajevo(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let run = only_run_dir(&out);
+    let s = summary(&run);
+    assert_eq!(s["status"], "cost_cap", "{s}");
+    assert!(s["cost_usd"].as_f64().unwrap() >= 3.0);
+    assert!(s["llm_calls"].as_u64().unwrap() < 8, "{s}");
+    assert_eq!(of_kind(&events(&run), "test").len(), 1, "a capped run still scores its best once");
+}
+
+#[test]
+fn dry_run_and_config_errors() {
+    let o = trajevo(&["run", "configs/quickstart.toml", "--dry-run"]);
+    assert_eq!(o.status.code(), Some(0));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("budget 30 → 2 generation(s): 39 candidates") && text.contains("60 LLM calls"), "{text}");
+    assert!(text.contains("mock LLM"), "{text}");
+
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config(tmp.path(), &[("pop_size = 10", "pop_size = 0")]);
+    let o = trajevo(&["run", cfg.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("`evolution.pop_size`") && err.contains("run.toml:"), "{err}");
+    let cfg = config(tmp.path(), &[("pop_size = 10", "pop_sise = 10")]);
+    let err = String::from_utf8_lossy(&trajevo(&["run", cfg.to_str().unwrap()]).stderr).into_owned();
+    assert!(err.contains("pop_sise") && err.contains("line"), "{err}");
+    let o = trajevo(&["run", "/nonexistent.toml"]);
+    assert_eq!(o.status.code(), Some(2));
+    let o = trajevo(&["resume", tmp.path().to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("no config.toml")
+            || String::from_utf8_lossy(&o.stderr).contains("cannot read config")
+    );
+}
