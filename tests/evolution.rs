@@ -204,6 +204,40 @@ fn sigkill_mid_run_then_resume_finishes_without_repeating_anything() {
 }
 
 #[test]
+fn ctrl_c_stops_cleanly_and_the_run_resumes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("runs");
+    let cfg = config(tmp.path(), &[("latency_ms = 50", "latency_ms = 400")]);
+    let child = Command::new(common::worker_program())
+        .args(["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()])
+        .env("TRAJEVO_DATA", common::data_dir())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    while std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(100));
+        let run = std::fs::read_dir(&out).ok().and_then(|mut d| d.next()).map(|e| e.unwrap().path());
+        if run.is_some_and(|r| events(&r).iter().filter(|e| e["event"] == "llm").count() >= 5) {
+            break;
+        }
+    }
+    // SAFETY: signals our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(130), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("trajevo-rs resume"));
+    let run = only_run_dir(&out);
+    assert_eq!(summary(&run)["status"], "interrupted");
+    assert!(common::leftover_processes().is_empty(), "{:?}", common::leftover_processes());
+    let o = trajevo(&["resume", run.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(summary(&run)["status"], "completed");
+    assert_nothing_repeated(&events(&run));
+}
+
+#[test]
 fn cost_cap_ends_the_run_cleanly() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("runs");

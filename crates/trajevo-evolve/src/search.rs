@@ -46,10 +46,10 @@ impl Individual {
 /// What the search reports as it goes (for a progress display).
 #[derive(Debug, Clone)]
 pub enum Progress {
-    /// A new phase: `generation` 0 is the seed and initial population.
+    /// A new phase, e.g. "gen 2 CGES mutation", with the number of candidates it makes (an empty
+    /// title: the search is over).
     Phase {
-        generation: u32,
-        label: &'static str,
+        title: String,
         candidates: usize,
     },
     Candidate {
@@ -146,14 +146,14 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
         let evo = &self.config.evolution;
 
         // Seed: a failure here is fatal.
-        (self.progress)(Progress::Phase { generation: 0, label: "seed", candidates: 1 });
+        (self.progress)(Progress::Phase { title: "gen 0 seed".into(), candidates: 1 });
         let seed = self.evaluate("seed".into(), 0, Origin::Seed, vec![], Ok(self.seed_code.clone())).await?;
         if let Some(failure) = &seed.record.failure {
             return Err(EvolveError::SeedFailed(failure.clone()));
         }
 
         // Initial population, all asked at once; each evaluated as its code arrives.
-        (self.progress)(Progress::Phase { generation: 0, label: "initial population", candidates: evo.init_pop_size });
+        (self.progress)(Progress::Phase { title: "gen 0 initial population".into(), candidates: evo.init_pop_size });
         let init = futures_util::future::join_all((0..evo.init_pop_size).map(|i| {
             let messages = prompts::init(&self.seed_code);
             async move {
@@ -189,8 +189,7 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
             let mut short_term = Vec::new();
             if let Some(pairs) = pairs {
                 (self.progress)(Progress::Phase {
-                    generation: g,
-                    label: "reflection + crossover",
+                    title: format!("gen {g} reflection + crossover"),
                     candidates: pairs.len(),
                 });
                 let results = futures_util::future::join_all(pairs.iter().enumerate().map(|(p, &(w, b))| {
@@ -216,7 +215,7 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
 
             // Long-term reflection over this generation's short-term ones.
             if !short_term.is_empty() && self.state().stop.is_none() {
-                (self.progress)(Progress::Phase { generation: g, label: "long-term reflection", candidates: 0 });
+                (self.progress)(Progress::Phase { title: format!("gen {g} long-term reflection"), candidates: 0 });
                 let messages = prompts::long_term(&long_term, &short_term, evo.long_term_max_words);
                 if let Ok(text) = self.ask(format!("g{g}/long_term"), Operator::Reflection, messages).await {
                     long_term = text.content;
@@ -243,7 +242,7 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
                     probabilities,
                     picks: bases.iter().map(|b| b.record.id.clone()).collect(),
                 })?;
-                (self.progress)(Progress::Phase { generation: g, label: "CGES mutation", candidates: bases.len() });
+                (self.progress)(Progress::Phase { title: format!("gen {g} CGES mutation"), candidates: bases.len() });
                 let mutants = futures_util::future::join_all(bases.iter().enumerate().map(|(m, base)| {
                     let messages =
                         prompts::mutation(&long_term, base.code.as_deref().unwrap_or_default(), &base.stats());
@@ -495,7 +494,7 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
             }
         }
         let Some(code) = &best.code else { return Ok(None) };
-        (self.progress)(Progress::Phase { generation: 0, label: "held-out test (once)", candidates: 1 });
+        (self.progress)(Progress::Phase { title: "final: held-out test (once)".into(), candidates: 1 });
         let report = self.evaluator.evaluate(code, &self.test).await?;
         self.run.append(&Event::Test {
             id: best.record.id.clone(),

@@ -159,7 +159,7 @@ async fn execute(
         result = search.run() => Some(result),
         _ = tokio::signal::ctrl_c() => None,
     };
-    progress(Progress::Phase { generation: 0, label: "", candidates: 0 });
+    progress(Progress::Phase { title: String::new(), candidates: 0 });
     let dir = search.run_dir().path.clone();
     match result {
         None => {
@@ -193,18 +193,18 @@ fn progress_display() -> Arc<dyn Fn(Progress) + Send + Sync> {
     Arc::new(move |event| {
         let mut bar = bar.lock().expect("bar lock");
         match event {
-            Progress::Phase { generation, label, candidates } => {
+            Progress::Phase { title, candidates } => {
                 if let Some(old) = bar.take() {
                     old.finish();
                 }
-                if label.is_empty() {
+                if title.is_empty() {
                     return;
                 }
                 let style = ProgressStyle::with_template("{prefix:>32} [{bar:20}] {pos}/{len} {msg}")
                     .expect("valid template")
                     .progress_chars("=> ");
                 let b = ProgressBar::new(candidates as u64).with_style(style);
-                b.set_prefix(format!("gen {generation} {label}"));
+                b.set_prefix(title);
                 *bar = Some(b);
             }
             Progress::Candidate { record, evaluations, budget, best, llm } => {
