@@ -8,15 +8,22 @@ use pyo3::prelude::*;
 use pyo3::types::{PyList, PyModule};
 
 use crate::protocol::RunRequest;
+use crate::sandbox;
 use crate::sys::{self, OUTPUT_FD, STATUS_FD};
-use crate::worker::Dataset;
+use crate::worker::{Confinement, Dataset};
+
+/// The pipes a child reports through.
+pub(crate) struct Fds<'a> {
+    pub status: &'a OwnedFd,
+    pub capture: &'a OwnedFd,
+}
 
 /// Output file size cap (a candidate writing files fills its temp dir at most this far per file).
 const MAX_FILE_BYTES: u64 = 64 << 20;
 /// Open-file cap.
 const MAX_OPEN_FILES: u64 = 256;
 
-/// Runs in the child right after `fork`: never returns. Set-up failures exit with 111-114, which the
+/// Runs in the child right after `fork`: never returns. Set-up failures exit with 111-115, which the
 /// worker reports as an evaluator problem, not the candidate's.
 ///
 /// # Safety
@@ -26,14 +33,15 @@ const MAX_OPEN_FILES: u64 = 256;
 pub(crate) unsafe fn main(
     py: Python<'_>,
     runner: &Bound<'_, PyModule>,
+    confinement: &Confinement,
     dataset: &Dataset,
     request: &RunRequest,
     out_len: usize,
-    status_w: &OwnedFd,
-    capture_w: &OwnedFd,
+    fds: Fds<'_>,
     dir: &Path,
     zygote: libc::pid_t,
 ) -> ! {
+    let (status_w, capture_w) = (fds.status, fds.capture);
     // SAFETY (whole block): only async-signal-safe-in-practice libc calls on fds this child owns;
     // the process is single-threaded.
     unsafe {
@@ -90,6 +98,12 @@ pub(crate) unsafe fn main(
             if sys::set_rlimit(resource, soft, hard).is_err() {
                 libc::_exit(114);
             }
+        }
+        // Landlock and seccomp last (the filter forbids changing rlimits). Whatever the worker
+        // offered must take effect, or the candidate does not run.
+        let applied = sandbox::apply(&confinement.policy, dir, &confinement.offer);
+        if applied != confinement.offer {
+            libc::_exit(115);
         }
 
         let status = run(py, runner, dataset, request, out.cast(), out_len);

@@ -5,7 +5,8 @@
 //! [`worker_main`]). Each worker embeds CPython, imports numpy once, stays single-threaded, and forks
 //! one child per candidate: the child gets only the observations of an [`ObsBatch`], runs under
 //! [`Limits`] (wall-clock timeout with SIGKILL, RLIMIT_AS/CPU/FSIZE/NOFILE, scrubbed environment,
-//! empty temp dir, captured output), and writes its predictions straight into a sealed memfd shared
+//! empty temp dir, captured output, and the Landlock + seccomp sandbox of `sandbox.rs`, whose
+//! availability [`probe`] reports as [`Protections`]), and writes its predictions straight into a sealed memfd shared
 //! with the scoring process. [`CandidateExecutor::execute`] returns an [`Execution`]: the
 //! [`RunOutcome`] (with a typed [`Failure`] when it failed) and, on success, [`Predictions`] read in
 //! place from that buffer. The ground truth never leaves the scoring process.
@@ -15,11 +16,13 @@ pub use executor::{
 };
 pub use failure::{Failure, FailureKind};
 pub use protocol::{RunOutcome, WorkerInfo};
+pub use sandbox::{Protections, probe};
 pub use worker::worker_main;
 
 mod child;
 mod executor;
 mod failure;
 mod protocol;
+mod sandbox;
 mod sys;
 mod worker;

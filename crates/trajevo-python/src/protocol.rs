@@ -57,6 +57,8 @@ pub struct WorkerInfo {
     pub python: String,
     pub numpy: String,
     pub pid: u32,
+    /// The sandbox every candidate of this worker runs under.
+    pub protections: crate::Protections,
 }
 
 fn header(kind: u8, len: usize) -> io::Result<[u8; 5]> {

@@ -13,6 +13,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyModule;
 
 use crate::protocol::{self, RunOutcome, RunRequest, WorkerInfo};
+use crate::sandbox::{self, Policy, Protections};
 use crate::sys::{self, ExitStatus, OUTPUT_FD};
 use crate::{Failure, FailureKind, child};
 
@@ -57,10 +58,10 @@ fn serve() -> io::Result<()> {
     let tmp_base = PathBuf::from(std::env::var_os("TRAJEVO_WORKER_TMP").unwrap_or_else(|| "/tmp".into()));
 
     Python::attach(|py| -> io::Result<()> {
-        let runner = match start_python(py) {
-            Ok((runner, info)) => {
+        let (runner, confinement) = match start_python(py) {
+            Ok((runner, info, confinement)) => {
                 protocol::write_frame(&mut output, protocol::READY, &[&serde_json::to_vec(&info)?])?;
-                runner
+                (runner, confinement)
             }
             Err(message) => {
                 protocol::write_frame(&mut output, protocol::ERROR, &[message.as_bytes()])?;
@@ -84,7 +85,9 @@ fn serve() -> io::Result<()> {
                     counter += 1;
                     let reply = match datasets.iter().find(|d| d.id == request.dataset) {
                         None => Err(format!("dataset {} is not loaded in this worker", request.dataset)),
-                        Some(dataset) => run_candidate(py, &runner, dataset, &request, capacity, &tmp_base, counter),
+                        Some(dataset) => {
+                            run_candidate(py, &runner, &confinement, dataset, &request, capacity, &tmp_base, counter)
+                        }
                     };
                     match reply {
                         Ok(outcome) => {
@@ -100,7 +103,13 @@ fn serve() -> io::Result<()> {
     })
 }
 
-fn start_python(py: Python<'_>) -> Result<(Bound<'_, PyModule>, WorkerInfo), String> {
+/// What every child of this worker gets: the sandbox on offer and the paths it may read.
+pub(crate) struct Confinement {
+    pub offer: Protections,
+    pub policy: Policy,
+}
+
+fn start_python(py: Python<'_>) -> Result<(Bound<'_, PyModule>, WorkerInfo, Confinement), String> {
     let describe = |e: PyErr| {
         let path = std::env::var("PYTHONPATH").unwrap_or_default();
         format!(
@@ -111,15 +120,30 @@ fn start_python(py: Python<'_>) -> Result<(Bound<'_, PyModule>, WorkerInfo), Str
     let numpy_version: String = numpy.getattr("__version__").and_then(|v| v.extract()).map_err(describe)?;
     let source = CString::new(RUNNER_SOURCE).expect("runner source has no NUL");
     let runner = PyModule::from_code(py, &source, c"trajevo_runner.py", c"trajevo_runner").map_err(describe)?;
-    let info = WorkerInfo { python: Python::version_str().to_string(), numpy: numpy_version, pid: std::process::id() };
-    Ok((runner, info))
+    // The interpreter's own paths are what a sandboxed child may read.
+    let paths: Vec<String> = py
+        .eval(c"[__import__('sys').prefix, __import__('sys').base_prefix, __import__('sys').exec_prefix, *__import__('sys').path]", None, None)
+        .and_then(|v| v.extract())
+        .map_err(describe)?;
+    let offer = sandbox::probe();
+    let confinement =
+        Confinement { offer: offer.clone(), policy: Policy::new(&paths.iter().map(PathBuf::from).collect::<Vec<_>>()) };
+    let info = WorkerInfo {
+        python: Python::version_str().to_string(),
+        numpy: numpy_version,
+        pid: std::process::id(),
+        protections: offer,
+    };
+    Ok((runner, info, confinement))
 }
 
 /// Forks a child for the candidate, supervises it (timeout, output capture) and reaps it. `Err` is an
 /// evaluator-side problem (not the candidate's), sent back as an ERROR frame.
+#[allow(clippy::too_many_arguments)]
 fn run_candidate(
     py: Python<'_>,
     runner: &Bound<'_, PyModule>,
+    confinement: &Confinement,
     dataset: &Dataset,
     request: &RunRequest,
     capacity: u64,
@@ -147,7 +171,8 @@ fn run_candidate(
         let pid = libc::fork();
         if pid == 0 {
             pyo3::ffi::PyOS_AfterFork_Child();
-            child::main(py, runner, dataset, request, needed as usize, &status_w, &capture_w, &dir, zygote);
+            let fds = child::Fds { status: &status_w, capture: &capture_w };
+            child::main(py, runner, confinement, dataset, request, needed as usize, fds, &dir, zygote);
         }
         pyo3::ffi::PyOS_AfterFork_Parent();
         pid
@@ -312,6 +337,10 @@ fn supervise(
             ExitStatus::Signaled(sig) => Failure {
                 kind: FailureKind::Crashed,
                 message: format!("the candidate's process was killed by {}", sys::signal_name(sig)),
+            },
+            ExitStatus::Exited(115) => Failure {
+                kind: FailureKind::WorkerLost,
+                message: "the sandbox (Landlock or seccomp) could not be applied; the candidate was not run".into(),
             },
             ExitStatus::Exited(code @ 111..=114) => Failure {
                 kind: FailureKind::WorkerLost,
