@@ -223,6 +223,8 @@ fn ctrl_c_stops_cleanly_and_the_run_resumes() {
             break;
         }
     }
+    let workers: Vec<u32> = common::descendants(child.id()).into_iter().map(|p| p.0).collect();
+    assert!(!workers.is_empty(), "the run should have evaluator workers");
     // SAFETY: signals our own child.
     unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
     let o = child.wait_with_output().unwrap();
@@ -230,7 +232,9 @@ fn ctrl_c_stops_cleanly_and_the_run_resumes() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("trajevo-rs resume"));
     let run = only_run_dir(&out);
     assert_eq!(summary(&run)["status"], "interrupted");
-    assert!(common::leftover_processes().is_empty(), "{:?}", common::leftover_processes());
+    std::thread::sleep(Duration::from_millis(100));
+    let alive: Vec<u32> = workers.into_iter().filter(|&p| common::alive(p)).collect();
+    assert!(alive.is_empty(), "worker processes outlived the interrupted run: {alive:?}");
     let o = trajevo(&["resume", run.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(summary(&run)["status"], "completed");

@@ -70,9 +70,26 @@ pub fn descendants(root: u32) -> Vec<(u32, u32, String)> {
     out
 }
 
-/// Processes below this test process that are not evaluator workers (leftover candidate children).
-pub fn leftover_processes() -> Vec<(u32, u32, String)> {
+/// Processes that outlived their candidate: anything below a worker (a worker is idle between
+/// candidates), and direct children beyond the `workers` expected (orphans reparented to this process
+/// when it is a child subreaper).
+pub fn leftover_processes(workers: usize) -> Vec<(u32, u32, String)> {
     // Give the kernel a moment to deliver SIGKILLs and reparent orphans.
     std::thread::sleep(Duration::from_millis(50));
-    descendants(std::process::id()).into_iter().filter(|p| !p.2.ends_with("__worker ")).collect()
+    let me = std::process::id();
+    let all = descendants(me);
+    let direct: Vec<_> = all.iter().filter(|p| p.1 == me).cloned().collect();
+    let mut out: Vec<_> = all.iter().filter(|p| p.1 != me).cloned().collect();
+    if direct.len() > workers {
+        out.extend(direct);
+    }
+    out
+}
+
+/// Whether a process is alive (not a zombie).
+pub fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|s| s.rfind(')').map(|i| s[i + 2..].starts_with(|c| c != 'Z')))
+        .unwrap_or(false)
 }
