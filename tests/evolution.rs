@@ -162,6 +162,35 @@ fn twenty_percent_injected_faults_still_complete_the_budget() {
 }
 
 #[test]
+fn every_fault_type_is_survived_and_counted() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("runs");
+    let faults = "latency_ms = 5\nretry_after_s = 0\nrate_429 = 0.06\nrate_500 = 0.06\nrate_slow = 0.03\nslow_ms = 2500\n\
+                  rate_malformed = 0.06\nrate_reset = 0.06\nrate_empty_choices = 0.06\nrate_oversize = 0.06\nrate_no_code = 0.05";
+    let cfg = config(
+        tmp.path(),
+        &[("latency_ms = 50", faults), ("max_concurrency = 8", "max_concurrency = 8\nrequest_timeout_s = 1.0")],
+    );
+    let o = trajevo(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = summary(&only_run_dir(&out));
+    assert_eq!(s["status"], "completed");
+    assert!(s["evaluations"].as_u64().unwrap() >= 30, "{s}");
+    for fault in
+        ["rate_limited", "server_error", "timeout", "connection", "malformed_json", "empty_choices", "too_large"]
+    {
+        assert!(
+            s["faults_by_kind"][fault].as_u64().unwrap_or(0) > 0,
+            "{fault} not met or not counted: {}",
+            s["faults_by_kind"]
+        );
+    }
+    let counted: u64 = s["faults_by_kind"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).sum();
+    // Every fault is followed by a retry, except the last one of a call that gave up.
+    assert_eq!(counted, s["retries"].as_u64().unwrap() + s["llm_failed_calls"].as_u64().unwrap());
+}
+
+#[test]
 fn sigkill_mid_run_then_resume_finishes_without_repeating_anything() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("runs");

@@ -126,12 +126,23 @@ pub struct MockConfig {
     pub seed: u64,
     pub latency_ms: u64,
     pub rate_429: f64,
-    /// `Retry-After` seconds sent with injected 429s (none when negative).
+    /// `Retry-After` seconds sent with half of the injected 429s (the other half have none); never
+    /// when negative.
     pub retry_after_s: i64,
+    /// 500, 502 and 503 in turn.
     pub rate_500: f64,
+    /// Answers delayed by `slow_ms` (a timeout when that exceeds `llm.request_timeout_s`).
     pub rate_slow: f64,
     pub slow_ms: u64,
+    /// Truncated JSON bodies.
     pub rate_malformed: f64,
+    /// The connection is reset in the middle of the body.
+    pub rate_reset: f64,
+    /// `"choices": []`.
+    pub rate_empty_choices: f64,
+    /// Bodies of 2 MiB (over the default `llm.max_response_bytes`).
+    pub rate_oversize: f64,
+    /// Answers without code.
     pub rate_no_code: f64,
 }
 
@@ -201,6 +212,9 @@ impl Default for MockConfig {
             rate_slow: 0.0,
             slow_ms: 2000,
             rate_malformed: 0.0,
+            rate_reset: 0.0,
+            rate_empty_choices: 0.0,
+            rate_oversize: 0.0,
             rate_no_code: 0.0,
         }
     }
@@ -343,6 +357,9 @@ impl Config {
             ("llm.mock.rate_500", m.rate_500),
             ("llm.mock.rate_slow", m.rate_slow),
             ("llm.mock.rate_malformed", m.rate_malformed),
+            ("llm.mock.rate_reset", m.rate_reset),
+            ("llm.mock.rate_empty_choices", m.rate_empty_choices),
+            ("llm.mock.rate_oversize", m.rate_oversize),
             ("llm.mock.rate_no_code", m.rate_no_code),
         ] {
             if !(0.0..=1.0).contains(&value) {

@@ -43,8 +43,17 @@ impl CostMeter {
         }
     }
 
-    /// Books a finished call (`ok` = an answer came back) and returns its cost.
-    pub fn record(&self, operator: Operator, prompt: u64, completion: u64, faults: &[Fault], ok: bool) -> f64 {
+    /// Books a finished call (`ok` = an answer came back) with the faults it met and how many of them
+    /// were followed by a retry; returns its cost.
+    pub fn record(
+        &self,
+        operator: Operator,
+        prompt: u64,
+        completion: u64,
+        faults: &[Fault],
+        retries: u64,
+        ok: bool,
+    ) -> f64 {
         let cost = self.cost(prompt, completion);
         let mut t = self.totals.lock().expect("meter lock");
         t.calls += 1;
@@ -52,7 +61,7 @@ impl CostMeter {
         t.prompt_tokens += prompt;
         t.completion_tokens += completion;
         t.cost_usd += cost;
-        t.retries += faults.len() as u64;
+        t.retries += retries;
         for f in faults {
             *t.faults.entry(*f).or_default() += 1;
         }
@@ -88,9 +97,9 @@ mod tests {
         let meter = CostMeter::new(1.0, 2.0, Some(0.003));
         assert!(meter.admit().is_ok());
         // 1000 prompt tokens at $1/M + 500 completion at $2/M = $0.002.
-        assert!((meter.record(Operator::Init, 1000, 500, &[], true) - 0.002).abs() < 1e-12);
+        assert!((meter.record(Operator::Init, 1000, 500, &[], 0, true) - 0.002).abs() < 1e-12);
         assert!(meter.admit().is_ok());
-        meter.record(Operator::Mutation, 1000, 500, &[Fault::RateLimited], true);
+        meter.record(Operator::Mutation, 1000, 500, &[Fault::RateLimited], 1, true);
         let err = meter.admit().unwrap_err();
         assert!(matches!(err, LlmError::CostCap { .. }), "{err:?}");
         let t = meter.totals();

@@ -122,20 +122,47 @@ async fn chat(State(state): State<Arc<MockState>>, body: String) -> Response {
         return (StatusCode::from_u16(code).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR), body).into_response();
     }
     // Faults, each drawn in a fixed order so a seed gives the same sequence.
-    let (f429, f500, fslow, fmal, fnocode) = (rng.unit(), rng.unit(), rng.unit(), rng.unit(), rng.unit());
+    let draws: Vec<f64> = (0..9).map(|_| rng.unit()).collect();
+    let [f429, f500, fslow, fmal, fnocode, freset, fempty, fbig, half] = draws[..] else { unreachable!() };
     if f429 < c.rate_429 {
         let mut headers = HeaderMap::new();
-        if c.retry_after_s >= 0 {
+        // Half of the 429s say when to come back, half do not.
+        if c.retry_after_s >= 0 && half < 0.5 {
             headers.insert(header::RETRY_AFTER, HeaderValue::from(c.retry_after_s));
         }
         let body = r#"{"error":{"message":"Rate limit reached (mock)","type":"rate_limit_error"}}"#;
         return (StatusCode::TOO_MANY_REQUESTS, headers, body).into_response();
     }
     if f500 < c.rate_500 {
-        return (StatusCode::INTERNAL_SERVER_ERROR, r#"{"error":{"message":"internal error (mock)"}}"#).into_response();
+        let status = [StatusCode::INTERNAL_SERVER_ERROR, StatusCode::BAD_GATEWAY, StatusCode::SERVICE_UNAVAILABLE]
+            [(n % 3) as usize];
+        return (status, r#"{"error":{"message":"server error (mock)"}}"#).into_response();
     }
     if fslow < c.rate_slow {
         tokio::time::sleep(Duration::from_millis(c.slow_ms)).await;
+    }
+    if freset < c.rate_reset {
+        // Half a body, then the connection drops.
+        let chunks: Vec<Result<&'static str, std::io::Error>> = vec![
+            Ok(r#"{"id":"mock","choices":[{"message":{"content":"```python\nimport"#),
+            Err(std::io::Error::other("reset")),
+        ];
+        return (
+            [(header::CONTENT_TYPE, "application/json")],
+            axum::body::Body::from_stream(futures_util::stream::iter(chunks)),
+        )
+            .into_response();
+    }
+    if fempty < c.rate_empty_choices {
+        return Json(serde_json::json!({"id": format!("mock-{n}"), "object": "chat.completion", "choices": []}))
+            .into_response();
+    }
+    if fbig < c.rate_oversize {
+        let content = "x".repeat(2 << 20);
+        return Json(
+            serde_json::json!({"choices": [{"index": 0, "message": {"role": "assistant", "content": content}}]}),
+        )
+        .into_response();
     }
     if fmal < c.rate_malformed {
         return (

@@ -185,7 +185,9 @@ impl LlmClient for OpenAiClient {
         let latency_s = started.elapsed().as_secs_f64();
         match result {
             Ok(((content, prompt_tokens, completion_tokens), faults)) => {
-                let cost_usd = self.meter.record(request.operator, prompt_tokens, completion_tokens, &faults, true);
+                let retries = faults.len() as u64;
+                let cost_usd =
+                    self.meter.record(request.operator, prompt_tokens, completion_tokens, &faults, retries, true);
                 Ok(ChatResponse {
                     content,
                     prompt_tokens,
@@ -197,7 +199,9 @@ impl LlmClient for OpenAiClient {
                 })
             }
             Err((err, faults)) => {
-                self.meter.record(request.operator, 0, 0, &faults, false);
+                // After the last transient fault of an exhausted call nothing was retried.
+                let retries = faults.len() as u64 - u64::from(matches!(err, LlmError::Exhausted { .. }));
+                self.meter.record(request.operator, 0, 0, &faults, retries, false);
                 Err(err)
             }
         }
