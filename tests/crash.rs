@@ -1,0 +1,127 @@
+//! Crash safety: a run is killed with SIGKILL at random moments (during LLM calls, evaluations and
+//! journal writes alike) 20 times and resumed each time. Nothing journaled is lost or repeated, the
+//! workers die with their run, a torn last line is tolerated, and the last resume finishes the run.
+
+mod common;
+
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use serde_json::Value;
+
+const KILLS: usize = 20;
+
+fn journal(run: &Path) -> (Vec<Value>, usize) {
+    let text = std::fs::read_to_string(run.join("events.jsonl")).unwrap_or_default();
+    let mut torn = 0;
+    let mut events = Vec::new();
+    for line in text.lines().filter(|l| !l.trim().is_empty()) {
+        match serde_json::from_str(line) {
+            Ok(v) => events.push(v),
+            Err(_) => torn += 1,
+        }
+    }
+    (events, torn)
+}
+
+fn keys(events: &[Value], kind: &str, field: &str) -> Vec<String> {
+    events.iter().filter(|e| e["event"] == kind).map(|e| e[field].as_str().unwrap().to_string()).collect()
+}
+
+#[test]
+fn twenty_kills_and_resumes_lose_and_repeat_nothing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("runs");
+    let config = common::repo_file("configs/quickstart.toml")
+        .replacen("latency_ms = 50", "latency_ms = 400", 1)
+        .replacen("max_concurrency = 8", "max_concurrency = 2", 1);
+    let cfg = tmp.path().join("run.toml");
+    std::fs::write(&cfg, config).unwrap();
+
+    let mut run: Option<PathBuf> = None;
+    let mut seen_llm: HashSet<String> = HashSet::new();
+    let mut seen_candidates: HashSet<String> = HashSet::new();
+    let mut torn_max = 0;
+    let mut warned = 0;
+    // A fixed pseudo-random schedule of kill times between 0.2 and 1.4 s.
+    let mut state = 0x2545_F491_4F6C_DD1Du64;
+    for trial in 0..KILLS {
+        let mut cmd = Command::new(common::worker_program());
+        match &run {
+            None => cmd.args(["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]),
+            Some(dir) => cmd.args(["resume", dir.to_str().unwrap()]),
+        };
+        let mut child =
+            cmd.env("TRAJEVO_DATA", common::data_dir()).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        let wait = Duration::from_millis(200 + state % 1200);
+        std::thread::sleep(wait);
+        let workers: Vec<u32> = common::descendants(child.id()).into_iter().map(|p| p.0).collect();
+        child.kill().unwrap();
+        let output = child.wait_with_output().unwrap();
+        if String::from_utf8_lossy(&output.stderr).contains("unreadable journal line") {
+            warned += 1;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+        let alive: Vec<u32> = workers.into_iter().filter(|&p| common::alive(p)).collect();
+        assert!(alive.is_empty(), "trial {trial}: workers outlived their killed run: {alive:?}");
+
+        let dir = run.get_or_insert_with(|| std::fs::read_dir(&out).unwrap().next().unwrap().unwrap().path()).clone();
+        let (events, torn) = journal(&dir);
+        torn_max = torn_max.max(torn);
+        assert!(
+            !events.iter().any(|e| e["event"] == "run_finished"),
+            "trial {trial}: the run finished before the kill; make it longer"
+        );
+        let llm = keys(&events, "llm", "key");
+        let candidates = keys(&events, "candidate", "id");
+        assert_eq!(llm.len(), llm.iter().collect::<HashSet<_>>().len(), "trial {trial}: an LLM call was repeated");
+        assert_eq!(
+            candidates.len(),
+            candidates.iter().collect::<HashSet<_>>().len(),
+            "trial {trial}: an evaluation was repeated"
+        );
+        let (llm, candidates): (HashSet<String>, HashSet<String>) =
+            (llm.into_iter().collect(), candidates.into_iter().collect());
+        assert!(seen_llm.is_subset(&llm), "trial {trial}: a journaled LLM answer was lost");
+        assert!(seen_candidates.is_subset(&candidates), "trial {trial}: a journaled evaluation was lost");
+        seen_llm = llm;
+        seen_candidates = candidates;
+        if trial == KILLS / 2 {
+            // A crash in the middle of a journal write: half an event, no newline.
+            let mut file = std::fs::OpenOptions::new().append(true).open(dir.join("events.jsonl")).unwrap();
+            std::io::Write::write_all(&mut file, br#"{"event":"llm","key":"torn","oper"#).unwrap();
+        }
+    }
+    let dir = run.unwrap();
+    let o = Command::new(common::worker_program())
+        .args(["resume", dir.to_str().unwrap()])
+        .env("TRAJEVO_DATA", common::data_dir())
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        warned > 0 || String::from_utf8_lossy(&o.stderr).contains("unreadable journal line"),
+        "the torn line was not reported"
+    );
+    let (events, _) = journal(&dir);
+    let summary: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["status"], "completed");
+    assert!(summary["evaluations"].as_u64().unwrap() >= 30);
+    assert_eq!(events.iter().filter(|e| e["event"] == "test").count(), 1);
+    let llm = keys(&events, "llm", "key");
+    assert_eq!(llm.len(), llm.iter().collect::<HashSet<_>>().len());
+    assert!(seen_llm.iter().all(|k| llm.contains(k)));
+    eprintln!(
+        "crash safety: {KILLS} kills, {} LLM answers and {} evaluations journaled before the last kill, \
+         {torn_max} torn line(s) in the journal, reported by {warned} resume(s); final run: {} LLM calls, {} candidates",
+        seen_llm.len(),
+        seen_candidates.len(),
+        llm.len(),
+        keys(&events, "candidate", "id").len()
+    );
+}
