@@ -244,3 +244,19 @@ fn fetch_reports_http_errors_per_file() {
     assert_eq!(out.status.code(), Some(2));
     assert!(stderr(&out).contains("coupa_3.txt") && stderr(&out).contains("404"), "{}", stderr(&out));
 }
+
+#[test]
+fn doctor_reports_the_sandbox_python_and_data() {
+    let out = trajevo(&["doctor", "--json"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
+    assert!(v["python"].as_str().unwrap().starts_with("3."), "{v}");
+    assert!(v["numpy"].as_str().is_some());
+    let protections = v["protections"].as_array().unwrap();
+    assert_eq!(protections.len(), 4);
+    // This machine has them all; the hostile suite depends on it.
+    assert!(protections.iter().all(|p| p["active"] == true), "{protections:?}");
+    assert!(v["data"].as_str().unwrap().starts_with("all 103 files"), "{v}");
+    let human = stdout(&trajevo(&["doctor"]));
+    assert!(human.contains("[on ] seccomp filter") && human.contains("RLIMIT_AS"), "{human}");
+}

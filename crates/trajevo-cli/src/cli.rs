@@ -23,6 +23,13 @@ pub(crate) enum Command {
     Eval(EvalArgs),
     /// Score every shipped baseline on the five ETH-UCY splits and SDD.
     Baselines(BaselinesArgs),
+    /// Show what candidates run under here: sandbox protections, limits, Python, numpy, data.
+    Doctor {
+        #[command(flatten)]
+        data: DataDirArg,
+        #[arg(long)]
+        json: bool,
+    },
     /// Download or verify the benchmark data.
     #[command(subcommand)]
     Data(DataCommand),

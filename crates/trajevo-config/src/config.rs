@@ -474,3 +474,46 @@ mod tests {
         assert!(err.to_string().contains("/nonexistent/run.toml"));
     }
 }
+
+#[cfg(test)]
+mod properties {
+    use proptest::prelude::*;
+
+    use super::*;
+
+    proptest! {
+        /// Any text is a config or an error, never a panic.
+        #[test]
+        fn arbitrary_text_never_panics(text in "\\PC{0,300}") {
+            let _ = Config::parse(&text, Path::new("c.toml"));
+        }
+
+        /// Any value of a known key is accepted or rejected with that key named.
+        #[test]
+        fn bad_values_name_their_key(
+            key in prop::sample::select(vec![
+                ("evolution", "pop_size"), ("evolution", "mutation_rate"), ("evolution", "cges_temperature"),
+                ("run", "budget"), ("evaluator", "timeout_s"), ("llm", "temperature"), ("llm", "max_concurrency"),
+            ]),
+            value in prop_oneof![(-1000i64..1000).prop_map(|v| v.to_string()), (-10.0f64..10.0).prop_map(|v| format!("{v:.3}"))],
+        ) {
+            let (text, at) = if key.0 == "run" {
+                (format!("[run]\nsplit = \"eth\"\n{} = {value}\n", key.1), 3)
+            } else {
+                (format!("[run]\nsplit = \"eth\"\n[{}]\n{} = {value}\n", key.0, key.1), 4)
+            };
+            match Config::parse(&text, Path::new("c.toml")) {
+                Ok(_) => {}
+                Err(ConfigError::Invalid { key: k, line, .. }) => {
+                    prop_assert_eq!(k, format!("{}.{}", key.0, key.1));
+                    prop_assert_eq!(line, Some(at));
+                }
+                Err(ConfigError::Parse { message, .. }) => {
+                    let here = format!("line {at}");
+                    prop_assert!(message.contains(&here), "{}", message)
+                }
+                Err(other) => prop_assert!(false, "{other}"),
+            }
+        }
+    }
+}

@@ -106,3 +106,56 @@ mod tests {
         assert!(matches!(parse("\n \n"), Err(DataError::EmptyFile { .. })));
     }
 }
+
+#[cfg(test)]
+mod properties {
+    use proptest::prelude::*;
+
+    use super::*;
+    use crate::build_scenes;
+
+    proptest! {
+        /// Any text: an error that names the line, or rows that build scenes, never a panic.
+        #[test]
+        fn arbitrary_text_never_panics(text in "\\PC{0,400}") {
+            match parse_str(&text, Path::new("f.txt")) {
+                Ok(rows) => {
+                    let _ = build_scenes(&rows, Path::new("f.txt"));
+                }
+                Err(e) => prop_assert!(e.to_string().starts_with("f.txt")),
+            }
+        }
+
+        /// Plausible files with random damage: errors carry a line number inside the file.
+        #[test]
+        fn damaged_files_report_a_real_line(
+            rows in proptest::collection::vec((0u32..60, 0u32..6, -50.0f64..50.0, -50.0f64..50.0), 1..200),
+            damage in 0usize..200,
+            kind in 0usize..4,
+        ) {
+            let mut lines: Vec<String> = rows.iter().map(|(f, p, x, y)| format!("{}\t{p}.0\t{x:.2}\t{y:.2}", f * 10)).collect();
+            let at = damage % lines.len();
+            lines[at] = match kind {
+                0 => "10\t1.0\t2.0".into(),
+                1 => "10\t1.0\tx\t2.0".into(),
+                2 => "10\t1.0\tinf\t2.0".into(),
+                _ => lines[at].clone(),
+            };
+            let text = lines.join("\n");
+            match parse_str(&text, Path::new("f.txt")) {
+                Err(DataError::ColumnCount { line, .. } | DataError::NotNumeric { line, .. } | DataError::NotFinite { line, .. }) => {
+                    prop_assert_eq!(line, at + 1)
+                }
+                Err(other) => prop_assert!(false, "unexpected {other}"),
+                Ok(parsed) => {
+                    prop_assert_eq!(kind, 3);
+                    // Duplicates are possible in random rows: a clear error, not a panic.
+                    if let Err(e) = build_scenes(&parsed, Path::new("f.txt")) {
+                        let duplicate = matches!(e, DataError::DuplicateRow { .. });
+                        prop_assert!(duplicate, "unexpected error {}", e);
+                    }
+                }
+            }
+        }
+    }
+}

@@ -146,3 +146,38 @@ mod tests {
         assert_eq!(code_hash(a).len(), 16);
     }
 }
+
+#[cfg(test)]
+mod properties {
+    use proptest::prelude::*;
+
+    use super::*;
+
+    proptest! {
+        /// Any answer: code that defines predict_trajectory, or a reason, never a panic.
+        #[test]
+        fn arbitrary_answers_never_panic(answer in "\\PC{0,500}") {
+            if let Ok(code) = extract_code(&answer) {
+                prop_assert!(code.contains("def ") && code.contains(ENTRY));
+            }
+        }
+
+        /// Code wrapped in chatter and fences of any kind is found again.
+        #[test]
+        fn wrapped_code_is_found(
+            before in "[a-zA-Z .,!\n]{0,80}",
+            after in "[a-zA-Z .,!\n]{0,80}",
+            name in "[a-z][a-z_]{0,12}",
+            fence in prop::sample::select(vec!["```python", "```py", "```", "```Python"]),
+        ) {
+            let body = format!("import numpy as np\n\ndef {name}(trajectory):\n    return trajectory\n");
+            let answer = format!("{before}\n{fence}\n{body}```\n{after}");
+            let code = extract_code(&answer).unwrap();
+            prop_assert!(code.starts_with("import numpy as np\n"));
+            let def = format!("def {name}(trajectory)");
+            let alias = format!("{ENTRY} = {name}\n");
+            prop_assert!(code.contains(&def));
+            prop_assert!(name == ENTRY || code.ends_with(&alias));
+        }
+    }
+}

@@ -11,6 +11,7 @@ use crate::exit::usage;
 
 mod baselines;
 pub(crate) mod data;
+mod doctor;
 mod eval;
 mod evolve;
 
@@ -22,6 +23,7 @@ pub(crate) async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Eval(args) => eval::run(args).await,
         Command::Baselines(args) => baselines::run(args).await,
         Command::Data(cmd) => data::run(cmd).await,
+        Command::Doctor { data, json } => doctor::run(&data_dir(&data), json).await,
     }
 }
 
