@@ -68,16 +68,12 @@ pub(crate) async fn run(data_dir: &std::path::Path, as_json: bool) -> anyhow::Re
         for (name, active, what) in protections.describe() {
             println!("  [{}] {name:<24} {what}", if active { "on " } else { "off" });
         }
-        println!(
-            "  [{}] {:<24} {}",
-            "n/a",
-            "namespaces",
-            if userns {
-                "unprivileged user namespaces are available but not used"
-            } else {
-                "unprivileged user namespaces are not available"
-            }
-        );
+        let namespaces = if userns {
+            "unprivileged user namespaces are available but not used"
+        } else {
+            "unprivileged user namespaces are not available"
+        };
+        println!("  [n/a] {:<24} {namespaces}", "namespaces");
         if let Some(abi) = protections.landlock_abi {
             println!("  Landlock ABI {abi}");
         }
