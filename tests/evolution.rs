@@ -26,8 +26,10 @@ fn config(dir: &Path, patches: &[(&str, &str)]) -> PathBuf {
     path
 }
 
+/// The one run folder in `output` (the shared evaluation cache lives beside it).
 fn only_run_dir(output: &Path) -> PathBuf {
-    let dirs: Vec<PathBuf> = std::fs::read_dir(output).unwrap().map(|e| e.unwrap().path()).collect();
+    let dirs: Vec<PathBuf> =
+        std::fs::read_dir(output).unwrap().map(|e| e.unwrap().path()).filter(|p| !p.ends_with("cache")).collect();
     assert_eq!(dirs.len(), 1, "{dirs:?}");
     dirs[0].clone()
 }
@@ -207,7 +209,7 @@ fn sigkill_mid_run_then_resume_finishes_without_repeating_anything() {
     let deadline = std::time::Instant::now() + Duration::from_secs(60);
     loop {
         std::thread::sleep(Duration::from_millis(100));
-        let run = std::fs::read_dir(&out).ok().and_then(|mut d| d.next()).map(|e| e.unwrap().path());
+        let run = std::fs::read_dir(&out).ok().and_then(|d| d.flatten().map(|e| e.path()).find(|p| !p.ends_with("cache")));
         let n = run.map(|r| events(&r).iter().filter(|e| e["event"] == "llm").count()).unwrap_or(0);
         if n >= 12 || std::time::Instant::now() > deadline {
             break;
@@ -247,7 +249,7 @@ fn ctrl_c_stops_cleanly_and_the_run_resumes() {
     let deadline = std::time::Instant::now() + Duration::from_secs(60);
     while std::time::Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(100));
-        let run = std::fs::read_dir(&out).ok().and_then(|mut d| d.next()).map(|e| e.unwrap().path());
+        let run = std::fs::read_dir(&out).ok().and_then(|d| d.flatten().map(|e| e.path()).find(|p| !p.ends_with("cache")));
         if run.is_some_and(|r| events(&r).iter().filter(|e| e["event"] == "llm").count() >= 5) {
             break;
         }
@@ -317,4 +319,25 @@ fn dry_run_and_config_errors() {
         String::from_utf8_lossy(&o.stderr).contains("no config.toml")
             || String::from_utf8_lossy(&o.stderr).contains("cannot read config")
     );
+}
+
+#[test]
+fn a_second_run_reuses_the_evaluation_cache() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("runs");
+    let cfg = config(tmp.path(), &[("latency_ms = 50", "latency_ms = 5")]);
+    for _ in 0..2 {
+        let o = trajevo(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+        std::thread::sleep(Duration::from_millis(1100)); // a new timestamp for the next folder
+    }
+    let mut runs: Vec<PathBuf> =
+        std::fs::read_dir(&out).unwrap().map(|e| e.unwrap().path()).filter(|p| !p.ends_with("cache")).collect();
+    runs.sort();
+    assert_eq!(runs.len(), 2);
+    let second = events(&runs[1]);
+    let candidates = of_kind(&second, "candidate");
+    let seed = candidates.iter().find(|c| c["id"] == "seed").unwrap();
+    assert_eq!(seed["cached"], true, "the seed was scored again in the second run");
+    assert!(out.join("cache").read_dir().unwrap().count() > 10);
 }

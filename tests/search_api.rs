@@ -13,10 +13,11 @@ use trajevo_eval::{BASELINES, EvalTarget};
 use trajevo_evolve::{Event, RunDir, Search, read_journal};
 use trajevo_llm::{ChatRequest, ChatResponse, CostMeter, LlmClient, LlmError, Operator};
 
-/// Answers by a script: `code` for code prompts, hints for reflections; fails permanently from call
-/// `fail_from` on.
+/// Answers by a script: `code` for code prompts (`late_code`, when set, for crossover and mutation),
+/// hints for reflections; fails permanently from call `fail_from` on.
 struct Scripted {
     code: String,
+    late_code: Option<String>,
     calls: AtomicUsize,
     fail_from: usize,
 }
@@ -31,23 +32,25 @@ impl LlmClient for Scripted {
             Operator::Reflection => "Keep it simple.".to_string(),
             // Every other init answer has no code.
             Operator::Init if n % 2 == 1 => "No code today, sorry.".to_string(),
-            _ => format!("```python\n{}```", self.code),
+            Operator::Init => format!("```python\n{}```", self.code),
+            _ => format!("```python\n{}```", self.late_code.as_ref().unwrap_or(&self.code)),
         };
         Ok(ChatResponse { content, prompt_tokens: 10, completion_tokens: 10, attempts: 1, ..ChatResponse::default() })
     }
 }
 
 async fn search(fail_from: usize, dir: &std::path::Path) -> trajevo_evolve::RunSummary {
-    let config = Config::parse(
-        "[run]\nsplit = \"eth\"\nbudget = 20\n[data]\nmax_scenes_per_file = 10\n[evaluator]\nworkers = 1\n",
-        std::path::Path::new("t.toml"),
-    )
-    .unwrap();
+    search_with(fail_from, None, "", dir).await
+}
+
+async fn search_with(fail_from: usize, late_code: Option<String>, extra: &str, dir: &std::path::Path) -> trajevo_evolve::RunSummary {
+    let text = format!("[run]\nsplit = \"eth\"\nbudget = 20\n[data]\nmax_scenes_per_file = 10\n[evaluator]\nworkers = 1\n{extra}");
+    let config = Config::parse(&text, std::path::Path::new("t.toml")).unwrap();
     let root = common::data_dir();
     let fitness = EvalTarget::new(Split::Eth, Part::Train, trajevo_evolve::fitness_scenes(&config, &root).unwrap());
     let test = EvalTarget::new(Split::Eth, Part::Test, load_split(&root, Split::Eth, Part::Test).unwrap());
     let cvm_s = BASELINES.iter().find(|b| b.name == "CVM-S").unwrap().source.to_string();
-    let llm = Scripted { code: cvm_s, calls: AtomicUsize::new(0), fail_from };
+    let llm = Scripted { code: cvm_s, late_code, calls: AtomicUsize::new(0), fail_from };
     let meter = Arc::new(CostMeter::new(0.0, 0.0, None));
     let evaluator = common::evaluator(1, Duration::from_secs(20));
     let run = RunDir::create(dir, "t", &config.to_toml()).unwrap();
@@ -98,4 +101,25 @@ async fn a_permanent_llm_error_stops_the_run_without_test_peeking() {
     // The failing call is not journaled (a resumed run makes it again, after the fix).
     let llm = events.iter().filter(|e| matches!(e, Event::Llm { .. })).count();
     assert_eq!(llm, 3);
+}
+
+#[tokio::test]
+async fn hopeless_candidates_are_stopped_early_and_never_become_elites() {
+    let dir = tempfile::tempdir().unwrap();
+    // Crossover and mutation children predict the origin: hopeless.
+    let zeros = "import numpy as np\ndef predict_trajectory(t):\n    return np.zeros((20, len(t), 12, 2))\n".to_string();
+    let summary = search_with(usize::MAX, Some(zeros), "early_stop_scenes = 5\nearly_stop_factor = 1.5\n", dir.path()).await;
+    assert_eq!(summary.status, "completed");
+    let early = summary.failures_by_kind.get("early_stopped").copied().unwrap_or(0);
+    assert!(early > 0, "{summary:?}");
+    let records: Vec<_> = journal(dir.path())
+        .into_iter()
+        .filter_map(|e| match e {
+            Event::Candidate(r) => Some(r),
+            _ => None,
+        })
+        .collect();
+    let stopped: Vec<_> = records.iter().filter(|r| r.failure.as_ref().is_some_and(|f| f.kind.as_str() == "early_stopped")).collect();
+    assert!(stopped.iter().all(|r| r.summary.is_none() && r.failure.as_ref().unwrap().message.contains("partial J")));
+    assert!(!stopped.iter().any(|r| r.id == summary.best_id));
 }

@@ -72,6 +72,15 @@ pub struct EvaluatorConfig {
     /// numpy's RNG is reset to this before every scene (the reference uses 3).
     pub rng_seed: u32,
     pub metric: MetricMode,
+    /// Keep evaluation results on disk, so identical code is never scored twice (across runs too).
+    pub cache: bool,
+    /// Where; default `<run.output_dir>/cache`, shared by the runs of that folder.
+    pub cache_dir: Option<PathBuf>,
+    /// Early stop for hopeless candidates (off when absent): score this many scenes (a fixed, seeded
+    /// subset) first, and stop a candidate whose partial J exceeds `early_stop_factor` × the worst J of
+    /// the population it joins. It is journaled as `early_stopped` and never becomes an elite.
+    pub early_stop_scenes: Option<usize>,
+    pub early_stop_factor: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -176,7 +185,17 @@ impl Default for EvolutionConfig {
 
 impl Default for EvaluatorConfig {
     fn default() -> Self {
-        EvaluatorConfig { workers: None, timeout_s: 20.0, memory_mb: 4096, rng_seed: 3, metric: MetricMode::Joint }
+        EvaluatorConfig {
+            workers: None,
+            timeout_s: 20.0,
+            memory_mb: 4096,
+            rng_seed: 3,
+            metric: MetricMode::Joint,
+            cache: true,
+            cache_dir: None,
+            early_stop_scenes: None,
+            early_stop_factor: 2.0,
+        }
     }
 }
 
@@ -308,6 +327,12 @@ impl Config {
         }
         if !(v.timeout_s.is_finite() && v.timeout_s > 0.0) {
             return bad("evaluator.timeout_s", format!("must be a positive number of seconds, not {}", v.timeout_s));
+        }
+        if v.early_stop_scenes == Some(0) {
+            return bad("evaluator.early_stop_scenes", "must be at least 1 (or left out to disable early stopping)".into());
+        }
+        if !(v.early_stop_factor.is_finite() && v.early_stop_factor > 1.0) {
+            return bad("evaluator.early_stop_factor", format!("must be greater than 1, not {}", v.early_stop_factor));
         }
         if v.memory_mb < 256 {
             return bad(

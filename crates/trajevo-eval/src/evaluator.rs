@@ -1,9 +1,11 @@
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 use std::time::Instant;
 
 use trajevo_data::{Part, SceneSet, Split};
 use trajevo_metrics::{MetricMode, MetricsError, Summary, score_batch};
 use trajevo_python::{CandidateExecutor, ExecutorError, Failure, FailureKind, Limits, ObsBatch, SAMPLES};
+
+use crate::EvalCache;
 
 /// A split's scenes, ready to score candidates on: built once, shared by every evaluation.
 pub struct EvalTarget {
@@ -12,13 +14,19 @@ pub struct EvalTarget {
     pub scenes: Arc<SceneSet>,
     batch: Arc<ObsBatch>,
     agents: Vec<u32>,
+    fingerprint: OnceLock<String>,
 }
 
 impl EvalTarget {
     pub fn new(split: Split, part: Part, scenes: SceneSet) -> EvalTarget {
         let agents = scenes.agent_counts();
         let batch = Arc::new(ObsBatch::new(agents.clone(), scenes.obs.clone()));
-        EvalTarget { split, part, scenes: Arc::new(scenes), batch, agents }
+        EvalTarget { split, part, scenes: Arc::new(scenes), batch, agents, fingerprint: OnceLock::new() }
+    }
+
+    /// A hash of exactly these scenes (observations, futures, agents), for cache keys.
+    pub fn fingerprint(&self) -> String {
+        crate::cache::fingerprint(&self.fingerprint, &self.scenes.obs, &self.scenes.fut, &self.agents)
     }
 }
 
@@ -50,6 +58,9 @@ pub struct EvalReport {
     pub output: String,
     pub output_bytes: u64,
     pub max_rss_kb: u64,
+    /// Taken from the evaluation cache (no evaluation ran).
+    #[serde(default)]
+    pub from_cache: bool,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -65,11 +76,18 @@ pub struct Evaluator<E> {
     executor: E,
     limits: Limits,
     mode: MetricMode,
+    cache: Option<EvalCache>,
 }
 
 impl<E: CandidateExecutor> Evaluator<E> {
     pub fn new(executor: E, limits: Limits, mode: MetricMode) -> Evaluator<E> {
-        Evaluator { executor, limits, mode }
+        Evaluator { executor, limits, mode, cache: None }
+    }
+
+    /// Results are looked up in, and stored to, `cache`.
+    pub fn with_cache(mut self, cache: EvalCache) -> Evaluator<E> {
+        self.cache = Some(cache);
+        self
     }
 
     pub fn limits(&self) -> &Limits {
@@ -87,6 +105,17 @@ impl<E: CandidateExecutor> Evaluator<E> {
     /// Scores `source` on `target`. A candidate's failure is an `Ok` report with status failed; `Err`
     /// means the evaluator itself could not work.
     pub async fn evaluate(&self, source: &str, target: &EvalTarget) -> Result<EvalReport, EvalError> {
+        let Some(cache) = &self.cache else { return self.run(source, target).await };
+        let key = EvalCache::key(source, target, self.mode, self.limits.seed);
+        if let Some(report) = cache.get(&key) {
+            return Ok(EvalReport { from_cache: true, ..report });
+        }
+        let report = self.run(source, target).await?;
+        cache.put(&key, &report);
+        Ok(report)
+    }
+
+    async fn run(&self, source: &str, target: &EvalTarget) -> Result<EvalReport, EvalError> {
         let started = Instant::now();
         let execution = self.executor.execute(source, &target.batch, &self.limits).await?;
         let outcome = execution.outcome;
@@ -130,6 +159,7 @@ impl<E: CandidateExecutor> Evaluator<E> {
             output: outcome.output,
             output_bytes: outcome.output_bytes,
             max_rss_kb: outcome.max_rss_kb,
+            from_cache: false,
         })
     }
 }

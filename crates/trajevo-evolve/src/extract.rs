@@ -1,7 +1,5 @@
 //! Getting the heuristic out of an LLM answer.
 
-use sha2::{Digest, Sha256};
-
 pub const ENTRY: &str = "predict_trajectory";
 
 /// The Python code of an answer: the first fenced block (```python, ```py or bare ```) that defines
@@ -88,13 +86,7 @@ fn top_level_functions(code: &str) -> Vec<String> {
         .collect()
 }
 
-/// A hash that ignores what cannot change behaviour: trailing spaces, blank lines, comment-only lines.
-pub fn code_hash(code: &str) -> String {
-    let normal: Vec<&str> =
-        code.lines().map(str::trim_end).filter(|l| !l.trim().is_empty() && !l.trim_start().starts_with('#')).collect();
-    let digest = Sha256::digest(normal.join("\n").as_bytes());
-    digest[..8].iter().map(|b| format!("{b:02x}")).collect()
-}
+pub use trajevo_eval::code_hash;
 
 #[cfg(test)]
 mod tests {

@@ -87,7 +87,8 @@ pub struct CandidateRecord {
     pub code_hash: Option<String>,
     pub summary: Option<Summary>,
     pub failure: Option<Failure>,
-    /// The result was taken from an earlier individual with the same code (no evaluation).
+    /// The result was taken from an earlier individual with the same code, in this run or (through the
+    /// evaluation cache) another one: no evaluation ran.
     pub cached: bool,
     pub seconds: f64,
 }

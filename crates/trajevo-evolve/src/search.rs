@@ -64,8 +64,8 @@ pub enum Progress {
 }
 
 type ProgressFn = Arc<dyn Fn(Progress) + Send + Sync>;
-/// An evaluation's outcome: the summary, or why it failed.
-type Scored = (Option<Summary>, Option<Failure>);
+/// An evaluation's outcome: the summary, or why it failed; and whether it came from the disk cache.
+type Scored = (Option<Summary>, Option<Failure>, bool);
 
 /// A search over one held-out split.
 pub struct Search<L, E> {
@@ -74,6 +74,8 @@ pub struct Search<L, E> {
     meter: Arc<CostMeter>,
     evaluator: Evaluator<E>,
     fitness: EvalTarget,
+    /// The fixed, seeded subset scored first when early stop is on.
+    early: Option<EvalTarget>,
     test: EvalTarget,
     run: RunDir,
     replay: Replay,
@@ -94,6 +96,8 @@ struct State {
     failures: BTreeMap<FailureKind, u64>,
     /// Why the search stops early (a permanent LLM error, the cost cap).
     stop: Option<LlmError>,
+    /// Early stop: a candidate whose partial J exceeds this is stopped (set per generation).
+    early_stop_above: Option<f64>,
 }
 
 impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
@@ -111,12 +115,20 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
         progress: ProgressFn,
     ) -> Result<Search<L, E>, EvolveError> {
         let replay = run.replay()?;
+        let early = config.evaluator.early_stop_scenes.filter(|&k| k < fitness.scenes.len()).map(|k| {
+            let mut picked: Vec<usize> = (0..fitness.scenes.len()).collect();
+            Rng::new(config.run.seed ^ 0xEA51).shuffle(&mut picked);
+            picked.truncate(k);
+            picked.sort_unstable();
+            EvalTarget::new(fitness.split, fitness.part, fitness.scenes.select(&picked))
+        });
         Ok(Search {
             config,
             llm,
             meter,
             evaluator,
             fitness,
+            early,
             test,
             run,
             replay,
@@ -184,6 +196,12 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
                 pool.push(&elitist);
             }
             let ranked: Vec<(usize, f64)> = pool.iter().enumerate().map(|(k, i)| (k, i.objective())).collect();
+            // The early-stop bar of this generation: fixed now, so it does not depend on which child
+            // finishes first.
+            if self.early.is_some() {
+                let worst = ranked.iter().map(|r| r.1).filter(|j| j.is_finite()).fold(f64::NEG_INFINITY, f64::max);
+                self.state().early_stop_above = worst.is_finite().then(|| worst * self.config.evaluator.early_stop_factor);
+            }
             let pairs = select_pairs(&ranked, evo.pop_size, evo.random_selection_prob, &mut rng);
 
             let mut short_term = Vec::new();
@@ -369,15 +387,30 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
                 let hash = hash.clone().expect("code has a hash");
                 let cell = self.cache.lock().expect("cache lock").entry(hash).or_default().clone();
                 let mut evaluated_here = false;
+                let bar = self.state().early_stop_above.filter(|_| origin != Origin::Seed);
                 let result = cell
                     .get_or_try_init(|| async {
                         evaluated_here = true;
+                        if let (Some(bar), Some(early)) = (bar, &self.early) {
+                            let partial = self.evaluator.evaluate(code, early).await?;
+                            if let Some(j) = partial.summary.as_ref().map(|s| s.objective).filter(|&j| j > bar) {
+                                let message = format!(
+                                    "partial J {j:.4} on {} scenes exceeds {bar:.4} ({} × the population's worst J); stopped early",
+                                    early.scenes.len(),
+                                    self.config.evaluator.early_stop_factor
+                                );
+                                return Ok((None, Some(Failure { kind: FailureKind::EarlyStopped, message }), false));
+                            }
+                            if partial.failure.is_some() {
+                                return Ok((None, partial.failure, partial.from_cache));
+                            }
+                        }
                         let report = self.evaluator.evaluate(code, &self.fitness).await?;
-                        Ok::<_, EvolveError>((report.summary, report.failure))
+                        Ok::<_, EvolveError>((report.summary, report.failure, report.from_cache))
                     })
                     .await?
                     .clone();
-                (result.0, result.1, !evaluated_here)
+                (result.0, result.1, !evaluated_here || result.2)
             }
         };
         let record = CandidateRecord {

@@ -35,6 +35,8 @@ pub enum FailureKind {
     NoCode,
     /// The LLM call failed after every retry (set by the search).
     LlmFailed,
+    /// Stopped after a subset of the scenes: hopeless (set by the search, when early stop is on).
+    EarlyStopped,
 }
 
 impl FailureKind {
@@ -55,6 +57,7 @@ impl FailureKind {
             FailureKind::WorkerLost => "worker_lost",
             FailureKind::NoCode => "no_code",
             FailureKind::LlmFailed => "llm_failed",
+            FailureKind::EarlyStopped => "early_stopped",
         }
     }
 }

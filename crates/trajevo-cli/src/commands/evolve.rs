@@ -30,6 +30,9 @@ pub(crate) async fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     if let Some(dir) = &config.data.dir {
         config.data.dir = Some(base.join(dir));
     }
+    if let Some(dir) = &config.evaluator.cache_dir {
+        config.evaluator.cache_dir = Some(base.join(dir));
+    }
     if args.dry_run {
         print!("{}", dry_run(&config));
         return Ok(ExitCode::SUCCESS);
@@ -150,7 +153,12 @@ async fn execute(
     };
     let ev = &config.evaluator;
     let workers = ev.workers.unwrap_or_else(super::cores);
-    let evaluator = super::build_evaluator(workers, ev.timeout_s, ev.memory_mb, ev.rng_seed, ev.metric)?;
+    let mut evaluator = super::build_evaluator(workers, ev.timeout_s, ev.memory_mb, ev.rng_seed, ev.metric)?;
+    if ev.cache {
+        let dir = ev.cache_dir.clone().unwrap_or_else(|| config.run.output_dir.join("cache"));
+        let cache = trajevo_eval::EvalCache::new(&dir).with_context(|| format!("cannot create the cache folder {}", dir.display()))?;
+        evaluator = evaluator.with_cache(cache);
+    }
     let progress = progress_display();
     let search =
         Search::new(config.clone(), client, meter, evaluator, fitness, test, run_dir()?, seed_code, progress.clone())?;
