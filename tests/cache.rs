@@ -18,7 +18,8 @@ fn evaluator(cache: &std::path::Path, seed: u32) -> Evaluator<trajevo_python::Fo
 #[tokio::test]
 async fn identical_code_is_scored_once_across_evaluators() {
     let dir = tempfile::tempdir().unwrap();
-    let target = EvalTarget::new(Split::Eth, Part::Test, load_split(&common::data_dir(), Split::Eth, Part::Test).unwrap());
+    let target =
+        EvalTarget::new(Split::Eth, Part::Test, load_split(&common::data_dir(), Split::Eth, Part::Test).unwrap());
     let cvm_s = BASELINES.iter().find(|b| b.name == "CVM-S").unwrap().source;
 
     let first = evaluator(dir.path(), 3).evaluate(cvm_s, &target).await.unwrap();
@@ -32,7 +33,8 @@ async fn identical_code_is_scored_once_across_evaluators() {
     assert!(second.evaluate(&reformatted, &target).await.unwrap().from_cache);
     // Another seed or other scenes: a miss.
     assert!(!evaluator(dir.path(), 4).evaluate(cvm_s, &target).await.unwrap().from_cache);
-    let other = EvalTarget::new(Split::Hotel, Part::Test, load_split(&common::data_dir(), Split::Hotel, Part::Test).unwrap());
+    let other =
+        EvalTarget::new(Split::Hotel, Part::Test, load_split(&common::data_dir(), Split::Hotel, Part::Test).unwrap());
     assert!(!second.evaluate(cvm_s, &other).await.unwrap().from_cache);
     // Deterministic failures are kept, timeouts are not.
     let raising = "def predict_trajectory(t):\n    raise ValueError('no')\n";

@@ -71,7 +71,9 @@ fn twenty_kills_and_resumes_lose_and_repeat_nothing() {
         assert!(alive.is_empty(), "trial {trial}: workers outlived their killed run: {alive:?}");
 
         let dir = run
-            .get_or_insert_with(|| std::fs::read_dir(&out).unwrap().flatten().map(|e| e.path()).find(|p| !p.ends_with("cache")).unwrap())
+            .get_or_insert_with(|| {
+                std::fs::read_dir(&out).unwrap().flatten().map(|e| e.path()).find(|p| !p.ends_with("cache")).unwrap()
+            })
             .clone();
         let (events, torn) = journal(&dir);
         torn_max = torn_max.max(torn);

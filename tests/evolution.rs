@@ -209,7 +209,8 @@ fn sigkill_mid_run_then_resume_finishes_without_repeating_anything() {
     let deadline = std::time::Instant::now() + Duration::from_secs(60);
     loop {
         std::thread::sleep(Duration::from_millis(100));
-        let run = std::fs::read_dir(&out).ok().and_then(|d| d.flatten().map(|e| e.path()).find(|p| !p.ends_with("cache")));
+        let run =
+            std::fs::read_dir(&out).ok().and_then(|d| d.flatten().map(|e| e.path()).find(|p| !p.ends_with("cache")));
         let n = run.map(|r| events(&r).iter().filter(|e| e["event"] == "llm").count()).unwrap_or(0);
         if n >= 12 || std::time::Instant::now() > deadline {
             break;
@@ -249,7 +250,8 @@ fn ctrl_c_stops_cleanly_and_the_run_resumes() {
     let deadline = std::time::Instant::now() + Duration::from_secs(60);
     while std::time::Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(100));
-        let run = std::fs::read_dir(&out).ok().and_then(|d| d.flatten().map(|e| e.path()).find(|p| !p.ends_with("cache")));
+        let run =
+            std::fs::read_dir(&out).ok().and_then(|d| d.flatten().map(|e| e.path()).find(|p| !p.ends_with("cache")));
         if run.is_some_and(|r| events(&r).iter().filter(|e| e["event"] == "llm").count() >= 5) {
             break;
         }

@@ -43,8 +43,15 @@ async fn search(fail_from: usize, dir: &std::path::Path) -> trajevo_evolve::RunS
     search_with(fail_from, None, "", dir).await
 }
 
-async fn search_with(fail_from: usize, late_code: Option<String>, extra: &str, dir: &std::path::Path) -> trajevo_evolve::RunSummary {
-    let text = format!("[run]\nsplit = \"eth\"\nbudget = 20\n[data]\nmax_scenes_per_file = 10\n[evaluator]\nworkers = 1\n{extra}");
+async fn search_with(
+    fail_from: usize,
+    late_code: Option<String>,
+    extra: &str,
+    dir: &std::path::Path,
+) -> trajevo_evolve::RunSummary {
+    let text = format!(
+        "[run]\nsplit = \"eth\"\nbudget = 20\n[data]\nmax_scenes_per_file = 10\n[evaluator]\nworkers = 1\n{extra}"
+    );
     let config = Config::parse(&text, std::path::Path::new("t.toml")).unwrap();
     let root = common::data_dir();
     let fitness = EvalTarget::new(Split::Eth, Part::Train, trajevo_evolve::fitness_scenes(&config, &root).unwrap());
@@ -107,8 +114,10 @@ async fn a_permanent_llm_error_stops_the_run_without_test_peeking() {
 async fn hopeless_candidates_are_stopped_early_and_never_become_elites() {
     let dir = tempfile::tempdir().unwrap();
     // Crossover and mutation children predict the origin: hopeless.
-    let zeros = "import numpy as np\ndef predict_trajectory(t):\n    return np.zeros((20, len(t), 12, 2))\n".to_string();
-    let summary = search_with(usize::MAX, Some(zeros), "early_stop_scenes = 5\nearly_stop_factor = 1.5\n", dir.path()).await;
+    let zeros =
+        "import numpy as np\ndef predict_trajectory(t):\n    return np.zeros((20, len(t), 12, 2))\n".to_string();
+    let summary =
+        search_with(usize::MAX, Some(zeros), "early_stop_scenes = 5\nearly_stop_factor = 1.5\n", dir.path()).await;
     assert_eq!(summary.status, "completed");
     let early = summary.failures_by_kind.get("early_stopped").copied().unwrap_or(0);
     assert!(early > 0, "{summary:?}");
@@ -119,7 +128,8 @@ async fn hopeless_candidates_are_stopped_early_and_never_become_elites() {
             _ => None,
         })
         .collect();
-    let stopped: Vec<_> = records.iter().filter(|r| r.failure.as_ref().is_some_and(|f| f.kind.as_str() == "early_stopped")).collect();
+    let stopped: Vec<_> =
+        records.iter().filter(|r| r.failure.as_ref().is_some_and(|f| f.kind.as_str() == "early_stopped")).collect();
     assert!(stopped.iter().all(|r| r.summary.is_none() && r.failure.as_ref().unwrap().message.contains("partial J")));
     assert!(!stopped.iter().any(|r| r.id == summary.best_id));
 }

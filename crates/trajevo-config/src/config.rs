@@ -329,7 +329,10 @@ impl Config {
             return bad("evaluator.timeout_s", format!("must be a positive number of seconds, not {}", v.timeout_s));
         }
         if v.early_stop_scenes == Some(0) {
-            return bad("evaluator.early_stop_scenes", "must be at least 1 (or left out to disable early stopping)".into());
+            return bad(
+                "evaluator.early_stop_scenes",
+                "must be at least 1 (or left out to disable early stopping)".into(),
+            );
         }
         if !(v.early_stop_factor.is_finite() && v.early_stop_factor > 1.0) {
             return bad("evaluator.early_stop_factor", format!("must be greater than 1, not {}", v.early_stop_factor));

@@ -200,7 +200,8 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
             // finishes first.
             if self.early.is_some() {
                 let worst = ranked.iter().map(|r| r.1).filter(|j| j.is_finite()).fold(f64::NEG_INFINITY, f64::max);
-                self.state().early_stop_above = worst.is_finite().then(|| worst * self.config.evaluator.early_stop_factor);
+                self.state().early_stop_above =
+                    worst.is_finite().then(|| worst * self.config.evaluator.early_stop_factor);
             }
             let pairs = select_pairs(&ranked, evo.pop_size, evo.random_selection_prob, &mut rng);
 

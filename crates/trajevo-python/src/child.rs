@@ -66,6 +66,12 @@ pub(crate) unsafe fn main(
         if out == libc::MAP_FAILED {
             libc::_exit(112);
         }
+        // Fault the output pages in with one call rather than one fault per page while the
+        // candidate runs (Linux 5.14+; ignored where unsupported).
+        const MADV_POPULATE_WRITE: libc::c_int = 23;
+        if out_len > 0 {
+            libc::madvise(out, out_len, MADV_POPULATE_WRITE);
+        }
         // fds: 0 = /dev/null, 1 and 2 = capture pipe, 4 = status; everything else is closed, so the
         // candidate cannot reach the worker's control channel or the output buffer's fd.
         let status_hi = libc::fcntl(status_w.as_raw_fd(), libc::F_DUPFD_CLOEXEC, 100);
