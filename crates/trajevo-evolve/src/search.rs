@@ -201,7 +201,7 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
             if self.early.is_some() {
                 let worst = ranked.iter().map(|r| r.1).filter(|j| j.is_finite()).fold(f64::NEG_INFINITY, f64::max);
                 self.state().early_stop_above =
-                    worst.is_finite().then(|| worst * self.config.evaluator.early_stop_factor);
+                    worst.is_finite().then_some(worst * self.config.evaluator.early_stop_factor);
             }
             let pairs = select_pairs(&ranked, evo.pop_size, evo.random_selection_prob, &mut rng);
 
