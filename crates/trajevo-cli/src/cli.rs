@@ -19,6 +19,12 @@ pub(crate) enum Command {
     Resume(ResumeArgs),
     /// Serve the mock LLM (OpenAI-compatible) on localhost, for demos and tests.
     MockLlm(MockArgs),
+    /// Answer one `provider = "command"` request (JSON on stdin) from the mock's strategy pool.
+    #[command(hide = true)]
+    MockAnswer {
+        #[arg(long)]
+        seed: Option<u64>,
+    },
     /// Score one heuristic file on a benchmark split.
     Eval(EvalArgs),
     /// Score every shipped baseline on the five ETH-UCY splits and SDD.

@@ -90,6 +90,10 @@ pub enum Provider {
     Openai,
     /// The built-in mock server, started in-process: a demo and test provider, not a real LLM.
     Mock,
+    /// Any local program: the request as JSON on stdin, the answer on stdout (`[llm.command]`).
+    Command,
+    /// No LLM: constants of the parents are perturbed and mixed (an LLM-free control on the same loop).
+    Offline,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -119,6 +123,19 @@ pub struct LlmConfig {
     pub reflector: Option<ReflectorConfig>,
     /// Settings of the mock server (provider = "mock").
     pub mock: MockConfig,
+    /// The program to run (provider = "command").
+    pub command: Option<CommandConfig>,
+}
+
+/// `provider = "command"`: each call runs `argv` with `env` added to this process's environment, writes
+/// `{"messages", "model", "temperature", "operator"}` as JSON to its stdin and takes its stdout as the
+/// answer. `llm.request_timeout_s` bounds each run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CommandConfig {
+    pub argv: Vec<String>,
+    #[serde(default)]
+    pub env: std::collections::BTreeMap<String, String>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -216,6 +233,7 @@ impl Default for LlmConfig {
             max_response_bytes: 1 << 20,
             reflector: None,
             mock: MockConfig::default(),
+            command: None,
         }
     }
 }
@@ -351,6 +369,12 @@ impl Config {
             if l.model.is_empty() {
                 return bad("llm.model", "must name a model".into());
             }
+        }
+        if l.provider == Provider::Command && l.command.as_ref().is_none_or(|c| c.argv.is_empty()) {
+            return bad(
+                "llm.command",
+                "is required with provider = \"command\": [llm.command] argv = [\"program\", \"arg\", ...]".into(),
+            );
         }
         if !(0.0..=2.0).contains(&l.temperature) {
             return bad("llm.temperature", format!("must be between 0 and 2, not {}", l.temperature));

@@ -6,7 +6,8 @@
 //! start-up; a [`ConfigError`] names the file, the key and its line.
 
 pub use config::{
-    Config, DataConfig, EvaluatorConfig, EvolutionConfig, LlmConfig, MockConfig, Provider, ReflectorConfig, RunConfig,
+    CommandConfig, Config, DataConfig, EvaluatorConfig, EvolutionConfig, LlmConfig, MockConfig, Provider,
+    ReflectorConfig, RunConfig,
 };
 pub use error::ConfigError;
 

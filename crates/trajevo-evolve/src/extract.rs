@@ -73,6 +73,11 @@ fn fenced_blocks(text: &str) -> Vec<String> {
     blocks
 }
 
+/// The contents of every ```python (or bare) block, in order.
+pub(crate) fn python_blocks(text: &str) -> Vec<String> {
+    fenced_blocks(&text.replace("\r\n", "\n"))
+}
+
 fn defines_function(code: &str) -> bool {
     !top_level_functions(code).is_empty()
 }

@@ -5,20 +5,25 @@
 //! answers ([`extract_code`]), evaluates each child as soon as it arrives, selects parents and draws
 //! CGES bases with its own seeded [`Rng`], journals every call and candidate ([`Event`]), and ends
 //! with a [`RunSummary`]. Resuming is replaying the journal ([`Replay`]); [`plan`] tells what a budget
-//! implies, [`fitness_scenes`] builds the (optionally subsampled) fitness set.
+//! implies, [`fitness_scenes`] builds the (optionally subsampled) fitness set. [`AnyLlm`] is the
+//! provider a config picks; [`OfflineClient`] is the LLM-free control.
 
+pub use any::AnyLlm;
 pub use data::fitness_scenes;
 pub use extract::{code_hash, extract_code};
 pub use journal::{CandidateRecord, Event, Origin, Replay, RunDir, read_journal};
+pub use offline::OfflineClient;
 pub use plan::{Plan, plan};
 pub use rng::Rng;
 pub use search::{Individual, Progress, Search};
 pub use select::{cges_probabilities, select_pairs};
 pub use summary::{EvolveError, RunSummary};
 
+mod any;
 mod data;
 mod extract;
 mod journal;
+mod offline;
 mod plan;
 mod prompts;
 mod rng;

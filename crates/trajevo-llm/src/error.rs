@@ -9,6 +9,8 @@ pub enum Fault {
     MalformedJson,
     EmptyChoices,
     TooLarge,
+    /// A `command` provider exited non-zero or printed nothing.
+    CommandFailed,
 }
 
 impl Fault {
@@ -21,6 +23,7 @@ impl Fault {
             Fault::MalformedJson => "malformed_json",
             Fault::EmptyChoices => "empty_choices",
             Fault::TooLarge => "too_large",
+            Fault::CommandFailed => "command_failed",
         }
     }
 }

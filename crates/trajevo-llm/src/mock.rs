@@ -175,12 +175,10 @@ async fn chat(State(state): State<Arc<MockState>>, body: String) -> Response {
         .as_array()
         .map(|m| m.iter().filter_map(|x| x["content"].as_str()).collect::<Vec<_>>().join("\n"))
         .unwrap_or_default();
-    let content = if prompt.contains("without code") {
-        hints(&mut rng)
-    } else if fnocode < c.rate_no_code {
+    let content = if fnocode < c.rate_no_code && !prompt.contains("without code") {
         "I would improve the heuristic by considering the social context of each pedestrian.".to_string()
     } else {
-        format!("Here is an improved heuristic.\n\n```python\n{}```\n", heuristic(&mut rng))
+        answer(&prompt, &mut rng)
     };
     let model = request["model"].as_str().unwrap_or("mock").to_string();
     let prompt_tokens = (prompt.len() / 4) as u64;
@@ -193,6 +191,21 @@ async fn chat(State(state): State<Arc<MockState>>, body: String) -> Response {
         "usage": {"prompt_tokens": prompt_tokens, "completion_tokens": completion_tokens, "total_tokens": prompt_tokens + completion_tokens},
     }))
     .into_response()
+}
+
+/// Hints for reflection prompts (those that ask for an answer without code), else a heuristic.
+fn answer(prompt: &str, rng: &mut Rng) -> String {
+    if prompt.contains("without code") {
+        hints(rng)
+    } else {
+        format!("Here is an improved heuristic.\n\n```python\n{}```\n", heuristic(rng))
+    }
+}
+
+/// The mock's answer to a prompt, without the server (for `trajevo-rs mock-answer` and the command
+/// provider's example script).
+pub fn mock_answer(prompt: &str, seed: u64) -> String {
+    answer(prompt, &mut Rng::new(seed, prompt.len() as u64))
 }
 
 const HINTS: &[&str] = &[

@@ -127,6 +127,15 @@ fn run(
     out: *mut u8,
     out_len: usize,
 ) -> String {
+    if let Some(transform) = &request.transform {
+        let call = || -> PyResult<String> {
+            py.import("trajevo_offline")?.getattr("transform")?.call1((transform,))?.extract()
+        };
+        return call().unwrap_or_else(|err| {
+            serde_json::json!({"ok": false, "kind": "python_error", "message": format!("transform failed: {err}")})
+                .to_string()
+        });
+    }
     let call = || -> PyResult<String> {
         // SAFETY: both regions stay mapped and unchanged (by us) until this process exits.
         let obs = unsafe { memoryview(py, dataset.obs.as_ptr() as *mut u8, dataset.obs.len() * 4, false)? };

@@ -250,8 +250,9 @@ impl CandidateExecutor for ForkServer {
             memory_bytes: limits.memory_bytes,
             max_capture_bytes: limits.max_capture_bytes,
             max_output_bytes: limits.max_output_bytes,
+            transform: None,
         };
-        let reply = tokio::time::timeout(limits.timeout + REPLY_GRACE, worker.run(batch, &request)).await;
+        let reply = tokio::time::timeout(limits.timeout + REPLY_GRACE, worker.run_request(batch, &request)).await;
         match reply {
             Ok(Ok(outcome)) if outcome.failure.is_none() => Ok(Execution {
                 outcome,
@@ -274,6 +275,46 @@ impl CandidateExecutor for ForkServer {
                 "the evaluator worker did not answer within {:.0} s of the timeout; it was killed",
                 REPLY_GRACE.as_secs_f64()
             ))),
+        }
+    }
+}
+
+impl ForkServer {
+    /// Runs `trajevo_offline.transform(request_json)` in a sandboxed child (the source is tokenized,
+    /// never executed) and returns the new source.
+    pub async fn transform(&self, request_json: String, timeout: Duration) -> Result<String, ExecutorError> {
+        let _permit = self.pool.permits.clone().acquire_owned().await.expect("semaphore never closed");
+        let mut worker = match self.pool.take() {
+            Some(worker) => worker,
+            None => Worker::spawn(&self.pool.config).await?,
+        };
+        let limits = Limits::default();
+        let request = RunRequest {
+            dataset: 0,
+            source: String::new(),
+            entry: String::new(),
+            seed: 0,
+            samples: SAMPLES as u32,
+            timeout_ms: timeout.as_millis() as u64,
+            memory_bytes: limits.memory_bytes,
+            max_capture_bytes: limits.max_capture_bytes,
+            max_output_bytes: limits.max_output_bytes,
+            transform: Some(request_json),
+        };
+        let empty = ObsBatch { id: 0, agents: Vec::new(), obs: Vec::new() };
+        match tokio::time::timeout(timeout + REPLY_GRACE, worker.run_request(&empty, &request)).await {
+            Ok(Ok(outcome)) => {
+                self.pool.put(worker);
+                match (outcome.source, outcome.failure) {
+                    (Some(source), None) => Ok(source),
+                    (_, failure) => Err(ExecutorError::Worker(format!(
+                        "transform failed: {}",
+                        failure.map(|f| f.to_string()).unwrap_or_else(|| "no result".into())
+                    ))),
+                }
+            }
+            Ok(Err(WorkerFault::Refused(m) | WorkerFault::Lost(m))) => Err(ExecutorError::Worker(m)),
+            Err(_) => Err(ExecutorError::Worker("the worker did not answer a transform request".into())),
         }
     }
 }
@@ -367,10 +408,11 @@ impl Worker {
         Ok(Worker { child, stdin, stdout, memfd, output, loaded: VecDeque::new(), info, _tmp: tmp })
     }
 
-    async fn run(&mut self, batch: &ObsBatch, request: &RunRequest) -> Result<RunOutcome, WorkerFault> {
+    /// Sends `request`, loading `batch` first unless it is loaded (a transform needs no batch: id 0).
+    async fn run_request(&mut self, batch: &ObsBatch, request: &RunRequest) -> Result<RunOutcome, WorkerFault> {
         let lost =
             |what: &str, e: std::io::Error| WorkerFault::Lost(format!("the evaluator worker died ({what}: {e})"));
-        if !self.loaded.contains(&batch.id) {
+        if batch.id != 0 && !self.loaded.contains(&batch.id) {
             let header = protocol::encode_load_header(batch.id, &batch.agents);
             protocol::write_frame_async(&mut self.stdin, protocol::LOAD, &[&header, protocol::f32_bytes(&batch.obs)])
                 .await

@@ -29,6 +29,9 @@ pub(crate) struct RunRequest {
     pub memory_bytes: u64,
     pub max_capture_bytes: usize,
     pub max_output_bytes: u64,
+    /// When set, the child runs `trajevo_offline.transform` on this JSON instead of a candidate.
+    #[serde(default)]
+    pub transform: Option<String>,
 }
 
 /// What happened to one candidate run, as the worker saw it.
@@ -49,6 +52,9 @@ pub struct RunOutcome {
     pub call_seconds: Option<f64>,
     /// Peak resident memory of the child, KiB.
     pub max_rss_kb: u64,
+    /// The result of a transform request.
+    #[serde(default)]
+    pub source: Option<String>,
 }
 
 /// The worker's versions, sent once when it is ready.

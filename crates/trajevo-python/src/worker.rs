@@ -18,6 +18,7 @@ use crate::sys::{self, ExitStatus, OUTPUT_FD};
 use crate::{Failure, FailureKind, child};
 
 const RUNNER_SOURCE: &str = include_str!("../../../python/trajevo_runner.py");
+const OFFLINE_SOURCE: &str = include_str!("../../../python/trajevo_offline.py");
 /// Splits a worker keeps loaded; the parent mirrors this rule to know what is loaded.
 pub(crate) const MAX_DATASETS: usize = 8;
 /// Status JSON larger than this is not read further (a candidate may write to the status pipe).
@@ -83,7 +84,13 @@ fn serve() -> io::Result<()> {
                 protocol::RUN => {
                     let request: RunRequest = serde_json::from_slice(&payload)?;
                     counter += 1;
-                    let reply = match datasets.iter().find(|d| d.id == request.dataset) {
+                    let none = Dataset { id: 0, agents: Vec::new(), obs: Vec::new() };
+                    let dataset = if request.transform.is_some() {
+                        Some(&none)
+                    } else {
+                        datasets.iter().find(|d| d.id == request.dataset)
+                    };
+                    let reply = match dataset {
                         None => Err(format!("dataset {} is not loaded in this worker", request.dataset)),
                         Some(dataset) => {
                             run_candidate(py, &runner, &confinement, dataset, &request, capacity, &tmp_base, counter)
@@ -120,6 +127,8 @@ fn start_python(py: Python<'_>) -> Result<(Bound<'_, PyModule>, WorkerInfo, Conf
     let numpy_version: String = numpy.getattr("__version__").and_then(|v| v.extract()).map_err(describe)?;
     let source = CString::new(RUNNER_SOURCE).expect("runner source has no NUL");
     let runner = PyModule::from_code(py, &source, c"trajevo_runner.py", c"trajevo_runner").map_err(describe)?;
+    let offline = CString::new(OFFLINE_SOURCE).expect("offline source has no NUL");
+    PyModule::from_code(py, &offline, c"trajevo_offline.py", c"trajevo_offline").map_err(describe)?;
     // The interpreter's own paths are what a sandboxed child may read.
     let paths: Vec<String> = py
         .eval(c"[__import__('sys').prefix, __import__('sys').base_prefix, __import__('sys').exec_prefix, *__import__('sys').path]", None, None)
@@ -303,6 +312,7 @@ fn supervise(
     if let Some(r) = &report {
         outcome.scenes_done = r.scenes_done;
         outcome.scene = r.scene;
+        outcome.source = r.source.clone();
     }
     outcome.failure = if timed_out {
         Some(Failure {
@@ -382,4 +392,5 @@ struct ChildStatus {
     kind: Option<FailureKind>,
     message: Option<String>,
     call_seconds: Option<f64>,
+    source: Option<String>,
 }

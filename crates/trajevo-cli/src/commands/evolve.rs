@@ -8,8 +8,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use trajevo_config::{Config, Provider};
 use trajevo_data::Part;
 use trajevo_eval::{BASELINES, EvalTarget};
-use trajevo_evolve::{EvolveError, Progress, RunDir, RunSummary, Search, fitness_scenes, plan};
-use trajevo_llm::{CostMeter, MockServer, OpenAiClient};
+use trajevo_evolve::{AnyLlm, EvolveError, OfflineClient, Progress, RunDir, RunSummary, Search, fitness_scenes, plan};
+use trajevo_llm::{CommandClient, CostMeter, MockServer, OpenAiClient};
 
 use crate::ExitCode;
 use crate::cli::{MockArgs, ResumeArgs, RunArgs};
@@ -79,6 +79,23 @@ pub(crate) async fn mock(args: MockArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+pub(crate) fn mock_answer(seed: Option<u64>) -> anyhow::Result<ExitCode> {
+    let mut input = String::new();
+    std::io::Read::read_to_string(&mut std::io::stdin(), &mut input)?;
+    let request: serde_json::Value =
+        serde_json::from_str(&input).map_err(|e| usage(format!("the request is not JSON: {e}")))?;
+    let prompt: String = request["messages"]
+        .as_array()
+        .map(|m| m.iter().filter_map(|x| x["content"].as_str()).collect::<Vec<_>>().join("\n"))
+        .unwrap_or_default();
+    // Without a seed, vary answers from call to call.
+    let seed = seed.unwrap_or_else(|| {
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
+    });
+    print!("{}", trajevo_llm::mock_answer(&prompt, seed));
+    Ok(ExitCode::SUCCESS)
+}
+
 fn seed_code(config: &Config) -> anyhow::Result<String> {
     match &config.evolution.seed_heuristic {
         Some(path) => std::fs::read_to_string(path)
@@ -99,6 +116,13 @@ fn dry_run(config: &Config) -> String {
     let p = plan(config);
     let provider = match config.llm.provider {
         Provider::Mock => "the built-in mock LLM (a demo: no real model answers)".to_string(),
+        Provider::Command => format!(
+            "the command {:?} (request JSON on stdin, answer on stdout)",
+            config.llm.command.as_ref().map(|c| c.argv.clone()).unwrap_or_default()
+        ),
+        Provider::Offline => {
+            "no LLM: the offline control (constants perturbed and mixed, empty reflections)".to_string()
+        }
         Provider::Openai => format!(
             "{} at {} (key from ${})",
             config.llm.model,
@@ -143,12 +167,23 @@ async fn execute(
             );
             let keyless = trajevo_config::LlmConfig { api_key_env: String::new(), ..llm_config.clone() };
             let client = OpenAiClient::new(&keyless, &server.base_url(), meter.clone())?;
-            (Some(server), client)
+            (Some(server), AnyLlm::Http(client))
         }
         Provider::Openai => {
             let client =
                 OpenAiClient::new(llm_config, &llm_config.base_url, meter.clone()).map_err(|e| usage(e.to_string()))?;
-            (None, client)
+            (None, AnyLlm::Http(client))
+        }
+        Provider::Command => {
+            let client = CommandClient::new(llm_config, meter.clone()).map_err(|e| usage(e.to_string()))?;
+            (None, AnyLlm::Command(client))
+        }
+        Provider::Offline => {
+            eprintln!("offline control: no LLM; the parents' constants are perturbed and mixed");
+            let mut transforms = trajevo_python::ExecutorConfig::new(std::env::current_exe()?);
+            transforms.workers = 1;
+            let client = OfflineClient::new(trajevo_python::ForkServer::new(transforms), config.run.seed);
+            (None, AnyLlm::Offline(client))
         }
     };
     let ev = &config.evaluator;

@@ -20,6 +20,7 @@ pub(crate) async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Run(args) => evolve::run(args).await,
         Command::Resume(args) => evolve::resume(args).await,
         Command::MockLlm(args) => evolve::mock(args).await,
+        Command::MockAnswer { seed } => evolve::mock_answer(seed),
         Command::Eval(args) => eval::run(args).await,
         Command::Baselines(args) => baselines::run(args).await,
         Command::Data(cmd) => data::run(cmd).await,
