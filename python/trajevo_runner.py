@@ -95,7 +95,7 @@ def _store(result, out, n, k, scene):
         )
 
 
-def run(source, entry, obs, agents, rng_seed, out, k):
+def run(source, entry, obs, agents, rng_seed, out, k, time_scenes=False):
     """Runs the candidate over every scene. Returns a JSON status object (a str).
 
     obs: memoryview of float32 [sum(agents), 8, 2]; out: memoryview of float32 [k, agents[s], 12, 2] per scene,
@@ -111,16 +111,26 @@ def run(source, entry, obs, agents, rng_seed, out, k):
         obs_at = 0
         out_at = 0
         calls_started = time.perf_counter()
+        durations = [] if time_scenes else None
+        clock = time.perf_counter
         for scene, n in enumerate(agents):
             trajectory = obs_all[obs_at : obs_at + n * OBS_LEN * 2].reshape(n, OBS_LEN, 2).copy()
             target = out_all[out_at : out_at + k * n * FUT_LEN * 2].reshape(k, n, FUT_LEN, 2)
             _seed(rng_seed)
-            _store(fn(trajectory), target, n, k, scene)
+            if durations is None:
+                result = fn(trajectory)
+            else:
+                started_call = clock()
+                result = fn(trajectory)
+                durations.append(clock() - started_call)
+            _store(result, target, n, k, scene)
             obs_at += n * OBS_LEN * 2
             out_at += k * n * FUT_LEN * 2
             status["scenes_done"] = scene + 1
         status["ok"] = True
         status["call_seconds"] = time.perf_counter() - calls_started
+        if durations is not None:
+            status["scene_seconds"] = durations
     except _Failure as failure:
         status.update(kind=failure.kind, message=failure.message[:_MAX_MESSAGE])
     except MemoryError as err:

@@ -29,6 +29,27 @@ pub(crate) enum Command {
     Eval(EvalArgs),
     /// Score every shipped baseline on the five ETH-UCY splits and SDD.
     Baselines(BaselinesArgs),
+    /// Write a run's best heuristic as a standalone Python module with its provenance.
+    Export {
+        /// A folder made by `trajevo-rs run`.
+        run_dir: PathBuf,
+        /// Where to write it (default: ./trajevo_<split>_<run folder name>.py).
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+    },
+    /// Measure a heuristic's inference time per scene on one core (median and p95 over a split).
+    Time {
+        /// The heuristic file (an exported module or any file defining predict_trajectory).
+        file: PathBuf,
+        #[arg(long, default_value = "zara1", value_parser = parse_split)]
+        split: Split,
+        #[arg(long, default_value = "test", value_parser = parse_part)]
+        part: Part,
+        #[command(flatten)]
+        data: DataDirArg,
+        #[arg(long)]
+        json: bool,
+    },
     /// Show what candidates run under here: sandbox protections, limits, Python, numpy, data.
     Doctor {
         #[command(flatten)]

@@ -61,6 +61,9 @@ pub struct EvalReport {
     /// Taken from the evaluation cache (no evaluation ran).
     #[serde(default)]
     pub from_cache: bool,
+    /// Duration of each scene's call, when the limits asked for it.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub scene_seconds: Vec<f64>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -160,6 +163,7 @@ impl<E: CandidateExecutor> Evaluator<E> {
             output_bytes: outcome.output_bytes,
             max_rss_kb: outcome.max_rss_kb,
             from_cache: false,
+            scene_seconds: outcome.scene_seconds,
         })
     }
 }

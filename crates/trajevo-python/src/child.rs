@@ -143,7 +143,16 @@ fn run(
         let agents = PyList::new(py, &dataset.agents)?;
         runner
             .getattr("run")?
-            .call1((&request.source, &request.entry, obs, agents, request.seed, out, request.samples))?
+            .call1((
+                &request.source,
+                &request.entry,
+                obs,
+                agents,
+                request.seed,
+                out,
+                request.samples,
+                request.time_scenes,
+            ))?
             .extract()
     };
     call().unwrap_or_else(|err| {

@@ -85,6 +85,8 @@ pub struct Limits {
     pub seed: u32,
     /// Name of the function to call.
     pub entry: String,
+    /// Measure the duration of every scene's call (`RunOutcome::scene_seconds`).
+    pub time_scenes: bool,
 }
 
 impl Default for Limits {
@@ -96,6 +98,7 @@ impl Default for Limits {
             max_output_bytes: 8 << 20,
             seed: 3,
             entry: "predict_trajectory".into(),
+            time_scenes: false,
         }
     }
 }
@@ -251,6 +254,7 @@ impl CandidateExecutor for ForkServer {
             max_capture_bytes: limits.max_capture_bytes,
             max_output_bytes: limits.max_output_bytes,
             transform: None,
+            time_scenes: limits.time_scenes,
         };
         let reply = tokio::time::timeout(limits.timeout + REPLY_GRACE, worker.run_request(batch, &request)).await;
         match reply {
@@ -300,6 +304,7 @@ impl ForkServer {
             max_capture_bytes: limits.max_capture_bytes,
             max_output_bytes: limits.max_output_bytes,
             transform: Some(request_json),
+            time_scenes: false,
         };
         let empty = ObsBatch { id: 0, agents: Vec::new(), obs: Vec::new() };
         match tokio::time::timeout(timeout + REPLY_GRACE, worker.run_request(&empty, &request)).await {

@@ -32,6 +32,9 @@ pub(crate) struct RunRequest {
     /// When set, the child runs `trajevo_offline.transform` on this JSON instead of a candidate.
     #[serde(default)]
     pub transform: Option<String>,
+    /// Time every scene's call.
+    #[serde(default)]
+    pub time_scenes: bool,
 }
 
 /// What happened to one candidate run, as the worker saw it.
@@ -55,6 +58,9 @@ pub struct RunOutcome {
     /// The result of a transform request.
     #[serde(default)]
     pub source: Option<String>,
+    /// Duration of each scene's call, when timed.
+    #[serde(default)]
+    pub scene_seconds: Vec<f64>,
 }
 
 /// The worker's versions, sent once when it is ready.

@@ -22,7 +22,7 @@ const OFFLINE_SOURCE: &str = include_str!("../../../python/trajevo_offline.py");
 /// Splits a worker keeps loaded; the parent mirrors this rule to know what is loaded.
 pub(crate) const MAX_DATASETS: usize = 8;
 /// Status JSON larger than this is not read further (a candidate may write to the status pipe).
-const MAX_STATUS_BYTES: usize = 1 << 20;
+const MAX_STATUS_BYTES: usize = 4 << 20;
 
 pub(crate) struct Dataset {
     pub id: u64,
@@ -313,6 +313,7 @@ fn supervise(
         outcome.scenes_done = r.scenes_done;
         outcome.scene = r.scene;
         outcome.source = r.source.clone();
+        outcome.scene_seconds = r.scene_seconds.clone().unwrap_or_default();
     }
     outcome.failure = if timed_out {
         Some(Failure {
@@ -393,4 +394,5 @@ struct ChildStatus {
     message: Option<String>,
     call_seconds: Option<f64>,
     source: Option<String>,
+    scene_seconds: Option<Vec<f64>>,
 }

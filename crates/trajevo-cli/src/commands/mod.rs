@@ -14,6 +14,7 @@ pub(crate) mod data;
 mod doctor;
 mod eval;
 mod evolve;
+mod export;
 
 pub(crate) async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
@@ -25,6 +26,10 @@ pub(crate) async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Baselines(args) => baselines::run(args).await,
         Command::Data(cmd) => data::run(cmd).await,
         Command::Doctor { data, json } => doctor::run(&data_dir(&data), json).await,
+        Command::Export { run_dir, out } => export::export(&run_dir, out),
+        Command::Time { file, split, part, data, json } => {
+            export::time(&file, split, part, &data_dir(&data), json).await
+        }
     }
 }
 

@@ -1,0 +1,108 @@
+//! `export` (a run's best heuristic as a standalone module) and `time` (its inference time).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use serde_json::json;
+use trajevo_data::{Part, Split};
+use trajevo_eval::{EvalTarget, Evaluator};
+use trajevo_evolve::RunSummary;
+use trajevo_python::{ExecutorConfig, ForkServer, Limits};
+
+use crate::ExitCode;
+use crate::exit::{CANDIDATE_FAILED, usage};
+
+pub(crate) fn export(run_dir: &Path, out: Option<PathBuf>) -> anyhow::Result<ExitCode> {
+    let read = |name: &str| {
+        std::fs::read_to_string(run_dir.join(name)).map_err(|e| {
+            usage(format!("{}: {e} (is this a finished `trajevo-rs run` folder?)", run_dir.join(name).display()))
+        })
+    };
+    let summary: RunSummary = serde_json::from_str(&read("summary.json")?).context("summary.json is not readable")?;
+    let config = read("config.toml")?;
+    let code = read("best.py")?;
+    let rng_seed = config
+        .lines()
+        .skip_while(|l| l.trim() != "[evaluator]")
+        .find_map(|l| l.trim().strip_prefix("rng_seed = ").map(str::to_string))
+        .unwrap_or_else(|| "3".into());
+    let f = |v: Option<f64>| v.map(|v| format!("{v:.4}")).unwrap_or_else(|| "not measured".into());
+    let header = format!(
+        "\"\"\"Trajectory-prediction heuristic evolved by trajevo-rs {version}.\n\n\
+         Run:       {run} ({status}), candidate {id}\n\
+         Held out:  {split} (never seen during the search)\n\
+         Fitness:   {split} {part}, {scenes} scenes, metric {metric}: J {j:.4}, minADE {ade}, minFDE {fde}\n\
+         Test:      {split} test: minADE {tade}, minFDE {tfde} (scored once, at the end of the run)\n\
+         Seed J:    {seed_j:.4} (the heuristic the search started from)\n\
+         Protocol:  predict_trajectory(trajectory [N, 8, 2] float32, absolute positions in metres)\n\
+         \x20          -> [20, N, 12, 2]: 20 futures of the whole scene; numpy's global RNG was reset with\n\
+         \x20          np.random.seed({rng_seed}) before every scene; joint best-of-20, J = 0.6 minADE + 0.4 minFDE.\n\n\
+         Usage:     from <this module> import predict_trajectory\n\"\"\"\n\n",
+        version = env!("CARGO_PKG_VERSION"),
+        run = run_dir.display(),
+        status = summary.status,
+        id = summary.best_id,
+        split = summary.split,
+        part = summary.fitness_part,
+        scenes = summary.fitness_scenes,
+        metric = summary.metric,
+        j = summary.best_objective,
+        ade = f(summary.best_min_ade),
+        fde = f(summary.best_min_fde),
+        tade = f(summary.test_min_ade),
+        tfde = f(summary.test_min_fde),
+        seed_j = summary.seed_objective,
+    );
+    let name =
+        run_dir.file_name().map(|n| n.to_string_lossy().replace(['-', '.'], "_")).unwrap_or_else(|| "run".into());
+    let out = out.unwrap_or_else(|| PathBuf::from(format!("trajevo_{}_{name}.py", summary.split)));
+    std::fs::write(&out, format!("{header}{code}")).with_context(|| format!("cannot write {}", out.display()))?;
+    println!("{}", out.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+pub(crate) async fn time(
+    file: &Path,
+    split: Split,
+    part: Part,
+    data_dir: &Path,
+    as_json: bool,
+) -> anyhow::Result<ExitCode> {
+    let source = std::fs::read_to_string(file).map_err(|e| usage(format!("cannot read {}: {e}", file.display())))?;
+    let target = EvalTarget::new(split, part, trajevo_data::load_split(data_dir, split, part)?);
+    let program = std::env::current_exe().context("cannot locate the trajevo-rs binary")?;
+    let mut config = ExecutorConfig::new(program);
+    config.workers = 1;
+    let limits = Limits { time_scenes: true, timeout: std::time::Duration::from_secs(600), ..Limits::default() };
+    let evaluator = Evaluator::new(ForkServer::new(config), limits, Default::default());
+    let report = evaluator.evaluate(&source, &target).await.context("timing failed")?;
+    if let Some(f) = &report.failure {
+        eprintln!("error: the heuristic failed: {f}");
+        return Ok(ExitCode::from(CANDIDATE_FAILED));
+    }
+    let mut times = report.scene_seconds.clone();
+    times.sort_by(f64::total_cmp);
+    let pick = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize] * 1e3;
+    let mean = times.iter().sum::<f64>() / times.len() as f64 * 1e3;
+    let agents = target.scenes.total_agents() as f64 / target.scenes.len() as f64;
+    if as_json {
+        let v = json!({
+            "heuristic": file.display().to_string(), "split": split.name(), "part": part.name(), "scenes": times.len(),
+            "mean_agents": agents, "median_ms": pick(0.5), "p95_ms": pick(0.95), "mean_ms": mean, "max_ms": pick(1.0),
+        });
+        println!("{v}");
+    } else {
+        println!("heuristic   {}", file.display());
+        println!(
+            "scenes      {} ({split} {part}, {agents:.1} agents on average), one core, numpy reseeded per scene",
+            times.len()
+        );
+        println!(
+            "per scene   median {:.3} ms, p95 {:.3} ms, mean {mean:.3} ms, max {:.3} ms",
+            pick(0.5),
+            pick(0.95),
+            pick(1.0)
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
