@@ -29,6 +29,13 @@ pub(crate) enum Command {
     Eval(EvalArgs),
     /// Score every shipped baseline on the five ETH-UCY splits and SDD.
     Baselines(BaselinesArgs),
+    /// Write report.html into a run folder: convergence, best-index histograms, example scenes, figures.
+    Report {
+        /// A folder made by `trajevo-rs run`.
+        run_dir: PathBuf,
+        #[command(flatten)]
+        data: DataDirArg,
+    },
     /// Write a run's best heuristic as a standalone Python module with its provenance.
     Export {
         /// A folder made by `trajevo-rs run`.

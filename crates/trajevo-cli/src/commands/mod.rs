@@ -15,6 +15,7 @@ mod doctor;
 mod eval;
 mod evolve;
 mod export;
+mod report;
 
 pub(crate) async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
@@ -27,6 +28,7 @@ pub(crate) async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Data(cmd) => data::run(cmd).await,
         Command::Doctor { data, json } => doctor::run(&data_dir(&data), json).await,
         Command::Export { run_dir, out } => export::export(&run_dir, out),
+        Command::Report { run_dir, data } => report::run(&run_dir, data).await,
         Command::Time { file, split, part, data, json } => {
             export::time(&file, split, part, &data_dir(&data), json).await
         }
