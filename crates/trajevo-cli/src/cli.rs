@@ -29,6 +29,8 @@ pub(crate) enum Command {
     Eval(EvalArgs),
     /// Score every shipped baseline on the five ETH-UCY splits and SDD.
     Baselines(BaselinesArgs),
+    /// One evolution per held-out split (and seed), then the paper-style tables with the baselines.
+    Sweep(SweepArgs),
     /// Write report.html into a run folder: convergence, best-index histograms, example scenes, figures.
     Report {
         /// A folder made by `trajevo-rs run`.
@@ -79,6 +81,27 @@ pub(crate) struct RunArgs {
     /// Print the resolved config and what the budget implies, then stop.
     #[arg(long)]
     pub dry_run: bool,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct SweepArgs {
+    /// The run configuration; its run.split and run.seed are replaced by each sweep point.
+    pub config: PathBuf,
+    #[arg(long, value_delimiter = ',', default_value = "eth,hotel,univ,zara1,zara2", value_parser = parse_split)]
+    pub splits: Vec<Split>,
+    #[arg(long, value_delimiter = ',', default_value = "0")]
+    pub seeds: Vec<u64>,
+    /// Runs at once; the LLM concurrency and the cores are shared between them (default 2).
+    #[arg(long, default_value_t = 2)]
+    pub parallel: usize,
+    /// The sweep folder (default: <run.output_dir>/sweep-<run.name>); rerun the command to resume.
+    #[arg(long, value_name = "DIR")]
+    pub output_dir: Option<PathBuf>,
+    #[arg(long)]
+    pub json: bool,
+    /// Also write the tables as CSV to this file.
+    #[arg(long, value_name = "FILE")]
+    pub csv: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]

@@ -16,6 +16,7 @@ mod eval;
 mod evolve;
 mod export;
 mod report;
+mod sweep;
 
 pub(crate) async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
@@ -29,6 +30,7 @@ pub(crate) async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Doctor { data, json } => doctor::run(&data_dir(&data), json).await,
         Command::Export { run_dir, out } => export::export(&run_dir, out),
         Command::Report { run_dir, data } => report::run(&run_dir, data).await,
+        Command::Sweep(args) => sweep::run(args).await,
         Command::Time { file, split, part, data, json } => {
             export::time(&file, split, part, &data_dir(&data), json).await
         }

@@ -1,0 +1,249 @@
+//! `sweep`: the leave-one-out protocol over splits and seeds, then the paper-style tables.
+
+use std::path::Path;
+
+use anyhow::Context;
+use futures_util::StreamExt;
+use serde_json::json;
+use trajevo_config::Config;
+use trajevo_data::{Part, Split};
+use trajevo_eval::{BASELINES, EvalTarget};
+use trajevo_evolve::RunSummary;
+use trajevo_metrics::MetricMode;
+
+use crate::ExitCode;
+use crate::cli::SweepArgs;
+use crate::exit::usage;
+
+const TABLE_BASELINES: [&str; 3] = ["CVM", "CVM-S", "LinReg"];
+
+pub(crate) async fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
+    let base = Config::load(&args.config).map_err(|e| usage(e.to_string()))?;
+    if args.splits.contains(&Split::Sdd) {
+        return Err(usage("--splits: sdd is never trained on (every sweep tests on it)"));
+    }
+    if args.seeds.is_empty() || args.parallel == 0 {
+        return Err(usage("--seeds needs at least one seed and --parallel at least 1"));
+    }
+    let config_dir = args.config.parent().map(Path::to_path_buf).unwrap_or_default();
+    let folder =
+        args.output_dir.clone().unwrap_or_else(|| base.run.output_dir.join(format!("sweep-{}", base.run.name)));
+    std::fs::create_dir_all(&folder).with_context(|| format!("cannot create {}", folder.display()))?;
+    let points: Vec<(Split, u64)> =
+        args.splits.iter().flat_map(|&s| args.seeds.iter().map(move |&seed| (s, seed))).collect();
+    let per_run_llm = (base.llm.max_concurrency / args.parallel).max(1);
+    let per_run_workers = (super::cores() / args.parallel).max(1);
+    eprintln!(
+        "sweep of {} runs in {} ({} at once); rerun the same command to resume",
+        points.len(),
+        folder.display(),
+        args.parallel
+    );
+
+    let jobs = points.iter().map(|&(split, seed)| {
+        let (base, folder, config_dir) = (base.clone(), folder.clone(), config_dir.clone());
+        async move {
+            let result = one_run(base, &folder, &config_dir, split, seed, per_run_llm, per_run_workers).await;
+            match &result {
+                Ok(s) => eprintln!("  {split} seed {seed}: {} (best J {:.4})", s.status, s.best_objective),
+                Err(e) => eprintln!("  {split} seed {seed}: failed: {e:#}"),
+            }
+            ((split, seed), result)
+        }
+    });
+    let mut results: Vec<((Split, u64), anyhow::Result<RunSummary>)> =
+        futures_util::stream::iter(jobs).buffer_unordered(args.parallel).collect().await;
+    results.sort_by_key(|r| r.0);
+    let mut summaries = Vec::new();
+    for ((split, seed), r) in results {
+        summaries.push(((split, seed), r.with_context(|| format!("the run for {split}, seed {seed}"))?));
+    }
+
+    // Baselines and every best on SDD, which no run ever saw.
+    let root = super::resolve_data_dir(base.data.dir.clone().map(|d| config_dir.join(d)));
+    let evaluator = super::build_evaluator(super::cores(), 120.0, 4096, base.evaluator.rng_seed, MetricMode::Joint)?;
+    let sdd = EvalTarget::new(Split::Sdd, Part::Test, trajevo_data::load_split(&root, Split::Sdd, Part::Test)?);
+    let mut baseline_rows = Vec::new();
+    for name in TABLE_BASELINES {
+        let source = BASELINES.iter().find(|b| b.name == name).expect("shipped").source;
+        let mut cells = Vec::new();
+        for &split in &args.splits {
+            let target = EvalTarget::new(split, Part::Test, trajevo_data::load_split(&root, split, Part::Test)?);
+            let s = evaluator.evaluate(source, &target).await?.summary.context("a baseline failed")?;
+            cells.push((split, vec![(s.min_ade, s.min_fde)]));
+        }
+        let s = evaluator.evaluate(source, &sdd).await?.summary.context("a baseline failed on SDD")?;
+        baseline_rows.push((name.to_string(), cells, vec![(s.min_ade, s.min_fde)]));
+    }
+    let mut evolved = Vec::new();
+    let mut evolved_sdd = Vec::new();
+    for &split in &args.splits {
+        let mut figures = Vec::new();
+        for ((s, _), summary) in summaries.iter().filter(|((s, _), _)| *s == split) {
+            if let (Some(a), Some(f)) = (summary.test_min_ade, summary.test_min_fde) {
+                figures.push((a, f));
+            }
+            let code = std::fs::read_to_string(Path::new(&summary.run_dir).join("best.py"))?;
+            if let Some(x) = evaluator.evaluate(&code, &sdd).await?.summary {
+                evolved_sdd.push((*s, x.min_ade, x.min_fde));
+            }
+        }
+        evolved.push((split, figures));
+    }
+    let evolved_sdd_all: Vec<(f64, f64)> = evolved_sdd.iter().map(|&(_, a, f)| (a, f)).collect();
+    let mut rows = baseline_rows;
+    rows.push(("trajevo-rs (evolved)".into(), evolved, evolved_sdd_all));
+
+    let text = render_tables(&rows, &args.splits, args.seeds.len());
+    if let Some(path) = &args.csv {
+        std::fs::write(path, csv(&rows)).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    if args.json {
+        let v = json!({
+            "metric": "joint", "seeds": args.seeds, "splits": args.splits.iter().map(|s| s.name()).collect::<Vec<_>>(),
+            "runs": summaries.iter().map(|((s, seed), r)| json!({"split": s.name(), "seed": seed, "run_dir": r.run_dir, "status": r.status,
+                "best_objective": r.best_objective, "test_min_ade": r.test_min_ade, "test_min_fde": r.test_min_fde})).collect::<Vec<_>>(),
+            "table": rows.iter().map(|(name, cells, sdd)| json!({"method": name,
+                "eth_ucy": cells.iter().map(|(s, v)| json!({"split": s.name(), "values": v})).collect::<Vec<_>>(),
+                "sdd": sdd})).collect::<Vec<_>>(),
+        });
+        println!("{v}");
+    } else {
+        print!("{text}");
+    }
+    std::fs::write(folder.join("tables.md"), &text)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Runs (or resumes, or reuses) the run of one sweep point in `<folder>/<split>-s<seed>/`.
+async fn one_run(
+    mut config: Config,
+    folder: &Path,
+    config_dir: &Path,
+    split: Split,
+    seed: u64,
+    llm: usize,
+    workers: usize,
+) -> anyhow::Result<RunSummary> {
+    let point = folder.join(format!("{split}-s{seed}"));
+    std::fs::create_dir_all(&point)?;
+    let existing = std::fs::read_dir(&point)?
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.join("config.toml").is_file() && !p.ends_with("cache"));
+    if let Some(run) = &existing {
+        if let Some(s) = summary_of(run).filter(|s| s.status == "completed" || s.status == "cost_cap") {
+            return Ok(s);
+        }
+    }
+    let exe = std::env::current_exe()?;
+    let log = std::fs::File::create(point.join("log.txt"))?;
+    let mut cmd = tokio::process::Command::new(exe);
+    match &existing {
+        Some(run) => {
+            cmd.arg("resume").arg(run);
+        }
+        None => {
+            config.run.split = Some(split);
+            config.run.seed = seed;
+            config.llm.mock.seed = seed;
+            config.run.name = format!("{split}-s{seed}");
+            config.llm.max_concurrency = llm;
+            config.evaluator.workers = Some(workers);
+            if let Some(s) = &config.evolution.seed_heuristic {
+                config.evolution.seed_heuristic = Some(config_dir.join(s));
+            }
+            let cfg = point.join("run.toml");
+            std::fs::write(&cfg, config.to_toml())?;
+            cmd.arg("run").arg(&cfg).arg("--output-dir").arg(&point);
+        }
+    }
+    let status = cmd.stdout(log.try_clone()?).stderr(log).kill_on_drop(true).status().await?;
+    let run = std::fs::read_dir(&point)?
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.join("config.toml").is_file())
+        .context("no run folder")?;
+    match summary_of(&run) {
+        Some(s) if status.success() => Ok(s),
+        _ => anyhow::bail!("the run exited with {status}; see {}", point.join("log.txt").display()),
+    }
+}
+
+fn summary_of(run: &Path) -> Option<RunSummary> {
+    serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).ok()?).ok()
+}
+
+type Row = (String, Vec<(Split, Vec<(f64, f64)>)>, Vec<(f64, f64)>);
+
+fn mean_std(values: &[f64]) -> (f64, f64) {
+    let n = values.len().max(1) as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let var = if values.len() > 1 { values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0) } else { 0.0 };
+    (mean, var.sqrt())
+}
+
+fn cell(values: &[(f64, f64)], scale: f64, d: usize) -> String {
+    if values.is_empty() {
+        return "-".into();
+    }
+    let (a, sa) = mean_std(&values.iter().map(|v| v.0 * scale).collect::<Vec<_>>());
+    let (f, sf) = mean_std(&values.iter().map(|v| v.1 * scale).collect::<Vec<_>>());
+    if values.len() > 1 { format!("{a:.d$}±{sa:.d$}/{f:.d$}±{sf:.d$}") } else { format!("{a:.d$}/{f:.d$}") }
+}
+
+fn render_tables(rows: &[Row], splits: &[Split], seeds: usize) -> String {
+    let mut s = format!(
+        "\nETH-UCY, held-out test splits: minADE/minFDE in metres (joint best-of-20, seed 3 per scene); evolved: mean ± std over {seeds} seed(s)\n\n| method |"
+    );
+    for split in splits {
+        s.push_str(&format!(" {split} |"));
+    }
+    s.push_str(" avg |\n|---|");
+    s.push_str(&"---|".repeat(splits.len() + 1));
+    s.push('\n');
+    for (name, cells, _) in rows {
+        s.push_str(&format!("| {name} |"));
+        let mut means = Vec::new();
+        for (_, values) in cells {
+            s.push_str(&format!(" {} |", cell(values, 1.0, 3)));
+            if !values.is_empty() {
+                means.push((
+                    mean_std(&values.iter().map(|v| v.0).collect::<Vec<_>>()).0,
+                    mean_std(&values.iter().map(|v| v.1).collect::<Vec<_>>()).0,
+                ));
+            }
+        }
+        let avg = if means.len() == cells.len() && !means.is_empty() {
+            let n = means.len() as f64;
+            format!(
+                "{:.3}/{:.3}",
+                means.iter().map(|m| m.0).sum::<f64>() / n,
+                means.iter().map(|m| m.1).sum::<f64>() / n
+            )
+        } else {
+            "-".into()
+        };
+        s.push_str(&format!(" {avg} |\n"));
+    }
+    s.push_str("\nSDD (never seen; every evolved heuristic of the sweep), minADE/minFDE in pixels\n\n| method | sdd (px) |\n|---|---|\n");
+    for (name, _, sdd) in rows {
+        s.push_str(&format!("| {name} | {} |\n", cell(sdd, 100.0, 2)));
+    }
+    s
+}
+
+fn csv(rows: &[Row]) -> String {
+    let mut s = String::from("method,split,min_ade,min_fde,n\n");
+    for (name, cells, sdd) in rows {
+        for (split, values) in cells {
+            let (a, _) = mean_std(&values.iter().map(|v| v.0).collect::<Vec<_>>());
+            let (f, _) = mean_std(&values.iter().map(|v| v.1).collect::<Vec<_>>());
+            s.push_str(&format!("{name},{split},{a:.6},{f:.6},{}\n", values.len()));
+        }
+        let (a, _) = mean_std(&sdd.iter().map(|v| v.0).collect::<Vec<_>>());
+        let (f, _) = mean_std(&sdd.iter().map(|v| v.1).collect::<Vec<_>>());
+        s.push_str(&format!("{name},sdd,{a:.6},{f:.6},{}\n", sdd.len()));
+    }
+    s
+}

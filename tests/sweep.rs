@@ -1,0 +1,63 @@
+//! `sweep` with the mock over the five splits and two seeds: both tables with the baselines, CSV,
+//! and a rerun that resumes (reuses every finished run).
+
+mod common;
+
+use std::process::Command;
+
+#[test]
+fn sweep_prints_both_tables_and_resumes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tmp.path().join("sweep.toml");
+    let text = common::repo_file("configs/quickstart.toml")
+        .replacen("budget = 30", "budget = 10", 1)
+        .replacen("latency_ms = 50", "latency_ms = 5", 1)
+        .replacen("max_scenes_per_file = 60", "max_scenes_per_file = 30", 1);
+    std::fs::write(&cfg, text).unwrap();
+    let folder = tmp.path().join("sweep");
+    let csv = tmp.path().join("tables.csv");
+    let sweep = || {
+        Command::new(common::worker_program())
+            .args([
+                "sweep",
+                cfg.to_str().unwrap(),
+                "--seeds",
+                "0,1",
+                "--output-dir",
+                folder.to_str().unwrap(),
+                "--csv",
+                csv.to_str().unwrap(),
+            ])
+            .env("TRAJEVO_DATA", common::data_dir())
+            .output()
+            .unwrap()
+    };
+    let o = sweep();
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("| method | eth | hotel | univ | zara1 | zara2 | avg |"), "{out}");
+    for row in ["| CVM |", "| CVM-S |", "| LinReg |", "| trajevo-rs (evolved) |", "sdd (px)"] {
+        assert!(out.contains(row), "missing {row}: {out}");
+    }
+    // CVM on SDD in pixels, as published.
+    assert!(out.contains("| CVM | 18.82/37.95 |"), "{out}");
+    let runs = std::fs::read_dir(&folder).unwrap().flatten().filter(|e| e.path().is_dir()).count();
+    assert_eq!(runs, 10);
+    let csv_text = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(csv_text.lines().count(), 1 + 4 * 6, "{csv_text}");
+
+    // Rerunning resumes: every run is finished, nothing runs again.
+    let started = std::time::Instant::now();
+    let o = sweep();
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(String::from_utf8_lossy(&o.stdout), out);
+    for point in std::fs::read_dir(&folder).unwrap().flatten().filter(|e| e.path().is_dir()) {
+        let folders = std::fs::read_dir(point.path())
+            .unwrap()
+            .flatten()
+            .filter(|e| e.path().join("config.toml").is_file())
+            .count();
+        assert_eq!(folders, 1, "a finished run was started again in {}", point.path().display());
+    }
+    assert!(started.elapsed().as_secs() < 60);
+}
