@@ -111,28 +111,11 @@ impl LlmClient for CommandClient {
         let started = Instant::now();
         let result = with_retries(&self.policy, |_| self.attempt(&request)).await;
         // A command reports no usage: estimate tokens as characters / 4 (for the cost report).
-        let prompt_tokens = request.messages.iter().map(|m| m.content.len() as u64 / 4).sum();
-        match result {
-            Ok((content, faults)) => {
-                let completion_tokens = content.len() as u64 / 4;
-                let retries = faults.len() as u64;
-                let cost_usd =
-                    self.meter.record(request.operator, prompt_tokens, completion_tokens, &faults, retries, true);
-                Ok(ChatResponse {
-                    content,
-                    prompt_tokens,
-                    completion_tokens,
-                    cost_usd,
-                    attempts: retries as u32 + 1,
-                    faults,
-                    latency_s: started.elapsed().as_secs_f64(),
-                })
-            }
-            Err((err, faults)) => {
-                let retries = faults.len() as u64 - u64::from(matches!(err, LlmError::Exhausted { .. }));
-                self.meter.record(request.operator, 0, 0, &faults, retries, false);
-                Err(err)
-            }
-        }
+        let prompt_tokens: u64 = request.messages.iter().map(|m| m.content.len() as u64 / 4).sum();
+        let result = result.map(|(content, faults)| {
+            let completion_tokens = content.len() as u64 / 4;
+            ((content, prompt_tokens, completion_tokens), faults)
+        });
+        self.meter.settle(request.operator, result, started.elapsed().as_secs_f64())
     }
 }

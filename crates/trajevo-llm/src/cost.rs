@@ -83,6 +83,37 @@ impl CostMeter {
         *t.calls_by_operator.entry(operator).or_default() += 1;
     }
 
+    /// Books the outcome of a retried call (the answer with its prompt and completion tokens, or the
+    /// error, and the faults met either way) and turns it into the caller's result.
+    pub(crate) fn settle(
+        &self,
+        operator: Operator,
+        result: crate::retry::Retried<(String, u64, u64)>,
+        latency_s: f64,
+    ) -> Result<crate::ChatResponse, LlmError> {
+        match result {
+            Ok(((content, prompt_tokens, completion_tokens), faults)) => {
+                let retries = faults.len() as u64;
+                let cost_usd = self.record(operator, prompt_tokens, completion_tokens, &faults, retries, true);
+                Ok(crate::ChatResponse {
+                    content,
+                    prompt_tokens,
+                    completion_tokens,
+                    cost_usd,
+                    attempts: retries as u32 + 1,
+                    faults,
+                    latency_s,
+                })
+            }
+            Err((err, faults)) => {
+                // After the last transient fault of an exhausted call nothing was retried.
+                let retries = faults.len() as u64 - u64::from(matches!(err, LlmError::Exhausted { .. }));
+                self.record(operator, 0, 0, &faults, retries, false);
+                Err(err)
+            }
+        }
+    }
+
     pub fn totals(&self) -> Totals {
         self.totals.lock().expect("meter lock").clone()
     }

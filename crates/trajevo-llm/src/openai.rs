@@ -182,29 +182,7 @@ impl LlmClient for OpenAiClient {
         self.meter.admit()?;
         let started = Instant::now();
         let result = with_retries(&self.policy, |_| self.attempt(&request)).await;
-        let latency_s = started.elapsed().as_secs_f64();
-        match result {
-            Ok(((content, prompt_tokens, completion_tokens), faults)) => {
-                let retries = faults.len() as u64;
-                let cost_usd =
-                    self.meter.record(request.operator, prompt_tokens, completion_tokens, &faults, retries, true);
-                Ok(ChatResponse {
-                    content,
-                    prompt_tokens,
-                    completion_tokens,
-                    cost_usd,
-                    attempts: faults.len() as u32 + 1,
-                    faults,
-                    latency_s,
-                })
-            }
-            Err((err, faults)) => {
-                // After the last transient fault of an exhausted call nothing was retried.
-                let retries = faults.len() as u64 - u64::from(matches!(err, LlmError::Exhausted { .. }));
-                self.meter.record(request.operator, 0, 0, &faults, retries, false);
-                Err(err)
-            }
-        }
+        self.meter.settle(request.operator, result, started.elapsed().as_secs_f64())
     }
 }
 

@@ -36,12 +36,12 @@ pub(crate) enum AttemptError {
     Fatal(LlmError),
 }
 
+/// A retried call's outcome: the value or the error, with the transient faults met on the way.
+pub(crate) type Retried<T> = Result<(T, Vec<Fault>), (LlmError, Vec<Fault>)>;
+
 /// Runs `attempt(n)` until it succeeds, fails fatally, or the retries are used up; sleeps between
 /// attempts per `policy` (tokio time, so tests can pause the clock). Returns the value and the faults met.
-pub(crate) async fn with_retries<T, F, Fut>(
-    policy: &RetryPolicy,
-    mut attempt: F,
-) -> Result<(T, Vec<Fault>), (LlmError, Vec<Fault>)>
+pub(crate) async fn with_retries<T, F, Fut>(policy: &RetryPolicy, mut attempt: F) -> Retried<T>
 where
     F: FnMut(u32) -> Fut,
     Fut: Future<Output = Result<T, AttemptError>>,
