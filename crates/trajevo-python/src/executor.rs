@@ -228,11 +228,7 @@ impl ForkServer {
 
 impl CandidateExecutor for ForkServer {
     async fn execute(&self, source: &str, batch: &Arc<ObsBatch>, limits: &Limits) -> Result<Execution, ExecutorError> {
-        let permit = self.pool.permits.clone().acquire_owned().await.expect("semaphore never closed");
-        let mut worker = match self.pool.take() {
-            Some(worker) => worker,
-            None => Worker::spawn(&self.pool.config).await?,
-        };
+        let (permit, mut worker) = self.checkout().await?;
         let len = batch.prediction_len();
         let capacity = self.pool.config.output_capacity;
         if (len * 4) as u64 > capacity {
@@ -284,14 +280,20 @@ impl CandidateExecutor for ForkServer {
 }
 
 impl ForkServer {
-    /// Runs `trajevo_offline.transform(request_json)` in a sandboxed child (the source is tokenized,
-    /// never executed) and returns the new source.
-    pub async fn transform(&self, request_json: String, timeout: Duration) -> Result<String, ExecutorError> {
-        let _permit = self.pool.permits.clone().acquire_owned().await.expect("semaphore never closed");
-        let mut worker = match self.pool.take() {
+    /// A slot and an idle worker (a new one when none is idle).
+    async fn checkout(&self) -> Result<(OwnedSemaphorePermit, Worker), ExecutorError> {
+        let permit = self.pool.permits.clone().acquire_owned().await.expect("semaphore never closed");
+        let worker = match self.pool.take() {
             Some(worker) => worker,
             None => Worker::spawn(&self.pool.config).await?,
         };
+        Ok((permit, worker))
+    }
+
+    /// Runs `trajevo_offline.transform(request_json)` in a sandboxed child (the source is tokenized,
+    /// never executed) and returns the new source.
+    pub async fn transform(&self, request_json: String, timeout: Duration) -> Result<String, ExecutorError> {
+        let (_permit, mut worker) = self.checkout().await?;
         let limits = Limits::default();
         let request = RunRequest {
             dataset: 0,
