@@ -458,8 +458,9 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
     /// One LLM call, answered from the journal when it was made before.
     async fn ask(&self, key: String, operator: Operator, messages: Vec<Message>) -> Result<ChatResponse, AskError> {
         if let Some(previous) = self.replay.llm.get(&key) {
-            if let Ok(response) = previous {
-                self.meter.replay(operator, response);
+            match previous {
+                Ok(response) => self.meter.replay(operator, response),
+                Err(_) => self.meter.replay_failure(operator),
             }
             return previous.clone().map_err(AskError::Failed);
         }

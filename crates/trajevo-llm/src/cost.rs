@@ -114,6 +114,14 @@ impl CostMeter {
         }
     }
 
+    /// Books a failed call taken from the journal (a resumed run).
+    pub fn replay_failure(&self, operator: Operator) {
+        let mut t = self.totals.lock().expect("meter lock");
+        t.calls += 1;
+        t.failed_calls += 1;
+        *t.calls_by_operator.entry(operator).or_default() += 1;
+    }
+
     pub fn totals(&self) -> Totals {
         self.totals.lock().expect("meter lock").clone()
     }
@@ -133,8 +141,9 @@ mod tests {
         meter.record(Operator::Mutation, 1000, 500, &[Fault::RateLimited], 1, true);
         let err = meter.admit().unwrap_err();
         assert!(matches!(err, LlmError::CostCap { .. }), "{err:?}");
+        meter.replay_failure(Operator::Crossover);
         let t = meter.totals();
-        assert_eq!((t.calls, t.retries, t.prompt_tokens), (2, 1, 2000));
+        assert_eq!((t.calls, t.failed_calls, t.retries, t.prompt_tokens), (3, 1, 1, 2000));
         assert_eq!(t.faults[&Fault::RateLimited], 1);
     }
 }
