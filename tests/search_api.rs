@@ -73,18 +73,22 @@ fn journal(dir: &std::path::Path) -> Vec<Event> {
     text.lines().map(|l| serde_json::from_str(l).unwrap()).collect()
 }
 
-#[tokio::test]
-async fn identical_code_is_evaluated_once_and_answers_without_code_fail() {
-    let dir = tempfile::tempdir().unwrap();
-    let summary = search(usize::MAX, dir.path()).await;
-    assert_eq!(summary.status, "completed");
-    let records: Vec<_> = journal(dir.path())
+fn candidates(dir: &std::path::Path) -> Vec<trajevo_evolve::CandidateRecord> {
+    journal(dir)
         .into_iter()
         .filter_map(|e| match e {
             Event::Candidate(r) => Some(r),
             _ => None,
         })
-        .collect();
+        .collect()
+}
+
+#[tokio::test]
+async fn identical_code_is_evaluated_once_and_answers_without_code_fail() {
+    let dir = tempfile::tempdir().unwrap();
+    let summary = search(usize::MAX, dir.path()).await;
+    assert_eq!(summary.status, "completed");
+    let records = candidates(dir.path());
     let with_code: Vec<_> = records.iter().filter(|r| r.code_hash.is_some() && r.id != "seed").collect();
     // Every LLM-written candidate is the same CVM-S: one evaluation, the rest cached.
     assert!(with_code.len() > 5);
@@ -121,13 +125,7 @@ async fn hopeless_candidates_are_stopped_early_and_never_become_elites() {
     assert_eq!(summary.status, "completed");
     let early = summary.failures_by_kind.get("early_stopped").copied().unwrap_or(0);
     assert!(early > 0, "{summary:?}");
-    let records: Vec<_> = journal(dir.path())
-        .into_iter()
-        .filter_map(|e| match e {
-            Event::Candidate(r) => Some(r),
-            _ => None,
-        })
-        .collect();
+    let records = candidates(dir.path());
     let stopped: Vec<_> =
         records.iter().filter(|r| r.failure.as_ref().is_some_and(|f| f.kind.as_str() == "early_stopped")).collect();
     assert!(stopped.iter().all(|r| r.summary.is_none() && r.failure.as_ref().unwrap().message.contains("partial J")));

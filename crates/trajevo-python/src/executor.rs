@@ -259,7 +259,7 @@ impl CandidateExecutor for ForkServer {
                 predictions: Some(Predictions { worker: Some(worker), pool: self.pool.clone(), len, _permit: permit }),
             }),
             Ok(Ok(outcome)) => {
-                if worker.clear_output(len as u64 as usize * 4).is_ok() {
+                if worker.clear_output(len * 4).is_ok() {
                     self.pool.put(worker);
                 }
                 Ok(Execution { outcome, predictions: None })

@@ -79,20 +79,19 @@ pub(crate) async fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
     let mut evolved_sdd = Vec::new();
     for &split in &args.splits {
         let mut figures = Vec::new();
-        for ((s, _), summary) in summaries.iter().filter(|((s, _), _)| *s == split) {
+        for (_, summary) in summaries.iter().filter(|((s, _), _)| *s == split) {
             if let (Some(a), Some(f)) = (summary.test_min_ade, summary.test_min_fde) {
                 figures.push((a, f));
             }
             let code = std::fs::read_to_string(Path::new(&summary.run_dir).join("best.py"))?;
             if let Some(x) = evaluator.evaluate(&code, &sdd).await?.summary {
-                evolved_sdd.push((*s, x.min_ade, x.min_fde));
+                evolved_sdd.push((x.min_ade, x.min_fde));
             }
         }
         evolved.push((split, figures));
     }
-    let evolved_sdd_all: Vec<(f64, f64)> = evolved_sdd.iter().map(|&(_, a, f)| (a, f)).collect();
     let mut rows = baseline_rows;
-    rows.push(("trajevo-rs (evolved)".into(), evolved, evolved_sdd_all));
+    rows.push(("trajevo-rs (evolved)".into(), evolved, evolved_sdd));
 
     let text = render_tables(&rows, &args.splits, args.seeds.len());
     if let Some(path) = &args.csv {
