@@ -1,21 +1,31 @@
-"""Runs one candidate heuristic inside a forked evaluator child.
+"""Runs one candidate heuristic inside a forked, sandboxed evaluator child.
 
 Imported once in the warm worker (the zygote) before any fork, so every child starts with numpy and this
-module loaded. The Rust side calls `run()` in the child with memoryviews over the split's observations
-(read-only) and over the shared output buffer (writable), and sends the JSON it returns to the scoring
-process. The ground truth never enters this process.
+module loaded. The child never holds the split's observations at once: the worker delivers scenes in
+rounds through a small shared buffer (`io`), and a scene whose observed frames overlap another scene's
+future is delivered only after that scene's prediction was committed (copied out of this process's
+reach by the worker). The ground truth never enters this process.
 
-Everything the candidate could tamper with is bound here at import time (numpy functions, json.dumps,
-traceback), so a candidate that monkeypatches numpy changes only its own predictions, which the parent
-checks again in Rust.
+Nothing here is trusted: the candidate runs in this interpreter and may patch anything, this module
+included. The worker decides the verdict from what was committed (every scene, finite values) and times
+the rounds itself; what this code reports only explains a failure.
+
+Messages to the worker (on `done_fd`): b"R" ready (the candidate loaded), b"C" round committed, and
+b"F" / b"T" + 4-byte little-endian length + JSON for a failure or a transform result.
+Messages from the worker (on `go_fd`): a 4-byte little-endian round number; 0xFFFFFFFF ends the run.
+
+Buffer layout (`io`, float32 view): [0] scenes in the round n, [1..1+n] agents per scene (as uint32),
+then, from `obs_at` (in floats), the round's observations [sum(agents), 8, 2], and from `pred_at` the
+round's predictions, scene after scene, each [k, agents, 12, 2].
 """
 
 import builtins
+import os
 import sys
-import time
 import traceback
 import types
 from json import dumps
+from struct import pack, unpack
 
 import numpy as np
 from numpy import asarray, copyto, frombuffer, isfinite
@@ -25,6 +35,7 @@ OBS_LEN = 8
 FUT_LEN = 12
 ENTRY = "predict_trajectory"
 _MAX_MESSAGE = 4000
+_END = 0xFFFFFFFF
 
 
 class _Failure(Exception):
@@ -47,14 +58,17 @@ def _describe(value):
 
 
 def load(source, entry=ENTRY):
-    """Compiles the candidate in a fresh namespace and returns its prediction function."""
+    """Compiles the candidate in a namespace of its own (own globals, own copy of the builtins) and
+    returns its prediction function."""
+    if source.startswith("\ufeff"):
+        source = source[1:]
     try:
         code = compile(source, "<candidate>", "exec")
     except SyntaxError as err:
         raise _Failure("syntax_error", f"line {err.lineno}: {err.msg}: {(err.text or '').strip()}") from None
     except (ValueError, TypeError) as err:  # e.g. NUL bytes in the source
         raise _Failure("syntax_error", str(err)) from None
-    namespace = {"__builtins__": builtins, "__name__": "candidate"}
+    namespace = {"__builtins__": dict(builtins.__dict__), "__name__": "candidate"}
     exec(code, namespace)
     fn = namespace.get(entry)
     if callable(fn):
@@ -95,65 +109,86 @@ def _store(result, out, n, k, scene):
         )
 
 
-def run(source, entry, obs, agents, rng_seed, out, k, time_scenes=False):
-    """Runs the candidate over every scene. Returns a JSON status object (a str).
+def _send(fd, data):
+    while data:
+        data = data[os.write(fd, data) :]
 
-    obs: memoryview of float32 [sum(agents), 8, 2]; out: memoryview of float32 [k, agents[s], 12, 2] per scene,
-    scene after scene. The RNG is reset with `rng_seed` before every scene's call, as the reference does.
+
+def _report(fd, tag, obj):
+    body = dumps(obj).encode()
+    _send(fd, tag + pack("<I", len(body)) + body)
+
+
+def _recv(fd, n):
+    data = b""
+    while len(data) < n:
+        chunk = os.read(fd, n - len(data))
+        if not chunk:
+            raise EOFError("the worker closed the channel")
+        data += chunk
+    return data
+
+
+def run(source, entry, rng_seed, k, io, obs_at, pred_at, go_fd, done_fd, workdir):
+    """Runs the candidate over the rounds the worker sends; returns when the worker ends the run.
+
+    The RNG is reset with `rng_seed` before every scene's call, as the reference does; `scene` in
+    messages is the position in the round's delivery order (the worker adds the split's scene index).
     """
-    started = time.perf_counter()
-    status = {"ok": False, "scenes_done": 0}
+    os.environ["HOME"] = workdir
+    os.environ["TMPDIR"] = workdir
     scene = None
     try:
         fn = load(source, entry)
-        obs_all = frombuffer(obs, dtype=np.float32)
-        out_all = frombuffer(out, dtype=np.float32)
-        obs_at = 0
-        out_at = 0
-        calls_started = time.perf_counter()
-        durations = [] if time_scenes else None
-        clock = time.perf_counter
-        for scene, n in enumerate(agents):
-            trajectory = obs_all[obs_at : obs_at + n * OBS_LEN * 2].reshape(n, OBS_LEN, 2).copy()
-            target = out_all[out_at : out_at + k * n * FUT_LEN * 2].reshape(k, n, FUT_LEN, 2)
-            _seed(rng_seed)
-            if durations is None:
+        _send(done_fd, b"R")
+        buf = frombuffer(io, dtype=np.float32)
+        header = frombuffer(io, dtype=np.uint32)
+        while True:
+            (round_no,) = unpack("<I", _recv(go_fd, 4))
+            if round_no == _END:
+                break
+            n = int(header[0])
+            agents = [int(a) for a in header[1 : 1 + n]]
+            obs_off = obs_at
+            pred_off = pred_at
+            for i, a in enumerate(agents):
+                scene = i
+                trajectory = buf[obs_off : obs_off + a * OBS_LEN * 2].reshape(a, OBS_LEN, 2).copy()
+                target = buf[pred_off : pred_off + k * a * FUT_LEN * 2].reshape(k, a, FUT_LEN, 2)
+                _seed(rng_seed)
                 result = fn(trajectory)
-            else:
-                started_call = clock()
-                result = fn(trajectory)
-                durations.append(clock() - started_call)
-            _store(result, target, n, k, scene)
-            obs_at += n * OBS_LEN * 2
-            out_at += k * n * FUT_LEN * 2
-            status["scenes_done"] = scene + 1
-        status["ok"] = True
-        status["call_seconds"] = time.perf_counter() - calls_started
-        if durations is not None:
-            status["scene_seconds"] = durations
+                _store(result, target, a, k, i)
+                obs_off += a * OBS_LEN * 2
+                pred_off += k * a * FUT_LEN * 2
+            scene = None
+            _send(done_fd, b"C")
     except _Failure as failure:
-        status.update(kind=failure.kind, message=failure.message[:_MAX_MESSAGE])
+        _report(done_fd, b"F", {"kind": failure.kind, "message": failure.message[:_MAX_MESSAGE], "scene": scene})
     except MemoryError as err:
-        status.update(kind="memory_limit", message=_where(scene) + f"MemoryError: {err}"[:_MAX_MESSAGE])
+        _report(done_fd, b"F", {"kind": "memory_limit", "message": f"MemoryError: {err}"[:_MAX_MESSAGE], "scene": scene})
     except ImportError as err:
-        status.update(kind="import_error", message=_where(scene) + _traceback(err))
+        _report(done_fd, b"F", {"kind": "import_error", "message": _traceback(err), "scene": scene})
     except RecursionError as err:
-        status.update(kind="python_error", message=_where(scene) + f"RecursionError: {err}")
+        _report(done_fd, b"F", {"kind": "python_error", "message": f"RecursionError: {err}", "scene": scene})
     except BaseException as err:  # SystemExit and KeyboardInterrupt too: a candidate may raise anything
-        status.update(kind="python_error", message=_where(scene) + _traceback(err))
-    status["seconds"] = time.perf_counter() - started
-    if scene is not None:
-        status["scene"] = scene
+        _report(done_fd, b"F", {"kind": "python_error", "message": _traceback(err), "scene": scene})
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
         except BaseException:
             pass
-    return dumps(status)
 
 
-def _where(scene):
-    return "" if scene is None else f"scene {scene}: "
+def transform(request_json, done_fd):
+    """Runs an offline-control operator (the source is tokenized, never executed) and reports it."""
+    import trajevo_offline
+
+    try:
+        result = trajevo_offline.transform(request_json)
+    except BaseException as err:
+        result = dumps({"ok": False, "kind": "python_error", "message": f"transform failed: {err}"})
+    body = result.encode()
+    _send(done_fd, b"T" + pack("<I", len(body)) + body)
 
 
 def _traceback(err):

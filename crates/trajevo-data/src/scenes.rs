@@ -19,6 +19,10 @@ pub struct SceneMeta {
     pub file: u32,
     /// Frame id of the window's first frame.
     pub start_frame: f64,
+    /// Position of that frame among the file's distinct frame ids: scenes of one file whose
+    /// `start_index` differ by less than [`SEQ_LEN`] share frames (one's observations are the
+    /// other's future).
+    pub start_index: u32,
     /// Agents of the scene (≥ 2).
     pub agents: u32,
     /// Index of the scene's first agent in the flat buffers.
@@ -67,6 +71,12 @@ impl SceneSet {
 
     pub fn agent_counts(&self) -> Vec<u32> {
         self.scenes.iter().map(|m| m.agents).collect()
+    }
+
+    /// Each scene's (file, start index): what the evaluator needs to deliver overlapping scenes in
+    /// time order.
+    pub fn origins(&self) -> Vec<(u32, u32)> {
+        self.scenes.iter().map(|m| (m.file, m.start_index)).collect()
     }
 
     /// Appends `other`'s files and scenes after this set's.
@@ -158,6 +168,7 @@ pub fn build_scenes(rows: &[Row], path: &Path) -> Result<SceneSet, DataError> {
         set.scenes.push(SceneMeta {
             file: 0,
             start_frame: frames[start],
+            start_index: start as u32,
             agents: tracks.len() as u32,
             agent_offset: set.ped_ids.len() as u32,
         });

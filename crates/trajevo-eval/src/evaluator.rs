@@ -20,7 +20,7 @@ pub struct EvalTarget {
 impl EvalTarget {
     pub fn new(split: Split, part: Part, scenes: SceneSet) -> EvalTarget {
         let agents = scenes.agent_counts();
-        let batch = Arc::new(ObsBatch::new(agents.clone(), scenes.obs.clone()));
+        let batch = Arc::new(ObsBatch::with_origins(agents.clone(), scenes.obs.clone(), scenes.origins()));
         EvalTarget { split, part, scenes: Arc::new(scenes), batch, agents, fingerprint: OnceLock::new() }
     }
 

@@ -1,183 +1,288 @@
-//! What runs in the forked child: lock the process down, then hand the candidate to the runner.
+//! What runs in the forked child: forget what the worker holds, isolate, drop every privilege, lock
+//! the process down, then hand the candidate to the runner.
+//!
+//! The forked process `C` first unmaps every buffer of the worker's that holds observations or
+//! predictions (the split's observations, the output buffer), so nothing but the current round of
+//! scenes will ever be within its reach. It then enters its namespaces and its filesystem view and
+//! drops its privileges ([`crate::isolate`]). With a PID namespace, `C` forks the candidate process
+//! `G` (PID 1 there) and stays as its supervisor: it waits for `G` and reports how it ended on a
+//! channel `G` does not hold. Without one, `C` runs the candidate itself.
+//!
+//! File descriptors of the candidate: 0 `/dev/null`, 1 and 2 the capture pipe, [`GO_FD`] (rounds
+//! from the worker, read end) and [`DONE_FD`] (messages to the worker, write end); nothing else.
 
 use std::os::fd::{AsRawFd, OwnedFd};
 use std::os::unix::ffi::OsStrExt;
 use std::path::Path;
 
 use pyo3::prelude::*;
-use pyo3::types::{PyList, PyModule};
+use pyo3::types::PyModule;
 
-use crate::protocol::RunRequest;
+use crate::isolate::{self, WORKDIR};
+use crate::protocol::{Job, RunRequest, SandboxReport};
 use crate::sandbox;
-use crate::sys::{self, OUTPUT_FD, STATUS_FD};
-use crate::worker::{Confinement, Dataset};
+use crate::sys;
+use crate::worker::Confinement;
 
-/// The pipes a child reports through.
-pub(crate) struct Fds<'a> {
-    pub status: &'a OwnedFd,
-    pub capture: &'a OwnedFd,
-}
+/// Rounds arrive on this fd (4-byte round numbers).
+pub(crate) const GO_FD: libc::c_int = 3;
+/// The candidate's messages to the worker leave on this fd.
+pub(crate) const DONE_FD: libc::c_int = 4;
+/// The supervisor's channel to the worker (never open in the candidate).
+const CTL_FD: libc::c_int = 5;
+/// The worker's answer once it has written the user namespace's id maps.
+const MAP_FD: libc::c_int = 6;
 
 /// Output file size cap (a candidate writing files fills its temp dir at most this far per file).
 const MAX_FILE_BYTES: u64 = 64 << 20;
 /// Open-file cap.
 const MAX_OPEN_FILES: u64 = 256;
+/// Tasks (threads) a candidate may have, counted in its own user namespace.
+pub(crate) const MAX_TASKS: u64 = 64;
 
-/// Runs in the child right after `fork`: never returns. Set-up failures exit with 111-115, which the
-/// worker reports as an evaluator problem, not the candidate's.
+/// Set-up steps that failed, as the child's exit code (an evaluator problem, not the candidate's).
+pub(crate) const STEP_PARENT: i32 = 111;
+pub(crate) const STEP_FDS: i32 = 113;
+pub(crate) const STEP_RLIMITS: i32 = 114;
+pub(crate) const STEP_SANDBOX: i32 = 115;
+pub(crate) const STEP_FORK: i32 = 120;
+
+/// The pipes a child uses (the worker's ends are closed in the child by `close_from`).
+pub(crate) struct Fds<'a> {
+    pub go: &'a OwnedFd,
+    pub done: &'a OwnedFd,
+    pub ctl: &'a OwnedFd,
+    pub map: &'a OwnedFd,
+    pub capture: &'a OwnedFd,
+}
+
+/// The round buffer shared with the worker: the only place observations reach the child.
+#[derive(Clone, Copy)]
+pub(crate) struct Scratch {
+    pub ptr: *mut u8,
+    pub len: usize,
+    /// Float offsets of the observations and the predictions in it.
+    pub obs_at: usize,
+    pub pred_at: usize,
+}
+
+/// Runs in the child right after `fork`: never returns.
 ///
 /// # Safety
 /// Must be called only in a freshly forked child of the single-threaded worker, after
-/// `PyOS_AfterFork_Child`, with the GIL held (as inherited from the worker).
+/// `PyOS_AfterFork_Child`, with the GIL held (as inherited from the worker). `forget` must list
+/// mappings this process does not use afterwards.
 #[allow(clippy::too_many_arguments)]
 pub(crate) unsafe fn main(
     py: Python<'_>,
     runner: &Bound<'_, PyModule>,
     confinement: &Confinement,
-    dataset: &Dataset,
+    forget: &[(*mut u8, usize)],
     request: &RunRequest,
-    out_len: usize,
+    scratch: Option<Scratch>,
     fds: Fds<'_>,
     dir: &Path,
     zygote: libc::pid_t,
 ) -> ! {
-    let (status_w, capture_w) = (fds.status, fds.capture);
-    // SAFETY (whole block): only async-signal-safe-in-practice libc calls on fds this child owns;
-    // the process is single-threaded.
+    let offer = &confinement.offer;
+    let ns = offer.namespaces;
+    // SAFETY (whole block): the process is single-threaded; only libc calls on memory and fds this
+    // child owns, before any candidate code runs.
     unsafe {
         libc::setpgid(0, 0);
+        for &(ptr, len) in forget {
+            libc::munmap(ptr.cast(), len);
+        }
         // Die with the worker; if it is already gone, do not run at all.
         libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong);
         if libc::getppid() != zygote {
-            libc::_exit(111);
+            libc::_exit(STEP_PARENT);
         }
-        let out = if out_len == 0 {
-            std::ptr::null_mut()
-        } else {
-            libc::mmap(
-                std::ptr::null_mut(),
-                out_len,
-                libc::PROT_READ | libc::PROT_WRITE,
-                libc::MAP_SHARED,
-                OUTPUT_FD,
-                0,
-            )
-        };
-        if out == libc::MAP_FAILED {
-            libc::_exit(112);
-        }
-        // Fault the output pages in with one call rather than one fault per page while the
-        // candidate runs (Linux 5.14+; ignored where unsupported).
-        const MADV_POPULATE_WRITE: libc::c_int = 23;
-        if out_len > 0 {
-            libc::madvise(out, out_len, MADV_POPULATE_WRITE);
-        }
-        // fds: 0 = /dev/null, 1 and 2 = capture pipe, 4 = status; everything else is closed, so the
-        // candidate cannot reach the worker's control channel or the output buffer's fd.
-        let status_hi = libc::fcntl(status_w.as_raw_fd(), libc::F_DUPFD_CLOEXEC, 100);
-        let capture_hi = libc::fcntl(capture_w.as_raw_fd(), libc::F_DUPFD_CLOEXEC, 100);
+        // Move every fd we keep above the target numbers first, so the dup2s cannot clobber each other.
+        let high = |fd: &OwnedFd| libc::fcntl(fd.as_raw_fd(), libc::F_DUPFD_CLOEXEC, 100);
+        let (go, done, ctl, map, capture) =
+            (high(fds.go), high(fds.done), high(fds.ctl), high(fds.map), high(fds.capture));
         let null = libc::open(c"/dev/null".as_ptr(), libc::O_RDWR);
-        if status_hi < 0 || capture_hi < 0 || null < 0 {
-            libc::_exit(113);
+        if [go, done, ctl, map, capture, null].iter().any(|&fd| fd < 0) {
+            libc::_exit(STEP_FDS);
         }
-        libc::dup2(null, 0);
-        libc::dup2(capture_hi, 1);
-        libc::dup2(capture_hi, 2);
-        libc::dup2(status_hi, STATUS_FD);
-        libc::fcntl(STATUS_FD, libc::F_SETFD, libc::FD_CLOEXEC);
-        libc::close(OUTPUT_FD);
-        sys::close_from(STATUS_FD + 1);
+        for (from, to) in
+            [(null, 0), (capture, 1), (capture, 2), (go, GO_FD), (done, DONE_FD), (ctl, CTL_FD), (map, MAP_FD)]
+        {
+            if libc::dup2(from, to) < 0 {
+                libc::_exit(STEP_FDS);
+            }
+        }
+        for fd in [GO_FD, DONE_FD, CTL_FD, MAP_FD] {
+            libc::fcntl(fd, libc::F_SETFD, libc::FD_CLOEXEC);
+        }
+        sys::close_from(MAP_FD + 1);
+        if sys::set_rlimit(libc::RLIMIT_CORE, 0, 0).is_err() {
+            libc::_exit(STEP_RLIMITS);
+        }
 
-        let mut dir_c = dir.as_os_str().as_bytes().to_vec();
-        dir_c.push(0);
-        libc::chdir(dir_c.as_ptr().cast());
+        if ns.flags() != 0 && libc::unshare(ns.flags()) != 0 {
+            libc::_exit(isolate::STEP_UNSHARE);
+        }
+        if ns.user {
+            // The worker writes our id maps (only a process outside the namespace may map `nobody`).
+            let mut answer = [0u8; 1];
+            if libc::write(CTL_FD, b"U".as_ptr().cast(), 1) != 1
+                || libc::read(MAP_FD, answer.as_mut_ptr().cast(), 1) != 1
+                || answer[0] != b'M'
+            {
+                libc::_exit(isolate::STEP_MAP);
+            }
+        }
+        libc::close(MAP_FD);
+        let workdir: &[u8] = if ns.mount {
+            if let Err(step) = isolate::enter_view(&confinement.view) {
+                libc::_exit(step);
+            }
+            WORKDIR.as_bytes()
+        } else {
+            let mut dir_c = dir.as_os_str().as_bytes().to_vec();
+            dir_c.push(0);
+            libc::chdir(dir_c.as_ptr().cast());
+            dir.as_os_str().as_bytes()
+        };
+        let workdir = String::from_utf8_lossy(workdir).into_owned();
+        if offer.unprivileged {
+            if let Err(step) = isolate::drop_privileges(&confinement.ids) {
+                libc::_exit(step);
+            }
+        }
+        // A change of credentials clears the parent-death signal: set it again, and look again.
+        libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong);
+        if libc::getppid() != zygote {
+            libc::_exit(STEP_PARENT);
+        }
+
+        if ns.pid {
+            pyo3::ffi::PyOS_BeforeFork();
+            let pid = libc::fork();
+            if pid < 0 {
+                libc::_exit(STEP_FORK);
+            }
+            if pid > 0 {
+                supervise_candidate(pid);
+            }
+            pyo3::ffi::PyOS_AfterFork_Child();
+            // The candidate (PID 1 of its namespace): dies with its supervisor.
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong);
+        }
+        libc::close(CTL_FD);
 
         let cpu = request.timeout_ms.div_ceil(1000) + 1;
-        let limits = [
+        let mut limits = vec![
             (libc::RLIMIT_AS, request.memory_bytes, request.memory_bytes),
             (libc::RLIMIT_CPU, cpu, cpu + 1),
-            (libc::RLIMIT_CORE, 0, 0),
             (libc::RLIMIT_FSIZE, MAX_FILE_BYTES, MAX_FILE_BYTES),
             (libc::RLIMIT_NOFILE, MAX_OPEN_FILES, MAX_OPEN_FILES),
         ];
+        // Counted per user namespace: only there does the cap count this candidate's tasks alone.
+        if ns.user {
+            limits.push((libc::RLIMIT_NPROC, MAX_TASKS, MAX_TASKS));
+        }
         for (resource, soft, hard) in limits {
             if sys::set_rlimit(resource, soft, hard).is_err() {
-                libc::_exit(114);
+                libc::_exit(STEP_RLIMITS);
             }
         }
         // Landlock and seccomp last (the filter forbids changing rlimits). Whatever the worker
         // offered must take effect, or the candidate does not run.
-        let applied = sandbox::apply(&confinement.policy, dir, &confinement.offer);
-        if applied != confinement.offer {
-            libc::_exit(115);
+        if !sandbox::apply(&confinement.policy, Path::new(&workdir), offer) {
+            libc::_exit(STEP_SANDBOX);
         }
-
-        let status = run(py, runner, dataset, request, out.cast(), out_len);
-        write_all(STATUS_FD, status.as_bytes());
+        run(py, runner, request, scratch, &workdir);
         libc::_exit(0)
     }
 }
 
-/// Calls `trajevo_runner.run`; returns its JSON status (or one describing why the call itself failed).
-fn run(
-    py: Python<'_>,
-    runner: &Bound<'_, PyModule>,
-    dataset: &Dataset,
-    request: &RunRequest,
-    out: *mut u8,
-    out_len: usize,
-) -> String {
-    if let Some(transform) = &request.transform {
-        let call = || -> PyResult<String> {
-            py.import("trajevo_offline")?.getattr("transform")?.call1((transform,))?.extract()
-        };
-        return call().unwrap_or_else(|err| {
-            serde_json::json!({"ok": false, "kind": "python_error", "message": format!("transform failed: {err}")})
-                .to_string()
-        });
+/// The supervisor `C` of a candidate in its own PID namespace: waits for it and reports how it ended
+/// (wait status, peak RSS) on the control channel, which the candidate does not hold.
+unsafe fn supervise_candidate(pid: libc::pid_t) -> ! {
+    // SAFETY (whole block): plain syscalls of a single-threaded process on its own fds and child.
+    unsafe {
+        // Keep only the control channel: the pipes must close when the candidate exits.
+        for fd in [0, 1, 2, GO_FD, DONE_FD] {
+            libc::close(fd);
+        }
+        let mut status = 0;
+        let mut usage: libc::rusage = std::mem::zeroed();
+        loop {
+            let r = libc::wait4(pid, &mut status, 0, &mut usage);
+            if r == pid {
+                break;
+            }
+            if r < 0 && std::io::Error::last_os_error().kind() != std::io::ErrorKind::Interrupted {
+                libc::_exit(STEP_FORK);
+            }
+        }
+        let mut report = [0u8; 13];
+        report[0] = b'X';
+        report[1..5].copy_from_slice(&status.to_le_bytes());
+        report[5..13].copy_from_slice(&(usage.ru_maxrss as u64).to_le_bytes());
+        write_all(CTL_FD, &report);
+        libc::_exit(0)
     }
-    let call = || -> PyResult<String> {
-        // SAFETY: both regions stay mapped and unchanged (by us) until this process exits.
-        let obs = unsafe { memoryview(py, dataset.obs.as_ptr() as *mut u8, dataset.obs.len() * 4, false)? };
-        let out = unsafe { memoryview(py, out, out_len, true)? };
-        let agents = PyList::new(py, &dataset.agents)?;
-        runner
-            .getattr("run")?
-            .call1((
-                &request.source,
-                &request.entry,
-                obs,
-                agents,
-                request.seed,
-                out,
-                request.samples,
-                request.time_scenes,
-            ))?
-            .extract()
-    };
-    call().unwrap_or_else(|err| {
-        serde_json::json!({"ok": false, "kind": "python_error", "message": format!("evaluator runner failed: {err}")})
-            .to_string()
-    })
 }
 
-/// A memoryview over raw memory, without copying.
+/// Runs the job in the fully confined candidate process.
+fn run(py: Python<'_>, runner: &Bound<'_, PyModule>, request: &RunRequest, scratch: Option<Scratch>, workdir: &str) {
+    let result = match &request.job {
+        Job::Candidate { source, entry, seed, samples, .. } => (|| -> PyResult<()> {
+            let scratch = scratch.expect("a candidate job has a round buffer");
+            // SAFETY: the round buffer stays mapped (and is written by the worker only between
+            // rounds) until this process exits.
+            let io = unsafe { memoryview(py, scratch.ptr, scratch.len)? };
+            runner.getattr("run")?.call1((
+                source,
+                entry,
+                *seed,
+                *samples,
+                io,
+                scratch.obs_at,
+                scratch.pred_at,
+                GO_FD,
+                DONE_FD,
+                workdir,
+            ))?;
+            Ok(())
+        })(),
+        Job::Transform { request } => runner.getattr("transform").and_then(|f| f.call1((request, DONE_FD))).map(|_| ()),
+        Job::Probe { paths } => {
+            let report = serde_json::to_vec(&SandboxReport::measure(workdir, paths)).expect("serialises");
+            let mut frame = vec![b'T'];
+            frame.extend_from_slice(&(report.len() as u32).to_le_bytes());
+            frame.extend_from_slice(&report);
+            write_all(DONE_FD, &frame);
+            Ok(())
+        }
+    };
+    if let Err(err) = result {
+        let body = serde_json::json!({"kind": "python_error", "message": format!("evaluator runner failed: {err}")})
+            .to_string();
+        let mut frame = vec![b'F'];
+        frame.extend_from_slice(&(body.len() as u32).to_le_bytes());
+        frame.extend_from_slice(body.as_bytes());
+        write_all(DONE_FD, &frame);
+    }
+}
+
+/// A writable memoryview over raw memory, without copying.
 ///
 /// # Safety
-/// `ptr..ptr+len` must stay valid (and writable when `writable`) for the view's lifetime.
-unsafe fn memoryview<'py>(py: Python<'py>, ptr: *mut u8, len: usize, writable: bool) -> PyResult<Bound<'py, PyAny>> {
-    let flags = if writable { pyo3::ffi::PyBUF_WRITE } else { pyo3::ffi::PyBUF_READ };
-    // An empty view still needs a non-null pointer.
-    let mut empty = 0u8;
-    let ptr = if len == 0 { &mut empty as *mut u8 } else { ptr };
+/// `ptr..ptr+len` must stay valid and writable for the view's lifetime.
+unsafe fn memoryview<'py>(py: Python<'py>, ptr: *mut u8, len: usize) -> PyResult<Bound<'py, PyAny>> {
     // SAFETY: upheld by the caller; from_owned_ptr_or_err checks for NULL (a raised error).
     unsafe {
-        let view = pyo3::ffi::PyMemoryView_FromMemory(ptr.cast(), len as pyo3::ffi::Py_ssize_t, flags);
+        let view = pyo3::ffi::PyMemoryView_FromMemory(ptr.cast(), len as pyo3::ffi::Py_ssize_t, pyo3::ffi::PyBUF_WRITE);
         Bound::from_owned_ptr_or_err(py, view)
     }
 }
 
-fn write_all(fd: libc::c_int, mut bytes: &[u8]) {
+pub(crate) fn write_all(fd: libc::c_int, mut bytes: &[u8]) {
     while !bytes.is_empty() {
         // SAFETY: write from a valid slice.
         let n = unsafe { libc::write(fd, bytes.as_ptr().cast(), bytes.len()) };

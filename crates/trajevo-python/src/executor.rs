@@ -14,7 +14,7 @@ use std::time::Duration;
 use tokio::process::{Child, ChildStdin, ChildStdout};
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 
-use crate::protocol::{self, RunOutcome, RunRequest, WorkerInfo};
+use crate::protocol::{self, Job, RunOutcome, RunRequest, WorkerInfo};
 use crate::sys::{self, OUTPUT_FD};
 use crate::worker::MAX_DATASETS;
 use crate::{Failure, FailureKind};
@@ -85,7 +85,7 @@ pub struct Limits {
     pub seed: u32,
     /// Name of the function to call.
     pub entry: String,
-    /// Measure the duration of every scene's call (`RunOutcome::scene_seconds`).
+    /// Deliver one scene per round and time each (`RunOutcome::scene_seconds`).
     pub time_scenes: bool,
 }
 
@@ -105,11 +105,15 @@ impl Default for Limits {
 
 /// The observations of a split, as candidates see them: `obs` is `[sum(agents), 8, 2]` float32.
 /// Built once and loaded into each worker once (the id says which split a worker already has).
+/// A candidate gets the scenes round by round: with `origins` (each scene's data file and start
+/// index), scenes of one file are delivered in time order, each only after every scene whose future
+/// it observes was committed; without, one scene per round (always safe, slower).
 #[derive(Debug)]
 pub struct ObsBatch {
     id: u64,
     pub agents: Vec<u32>,
     pub obs: Vec<f32>,
+    pub origins: Option<Vec<(u32, u32)>>,
 }
 
 static NEXT_BATCH: AtomicU64 = AtomicU64::new(1);
@@ -118,7 +122,13 @@ impl ObsBatch {
     pub fn new(agents: Vec<u32>, obs: Vec<f32>) -> ObsBatch {
         let total: usize = agents.iter().map(|&a| a as usize).sum();
         assert_eq!(obs.len(), total * 16, "observations must be [agents, 8, 2]");
-        ObsBatch { id: NEXT_BATCH.fetch_add(1, Ordering::Relaxed), agents, obs }
+        ObsBatch { id: NEXT_BATCH.fetch_add(1, Ordering::Relaxed), agents, obs, origins: None }
+    }
+
+    /// With each scene's (file, start index among the file's distinct frames).
+    pub fn with_origins(agents: Vec<u32>, obs: Vec<f32>, origins: Vec<(u32, u32)>) -> ObsBatch {
+        assert_eq!(origins.len(), agents.len(), "one origin per scene");
+        ObsBatch { origins: Some(origins), ..ObsBatch::new(agents, obs) }
     }
 
     pub fn total_agents(&self) -> usize {
@@ -240,17 +250,18 @@ impl CandidateExecutor for ForkServer {
             )));
         }
         let request = RunRequest {
-            dataset: batch.id,
-            source: source.to_string(),
-            entry: limits.entry.clone(),
-            seed: limits.seed,
-            samples: SAMPLES as u32,
+            job: Job::Candidate {
+                dataset: batch.id,
+                source: source.to_string(),
+                entry: limits.entry.clone(),
+                seed: limits.seed,
+                samples: SAMPLES as u32,
+                one_scene_per_round: limits.time_scenes,
+            },
             timeout_ms: limits.timeout.as_millis() as u64,
             memory_bytes: limits.memory_bytes,
             max_capture_bytes: limits.max_capture_bytes,
             max_output_bytes: limits.max_output_bytes,
-            transform: None,
-            time_scenes: limits.time_scenes,
         };
         let reply = tokio::time::timeout(limits.timeout + REPLY_GRACE, worker.run_request(batch, &request)).await;
         match reply {
@@ -296,19 +307,13 @@ impl ForkServer {
         let (_permit, mut worker) = self.checkout().await?;
         let limits = Limits::default();
         let request = RunRequest {
-            dataset: 0,
-            source: String::new(),
-            entry: String::new(),
-            seed: 0,
-            samples: SAMPLES as u32,
+            job: Job::Transform { request: request_json },
             timeout_ms: timeout.as_millis() as u64,
             memory_bytes: limits.memory_bytes,
             max_capture_bytes: limits.max_capture_bytes,
             max_output_bytes: limits.max_output_bytes,
-            transform: Some(request_json),
-            time_scenes: false,
         };
-        let empty = ObsBatch { id: 0, agents: Vec::new(), obs: Vec::new() };
+        let empty = ObsBatch { id: 0, agents: Vec::new(), obs: Vec::new(), origins: None };
         match tokio::time::timeout(timeout + REPLY_GRACE, worker.run_request(&empty, &request)).await {
             Ok(Ok(outcome)) => {
                 self.pool.put(worker);
@@ -420,7 +425,7 @@ impl Worker {
         let lost =
             |what: &str, e: std::io::Error| WorkerFault::Lost(format!("the evaluator worker died ({what}: {e})"));
         if batch.id != 0 && !self.loaded.contains(&batch.id) {
-            let header = protocol::encode_load_header(batch.id, &batch.agents);
+            let header = protocol::encode_load_header(batch.id, &batch.agents, batch.origins.as_deref());
             protocol::write_frame_async(&mut self.stdin, protocol::LOAD, &[&header, protocol::f32_bytes(&batch.obs)])
                 .await
                 .map_err(|e| lost("load", e))?;

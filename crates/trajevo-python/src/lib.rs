@@ -15,14 +15,17 @@ pub use executor::{
     CandidateExecutor, Execution, ExecutorConfig, ExecutorError, ForkServer, Limits, ObsBatch, Predictions, SAMPLES,
 };
 pub use failure::{Failure, FailureKind};
-pub use protocol::{RunOutcome, WorkerInfo};
+pub use isolate::Namespaces;
+pub use protocol::{RunOutcome, SandboxReport, WorkerInfo};
 pub use sandbox::{Protections, probe};
 pub use worker::worker_main;
 
 mod child;
 mod executor;
 mod failure;
+mod isolate;
 mod protocol;
 mod sandbox;
+mod schedule;
 mod sys;
 mod worker;

@@ -17,24 +17,91 @@ pub(crate) const ERROR: u8 = 13;
 /// Largest frame accepted (a split's observations are a few MB).
 const MAX_FRAME: usize = 1 << 30;
 
-/// What the worker needs to run one candidate on a loaded split.
+/// What a forked child does.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub(crate) enum Job {
+    /// Run a candidate over a loaded split, round by round.
+    Candidate {
+        dataset: u64,
+        source: String,
+        entry: String,
+        seed: u32,
+        samples: u32,
+        /// One scene per round, each timed on its own (for `trajevo-rs time`).
+        one_scene_per_round: bool,
+    },
+    /// Run an offline-control operator (`trajevo_offline.transform`) on this JSON.
+    Transform { request: String },
+    /// Report what the confined process is (uid, capabilities, namespaces) and which of `paths` it
+    /// can open for reading: for `doctor`.
+    Probe { paths: Vec<String> },
+}
+
+/// One job with the limits it runs under.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub(crate) struct RunRequest {
-    pub dataset: u64,
-    pub source: String,
-    pub entry: String,
-    pub seed: u32,
-    pub samples: u32,
+    pub job: Job,
     pub timeout_ms: u64,
     pub memory_bytes: u64,
     pub max_capture_bytes: usize,
     pub max_output_bytes: u64,
-    /// When set, the child runs `trajevo_offline.transform` on this JSON instead of a candidate.
-    #[serde(default)]
-    pub transform: Option<String>,
-    /// Time every scene's call.
-    #[serde(default)]
-    pub time_scenes: bool,
+}
+
+/// What a confined child is, measured from inside it after every layer was applied.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SandboxReport {
+    pub uid: u32,
+    pub gid: u32,
+    pub euid: u32,
+    pub groups: Vec<u32>,
+    /// Capability sets as bit masks.
+    pub effective: u64,
+    pub permitted: u64,
+    pub inheritable: u64,
+    pub bounding: u64,
+    pub securebits: i32,
+    pub no_new_privs: bool,
+    /// 2 = a seccomp filter is installed.
+    pub seccomp_mode: i32,
+    /// Its own pid as it sees it (1 in a PID namespace of its own).
+    pub pid: i32,
+    pub hostname: String,
+    pub workdir: String,
+    /// The probed paths it could open for reading.
+    pub readable: Vec<String>,
+}
+
+impl SandboxReport {
+    /// Measures the calling process (only calls the seccomp allow-list permits).
+    pub(crate) fn measure(workdir: &str, paths: &[String]) -> SandboxReport {
+        let (effective, permitted, inheritable) = crate::isolate::capabilities();
+        // SAFETY: id, prctl and uname queries on the calling process.
+        unsafe {
+            let mut groups = vec![0 as libc::gid_t; 64];
+            let n = libc::getgroups(groups.len() as libc::c_int, groups.as_mut_ptr());
+            groups.truncate(n.max(0) as usize);
+            let mut uts: libc::utsname = std::mem::zeroed();
+            libc::uname(&mut uts);
+            let hostname = std::ffi::CStr::from_ptr(uts.nodename.as_ptr()).to_string_lossy().into_owned();
+            SandboxReport {
+                uid: libc::getuid(),
+                gid: libc::getgid(),
+                euid: libc::geteuid(),
+                groups,
+                effective,
+                permitted,
+                inheritable,
+                bounding: crate::isolate::bounding_set(),
+                securebits: libc::prctl(libc::PR_GET_SECUREBITS),
+                no_new_privs: libc::prctl(libc::PR_GET_NO_NEW_PRIVS) == 1,
+                seccomp_mode: libc::prctl(libc::PR_GET_SECCOMP),
+                pid: libc::getpid(),
+                hostname,
+                workdir: workdir.to_string(),
+                readable: paths.iter().filter(|p| std::fs::File::open(p).is_ok()).cloned().collect(),
+            }
+        }
+    }
 }
 
 /// What happened to one candidate run, as the worker saw it.
@@ -51,16 +118,21 @@ pub struct RunOutcome {
     pub output_bytes: u64,
     /// Fork to reaped, as measured by the worker.
     pub wall_seconds: f64,
-    /// Time inside the candidate's scene loop (calls, reseeding, validation), when it completed.
+    /// Time from delivering the first round to the last commit, summed over rounds (the candidate's
+    /// calls, reseeding and output checks), measured by the worker; set when it completed.
     pub call_seconds: Option<f64>,
     /// Peak resident memory of the child, KiB.
     pub max_rss_kb: u64,
     /// The result of a transform request.
     #[serde(default)]
     pub source: Option<String>,
-    /// Duration of each scene's call, when timed.
+    /// Duration of each round (one scene per round when timed scene by scene), measured by the
+    /// worker from delivering the round to its commit.
     #[serde(default)]
     pub scene_seconds: Vec<f64>,
+    /// The probe's report.
+    #[serde(default)]
+    pub sandbox: Option<SandboxReport>,
 }
 
 /// The worker's versions, sent once when it is ready.
@@ -71,6 +143,8 @@ pub struct WorkerInfo {
     pub pid: u32,
     /// The sandbox every candidate of this worker runs under.
     pub protections: crate::Protections,
+    /// What a candidate child measured of itself at the worker's start.
+    pub candidate: SandboxReport,
 }
 
 fn header(kind: u8, len: usize) -> io::Result<[u8; 5]> {
@@ -100,17 +174,24 @@ pub(crate) fn write_frame(w: &mut impl Write, kind: u8, parts: &[&[u8]]) -> io::
     w.flush()
 }
 
-/// `Ok(None)` on a clean end of stream before a frame starts.
-pub(crate) fn read_frame(r: &mut impl Read) -> io::Result<Option<(u8, Vec<u8>)>> {
+/// A frame's kind and payload length; `Ok(None)` on a clean end of stream before a frame starts.
+pub(crate) fn read_header(r: &mut impl Read) -> io::Result<Option<(u8, usize)>> {
     let mut h = [0u8; 5];
     match r.read_exact(&mut h) {
         Ok(()) => {}
         Err(e) if e.kind() == io::ErrorKind::UnexpectedEof => return Ok(None),
         Err(e) => return Err(e),
     }
-    let mut payload = vec![0u8; payload_len(&h)?];
+    Ok(Some((h[4], payload_len(&h)?)))
+}
+
+/// `Ok(None)` on a clean end of stream before a frame starts.
+#[cfg(test)]
+pub(crate) fn read_frame(r: &mut impl Read) -> io::Result<Option<(u8, Vec<u8>)>> {
+    let Some((kind, len)) = read_header(r)? else { return Ok(None) };
+    let mut payload = vec![0u8; len];
     r.read_exact(&mut payload)?;
-    Ok(Some((h[4], payload)))
+    Ok(Some((kind, payload)))
 }
 
 pub(crate) async fn write_frame_async(w: &mut (impl AsyncWrite + Unpin), kind: u8, parts: &[&[u8]]) -> io::Result<()> {
@@ -130,35 +211,59 @@ pub(crate) async fn read_frame_async(r: &mut (impl AsyncRead + Unpin)) -> io::Re
     Ok((h[4], payload))
 }
 
-/// LOAD payload: dataset id, scene count, agents per scene, then the observations as float32.
-pub(crate) fn encode_load_header(id: u64, agents: &[u32]) -> Vec<u8> {
-    let mut out = Vec::with_capacity(12 + 4 * agents.len());
+/// LOAD payload: dataset id, scene count n, agents per scene (n × u32), whether origins follow
+/// (u32 0/1), the origins (n × (file, start index)), then the observations as float32. Every field is
+/// 4-byte aligned, so the observations can be read in place.
+pub(crate) fn encode_load_header(id: u64, agents: &[u32], origins: Option<&[(u32, u32)]>) -> Vec<u8> {
+    let mut out = Vec::with_capacity(16 + 12 * agents.len());
     out.extend_from_slice(&id.to_le_bytes());
     out.extend_from_slice(&(agents.len() as u32).to_le_bytes());
     for a in agents {
         out.extend_from_slice(&a.to_le_bytes());
     }
+    out.extend_from_slice(&u32::from(origins.is_some()).to_le_bytes());
+    for &(file, start) in origins.unwrap_or(&[]) {
+        out.extend_from_slice(&file.to_le_bytes());
+        out.extend_from_slice(&start.to_le_bytes());
+    }
     out
 }
 
-pub(crate) fn decode_load(payload: &[u8]) -> io::Result<(u64, Vec<u32>, Vec<f32>)> {
+/// A decoded LOAD header; the observations are `payload[obs_offset..]`.
+#[derive(Debug, PartialEq)]
+pub(crate) struct LoadHeader {
+    pub id: u64,
+    pub agents: Vec<u32>,
+    pub origins: Option<Vec<(u32, u32)>>,
+    pub obs_offset: usize,
+}
+
+pub(crate) fn decode_load(payload: &[u8]) -> io::Result<LoadHeader> {
     let bad = || io::Error::new(io::ErrorKind::InvalidData, "malformed LOAD frame");
+    let word = |at: usize| -> io::Result<u32> {
+        Ok(u32::from_le_bytes(payload.get(at..at + 4).ok_or_else(bad)?.try_into().expect("4 bytes")))
+    };
     let id = u64::from_le_bytes(payload.get(..8).ok_or_else(bad)?.try_into().expect("8 bytes"));
-    let n = u32::from_le_bytes(payload.get(8..12).ok_or_else(bad)?.try_into().expect("4 bytes")) as usize;
-    let agents_end = 12 + 4 * n;
-    let agents: Vec<u32> = payload
-        .get(12..agents_end)
-        .ok_or_else(bad)?
-        .chunks_exact(4)
-        .map(|c| u32::from_le_bytes(c.try_into().expect("4 bytes")))
-        .collect();
-    let obs_bytes = payload.get(agents_end..).ok_or_else(bad)?;
-    let total: usize = agents.iter().map(|&a| a as usize).sum();
-    if obs_bytes.len() != total * 16 * 4 {
+    let n = word(8)? as usize;
+    if n > payload.len() / 4 {
         return Err(bad());
     }
-    let obs = obs_bytes.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect();
-    Ok((id, agents, obs))
+    let agents: Vec<u32> = (0..n).map(|i| word(12 + 4 * i)).collect::<io::Result<_>>()?;
+    let mut at = 12 + 4 * n;
+    let has_origins = word(at)? == 1;
+    at += 4;
+    let origins = if has_origins {
+        let o = (0..n).map(|i| Ok((word(at + 8 * i)?, word(at + 8 * i + 4)?))).collect::<io::Result<Vec<_>>>()?;
+        at += 8 * n;
+        Some(o)
+    } else {
+        None
+    };
+    let total: usize = agents.iter().map(|&a| a as usize).sum();
+    if payload.len().checked_sub(at) != Some(total * 16 * 4) {
+        return Err(bad());
+    }
+    Ok(LoadHeader { id, agents, origins, obs_offset: at })
 }
 
 pub(crate) fn f32_bytes(v: &[f32]) -> &[u8] {
@@ -184,11 +289,16 @@ mod tests {
     #[test]
     fn load_round_trips_and_rejects_wrong_sizes() {
         let obs: Vec<f32> = (0..48).map(|i| i as f32 * 0.5).collect();
-        let mut payload = encode_load_header(7, &[1, 2]);
-        payload.extend_from_slice(f32_bytes(&obs));
-        assert_eq!(decode_load(&payload).unwrap(), (7, vec![1, 2], obs));
-        payload.pop();
-        assert!(decode_load(&payload).is_err());
+        for origins in [None, Some(&[(0u32, 3u32), (1, 0)][..])] {
+            let mut payload = encode_load_header(7, &[1, 2], origins);
+            payload.extend_from_slice(f32_bytes(&obs));
+            let header = decode_load(&payload).unwrap();
+            assert_eq!((header.id, header.agents.clone()), (7, vec![1, 2]));
+            assert_eq!(header.origins.as_deref(), origins);
+            assert_eq!(&payload[header.obs_offset..], f32_bytes(&obs));
+            payload.pop();
+            assert!(decode_load(&payload).is_err());
+        }
     }
 
     #[test]

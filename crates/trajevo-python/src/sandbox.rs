@@ -15,23 +15,52 @@ use std::ffi::CString;
 use std::os::unix::ffi::OsStrExt;
 use std::path::{Path, PathBuf};
 
-/// What the sandbox can do on this machine (reported by the worker and by `trajevo-rs doctor`).
+use crate::isolate::Namespaces;
+
+/// What the sandbox does on this machine (reported by the worker and by `trajevo-rs doctor`). Every
+/// layer on offer must take effect in each child, or the candidate does not run.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Protections {
     /// The Landlock ABI version, when Landlock is enabled in this kernel.
     pub landlock_abi: Option<u32>,
-    /// A seccomp filter can be installed (x86_64 only for now).
+    /// The seccomp allow-list can be installed (x86_64 only for now).
     pub seccomp: bool,
+    /// The namespaces every candidate gets.
+    #[serde(default)]
+    pub namespaces: Namespaces,
+    /// Candidates run with a non-root uid and every capability set empty.
+    #[serde(default)]
+    pub unprivileged: bool,
+    /// Why a layer is off, when one is.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub notes: Vec<String>,
 }
 
 impl Protections {
+    /// (layer, active, what it does), in the order `doctor` prints them.
     pub fn describe(&self) -> Vec<(String, bool, String)> {
         let abi = self.landlock_abi.unwrap_or(0);
+        let ns = &self.namespaces;
         vec![
             (
-                "seccomp filter".into(),
+                "unprivileged".into(),
+                self.unprivileged,
+                "non-root uid/gid, no supplementary groups, every capability set empty, locked securebits, no_new_privs".into(),
+            ),
+            ("user namespace".into(), ns.user, "its uid is mapped onto nobody (or onto you, when you are not root)".into()),
+            (
+                "mount namespace".into(),
+                ns.mount,
+                "a read-only view of the interpreter's files only, a 64 MiB private tmpfs as the only writable place; no /proc, no data".into(),
+            ),
+            ("IPC namespace".into(), ns.ipc, "no SysV IPC or POSIX message queues shared with the host".into()),
+            ("UTS namespace".into(), ns.uts, "its own hostname and domain name".into()),
+            ("network namespace".into(), ns.net, "no network interfaces at all".into()),
+            ("PID namespace".into(), ns.pid, "sees no other process; everything it starts dies with it".into()),
+            (
+                "seccomp allow-list".into(),
                 self.seccomp,
-                "no sockets (network, loopback, DNS), no exec, no new processes, no raising rlimits".into(),
+                "only the system calls CPython and numpy need; no sockets, exec, fork, mounts, IPC, device nodes, clock or hostname changes".into(),
             ),
             (
                 "Landlock filesystem".into(),
@@ -101,11 +130,16 @@ fn landlock_abi() -> Option<u32> {
     (v > 0).then_some(v as u32)
 }
 
-/// What this kernel offers.
+/// What this kernel offers of Landlock and seccomp (the worker probes the namespaces itself, by
+/// trying them in a child).
 pub fn probe() -> Protections {
     // SAFETY: PR_GET_SECCOMP only reads the calling thread's mode.
     let seccomp_mode = unsafe { libc::prctl(libc::PR_GET_SECCOMP) };
-    Protections { landlock_abi: landlock_abi(), seccomp: cfg!(target_arch = "x86_64") && seccomp_mode == 0 }
+    Protections {
+        landlock_abi: landlock_abi(),
+        seccomp: cfg!(target_arch = "x86_64") && seccomp_mode == 0,
+        ..Protections::default()
+    }
 }
 
 /// Paths a candidate may read, prepared in the worker (allocation is not for after fork).
@@ -129,28 +163,25 @@ impl Policy {
     }
 }
 
-/// Installs Landlock (when available) and the seccomp filter in the calling process. Returns which
-/// took effect. Call after the rlimits are set (the filter forbids changing them).
+/// Installs Landlock and the seccomp allow-list, as far as `offer` has them, in the calling process.
+/// `false` when one of them did not take effect. Call last, after the rlimits (the filter forbids
+/// changing them).
 ///
 /// # Safety
 /// Meant for the freshly forked, single-threaded candidate child.
-pub(crate) unsafe fn apply(policy: &Policy, workdir: &Path, offer: &Protections) -> Protections {
-    let mut applied = Protections::default();
+pub(crate) unsafe fn apply(policy: &Policy, workdir: &Path, offer: &Protections) -> bool {
     // SAFETY: no_new_privs is required by both and only ever narrows what the process can do.
     if unsafe { libc::prctl(libc::PR_SET_NO_NEW_PRIVS, 1, 0, 0, 0) } != 0 {
-        return applied;
+        return false;
     }
     if let Some(abi) = offer.landlock_abi {
         // SAFETY: forwarded.
-        if unsafe { landlock(policy, workdir, abi) } {
-            applied.landlock_abi = Some(abi);
+        if !unsafe { landlock(policy, workdir, abi) } {
+            return false;
         }
     }
     // SAFETY: forwarded.
-    if offer.seccomp && unsafe { seccomp() } {
-        applied.seccomp = true;
-    }
-    applied
+    !offer.seccomp || unsafe { seccomp() }
 }
 
 unsafe fn landlock(policy: &Policy, workdir: &Path, abi: u32) -> bool {
@@ -224,61 +255,249 @@ fn jump(code: u16, k: u32, jt: u8, jf: u8) -> libc::sock_filter {
     libc::sock_filter { code, jt, jf, k }
 }
 
-/// Syscalls refused with EPERM.
+/// System calls a candidate may make: what CPython, numpy and the runner use. Everything else fails
+/// with EPERM (kill only for a foreign architecture or the x32 ABI). Not here on purpose: sockets,
+/// exec, process creation (`fork`, non-thread `clone`), `setpgid`/`setsid`, every mount and
+/// namespace call, SysV IPC, `memfd_create`, `mknod`, `chmod`/`chown`/`utime`/xattrs, `swapon`,
+/// `fanotify`, clock/hostname/domain setting, `syslog`, `acct`, `vhangup`, `mlock*`, scheduling
+/// changes (`sched_set*`, `setpriority`), `ptrace`, `bpf`, `perf_event_open`, keyrings, `io_uring`,
+/// `userfaultfd`.
 #[cfg(target_arch = "x86_64")]
-const DENIED: &[libc::c_long] = &[
-    libc::SYS_socket,
-    libc::SYS_socketpair,
-    libc::SYS_execve,
-    libc::SYS_execveat,
-    libc::SYS_fork,
-    libc::SYS_vfork,
-    libc::SYS_setrlimit,
-    libc::SYS_prlimit64,
-    libc::SYS_ptrace,
-    libc::SYS_process_vm_readv,
-    libc::SYS_process_vm_writev,
-    libc::SYS_unshare,
-    libc::SYS_setns,
-    libc::SYS_mount,
-    libc::SYS_umount2,
-    libc::SYS_chroot,
-    libc::SYS_pivot_root,
-    libc::SYS_bpf,
-    libc::SYS_perf_event_open,
-    libc::SYS_keyctl,
-    libc::SYS_add_key,
-    libc::SYS_request_key,
-    libc::SYS_userfaultfd,
-    libc::SYS_io_uring_setup,
+const ALLOWED: &[libc::c_long] = &[
+    libc::SYS_read,
+    libc::SYS_write,
+    libc::SYS_readv,
+    libc::SYS_writev,
+    libc::SYS_pread64,
+    libc::SYS_pwrite64,
+    libc::SYS_preadv,
+    libc::SYS_pwritev,
+    libc::SYS_lseek,
+    libc::SYS_close,
+    libc::SYS_close_range,
+    libc::SYS_open,
+    libc::SYS_openat,
+    libc::SYS_stat,
+    libc::SYS_fstat,
+    libc::SYS_lstat,
+    libc::SYS_newfstatat,
+    libc::SYS_statx,
+    libc::SYS_access,
+    libc::SYS_faccessat,
+    libc::SYS_faccessat2,
+    libc::SYS_readlink,
+    libc::SYS_readlinkat,
+    libc::SYS_getdents,
+    libc::SYS_getdents64,
+    libc::SYS_getcwd,
+    libc::SYS_chdir,
+    libc::SYS_fchdir,
+    libc::SYS_statfs,
+    libc::SYS_fstatfs,
+    libc::SYS_fcntl,
+    libc::SYS_flock,
+    libc::SYS_fsync,
+    libc::SYS_fdatasync,
+    libc::SYS_truncate,
+    libc::SYS_ftruncate,
+    libc::SYS_fallocate,
+    libc::SYS_fadvise64,
+    libc::SYS_mkdir,
+    libc::SYS_mkdirat,
+    libc::SYS_rmdir,
+    libc::SYS_unlink,
+    libc::SYS_unlinkat,
+    libc::SYS_rename,
+    libc::SYS_renameat,
+    libc::SYS_renameat2,
+    libc::SYS_umask,
+    libc::SYS_dup,
+    libc::SYS_dup2,
+    libc::SYS_dup3,
+    libc::SYS_pipe,
+    libc::SYS_pipe2,
+    libc::SYS_poll,
+    libc::SYS_ppoll,
+    libc::SYS_select,
+    libc::SYS_pselect6,
+    libc::SYS_epoll_create,
+    libc::SYS_epoll_create1,
+    libc::SYS_epoll_ctl,
+    libc::SYS_epoll_wait,
+    libc::SYS_epoll_pwait,
+    libc::SYS_eventfd2,
+    libc::SYS_mmap,
+    libc::SYS_munmap,
+    libc::SYS_mprotect,
+    libc::SYS_mremap,
+    libc::SYS_madvise,
+    libc::SYS_msync,
+    libc::SYS_mincore,
+    libc::SYS_brk,
+    libc::SYS_rt_sigaction,
+    libc::SYS_rt_sigprocmask,
+    libc::SYS_rt_sigreturn,
+    libc::SYS_rt_sigpending,
+    libc::SYS_rt_sigtimedwait,
+    libc::SYS_rt_sigsuspend,
+    libc::SYS_sigaltstack,
+    libc::SYS_pause,
+    libc::SYS_kill,
+    libc::SYS_tgkill,
+    libc::SYS_tkill,
+    libc::SYS_restart_syscall,
+    libc::SYS_alarm,
+    libc::SYS_getitimer,
+    libc::SYS_setitimer,
+    libc::SYS_timer_create,
+    libc::SYS_timer_settime,
+    libc::SYS_timer_gettime,
+    libc::SYS_timer_getoverrun,
+    libc::SYS_timer_delete,
+    libc::SYS_nanosleep,
+    libc::SYS_clock_nanosleep,
+    libc::SYS_clock_gettime,
+    libc::SYS_clock_getres,
+    libc::SYS_gettimeofday,
+    libc::SYS_time,
+    libc::SYS_times,
+    libc::SYS_getpid,
+    libc::SYS_gettid,
+    libc::SYS_getppid,
+    libc::SYS_getpgrp,
+    libc::SYS_getpgid,
+    libc::SYS_getsid,
+    libc::SYS_getuid,
+    libc::SYS_geteuid,
+    libc::SYS_getgid,
+    libc::SYS_getegid,
+    libc::SYS_getresuid,
+    libc::SYS_getresgid,
+    libc::SYS_getgroups,
+    libc::SYS_capget,
+    libc::SYS_getrlimit,
+    libc::SYS_getrusage,
+    libc::SYS_getpriority,
+    libc::SYS_uname,
+    libc::SYS_sysinfo,
+    libc::SYS_sched_yield,
+    libc::SYS_sched_getaffinity,
+    libc::SYS_sched_getparam,
+    libc::SYS_sched_getscheduler,
+    libc::SYS_sched_getattr,
+    libc::SYS_sched_get_priority_max,
+    libc::SYS_sched_get_priority_min,
+    libc::SYS_sched_rr_get_interval,
+    libc::SYS_getcpu,
+    libc::SYS_futex,
+    libc::SYS_set_robust_list,
+    libc::SYS_get_robust_list,
+    libc::SYS_set_tid_address,
+    libc::SYS_rseq,
+    libc::SYS_arch_prctl,
+    libc::SYS_membarrier,
+    libc::SYS_getrandom,
+    libc::SYS_wait4,
+    libc::SYS_waitid,
+    libc::SYS_exit,
+    libc::SYS_exit_group,
 ];
+
+/// `ioctl` requests allowed: terminal and fd-flag queries only (no TIOCSTI, no TIOCLINUX).
+const IOCTLS: &[u32] = &[
+    0x5401, // TCGETS
+    0x5413, // TIOCGWINSZ
+    0x541B, // FIONREAD
+    0x5421, // FIONBIO
+    0x5450, // FIONCLEX
+    0x5451, // FIOCLEX
+];
+
+/// `prctl` options allowed: queries and thread/mapping names (nothing that changes the sandbox:
+/// no PDEATHSIG, DUMPABLE, SECUREBITS, ambient capabilities, subreaper, PR_SET_MM or ptracer).
+const PRCTLS: &[u32] = &[
+    2,           // PR_GET_PDEATHSIG
+    3,           // PR_GET_DUMPABLE
+    15,          // PR_SET_NAME
+    16,          // PR_GET_NAME
+    21,          // PR_GET_SECCOMP
+    23,          // PR_CAPBSET_READ
+    27,          // PR_GET_SECUREBITS
+    39,          // PR_GET_NO_NEW_PRIVS
+    0x5356_4d41, // PR_SET_VMA (glibc names anonymous mappings)
+];
+
+/// Where the syscall arguments sit in `struct seccomp_data` (low 32 bits, little-endian).
+const fn arg_lo(i: u32) -> u32 {
+    16 + 8 * i
+}
 
 #[cfg(target_arch = "x86_64")]
 fn filter() -> Vec<libc::sock_filter> {
-    let errno = |e: i32| stmt(BPF_RET_K, SECCOMP_RET_ERRNO | e as u32);
+    let allow = || stmt(BPF_RET_K, SECCOMP_RET_ALLOW);
+    let eperm = || stmt(BPF_RET_K, SECCOMP_RET_ERRNO | libc::EPERM as u32);
     let mut f = vec![
         stmt(BPF_LD_W_ABS, 4), // arch
         jump(BPF_JEQ_K, AUDIT_ARCH_X86_64, 1, 0),
         stmt(BPF_RET_K, SECCOMP_RET_KILL_PROCESS),
         stmt(BPF_LD_W_ABS, 0), // syscall number
         jump(BPF_JGE_K, X32_SYSCALL_BIT, 0, 1),
-        errno(libc::EPERM),
+        stmt(BPF_RET_K, SECCOMP_RET_KILL_PROCESS),
     ];
-    for &nr in DENIED {
+    for &nr in ALLOWED {
         f.push(jump(BPF_JEQ_K, nr as u32, 0, 1));
-        f.push(errno(libc::EPERM));
+        f.push(allow());
     }
-    // clone3 hides its flags behind a pointer: refuse it so libc falls back to clone, whose flags we see.
+    // A block for one syscall whose arguments decide; it always returns, so the syscall number
+    // needs no reloading after it.
+    let guarded = |f: &mut Vec<libc::sock_filter>, nr: libc::c_long, block: Vec<libc::sock_filter>| {
+        f.push(jump(BPF_JEQ_K, nr as u32, 0, block.len() as u8));
+        f.extend(block);
+    };
+    let one_of = |arg: u32, values: &[u32]| {
+        let mut b = vec![stmt(BPF_LD_W_ABS, arg_lo(arg))];
+        for &v in values {
+            b.push(jump(BPF_JEQ_K, v, 0, 1));
+            b.push(allow());
+        }
+        b.push(eperm());
+        b
+    };
+    guarded(&mut f, libc::SYS_ioctl, one_of(1, IOCTLS));
+    guarded(&mut f, libc::SYS_prctl, one_of(0, PRCTLS));
+    // prlimit64: reading one's own limits only (pid 0, no new limit).
+    let mut b = Vec::new();
+    for off in [arg_lo(0), arg_lo(0) + 4, arg_lo(2), arg_lo(2) + 4] {
+        b.push(stmt(BPF_LD_W_ABS, off));
+        b.push(jump(BPF_JEQ_K, 0, 1, 0));
+        b.push(eperm());
+    }
+    b.push(allow());
+    guarded(&mut f, libc::SYS_prlimit64, b);
+    // clone: threads only (CLONE_THREAD, no namespace flags).
+    let namespaces = (libc::CLONE_NEWUSER
+        | libc::CLONE_NEWNS
+        | libc::CLONE_NEWPID
+        | libc::CLONE_NEWNET
+        | libc::CLONE_NEWIPC
+        | libc::CLONE_NEWUTS
+        | libc::CLONE_NEWCGROUP) as u32;
+    guarded(
+        &mut f,
+        libc::SYS_clone,
+        vec![
+            stmt(BPF_LD_W_ABS, arg_lo(0)),
+            jump(BPF_JSET_K, libc::CLONE_THREAD as u32, 1, 0),
+            eperm(),
+            jump(BPF_JSET_K, namespaces, 0, 1),
+            eperm(),
+            allow(),
+        ],
+    );
+    // clone3 hides its flags behind a pointer: ENOSYS makes libc fall back to clone, whose flags we see.
     f.push(jump(BPF_JEQ_K, libc::SYS_clone3 as u32, 0, 1));
-    f.push(errno(libc::ENOSYS));
-    // clone: threads (CLONE_THREAD) only.
-    f.push(jump(BPF_JEQ_K, libc::SYS_clone as u32, 0, 4));
-    f.push(stmt(BPF_LD_W_ABS, 16)); // low word of args[0], the flags
-    f.push(jump(BPF_JSET_K, libc::CLONE_THREAD as u32, 0, 1));
-    f.push(stmt(BPF_RET_K, SECCOMP_RET_ALLOW));
-    f.push(errno(libc::EPERM));
-    // Not clone: allow (the accumulator may hold the flags only on the clone path, which returned).
-    f.push(stmt(BPF_RET_K, SECCOMP_RET_ALLOW));
+    f.push(stmt(BPF_RET_K, SECCOMP_RET_ERRNO | libc::ENOSYS as u32));
+    f.push(eperm());
     f
 }
 
@@ -306,16 +525,18 @@ mod tests {
         assert_eq!(fs_rights(7).count_ones(), 16);
     }
 
-    /// Runs the filter on one syscall (a tiny BPF interpreter for the instructions we emit).
+    /// Runs the filter on one syscall (a tiny BPF interpreter for the instructions we emit); `args`
+    /// are the low words of the first three arguments (high words are zero).
     #[cfg(target_arch = "x86_64")]
-    fn verdict(nr: u32, arg0: u32) -> u32 {
+    fn verdict(nr: u32, args: &[u32; 3]) -> u32 {
         let f = filter();
         let (mut pc, mut acc) = (0usize, 0u32);
+        let data = [nr, AUDIT_ARCH_X86_64, 0, 0, args[0], 0, args[1], 0, args[2], 0];
         loop {
             let ins = &f[pc];
             pc += 1;
             match ins.code {
-                BPF_LD_W_ABS => acc = [nr, AUDIT_ARCH_X86_64, 0, 0, arg0][ins.k as usize / 4],
+                BPF_LD_W_ABS => acc = data[ins.k as usize / 4],
                 BPF_JEQ_K => pc += if acc == ins.k { ins.jt } else { ins.jf } as usize,
                 BPF_JGE_K => pc += if acc >= ins.k { ins.jt } else { ins.jf } as usize,
                 BPF_JSET_K => pc += if acc & ins.k != 0 { ins.jt } else { ins.jf } as usize,
@@ -327,23 +548,70 @@ mod tests {
 
     #[cfg(target_arch = "x86_64")]
     #[test]
-    fn filter_refuses_what_it_should_and_nothing_else() {
+    fn filter_is_an_allow_list() {
         let eperm = SECCOMP_RET_ERRNO | libc::EPERM as u32;
-        assert_eq!(verdict(libc::SYS_socket as u32, 2), eperm);
-        assert_eq!(verdict(libc::SYS_execve as u32, 0), eperm);
-        assert_eq!(verdict(libc::SYS_fork as u32, 0), eperm);
-        assert_eq!(verdict(libc::SYS_prlimit64 as u32, 0), eperm);
-        assert_eq!(verdict(libc::SYS_clone3 as u32, 0), SECCOMP_RET_ERRNO | libc::ENOSYS as u32);
-        // clone: a thread is allowed, a process is not.
-        let thread = (libc::CLONE_VM | libc::CLONE_THREAD | libc::CLONE_SIGHAND) as u32;
-        assert_eq!(verdict(libc::SYS_clone as u32, thread), SECCOMP_RET_ALLOW);
-        assert_eq!(verdict(libc::SYS_clone as u32, libc::SIGCHLD as u32), eperm);
+        for denied in [
+            libc::SYS_socket,
+            libc::SYS_execve,
+            libc::SYS_fork,
+            libc::SYS_setrlimit,
+            libc::SYS_setpgid,
+            libc::SYS_setsid,
+            libc::SYS_mknod,
+            libc::SYS_mknodat,
+            libc::SYS_mount,
+            libc::SYS_mount_setattr,
+            libc::SYS_fanotify_init,
+            libc::SYS_swapon,
+            libc::SYS_shmget,
+            libc::SYS_msgget,
+            libc::SYS_memfd_create,
+            libc::SYS_settimeofday,
+            libc::SYS_clock_settime,
+            libc::SYS_sethostname,
+            libc::SYS_setdomainname,
+            libc::SYS_syslog,
+            libc::SYS_acct,
+            libc::SYS_vhangup,
+            libc::SYS_mlockall,
+            libc::SYS_sched_setscheduler,
+            libc::SYS_sched_setaffinity,
+            libc::SYS_setpriority,
+            libc::SYS_chmod,
+            libc::SYS_fchown,
+            libc::SYS_utimensat,
+            libc::SYS_setxattr,
+            libc::SYS_ptrace,
+            libc::SYS_unshare,
+            999,
+        ] {
+            assert_eq!(verdict(denied as u32, &[0, 0, 0]), eperm, "syscall {denied}");
+        }
         for allowed in
             [libc::SYS_read, libc::SYS_write, libc::SYS_mmap, libc::SYS_exit_group, libc::SYS_openat, libc::SYS_futex]
         {
-            assert_eq!(verdict(allowed as u32, 0), SECCOMP_RET_ALLOW, "syscall {allowed}");
+            assert_eq!(verdict(allowed as u32, &[0, 0, 0]), SECCOMP_RET_ALLOW, "syscall {allowed}");
         }
-        assert_eq!(verdict(X32_SYSCALL_BIT | 1, 0), eperm);
+        assert_eq!(verdict(libc::SYS_clone3 as u32, &[0, 0, 0]), SECCOMP_RET_ERRNO | libc::ENOSYS as u32);
+        // clone: a thread is allowed, a process or a thread in new namespaces is not.
+        let thread = (libc::CLONE_VM | libc::CLONE_THREAD | libc::CLONE_SIGHAND) as u32;
+        assert_eq!(verdict(libc::SYS_clone as u32, &[thread, 0, 0]), SECCOMP_RET_ALLOW);
+        assert_eq!(verdict(libc::SYS_clone as u32, &[libc::SIGCHLD as u32, 0, 0]), eperm);
+        assert_eq!(verdict(libc::SYS_clone as u32, &[thread | libc::CLONE_NEWNET as u32, 0, 0]), eperm);
+        // ioctl: TCGETS yes, TIOCSTI and TIOCLINUX no.
+        assert_eq!(verdict(libc::SYS_ioctl as u32, &[1, 0x5401, 0]), SECCOMP_RET_ALLOW);
+        assert_eq!(verdict(libc::SYS_ioctl as u32, &[1, 0x5412, 0]), eperm);
+        assert_eq!(verdict(libc::SYS_ioctl as u32, &[1, 0x541C, 0]), eperm);
+        // prctl: naming a thread yes, clearing PDEATHSIG or setting securebits no.
+        assert_eq!(verdict(libc::SYS_prctl as u32, &[15, 0, 0]), SECCOMP_RET_ALLOW);
+        assert_eq!(verdict(libc::SYS_prctl as u32, &[1, 0, 0]), eperm);
+        assert_eq!(verdict(libc::SYS_prctl as u32, &[28, 0, 0]), eperm);
+        // prlimit64: reading own limits yes, setting or another process no.
+        assert_eq!(verdict(libc::SYS_prlimit64 as u32, &[0, 0, 0]), SECCOMP_RET_ALLOW);
+        assert_eq!(verdict(libc::SYS_prlimit64 as u32, &[0, 0, 0x1000]), eperm);
+        assert_eq!(verdict(libc::SYS_prlimit64 as u32, &[7, 0, 0]), eperm);
+        // The x32 ABI and foreign architectures are killed.
+        assert_eq!(verdict(X32_SYSCALL_BIT | 1, &[0, 0, 0]), SECCOMP_RET_KILL_PROCESS);
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -355,7 +623,7 @@ mod tests {
                 assert!(i + 1 + (ins.jt.max(ins.jf) as usize) < f.len(), "jump out of range at {i}");
             }
         }
-        assert_eq!(f.last().unwrap().k, SECCOMP_RET_ALLOW);
+        assert_eq!(f.last().unwrap().k, SECCOMP_RET_ERRNO | libc::EPERM as u32);
     }
 
     #[test]

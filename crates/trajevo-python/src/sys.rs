@@ -5,8 +5,6 @@ use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
 
 /// The fd on which a worker finds the shared output buffer (a sealed memfd).
 pub(crate) const OUTPUT_FD: RawFd = 3;
-/// The fd on which a candidate child writes its JSON status.
-pub(crate) const STATUS_FD: RawFd = 4;
 
 pub(crate) fn check(ret: libc::c_int) -> io::Result<libc::c_int> {
     if ret < 0 { Err(io::Error::last_os_error()) } else { Ok(ret) }
@@ -43,6 +41,17 @@ pub(crate) fn sealed_memfd(capacity: u64) -> io::Result<OwnedFd> {
             libc::F_ADD_SEALS,
             libc::F_SEAL_SHRINK | libc::F_SEAL_GROW | libc::F_SEAL_SEAL,
         ))?;
+        Ok(fd)
+    }
+}
+
+/// A plain (unsealed) memfd of `len` bytes, zero-filled.
+pub(crate) fn memfd(name: &str, len: u64) -> io::Result<OwnedFd> {
+    let name = std::ffi::CString::new(name).map_err(io::Error::other)?;
+    // SAFETY: plain syscalls on a fresh fd that we wrap at once.
+    unsafe {
+        let fd = OwnedFd::from_raw_fd(check(libc::memfd_create(name.as_ptr(), libc::MFD_CLOEXEC))?);
+        check(libc::ftruncate(fd.as_raw_fd(), len as libc::off_t))?;
         Ok(fd)
     }
 }

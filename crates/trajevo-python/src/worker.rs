@@ -1,10 +1,16 @@
 //! The worker process: a warm embedded CPython (numpy imported, BLAS on one thread) that forks one
 //! child per candidate. It stays single-threaded and never runs candidate code itself.
+//!
+//! The worker, not the child, decides a candidate's verdict: it delivers the split's scenes round by
+//! round (see `schedule.rs`), copies each round's predictions out of the child's reach into the
+//! output buffer when the child commits them, checks them (every value finite), and times each round
+//! with its own clock. A candidate is scored only when every scene was committed; nothing the child
+//! writes can turn a failure into a success.
 
 use std::collections::VecDeque;
 use std::ffi::CString;
 use std::fs::File;
-use std::io;
+use std::io::{self, Read};
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -12,22 +18,47 @@ use std::time::{Duration, Instant};
 use pyo3::prelude::*;
 use pyo3::types::PyModule;
 
-use crate::protocol::{self, RunOutcome, RunRequest, WorkerInfo};
+use crate::child::{self, Scratch};
+use crate::isolate::{self, Ids, Namespaces, View};
+use crate::protocol::{self, Job, RunOutcome, RunRequest, SandboxReport, WorkerInfo};
 use crate::sandbox::{self, Policy, Protections};
+use crate::schedule;
 use crate::sys::{self, ExitStatus, OUTPUT_FD};
-use crate::{Failure, FailureKind, child};
+use crate::{Failure, FailureKind};
 
 const RUNNER_SOURCE: &str = include_str!("../../../python/trajevo_runner.py");
 const OFFLINE_SOURCE: &str = include_str!("../../../python/trajevo_offline.py");
 /// Splits a worker keeps loaded; the parent mirrors this rule to know what is loaded.
 pub(crate) const MAX_DATASETS: usize = 8;
-/// Status JSON larger than this is not read further (a candidate may write to the status pipe).
-const MAX_STATUS_BYTES: usize = 4 << 20;
+/// A message from the child larger than this is a protocol violation (a failure report is a few KB).
+const MAX_MESSAGE_BYTES: usize = 1 << 20;
+/// After the last commit (or a reported failure), time the child gets to flush its output and exit.
+const EXIT_GRACE: Duration = Duration::from_secs(2);
+/// Floats per agent: observations `[8, 2]` and one sample's prediction `[12, 2]`.
+const OBS_FLOATS: usize = 16;
+const TRACK_FLOATS: usize = 24;
+/// End of the run, on the round channel.
+const END: u32 = u32::MAX;
 
+/// A split loaded in the worker: the LOAD payload kept in a mapping of its own (never in the heap),
+/// so that a child can unmap it whole before any candidate code runs.
 pub(crate) struct Dataset {
-    pub id: u64,
-    pub agents: Vec<u32>,
-    pub obs: Vec<f32>,
+    id: u64,
+    region: memmap2::MmapMut,
+    obs_offset: usize,
+    agents: Vec<u32>,
+    /// Float offsets of each scene's observations (in the region's float array) and predictions.
+    obs_start: Vec<usize>,
+    pred_start: Vec<usize>,
+    origins: Option<Vec<(u32, u32)>>,
+}
+
+impl Dataset {
+    fn obs(&self) -> &[f32] {
+        let bytes = &self.region[self.obs_offset..];
+        // SAFETY: the region is page-aligned and obs_offset a multiple of 4; any bits are a valid f32.
+        unsafe { std::slice::from_raw_parts(bytes.as_ptr().cast::<f32>(), bytes.len() / 4) }
+    }
 }
 
 /// Entry point of the hidden `__worker` subcommand. Call it before any thread is started.
@@ -56,46 +87,44 @@ fn serve() -> io::Result<()> {
         (input, output)
     };
     let capacity = sys::fd_size(OUTPUT_FD)?;
+    // SAFETY: the output memfd is sealed against shrinking; this mapping lives as long as the worker.
+    let mut predictions = unsafe { memmap2::MmapOptions::new().len(capacity as usize).map_mut(OUTPUT_FD)? };
     let tmp_base = PathBuf::from(std::env::var_os("TRAJEVO_WORKER_TMP").unwrap_or_else(|| "/tmp".into()));
 
     Python::attach(|py| -> io::Result<()> {
-        let (runner, confinement) = match start_python(py) {
-            Ok((runner, info, confinement)) => {
-                protocol::write_frame(&mut output, protocol::READY, &[&serde_json::to_vec(&info)?])?;
-                (runner, confinement)
-            }
+        let (runner, confinement) = match start_python(py, &tmp_base) {
+            Ok((runner, confinement)) => (runner, confinement),
             Err(message) => {
                 protocol::write_frame(&mut output, protocol::ERROR, &[message.as_bytes()])?;
                 return Ok(());
             }
         };
+        let mut env = Env { confinement, tmp_base, counter: 0 };
         let mut datasets: VecDeque<Dataset> = VecDeque::new();
-        let mut counter = 0u64;
-        while let Some((kind, payload)) = protocol::read_frame(&mut input)? {
+        let info = match env.probe_namespaces(py, &runner, &mut predictions) {
+            Ok(info) => info,
+            Err(message) => {
+                protocol::write_frame(&mut output, protocol::ERROR, &[message.as_bytes()])?;
+                return Ok(());
+            }
+        };
+        protocol::write_frame(&mut output, protocol::READY, &[&serde_json::to_vec(&info)?])?;
+        while let Some((kind, len)) = protocol::read_header(&mut input)? {
             match kind {
                 protocol::LOAD => {
-                    let (id, agents, obs) = protocol::decode_load(&payload)?;
+                    let dataset = load(&mut input, len)?;
                     if datasets.len() == MAX_DATASETS {
                         datasets.pop_front();
                     }
-                    datasets.push_back(Dataset { id, agents, obs });
+                    let id = dataset.id;
+                    datasets.push_back(dataset);
                     protocol::write_frame(&mut output, protocol::LOADED, &[&id.to_le_bytes()])?;
                 }
                 protocol::RUN => {
+                    let mut payload = vec![0u8; len];
+                    input.read_exact(&mut payload)?;
                     let request: RunRequest = serde_json::from_slice(&payload)?;
-                    counter += 1;
-                    let none = Dataset { id: 0, agents: Vec::new(), obs: Vec::new() };
-                    let dataset = if request.transform.is_some() {
-                        Some(&none)
-                    } else {
-                        datasets.iter().find(|d| d.id == request.dataset)
-                    };
-                    let reply = match dataset {
-                        None => Err(format!("dataset {} is not loaded in this worker", request.dataset)),
-                        Some(dataset) => {
-                            run_candidate(py, &runner, &confinement, dataset, &request, capacity, &tmp_base, counter)
-                        }
-                    };
+                    let reply = env.run(py, &runner, &datasets, &request, &mut predictions);
                     match reply {
                         Ok(outcome) => {
                             protocol::write_frame(&mut output, protocol::RESULT, &[&serde_json::to_vec(&outcome)?])?
@@ -110,21 +139,53 @@ fn serve() -> io::Result<()> {
     })
 }
 
-/// What every child of this worker gets: the sandbox on offer and the paths it may read.
+/// Reads a LOAD payload straight into a mapping of its own.
+fn load(input: &mut File, len: usize) -> io::Result<Dataset> {
+    let mut region = memmap2::MmapMut::map_anon(len.max(1))?;
+    input.read_exact(&mut region[..len])?;
+    let header = protocol::decode_load(&region[..len])?;
+    let (mut obs_start, mut pred_start) = (Vec::with_capacity(header.agents.len()), Vec::new());
+    let (mut o, mut p) = (0, 0);
+    for &a in &header.agents {
+        obs_start.push(o);
+        pred_start.push(p);
+        o += a as usize * OBS_FLOATS;
+        p += a as usize * TRACK_FLOATS;
+    }
+    Ok(Dataset {
+        id: header.id,
+        region,
+        obs_offset: header.obs_offset,
+        agents: header.agents,
+        obs_start,
+        pred_start,
+        origins: header.origins,
+    })
+}
+
+/// What every child of this worker gets: the sandbox on offer, the paths it may read, its view of
+/// the filesystem and the ids it runs as.
 pub(crate) struct Confinement {
     pub offer: Protections,
     pub policy: Policy,
+    pub view: View,
+    pub ids: Ids,
 }
 
-fn start_python(py: Python<'_>) -> Result<(Bound<'_, PyModule>, WorkerInfo, Confinement), String> {
+struct Env {
+    confinement: Confinement,
+    tmp_base: PathBuf,
+    counter: u64,
+}
+
+fn start_python<'py>(py: Python<'py>, tmp_base: &Path) -> Result<(Bound<'py, PyModule>, Confinement), String> {
     let describe = |e: PyErr| {
         let path = std::env::var("PYTHONPATH").unwrap_or_default();
         format!(
             "{e} (the worker's Python needs numpy; PYTHONPATH={path:?}; run scripts/bootstrap or set TRAJEVO_PYTHONPATH)"
         )
     };
-    let numpy = py.import("numpy").map_err(describe)?;
-    let numpy_version: String = numpy.getattr("__version__").and_then(|v| v.extract()).map_err(describe)?;
+    py.import("numpy").map_err(describe)?;
     let source = CString::new(RUNNER_SOURCE).expect("runner source has no NUL");
     let runner = PyModule::from_code(py, &source, c"trajevo_runner.py", c"trajevo_runner").map_err(describe)?;
     let offline = CString::new(OFFLINE_SOURCE).expect("offline source has no NUL");
@@ -134,70 +195,266 @@ fn start_python(py: Python<'_>) -> Result<(Bound<'_, PyModule>, WorkerInfo, Conf
         .eval(c"[__import__('sys').prefix, __import__('sys').base_prefix, __import__('sys').exec_prefix, *__import__('sys').path]", None, None)
         .and_then(|v| v.extract())
         .map_err(describe)?;
-    let offer = sandbox::probe();
-    let confinement =
-        Confinement { offer: offer.clone(), policy: Policy::new(&paths.iter().map(PathBuf::from).collect::<Vec<_>>()) };
-    let info = WorkerInfo {
-        python: Python::version_str().to_string(),
-        numpy: numpy_version,
-        pid: std::process::id(),
-        protections: offer,
-    };
-    Ok((runner, info, confinement))
+    let mut read: Vec<PathBuf> = ["/usr", "/lib", "/lib64", "/lib32", "/libx32"].iter().map(PathBuf::from).collect();
+    read.extend(paths.iter().map(PathBuf::from));
+    let view = View::prepare(&tmp_base.join("view"), &read)
+        .map_err(|e| format!("cannot lay out the candidates' filesystem view in {}: {e}", tmp_base.display()))?;
+    let policy = Policy::new(&paths.iter().map(PathBuf::from).collect::<Vec<_>>());
+    let ids = Ids::choose(false, false);
+    Ok((runner, Confinement { offer: sandbox::probe(), policy, view, ids }))
 }
 
-/// Forks a child for the candidate, supervises it (timeout, output capture) and reaps it. `Err` is an
-/// evaluator-side problem (not the candidate's), sent back as an ERROR frame.
-#[allow(clippy::too_many_arguments)]
-fn run_candidate(
-    py: Python<'_>,
-    runner: &Bound<'_, PyModule>,
-    confinement: &Confinement,
-    dataset: &Dataset,
-    request: &RunRequest,
-    capacity: u64,
-    tmp_base: &Path,
-    counter: u64,
-) -> Result<RunOutcome, String> {
-    let total_agents: u64 = dataset.agents.iter().map(|&a| a as u64).sum();
-    let needed = request.samples as u64 * total_agents * 24 * 4;
-    if needed > capacity {
-        return Err(format!(
-            "the predictions need {needed} bytes but the output buffer holds {capacity}; raise the evaluator's output capacity"
-        ));
-    }
-    let dir = tmp_base.join(format!("candidate-{counter}"));
-    std::fs::create_dir(&dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
-    let pipes = sys::pipe().and_then(|status| Ok((status, sys::pipe()?)));
-    let ((status_r, status_w), (capture_r, capture_w)) = pipes.map_err(|e| format!("pipe: {e}"))?;
-    let zygote = std::process::id() as libc::pid_t;
-    let started = Instant::now();
-
-    // SAFETY: this process is single-threaded and holds the GIL; PyOS_BeforeFork/AfterFork_* keep the
-    // interpreter's locks consistent on both sides. The child never returns from child::main.
-    let pid = unsafe {
-        pyo3::ffi::PyOS_BeforeFork();
-        let pid = libc::fork();
-        if pid == 0 {
-            pyo3::ffi::PyOS_AfterFork_Child();
-            let fds = child::Fds { status: &status_w, capture: &capture_w };
-            child::main(py, runner, confinement, dataset, request, needed as usize, fds, &dir, zygote);
+impl Env {
+    /// Tries the strongest isolation first and keeps the first that works in a real child; says why
+    /// the stronger ones did not.
+    fn probe_namespaces(
+        &mut self,
+        py: Python<'_>,
+        runner: &Bound<'_, PyModule>,
+        predictions: &mut memmap2::MmapMut,
+    ) -> Result<WorkerInfo, String> {
+        // SAFETY: a plain id getter.
+        let root = unsafe { libc::geteuid() } == 0;
+        let all = Namespaces { user: true, mount: true, ipc: true, uts: true, net: true, pid: true };
+        let mut attempts = vec![(all, Ids::choose(true, root))];
+        if root {
+            // Root of a user namespace of its own may not map `nobody`: map itself instead.
+            attempts.push((all, Ids::choose(true, false)));
+            attempts.push((Namespaces { user: false, ..all }, Ids::choose(false, false)));
         }
-        pyo3::ffi::PyOS_AfterFork_Parent();
-        pid
-    };
-    if pid < 0 {
-        let _ = std::fs::remove_dir_all(&dir);
-        return Err(format!("fork: {}", io::Error::last_os_error()));
+        attempts.push((Namespaces::default(), Ids::choose(false, false)));
+        let base = sandbox::probe();
+        let mut notes = Vec::new();
+        let probe_paths = vec!["/proc/self/status".to_string(), "/etc/shadow".to_string()];
+        for (namespaces, ids) in attempts {
+            self.confinement.ids = ids;
+            self.confinement.view = self.confinement.view.clone().owned_by(&ids);
+            self.confinement.offer = Protections { namespaces, unprivileged: true, ..base.clone() };
+            let request = RunRequest {
+                job: Job::Probe { paths: probe_paths.clone() },
+                timeout_ms: 10_000,
+                memory_bytes: 4 << 30,
+                max_capture_bytes: 4096,
+                max_output_bytes: 1 << 20,
+            };
+            match self.run(py, runner, &VecDeque::new(), &request, predictions) {
+                Ok(RunOutcome { sandbox: Some(report), .. }) => {
+                    let mut offer = self.confinement.offer.clone();
+                    offer.notes = notes;
+                    let numpy: String = py
+                        .import("numpy")
+                        .and_then(|m| m.getattr("__version__"))
+                        .and_then(|v| v.extract())
+                        .unwrap_or_default();
+                    self.confinement.offer.notes = offer.notes.clone();
+                    return Ok(WorkerInfo {
+                        python: Python::version_str().to_string(),
+                        numpy,
+                        pid: std::process::id(),
+                        protections: offer,
+                        candidate: report,
+                    });
+                }
+                Ok(outcome) => notes.push(format!(
+                    "{} unavailable: {}",
+                    describe_attempt(&namespaces, &ids),
+                    outcome.failure.map(|f| f.message).unwrap_or_else(|| "no report".into())
+                )),
+                Err(message) => notes.push(format!("{}: {message}", describe_attempt(&namespaces, &ids))),
+            }
+        }
+        Err(format!("no sandbox configuration could run a child here: {}", notes.join("; ")))
     }
-    // Also set the group from this side, so killpg works even before the child ran a single instruction.
-    // SAFETY: setpgid on our own child.
-    unsafe { libc::setpgid(pid, pid) };
-    drop((status_w, capture_w));
 
-    let supervised = supervise(pid, status_r, capture_r, request, started);
-    let _ = std::fs::remove_dir_all(&dir);
-    Ok(supervised)
+    /// Forks a child for the job, supervises it (rounds, timeout, output capture) and reaps it. `Err`
+    /// is an evaluator-side problem (not the candidate's), sent back as an ERROR frame.
+    fn run(
+        &mut self,
+        py: Python<'_>,
+        runner: &Bound<'_, PyModule>,
+        datasets: &VecDeque<Dataset>,
+        request: &RunRequest,
+        predictions: &mut memmap2::MmapMut,
+    ) -> Result<RunOutcome, String> {
+        let mut plan = None;
+        if let Job::Candidate { dataset, samples, one_scene_per_round, .. } = &request.job {
+            let dataset = datasets
+                .iter()
+                .find(|d| d.id == *dataset)
+                .ok_or_else(|| format!("dataset {dataset} is not loaded in this worker"))?;
+            let samples = *samples as usize;
+            let total_agents: usize = dataset.agents.iter().map(|&a| a as usize).sum();
+            let needed = samples * total_agents * TRACK_FLOATS * 4;
+            if needed > predictions.len() {
+                return Err(format!(
+                    "the predictions need {needed} bytes but the output buffer holds {}; raise the evaluator's output capacity",
+                    predictions.len()
+                ));
+            }
+            let origins = if *one_scene_per_round { None } else { dataset.origins.as_deref() };
+            let rounds = schedule::rounds(dataset.agents.len(), origins);
+            plan = Some(Plan::new(dataset, rounds, samples).map_err(|e| format!("round buffer: {e}"))?);
+        }
+        self.counter += 1;
+        let dir = self.tmp_base.join(format!("candidate-{}", self.counter));
+        std::fs::create_dir(&dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+        let pipe = |what: &str| sys::pipe().map_err(|e| format!("pipe ({what}): {e}"));
+        let (go_r, go_w) = pipe("rounds")?;
+        let (done_r, done_w) = pipe("messages")?;
+        let (ctl_r, ctl_w) = pipe("control")?;
+        let (map_r, map_w) = pipe("id maps")?;
+        let (capture_r, capture_w) = pipe("capture")?;
+        let zygote = std::process::id() as libc::pid_t;
+        // Everything that holds observations or predictions, for the child to unmap at once.
+        let mut forget: Vec<(*mut u8, usize)> =
+            datasets.iter().map(|d| (d.region.as_ptr() as *mut u8, d.region.len())).collect();
+        forget.push((predictions.as_mut_ptr(), predictions.len()));
+        let scratch = plan.as_mut().map(|p| p.scratch());
+        let started = Instant::now();
+
+        // SAFETY: this process is single-threaded and holds the GIL; PyOS_BeforeFork/AfterFork_* keep the
+        // interpreter's locks consistent on both sides. The child never returns from child::main.
+        let pid = unsafe {
+            pyo3::ffi::PyOS_BeforeFork();
+            let pid = libc::fork();
+            if pid == 0 {
+                pyo3::ffi::PyOS_AfterFork_Child();
+                let fds = child::Fds { go: &go_r, done: &done_w, ctl: &ctl_w, map: &map_r, capture: &capture_w };
+                child::main(py, runner, &self.confinement, &forget, request, scratch, fds, &dir, zygote);
+            }
+            pyo3::ffi::PyOS_AfterFork_Parent();
+            pid
+        };
+        if pid < 0 {
+            let _ = std::fs::remove_dir_all(&dir);
+            return Err(format!("fork: {}", io::Error::last_os_error()));
+        }
+        // Also set the group from this side, so killpg works even before the child ran a single instruction.
+        // SAFETY: setpgid on our own child.
+        unsafe { libc::setpgid(pid, pid) };
+        drop((go_r, done_w, ctl_w, map_r, capture_w));
+        let ends = Ends { go: go_w, done: done_r, ctl: ctl_r, map: Some(map_w), capture: capture_r };
+        let supervised = Supervisor {
+            pid,
+            request,
+            confinement: &self.confinement,
+            plan: plan.as_mut(),
+            output: predictions,
+            started,
+        }
+        .run(ends);
+        let _ = std::fs::remove_dir_all(&dir);
+        supervised
+    }
+}
+
+fn describe_attempt(ns: &Namespaces, ids: &Ids) -> String {
+    match (ns.user, ns.mount) {
+        (true, _) if ids.privileged_map => {
+            "user namespace (uid mapped onto nobody) with mount, IPC, UTS, network and PID namespaces".into()
+        }
+        (true, _) => {
+            "user namespace (uid mapped onto the worker's own) with mount, IPC, UTS, network and PID namespaces".into()
+        }
+        (false, true) => "mount, IPC, UTS, network and PID namespaces without a user namespace".into(),
+        (false, false) => "no namespaces".into(),
+    }
+}
+
+/// A candidate's rounds and the buffer they travel through.
+struct Plan<'d> {
+    dataset: &'d Dataset,
+    rounds: Vec<Vec<u32>>,
+    samples: usize,
+    /// A fresh memfd per candidate (a reused one would hold the last candidate's last round).
+    _memfd: OwnedFd,
+    map: memmap2::MmapMut,
+    obs_at: usize,
+    pred_at: usize,
+}
+
+impl<'d> Plan<'d> {
+    fn new(dataset: &'d Dataset, rounds: Vec<Vec<u32>>, samples: usize) -> io::Result<Plan<'d>> {
+        let agents = |r: &Vec<u32>| r.iter().map(|&s| dataset.agents[s as usize] as usize).sum::<usize>();
+        let max_scenes = rounds.iter().map(Vec::len).max().unwrap_or(0);
+        let max_agents = rounds.iter().map(agents).max().unwrap_or(0);
+        // Header: the round's scene count and agents (u32 each), padded to 64 bytes.
+        let obs_at = (1 + max_scenes).div_ceil(16) * 16;
+        let pred_at = obs_at + max_agents * OBS_FLOATS;
+        let floats = pred_at + max_agents * samples * TRACK_FLOATS;
+        let memfd = sys::memfd("trajevo-round", (floats * 4).max(4096) as u64)?;
+        // SAFETY: a shared mapping of a memfd this worker created and sized.
+        let map = unsafe { memmap2::MmapOptions::new().len((floats * 4).max(4096)).map_mut(&memfd)? };
+        Ok(Plan { dataset, rounds, samples, _memfd: memfd, map, obs_at, pred_at })
+    }
+
+    fn scratch(&mut self) -> Scratch {
+        Scratch { ptr: self.map.as_mut_ptr(), len: self.map.len(), obs_at: self.obs_at, pred_at: self.pred_at }
+    }
+
+    fn floats(&mut self) -> &mut [f32] {
+        let len = self.map.len() / 4;
+        // SAFETY: page-aligned mapping; any bits are a valid f32.
+        unsafe { std::slice::from_raw_parts_mut(self.map.as_mut_ptr().cast::<f32>(), len) }
+    }
+
+    fn scenes(&self) -> usize {
+        self.dataset.agents.len()
+    }
+
+    /// Puts round `r`'s observations (and its header) into the buffer.
+    fn deliver(&mut self, r: usize) {
+        let dataset = self.dataset;
+        let (obs_at, round) = (self.obs_at, self.rounds[r].clone());
+        let floats = self.floats();
+        floats[0] = f32::from_bits(round.len() as u32);
+        let mut at = obs_at;
+        for (i, &s) in round.iter().enumerate() {
+            let a = dataset.agents[s as usize];
+            floats[1 + i] = f32::from_bits(a);
+            let start = dataset.obs_start[s as usize];
+            let n = a as usize * OBS_FLOATS;
+            floats[at..at + n].copy_from_slice(&dataset.obs()[start..start + n]);
+            at += n;
+        }
+    }
+
+    /// Copies round `r`'s predictions into the output buffer (out of the child's reach) and checks
+    /// them: `Err` names the first non-finite value.
+    fn commit(&mut self, r: usize, output: &mut [f32]) -> Result<(), Failure> {
+        let (dataset, samples, pred_at, round) = (self.dataset, self.samples, self.pred_at, self.rounds[r].clone());
+        let floats = self.floats();
+        let mut at = pred_at;
+        for &s in &round {
+            let a = dataset.agents[s as usize] as usize;
+            let n = samples * a * TRACK_FLOATS;
+            let dst_start = dataset.pred_start[s as usize] * samples;
+            let dst = &mut output[dst_start..dst_start + n];
+            dst.copy_from_slice(&floats[at..at + n]);
+            at += n;
+            if let Some(i) = dst.iter().position(|v| !v.is_finite()) {
+                let (sample, agent, step, coord) =
+                    (i / (a * TRACK_FLOATS), (i / TRACK_FLOATS) % a, (i / 2) % 12, i % 2);
+                return Err(Failure {
+                    kind: FailureKind::NonFinite,
+                    message: format!(
+                        "scene {s}: prediction is not finite (as float32) at [sample, agent, step, coord] = [{sample}, {agent}, {step}, {coord}]: {}",
+                        dst[i]
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The worker's ends of a child's pipes.
+struct Ends {
+    go: OwnedFd,
+    done: OwnedFd,
+    ctl: OwnedFd,
+    map: Option<OwnedFd>,
+    capture: OwnedFd,
 }
 
 struct Stream {
@@ -239,160 +496,439 @@ impl Stream {
     }
 }
 
-fn supervise(
-    pid: libc::pid_t,
-    status_r: OwnedFd,
-    capture_r: OwnedFd,
-    request: &RunRequest,
-    started: Instant,
-) -> RunOutcome {
-    let deadline = started + Duration::from_millis(request.timeout_ms);
-    let (mut status, mut capture) =
-        match (Stream::new(status_r, MAX_STATUS_BYTES), Stream::new(capture_r, request.max_capture_bytes)) {
-            (Ok(s), Ok(c)) => (s, c),
-            (Err(e), _) | (_, Err(e)) => {
-                kill_group(pid);
-                let _ = sys::wait(pid, true);
-                return failed(FailureKind::WorkerLost, format!("cannot watch the child: {e}"), started);
-            }
-        };
-    let mut reaped = None;
-    let mut timed_out = false;
-    let mut too_loud = false;
-    while status.open || capture.open {
-        let now = Instant::now();
-        if now >= deadline {
-            timed_out = true;
-            break;
-        }
-        if capture.total > request.max_output_bytes {
-            too_loud = true;
-            break;
-        }
-        // The child normally closes both pipes by exiting; a grandchild may keep them open, so look
-        // at the child itself every 100 ms too.
-        let wait_ms = (deadline - now).as_millis().min(100) as libc::c_int;
-        let mut fds = [
-            libc::pollfd { fd: if status.open { status.fd.as_raw_fd() } else { -1 }, events: libc::POLLIN, revents: 0 },
-            libc::pollfd {
-                fd: if capture.open { capture.fd.as_raw_fd() } else { -1 },
-                events: libc::POLLIN,
-                revents: 0,
-            },
-        ];
-        // SAFETY: poll on a valid array of two pollfds.
-        unsafe { libc::poll(fds.as_mut_ptr(), 2, wait_ms.max(1)) };
-        status.drain();
-        capture.drain();
-        if reaped.is_none() {
-            reaped = sys::wait(pid, false).ok().flatten();
-        }
-        if reaped.is_some() {
-            status.drain();
-            capture.drain();
-            break;
-        }
-    }
-    // Kill the child (on timeout) and anything it left in its process group.
-    kill_group(pid);
-    let (exit, max_rss_kb) =
-        match reaped.map(Ok).unwrap_or_else(|| sys::wait(pid, true).map(|r| r.expect("blocking wait"))) {
-            Ok(r) => r,
-            Err(e) => return failed(FailureKind::WorkerLost, format!("wait: {e}"), started),
-        };
-    let wall_seconds = started.elapsed().as_secs_f64();
-    let mut outcome = RunOutcome {
-        output: String::from_utf8_lossy(&capture.kept).into_owned(),
-        output_bytes: capture.total,
-        wall_seconds,
-        max_rss_kb,
-        ..RunOutcome::default()
-    };
-    let report: Option<ChildStatus> = serde_json::from_slice(&status.kept).ok();
-    if let Some(r) = &report {
-        outcome.scenes_done = r.scenes_done;
-        outcome.scene = r.scene;
-        outcome.source = r.source.clone();
-        outcome.scene_seconds = r.scene_seconds.clone().unwrap_or_default();
-    }
-    outcome.failure = if timed_out {
-        Some(Failure {
-            kind: FailureKind::Timeout,
-            message: format!(
-                "no result within the {:.1} s timeout; the process was killed",
-                request.timeout_ms as f64 / 1000.0
-            ),
-        })
-    } else if too_loud {
-        Some(Failure {
-            kind: FailureKind::OutputLimit,
-            message: format!(
-                "wrote more than {} bytes to stdout/stderr; the process was killed (print less)",
-                request.max_output_bytes
-            ),
-        })
-    } else if let Some(r) = report {
-        if r.ok {
-            outcome.call_seconds = r.call_seconds;
-            None
-        } else {
-            let kind = r.kind.unwrap_or(FailureKind::PythonError);
-            Some(Failure { kind, message: r.message.unwrap_or_default() })
-        }
-    } else {
-        Some(match exit {
-            ExitStatus::Signaled(libc::SIGXCPU) => Failure {
-                kind: FailureKind::CpuLimit,
-                message: "CPU-time limit reached (SIGXCPU); the candidate computes too long".into(),
-            },
-            ExitStatus::Signaled(sig) => Failure {
-                kind: FailureKind::Crashed,
-                message: format!("the candidate's process was killed by {}", sys::signal_name(sig)),
-            },
-            ExitStatus::Exited(115) => Failure {
-                kind: FailureKind::WorkerLost,
-                message: "the sandbox (Landlock or seccomp) could not be applied; the candidate was not run".into(),
-            },
-            ExitStatus::Exited(code @ 111..=114) => Failure {
-                kind: FailureKind::WorkerLost,
-                message: format!(
-                    "the candidate's process could not be set up (step {code}); this is an evaluator problem"
-                ),
-            },
-            ExitStatus::Exited(code) => Failure {
-                kind: FailureKind::Exited,
-                message: format!(
-                    "the candidate's process exited with status {code} before reporting a result (os._exit?)"
-                ),
-            },
-        })
-    };
-    outcome
+/// A message from the child, parsed off the front of `buf`.
+enum Message {
+    Ready,
+    Commit,
+    Failed(Vec<u8>),
+    Result(Vec<u8>),
 }
 
-fn failed(kind: FailureKind, message: String, started: Instant) -> RunOutcome {
-    RunOutcome {
-        failure: Some(Failure { kind, message }),
-        wall_seconds: started.elapsed().as_secs_f64(),
-        ..RunOutcome::default()
+/// `Ok(None)`: incomplete, wait for more bytes. `Err`: not our protocol.
+fn parse_message(buf: &mut Vec<u8>) -> Result<Option<Message>, String> {
+    let Some(&tag) = buf.first() else { return Ok(None) };
+    match tag {
+        b'R' | b'C' => {
+            buf.remove(0);
+            Ok(Some(if tag == b'R' { Message::Ready } else { Message::Commit }))
+        }
+        b'F' | b'T' => {
+            if buf.len() < 5 {
+                return Ok(None);
+            }
+            let len = u32::from_le_bytes(buf[1..5].try_into().expect("4 bytes")) as usize;
+            if len > MAX_MESSAGE_BYTES {
+                return Err(format!("a message of {len} bytes"));
+            }
+            if buf.len() < 5 + len {
+                return Ok(None);
+            }
+            let body = buf[5..5 + len].to_vec();
+            buf.drain(..5 + len);
+            Ok(Some(if tag == b'F' { Message::Failed(body) } else { Message::Result(body) }))
+        }
+        other => Err(format!("an unknown message byte {other:#04x}")),
+    }
+}
+
+/// The failure report the runner writes (python/trajevo_runner.py).
+#[derive(serde::Deserialize)]
+struct Reported {
+    kind: Option<FailureKind>,
+    #[serde(default)]
+    message: String,
+    scene: Option<usize>,
+}
+
+/// The transform result (python/trajevo_offline.py).
+#[derive(serde::Deserialize)]
+struct Transformed {
+    ok: bool,
+    source: Option<String>,
+    kind: Option<FailureKind>,
+    message: Option<String>,
+}
+
+/// Kinds a candidate may report about itself; anything else it claims (a timeout, a lost worker) is
+/// the worker's to say, and becomes `python_error`.
+fn reportable(kind: FailureKind) -> bool {
+    use FailureKind::*;
+    matches!(kind, SyntaxError | NoFunction | ImportError | PythonError | BadOutput | NonFinite | MemoryLimit)
+}
+
+struct Supervisor<'a, 'd> {
+    pid: libc::pid_t,
+    request: &'a RunRequest,
+    confinement: &'a Confinement,
+    plan: Option<&'a mut Plan<'d>>,
+    output: &'a mut memmap2::MmapMut,
+    started: Instant,
+}
+
+/// Where a candidate's run stands.
+#[derive(Default)]
+struct Progress {
+    ready: bool,
+    /// The round delivered and not yet committed, with when it was delivered.
+    in_flight: Option<(usize, Instant)>,
+    committed_rounds: usize,
+    committed_scenes: usize,
+    round_seconds: Vec<f64>,
+    /// Every round committed and checked.
+    finished: bool,
+    failure: Option<Failure>,
+    result: Option<Vec<u8>>,
+    /// How the candidate ended, as its supervisor reported it (PID namespace): status, peak RSS.
+    reported_exit: Option<(i32, u64)>,
+    /// When the child must be gone by (set once its work is over).
+    exit_by: Option<Instant>,
+}
+
+impl Supervisor<'_, '_> {
+    fn run(mut self, ends: Ends) -> Result<RunOutcome, String> {
+        let request = self.request;
+        let deadline = self.started + Duration::from_millis(request.timeout_ms);
+        let streams = (|| {
+            Ok::<_, io::Error>((
+                Stream::new(ends.done, MAX_MESSAGE_BYTES + 64)?,
+                Stream::new(ends.ctl, 64)?,
+                Stream::new(ends.capture, request.max_capture_bytes)?,
+                sys::set_nonblocking(&ends.go),
+            ))
+        })();
+        let (mut done, mut ctl, mut capture) = match streams {
+            Ok((d, c, k, Ok(()))) => (d, c, k),
+            Ok((_, _, _, Err(e))) | Err(e) => {
+                kill_group(self.pid);
+                let _ = sys::wait(self.pid, true);
+                return Ok(self.failed(FailureKind::WorkerLost, format!("cannot watch the child: {e}")));
+            }
+        };
+        let go = ends.go;
+        let mut map = ends.map;
+        let mut p = Progress::default();
+        let mut inbox: Vec<u8> = Vec::new();
+        let mut ctl_seen = 0usize;
+        let mut reaped = None;
+        let mut timed_out = false;
+        let mut too_loud = false;
+        loop {
+            let now = Instant::now();
+            if now >= deadline {
+                // A failure or result already reported stands; only a candidate still working timed out.
+                timed_out = !p.finished && p.failure.is_none() && p.result.is_none();
+                break;
+            }
+            if p.exit_by.is_some_and(|t| now >= t) {
+                break;
+            }
+            if capture.total > request.max_output_bytes {
+                too_loud = true;
+                break;
+            }
+            let until = p.exit_by.map_or(deadline, |t| t.min(deadline.max(now)));
+            let wait_ms = until.saturating_duration_since(now).as_millis().min(100) as libc::c_int;
+            let fd = |s: &Stream| if s.open { s.fd.as_raw_fd() } else { -1 };
+            let mut fds = [
+                libc::pollfd { fd: fd(&done), events: libc::POLLIN, revents: 0 },
+                libc::pollfd { fd: fd(&ctl), events: libc::POLLIN, revents: 0 },
+                libc::pollfd { fd: fd(&capture), events: libc::POLLIN, revents: 0 },
+            ];
+            // SAFETY: poll on a valid array of pollfds.
+            unsafe { libc::poll(fds.as_mut_ptr(), fds.len() as libc::nfds_t, wait_ms.max(1)) };
+            capture.drain();
+            ctl.drain();
+            // The supervisor's channel: 'U' (ids to map), 'X' + status + peak RSS (how the candidate ended).
+            while ctl_seen < ctl.kept.len() {
+                match ctl.kept[ctl_seen] {
+                    b'U' => {
+                        ctl_seen += 1;
+                        if let Some(m) = map.take() {
+                            if isolate::write_id_maps(self.pid, &self.confinement.ids).is_ok() {
+                                child::write_all(m.as_raw_fd(), b"M");
+                            }
+                        }
+                    }
+                    b'X' if ctl.kept.len() >= ctl_seen + 13 => {
+                        let b = &ctl.kept[ctl_seen..ctl_seen + 13];
+                        let status = i32::from_le_bytes(b[1..5].try_into().expect("4 bytes"));
+                        let rss = u64::from_le_bytes(b[5..13].try_into().expect("8 bytes"));
+                        p.reported_exit = Some((status, rss));
+                        ctl_seen += 13;
+                    }
+                    _ => break,
+                }
+            }
+            done.drain();
+            inbox.extend(done.kept.drain(..));
+            if p.failure.is_none() && !p.finished && p.result.is_none() {
+                if let Err(violation) = self.handle_messages(&mut inbox, &mut p, &go) {
+                    p.failure = Some(Failure {
+                        kind: FailureKind::PythonError,
+                        message: format!("the candidate broke the evaluator's protocol ({violation})"),
+                    });
+                }
+                if (p.failure.is_some() || p.finished || p.result.is_some()) && p.exit_by.is_none() {
+                    p.exit_by = Some(Instant::now() + EXIT_GRACE);
+                }
+            }
+            if reaped.is_none() {
+                reaped = sys::wait(self.pid, false).ok().flatten();
+            }
+            if reaped.is_some() {
+                capture.drain();
+                done.drain();
+                ctl.drain();
+                if ctl.kept.len() >= ctl_seen + 13 && ctl.kept[ctl_seen] == b'X' {
+                    let b = &ctl.kept[ctl_seen..ctl_seen + 13];
+                    p.reported_exit = Some((
+                        i32::from_le_bytes(b[1..5].try_into().expect("4 bytes")),
+                        u64::from_le_bytes(b[5..13].try_into().expect("8 bytes")),
+                    ));
+                }
+                inbox.extend(done.kept.drain(..));
+                if p.failure.is_none() && !p.finished && p.result.is_none() {
+                    let _ = self.handle_messages(&mut inbox, &mut p, &go);
+                }
+                break;
+            }
+        }
+        // Kill the child (and, through its PID namespace or group, everything it started).
+        kill_group(self.pid);
+        let (exit, max_rss_kb) =
+            match reaped.map(Ok).unwrap_or_else(|| sys::wait(self.pid, true).map(|r| r.expect("blocking wait"))) {
+                Ok(r) => r,
+                Err(e) => return Ok(self.failed(FailureKind::WorkerLost, format!("wait: {e}"))),
+            };
+        let (exit, max_rss_kb) = match (self.confinement.offer.namespaces.pid, p.reported_exit) {
+            (true, Some((status, rss))) => (decode_status(status), rss.max(max_rss_kb)),
+            _ => (exit, max_rss_kb),
+        };
+        let mut outcome = RunOutcome {
+            output: String::from_utf8_lossy(&capture.kept).into_owned(),
+            output_bytes: capture.total,
+            wall_seconds: self.started.elapsed().as_secs_f64(),
+            max_rss_kb,
+            scenes_done: p.committed_scenes,
+            ..RunOutcome::default()
+        };
+        let scenes = self.plan.as_ref().map_or(0, |plan| plan.scenes());
+        outcome.failure = if too_loud {
+            Some(Failure {
+                kind: FailureKind::OutputLimit,
+                message: format!(
+                    "wrote more than {} bytes to stdout/stderr; the process was killed (print less)",
+                    request.max_output_bytes
+                ),
+            })
+        } else if p.finished {
+            outcome.call_seconds = Some(p.round_seconds.iter().sum());
+            if matches!(request.job, Job::Candidate { one_scene_per_round: true, .. }) {
+                outcome.scene_seconds = p.round_seconds.clone();
+            }
+            None
+        } else if timed_out {
+            let rate = if p.committed_scenes > 0 {
+                format!(
+                    ", {:.2} ms per scene so far",
+                    p.round_seconds.iter().sum::<f64>() * 1000.0 / p.committed_scenes as f64
+                )
+            } else {
+                String::new()
+            };
+            Some(Failure {
+                kind: FailureKind::Timeout,
+                message: format!(
+                    "no result within the {:.1} s timeout ({} of {scenes} scenes done{rate}); the process was killed",
+                    request.timeout_ms as f64 / 1000.0,
+                    p.committed_scenes
+                ),
+            })
+        } else if let Some(failure) = p.failure.take() {
+            Some(failure)
+        } else if let Some(body) = p.result.take() {
+            match &request.job {
+                Job::Probe { .. } => match serde_json::from_slice::<SandboxReport>(&body) {
+                    Ok(report) => {
+                        outcome.sandbox = Some(report);
+                        None
+                    }
+                    Err(e) => {
+                        Some(Failure { kind: FailureKind::WorkerLost, message: format!("bad probe report: {e}") })
+                    }
+                },
+                _ => match serde_json::from_slice::<Transformed>(&body) {
+                    Ok(Transformed { ok: true, source: Some(source), .. }) => {
+                        outcome.source = Some(source);
+                        None
+                    }
+                    Ok(t) => Some(Failure {
+                        kind: t.kind.unwrap_or(FailureKind::PythonError),
+                        message: t.message.unwrap_or_default(),
+                    }),
+                    Err(e) => {
+                        Some(Failure { kind: FailureKind::PythonError, message: format!("bad transform result: {e}") })
+                    }
+                },
+            }
+        } else {
+            Some(exit_failure(exit, p.committed_scenes, scenes))
+        };
+        if outcome.failure.is_some() {
+            outcome.scene = p.in_flight.map(|(r, _)| r).and_then(|r| {
+                let plan = self.plan.as_ref()?;
+                plan.rounds.get(r).and_then(|round| round.first()).map(|&s| s as usize)
+            });
+        }
+        Ok(outcome)
+    }
+
+    /// Acts on every complete message in `inbox`. `Err`: the child broke the protocol.
+    fn handle_messages(&mut self, inbox: &mut Vec<u8>, p: &mut Progress, go: &OwnedFd) -> Result<(), String> {
+        while let Some(message) = parse_message(inbox)? {
+            match message {
+                Message::Ready => {
+                    let Some(plan) = self.plan.as_deref_mut() else { return Err("ready without a job".into()) };
+                    if p.ready {
+                        return Err("ready twice".into());
+                    }
+                    p.ready = true;
+                    if plan.rounds.is_empty() {
+                        p.finished = true;
+                        send(go, END)?;
+                        return Ok(());
+                    }
+                    plan.deliver(0);
+                    p.in_flight = Some((0, Instant::now()));
+                    send(go, 0)?;
+                }
+                Message::Commit => {
+                    let Some(plan) = self.plan.as_deref_mut() else { return Err("commit without a job".into()) };
+                    let Some((r, since)) = p.in_flight.take() else { return Err("commit before a round".into()) };
+                    p.round_seconds.push(since.elapsed().as_secs_f64());
+                    // SAFETY: the output mapping is page-aligned; only this worker writes it.
+                    let output = unsafe {
+                        std::slice::from_raw_parts_mut(self.output.as_mut_ptr().cast::<f32>(), self.output.len() / 4)
+                    };
+                    if let Err(failure) = plan.commit(r, output) {
+                        p.in_flight = Some((r, since));
+                        p.failure = Some(failure);
+                        return Ok(());
+                    }
+                    p.committed_rounds += 1;
+                    p.committed_scenes += plan.rounds[r].len();
+                    if r + 1 == plan.rounds.len() {
+                        p.finished = true;
+                        send(go, END)?;
+                        return Ok(());
+                    }
+                    plan.deliver(r + 1);
+                    p.in_flight = Some((r + 1, Instant::now()));
+                    send(go, (r + 1) as u32)?;
+                }
+                Message::Failed(body) => {
+                    let reported: Reported =
+                        serde_json::from_slice(&body).map_err(|e| format!("a bad failure report: {e}"))?;
+                    let global = match (p.in_flight, reported.scene, self.plan.as_deref()) {
+                        (Some((r, _)), Some(pos), Some(plan)) => plan.rounds[r].get(pos).copied(),
+                        _ => None,
+                    };
+                    let message = match global {
+                        Some(s) => format!("scene {s}: {}", reported.message),
+                        None => reported.message,
+                    };
+                    let kind = reported.kind.unwrap_or(FailureKind::PythonError);
+                    p.failure = Some(if reportable(kind) {
+                        Failure { kind, message }
+                    } else {
+                        Failure { kind: FailureKind::PythonError, message: format!("(reported as {kind}) {message}") }
+                    });
+                    return Ok(());
+                }
+                Message::Result(body) => {
+                    if self.plan.is_some() {
+                        return Err("a result message from a candidate".into());
+                    }
+                    p.result = Some(body);
+                    return Ok(());
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn failed(&self, kind: FailureKind, message: String) -> RunOutcome {
+        RunOutcome {
+            failure: Some(Failure { kind, message }),
+            wall_seconds: self.started.elapsed().as_secs_f64(),
+            ..RunOutcome::default()
+        }
+    }
+}
+
+/// Tells the child which round to run (or [`END`]). The pipe is non-blocking: a child that does not
+/// read its rounds while committing breaks the protocol (it must never block the worker).
+fn send(go: &OwnedFd, round: u32) -> Result<(), String> {
+    let bytes = round.to_le_bytes();
+    // SAFETY: write from a valid 4-byte buffer to an fd we own.
+    let n = unsafe { libc::write(go.as_raw_fd(), bytes.as_ptr().cast(), 4) };
+    if n == 4 { Ok(()) } else { Err("it does not read its rounds".into()) }
+}
+
+fn decode_status(status: i32) -> ExitStatus {
+    if libc::WIFSIGNALED(status) {
+        ExitStatus::Signaled(libc::WTERMSIG(status))
+    } else {
+        ExitStatus::Exited(libc::WEXITSTATUS(status))
+    }
+}
+
+fn exit_failure(exit: ExitStatus, done: usize, scenes: usize) -> Failure {
+    let progress = if scenes > 0 { format!(" after {done} of {scenes} scenes") } else { String::new() };
+    match exit {
+        ExitStatus::Signaled(libc::SIGXCPU) => Failure {
+            kind: FailureKind::CpuLimit,
+            message: format!("CPU-time limit reached (SIGXCPU){progress}; the candidate computes too long"),
+        },
+        ExitStatus::Signaled(sig) => Failure {
+            kind: FailureKind::Crashed,
+            message: format!("the candidate's process was killed by {}{progress}", sys::signal_name(sig)),
+        },
+        ExitStatus::Exited(child::STEP_SANDBOX) => Failure {
+            kind: FailureKind::WorkerLost,
+            message: "the sandbox (Landlock or seccomp) could not be applied; the candidate was not run".into(),
+        },
+        ExitStatus::Exited(code @ 111..=120) => Failure {
+            kind: FailureKind::WorkerLost,
+            message: format!(
+                "the candidate's process could not be set up (step {code}: {}); this is an evaluator problem",
+                step_name(code)
+            ),
+        },
+        ExitStatus::Exited(code) => Failure {
+            kind: FailureKind::Exited,
+            message: format!(
+                "the candidate's process exited with status {code}{progress} before reporting a result (os._exit?)"
+            ),
+        },
+    }
+}
+
+fn step_name(code: i32) -> &'static str {
+    match code {
+        child::STEP_PARENT => "its worker was gone",
+        child::STEP_FDS => "file descriptors",
+        child::STEP_RLIMITS => "resource limits",
+        isolate::STEP_UNSHARE => "creating namespaces",
+        isolate::STEP_MAP => "mapping its user namespace ids",
+        isolate::STEP_VIEW => "building its filesystem view",
+        isolate::STEP_PRIVILEGES => "dropping privileges",
+        child::STEP_FORK => "starting the candidate in its PID namespace",
+        _ => "set-up",
     }
 }
 
 fn kill_group(pid: libc::pid_t) {
     // SAFETY: signals our own child's process group (ESRCH when it is already gone).
     unsafe { libc::kill(-pid, libc::SIGKILL) };
-}
-
-/// The JSON the runner writes (python/trajevo_runner.py, `run`).
-#[derive(serde::Deserialize)]
-struct ChildStatus {
-    ok: bool,
-    #[serde(default)]
-    scenes_done: usize,
-    scene: Option<usize>,
-    kind: Option<FailureKind>,
-    message: Option<String>,
-    call_seconds: Option<f64>,
-    source: Option<String>,
-    scene_seconds: Option<Vec<f64>>,
 }

@@ -181,7 +181,7 @@ async fn predict(
 ) -> anyhow::Result<Vec<SceneView>> {
     let indices: Vec<usize> = chosen.iter().map(|c| c.0).collect();
     let picked = set.select(&indices);
-    let batch = Arc::new(ObsBatch::new(picked.agent_counts(), picked.obs.clone()));
+    let batch = Arc::new(ObsBatch::with_origins(picked.agent_counts(), picked.obs.clone(), picked.origins()));
     let limits = Limits { seed, ..Limits::default() };
     let execution = evaluator.executor().execute(code, &batch, &limits).await?;
     let Some(predictions) = execution.predictions else {
