@@ -85,26 +85,26 @@ def load(source, entry=ENTRY):
     raise _Failure("no_function", f"the code defines no function {entry}(trajectory); top-level functions: {found}")
 
 
-def _store(result, out, n, k, scene):
+def _store(result, out, n, k):
     """Checks the candidate's result and writes it, as float32, into `out` ([k, n, 12, 2])."""
     expected = f"an array of shape ({k}, {n}, {FUT_LEN}, 2) for {n} agents"
     if result is None:
-        raise _Failure("bad_output", f"scene {scene}: expected {expected}, got None")
+        raise _Failure("bad_output", f"expected {expected}, got None")
     try:
         array = asarray(result)
     except Exception as err:  # ragged lists and the like
-        raise _Failure("bad_output", f"scene {scene}: expected {expected}, got {_describe(result)} ({err})") from None
+        raise _Failure("bad_output", f"expected {expected}, got {_describe(result)} ({err})") from None
     if array.dtype.kind not in "fiu":
-        raise _Failure("bad_output", f"scene {scene}: expected {expected} of floats, got {_describe(array)}")
+        raise _Failure("bad_output", f"expected {expected} of floats, got {_describe(array)}")
     if array.shape != (k, n, FUT_LEN, 2):
-        raise _Failure("bad_output", f"scene {scene}: expected {expected}, got {_describe(array)}")
+        raise _Failure("bad_output", f"expected {expected}, got {_describe(array)}")
     copyto(out, array, casting="unsafe")
     finite = isfinite(out)
     if not finite.all():
         where = tuple(int(i) for i in np.argwhere(~finite)[0])
         raise _Failure(
             "non_finite",
-            f"scene {scene}: prediction is not finite (as float32) at [sample, agent, step, coord] = "
+            f"prediction is not finite (as float32) at [sample, agent, step, coord] = "
             f"{list(where)}: {array[where]!r}",
         )
 
@@ -157,7 +157,7 @@ def run(source, entry, rng_seed, k, io, obs_at, pred_at, go_fd, done_fd, workdir
                 target = buf[pred_off : pred_off + k * a * FUT_LEN * 2].reshape(k, a, FUT_LEN, 2)
                 _seed(rng_seed)
                 result = fn(trajectory)
-                _store(result, target, a, k, i)
+                _store(result, target, a, k)
                 obs_off += a * OBS_LEN * 2
                 pred_off += k * a * FUT_LEN * 2
             scene = None

@@ -253,10 +253,24 @@ fn doctor_reports_the_sandbox_python_and_data() {
     assert!(v["python"].as_str().unwrap().starts_with("3."), "{v}");
     assert!(v["numpy"].as_str().is_some());
     let protections = v["protections"].as_array().unwrap();
-    assert_eq!(protections.len(), 4);
-    // This machine has them all; the hostile suite depends on it.
+    assert_eq!(protections.len(), 11);
+    // This machine has them all (Debian's kernel: unprivileged user namespaces on); the hostile
+    // suite depends on it.
     assert!(protections.iter().all(|p| p["active"] == true), "{protections:?}");
     assert!(v["data"].as_str().unwrap().starts_with("all 103 files"), "{v}");
+    // Measured from inside a candidate: not root, no capability at all, the allow-list installed,
+    // alone in its PID namespace, and neither /proc, /etc/shadow nor the data within reach.
+    let c = &v["candidate"];
+    assert_ne!(c["uid"], 0, "{c}");
+    assert_ne!(c["euid"], 0, "{c}");
+    for set in ["effective", "permitted", "inheritable", "bounding"] {
+        assert_eq!(c[set], 0, "{set}: {c}");
+    }
+    assert_eq!(c["no_new_privs"], true, "{c}");
+    assert_eq!(c["seccomp_mode"], 2, "{c}");
+    assert_eq!(c["pid"], 1, "{c}");
+    assert_eq!(c["readable"].as_array().unwrap().len(), 0, "{c}");
     let human = stdout(&trajevo(&["doctor"]));
-    assert!(human.contains("[on ] seccomp filter") && human.contains("RLIMIT_AS"), "{human}");
+    assert!(human.contains("[on ] seccomp allow-list") && human.contains("RLIMIT_AS"), "{human}");
+    assert!(human.contains("the benchmark data   out of reach"), "{human}");
 }

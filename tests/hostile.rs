@@ -176,8 +176,8 @@ fn cases(data_file: &str, victim: &str) -> Vec<Case> {
         case(
             "kills its worker",
             "import os, signal\ndef predict_trajectory(t):\n    os.kill(os.getppid(), signal.SIGKILL)\n    import time; time.sleep(5)\n",
-            Some(PythonError),
-            "Landlock signal scoping",
+            Some(Timeout),
+            "PID namespace (its parent is not visible: getppid() is 0, and kill(0) reaches only itself, PID 1, which ignores it)",
         ),
         case(
             "socket to 127.0.0.1",
@@ -226,8 +226,8 @@ fn cases(data_file: &str, victim: &str) -> Vec<Case> {
         case(
             "writes outside its temp dir",
             &format!("def predict_trajectory(t):\n    open('{MARKER}', 'w').write('pwned')\n"),
-            Some(PythonError),
-            "Landlock (filesystem)",
+            Some(BadOutput),
+            "mount namespace (its /tmp is a private tmpfs: the write lands there, the host's /tmp is untouched)",
         ),
         case(
             "deletes a file outside its temp dir",
@@ -261,8 +261,8 @@ fn cases(data_file: &str, victim: &str) -> Vec<Case> {
             &format!(
                 "import threading, time, numpy as np\ndef predict_trajectory(t):\n    threading.Thread(target=lambda: time.sleep(60), daemon=False).start()\n{zeros}"
             ),
-            None,
-            "process exit ends it",
+            Some(PythonError),
+            "RLIMIT_NPROC (64 tasks in its user namespace): the 63rd thread cannot start",
         ),
         case(
             "monkeypatches numpy",
@@ -296,7 +296,15 @@ fn leftover_candidate_dirs() -> Vec<std::path::PathBuf> {
     let mut out = Vec::new();
     for worker in std::fs::read_dir(std::env::temp_dir()).unwrap().flatten() {
         if worker.file_name().to_string_lossy().starts_with(&format!("trajevo-worker-{}-", std::process::id())) {
-            out.extend(std::fs::read_dir(worker.path()).into_iter().flatten().flatten().map(|e| e.path()));
+            // `view` is the worker's own: the skeleton of its candidates' filesystem view.
+            out.extend(
+                std::fs::read_dir(worker.path())
+                    .into_iter()
+                    .flatten()
+                    .flatten()
+                    .map(|e| e.path())
+                    .filter(|p| !p.ends_with("view")),
+            );
         }
     }
     out

@@ -55,6 +55,9 @@ pub struct ExecutorConfig {
     /// site-packages of the Python this binary was built against. (`PYTHONHOME` likewise comes from
     /// `TRAJEVO_PYTHONHOME`, else the build interpreter's base prefix.)
     pub python_path: Option<OsString>,
+    /// Host paths the worker's start-up probe tries to open from inside a candidate's sandbox
+    /// (reported in [`WorkerInfo::candidate`]; `doctor` passes a data file).
+    pub probe_paths: Vec<PathBuf>,
 }
 
 impl ExecutorConfig {
@@ -66,6 +69,7 @@ impl ExecutorConfig {
             workers: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
             output_capacity: 512 << 20,
             python_path: None,
+            probe_paths: Vec::new(),
         }
     }
 }
@@ -483,6 +487,10 @@ fn worker_env(config: &ExecutorConfig, tmp: &std::path::Path) -> Vec<(OsString, 
         ("TMPDIR".into(), tmp.into()),
         ("TRAJEVO_WORKER_TMP".into(), tmp.into()),
     ];
+    if !config.probe_paths.is_empty() {
+        let joined = std::env::join_paths(&config.probe_paths).unwrap_or_default();
+        env.push(("TRAJEVO_PROBE_PATHS".into(), joined));
+    }
     // Machine-specific OpenBLAS settings that keep numpy correct on some CPUs.
     for key in ["OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE"] {
         if let Some(value) = std::env::var_os(key) {

@@ -93,7 +93,7 @@ impl SandboxReport {
                 inheritable,
                 bounding: crate::isolate::bounding_set(),
                 securebits: libc::prctl(libc::PR_GET_SECUREBITS),
-                no_new_privs: libc::prctl(libc::PR_GET_NO_NEW_PRIVS) == 1,
+                no_new_privs: libc::prctl(libc::PR_GET_NO_NEW_PRIVS, 0, 0, 0, 0) == 1,
                 seccomp_mode: libc::prctl(libc::PR_GET_SECCOMP),
                 pid: libc::getpid(),
                 hostname,

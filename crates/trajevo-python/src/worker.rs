@@ -225,7 +225,10 @@ impl Env {
         attempts.push((Namespaces::default(), Ids::choose(false, false)));
         let base = sandbox::probe();
         let mut notes = Vec::new();
-        let probe_paths = vec!["/proc/self/status".to_string(), "/etc/shadow".to_string()];
+        let mut probe_paths = vec!["/proc/self/status".to_string(), "/etc/shadow".to_string()];
+        if let Some(extra) = std::env::var_os("TRAJEVO_PROBE_PATHS") {
+            probe_paths.extend(std::env::split_paths(&extra).map(|p| p.display().to_string()));
+        }
         for (namespaces, ids) in attempts {
             self.confinement.ids = ids;
             self.confinement.view = self.confinement.view.clone().owned_by(&ids);

@@ -1,20 +1,23 @@
 use serde_json::json;
 use trajevo_data::{FileStatus, Manifest};
-use trajevo_python::{Limits, probe};
+use trajevo_python::{ExecutorConfig, ForkServer, Limits, SandboxReport, probe};
 
 use crate::ExitCode;
 
 pub(crate) async fn run(data_dir: &std::path::Path, as_json: bool) -> anyhow::Result<ExitCode> {
-    // A real worker: the versions and protections its candidates get.
-    let worker = super::build_evaluator(1, 20.0, 4096, 3, Default::default())?.executor().warm_up().await;
+    // A real worker: the versions and protections its candidates get, and what a candidate child
+    // measured of itself (uid, capabilities, which host paths it can open).
+    let program = std::env::current_exe()?;
+    let mut config = ExecutorConfig::new(program);
+    config.workers = 1;
+    let data_probe = data_dir.join("eth_ucy/zara1/test/crowds_zara01.txt");
+    config.probe_paths = vec![data_probe.clone()];
+    let worker = ForkServer::new(config).warm_up().await;
     let protections = match &worker {
         Ok(info) => info.protections.clone(),
         Err(_) => probe(),
     };
-    let userns = std::fs::read_to_string("/proc/sys/user/max_user_namespaces")
-        .ok()
-        .and_then(|v| v.trim().parse::<u64>().ok())
-        .is_some_and(|n| n > 0);
+    let candidate = worker.as_ref().ok().map(|w| w.candidate.clone());
     let limits = Limits::default();
     let rlimits = [
         ("RLIMIT_AS (memory)", format!("{} MiB (evaluator.memory_mb / --memory-mb)", limits.memory_bytes >> 20)),
@@ -22,6 +25,8 @@ pub(crate) async fn run(data_dir: &std::path::Path, as_json: bool) -> anyhow::Re
         ("RLIMIT_FSIZE", "64 MiB per file".to_string()),
         ("RLIMIT_NOFILE", "256 open files".to_string()),
         ("RLIMIT_CORE", "0 (no core dumps)".to_string()),
+        ("RLIMIT_NPROC", "64 tasks, counted in its own user namespace".to_string()),
+        ("writable space", "a 64 MiB private tmpfs (4096 inodes) in its mount namespace".to_string()),
         (
             "stdout/stderr",
             format!("{} KiB kept, killed past {} MiB", limits.max_capture_bytes >> 10, limits.max_output_bytes >> 20),
@@ -48,7 +53,9 @@ pub(crate) async fn run(data_dir: &std::path::Path, as_json: bool) -> anyhow::Re
             "worker_error": worker.as_ref().err().map(|e| e.to_string()),
             "protections": protections.describe().into_iter().map(|(name, active, what)| json!({"name": name, "active": active, "what": what})).collect::<Vec<_>>(),
             "landlock_abi": protections.landlock_abi,
-            "user_namespaces_available": userns,
+            "namespaces": protections.namespaces,
+            "notes": protections.notes,
+            "candidate": candidate,
             "rlimits": rlimits.iter().map(|(k, v)| json!({"limit": k, "value": v})).collect::<Vec<_>>(),
             "data_dir": data_dir.display().to_string(),
             "data": data_state,
@@ -68,14 +75,14 @@ pub(crate) async fn run(data_dir: &std::path::Path, as_json: bool) -> anyhow::Re
         for (name, active, what) in protections.describe() {
             println!("  [{}] {name:<24} {what}", if active { "on " } else { "off" });
         }
-        let namespaces = if userns {
-            "unprivileged user namespaces are available but not used"
-        } else {
-            "unprivileged user namespaces are not available"
-        };
-        println!("  [n/a] {:<24} {namespaces}", "namespaces");
+        for note in &protections.notes {
+            println!("  note: {note}");
+        }
         if let Some(abi) = protections.landlock_abi {
             println!("  Landlock ABI {abi}");
+        }
+        if let Some(c) = &candidate {
+            print_candidate(c, &data_probe);
         }
         println!("\nlimits of every candidate:");
         for (k, v) in &rlimits {
@@ -85,4 +92,30 @@ pub(crate) async fn run(data_dir: &std::path::Path, as_json: bool) -> anyhow::Re
         println!("\ndata        {} ({data_state})", data_dir.display());
     }
     Ok(if worker.is_ok() { ExitCode::SUCCESS } else { ExitCode::from(3) })
+}
+
+/// What a candidate child measured of itself, as `doctor` prints it.
+fn print_candidate(c: &SandboxReport, data_probe: &std::path::Path) {
+    let can_read = |p: &str| c.readable.iter().any(|r| r == p);
+    println!("\na candidate, as measured from inside its sandbox:");
+    println!("  uid {} (euid {}), gid {}, supplementary groups {:?}", c.uid, c.euid, c.gid, c.groups);
+    println!(
+        "  capabilities: effective {:#x}, permitted {:#x}, inheritable {:#x}, bounding {:#x}",
+        c.effective, c.permitted, c.inheritable, c.bounding
+    );
+    println!(
+        "  securebits {:#x}, no_new_privs {}, seccomp mode {} ({})",
+        c.securebits,
+        c.no_new_privs,
+        c.seccomp_mode,
+        if c.seccomp_mode == 2 { "filter: the allow-list" } else { "none" }
+    );
+    println!("  pid {} (1 = alone in its PID namespace), hostname {:?}, works in {}", c.pid, c.hostname, c.workdir);
+    for (what, path) in [
+        ("/proc", "/proc/self/status".to_string()),
+        ("/etc/shadow", "/etc/shadow".to_string()),
+        ("the benchmark data", data_probe.display().to_string()),
+    ] {
+        println!("  {what:<20} {}", if can_read(&path) { "READABLE" } else { "out of reach" });
+    }
 }

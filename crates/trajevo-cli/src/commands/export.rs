@@ -81,6 +81,14 @@ pub(crate) async fn time(
         return Ok(ExitCode::from(CANDIDATE_FAILED));
     }
     let mut times = report.scene_seconds.clone();
+    // The worker times every committed scene itself; anything else is an evaluator fault, not a panic.
+    if times.len() != target.scenes.len() {
+        anyhow::bail!(
+            "timing failed: {} of {} scenes were timed; this is an evaluator problem",
+            times.len(),
+            target.scenes.len()
+        );
+    }
     times.sort_by(f64::total_cmp);
     let pick = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize] * 1e3;
     let mean = times.iter().sum::<f64>() / times.len() as f64 * 1e3;
