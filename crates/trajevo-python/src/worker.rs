@@ -663,7 +663,7 @@ impl Supervisor<'_, '_> {
                 }
             }
             done.drain();
-            inbox.extend(done.kept.drain(..));
+            inbox.append(&mut done.kept);
             if p.failure.is_none() && !p.finished && p.result.is_none() {
                 if let Err(violation) = self.handle_messages(&mut inbox, &mut p, &go) {
                     p.failure = Some(Failure {
@@ -689,7 +689,7 @@ impl Supervisor<'_, '_> {
                         u64::from_le_bytes(b[5..13].try_into().expect("8 bytes")),
                     ));
                 }
-                inbox.extend(done.kept.drain(..));
+                inbox.append(&mut done.kept);
                 if p.failure.is_none() && !p.finished && p.result.is_none() {
                     let _ = self.handle_messages(&mut inbox, &mut p, &go);
                 }
