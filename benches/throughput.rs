@@ -93,7 +93,15 @@ async fn bench() {
     let tmp = tempfile::tempdir().unwrap();
     let cvm_s_path = Path::new(ROOT).join("python/baselines/cvm_s.py");
     let multi_path = Path::new(ROOT).join("benches/heuristics/multi_strategy.py");
-    let heuristics = [("CVM-S", cvm_s_path.clone()), ("multi-strategy (loops over agents)", multi_path)];
+    // CVM (the cheapest heuristic there is: the delivery rounds' cost shows most) and a known 1 ms per
+    // scene (the cheapest real heuristics cost that much: the evaluator's overhead must stay small).
+    let only_floor = std::env::var_os("TRAJEVO_BENCH_ONLY_FLOOR").is_some();
+    let heuristics = [
+        ("CVM", Path::new(ROOT).join("python/baselines/cvm.py")),
+        ("CVM-S", cvm_s_path.clone()),
+        ("multi-strategy (loops over agents)", multi_path),
+        ("1 ms per scene (spin)", Path::new(ROOT).join("benches/heuristics/spin_1ms.py")),
+    ];
     let targets = [(Split::Zara1, Part::Train), (Split::Univ, Part::Test)];
     let mut rows = Vec::new();
     let one = evaluator(1);
@@ -136,7 +144,7 @@ async fn bench() {
             }
         }
 
-        if split == Split::Zara1 {
+        if split == Split::Zara1 && !only_floor {
             // The published design, per candidate, on the same scenes: for CVM (whose own time is small,
             // so the design's costs show) and for CVM-S (whose own Python time bounds the ratio).
             let cvm_path = Path::new(ROOT).join("python/baselines/cvm.py");
@@ -201,6 +209,10 @@ async fn bench() {
         }
     }
 
+    if only_floor {
+        print_rows(rows);
+        return;
+    }
     // The kernel against numpy on the same batch: CVM-S-like predictions for UNIV test.
     let scenes = load_split(&root, Split::Univ, Part::Test).unwrap();
     let agents = scenes.agent_counts();
@@ -242,6 +254,10 @@ async fn bench() {
         value: format!("{:.1}× ({:.2} ms vs {:.2} ms)", numpy / rust, numpy * 1e3, rust * 1e3),
     });
 
+    print_rows(rows);
+}
+
+fn print_rows(rows: Vec<Row>) {
     println!("\n| measurement | result |\n|---|---|");
     for r in rows {
         println!("| {} | {} |", r.label, r.value);
