@@ -134,13 +134,13 @@ mod tests {
     }
 
     #[test]
-    fn hash_ignores_comments_blank_lines_and_trailing_space() {
-        let a = "import numpy as np\n\ndef predict_trajectory(t):\n    return t\n";
-        let b = "import numpy as np\n# a comment\n\n\ndef predict_trajectory(t):   \n    return t\n";
-        let c = "import numpy as np\ndef predict_trajectory(t):\n    return t * 2\n";
-        assert_eq!(code_hash(a), code_hash(b));
-        assert_ne!(code_hash(a), code_hash(c));
-        assert_eq!(code_hash(a).len(), 16);
+    fn hash_is_of_the_exact_source() {
+        // The search dedupes on this hash: programs that differ only inside a string are two programs.
+        let a = "CONFIG = '''\n# 1.0\n'''\ndef predict_trajectory(t):\n    return t\n";
+        let b = "CONFIG = '''\n# 9.0\n'''\ndef predict_trajectory(t):\n    return t\n";
+        assert_ne!(code_hash(a), code_hash(b));
+        assert_eq!(code_hash(a), code_hash(&a.to_string()));
+        assert_eq!(code_hash(a).len(), 64);
     }
 }
 

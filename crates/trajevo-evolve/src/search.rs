@@ -82,7 +82,7 @@ pub struct Search<L, E> {
     progress: ProgressFn,
     seed_code: String,
     state: Mutex<State>,
-    /// Evaluations shared by identical code (normalised hash).
+    /// Evaluations shared by identical code (the sha256 of the exact source).
     cache: Mutex<HashMap<String, Arc<OnceCell<Scored>>>>,
     started: Instant,
 }

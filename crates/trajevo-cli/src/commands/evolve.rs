@@ -191,7 +191,7 @@ async fn execute(
     let mut evaluator = super::build_evaluator(workers, ev.timeout_s, ev.memory_mb, ev.rng_seed, ev.metric)?;
     if ev.cache {
         let dir = ev.cache_dir.clone().unwrap_or_else(|| config.run.output_dir.join("cache"));
-        let cache = trajevo_eval::EvalCache::new(&dir)
+        let cache = trajevo_eval::EvalCache::new(&dir, evaluator.limits())
             .with_context(|| format!("cannot create the cache folder {}", dir.display()))?;
         evaluator = evaluator.with_cache(cache);
     }
