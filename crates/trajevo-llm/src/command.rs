@@ -3,7 +3,7 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use tokio::io::AsyncWriteExt;
+use tokio::io::{AsyncRead, AsyncReadExt, AsyncWriteExt};
 use tokio::sync::Semaphore;
 use trajevo_config::LlmConfig;
 
@@ -52,6 +52,8 @@ impl CommandClient {
             .stdin(std::process::Stdio::piped())
             .stdout(std::process::Stdio::piped())
             .stderr(std::process::Stdio::piped())
+            // Its own process group, so that a pipeline or background job it starts can be killed with it.
+            .process_group(0)
             .kill_on_drop(true)
             .spawn()
             .map_err(|e| {
@@ -60,6 +62,9 @@ impl CommandClient {
                     self.argv[0]
                 )))
             })?;
+        // Declared after `child`, so dropped before it: the group is killed while its leader is not
+        // yet reaped (its id cannot have been reused).
+        let mut group = GroupKill(child.id());
         let body = serde_json::json!({
             "messages": request.messages,
             "model": request.model,
@@ -72,9 +77,40 @@ impl CommandClient {
         let writer = tokio::spawn(async move {
             let _ = stdin.write_all(&input).await;
         });
-        let output = match tokio::time::timeout(self.timeout, child.wait_with_output()).await {
-            Ok(Ok(output)) => output,
-            Ok(Err(e)) => return Err(failed(format!("waiting for the command: {e}"))),
+        let stdout = child.stdout.take().expect("piped");
+        let stderr = child.stderr.take().expect("piped");
+        let limit = self.max_response_bytes;
+        let run = async {
+            let (stdout, stderr) = tokio::try_join!(
+                async {
+                    // At most one byte past the limit is ever read: enough to know it is over.
+                    let mut bytes = Vec::new();
+                    stdout.take(limit as u64 + 1).read_to_end(&mut bytes).await.map_err(Stop::Read)?;
+                    if bytes.len() > limit { Err(Stop::TooLarge) } else { Ok(bytes) }
+                },
+                async { Ok(read_tail(stderr, STDERR_TAIL_BYTES).await) },
+            )?;
+            let status = child.wait().await.map_err(Stop::Read)?;
+            Ok::<_, Stop>((stdout, stderr, status))
+        };
+        let outcome = tokio::time::timeout(self.timeout, run).await;
+        writer.abort();
+        let (stdout, stderr, status) = match outcome {
+            Ok(Ok(done)) => {
+                // Reaped: its id may be reused from now on.
+                group.0 = None;
+                done
+            }
+            Ok(Err(Stop::Read(e))) => return Err(failed(format!("reading the command's output: {e}"))),
+            Ok(Err(Stop::TooLarge)) => {
+                return Err(AttemptError::Transient {
+                    fault: Fault::TooLarge,
+                    retry_after: None,
+                    message: format!(
+                        "the command printed more than {limit} bytes (llm.max_response_bytes); it was stopped there"
+                    ),
+                });
+            }
             Err(_) => {
                 return Err(AttemptError::Transient {
                     fault: Fault::Timeout,
@@ -83,24 +119,55 @@ impl CommandClient {
                 });
             }
         };
-        writer.abort();
-        let stderr = String::from_utf8_lossy(&output.stderr);
+        let stderr = String::from_utf8_lossy(&stderr);
         let stderr: String = stderr.chars().rev().take(2000).collect::<Vec<_>>().into_iter().rev().collect();
-        if !output.status.success() {
-            return Err(failed(format!("the command exited with {}; its stderr: {}", output.status, stderr.trim())));
+        if !status.success() {
+            return Err(failed(format!("the command exited with {status}; its stderr: {}", stderr.trim())));
         }
-        if output.stdout.len() > self.max_response_bytes {
-            return Err(AttemptError::Transient {
-                fault: Fault::TooLarge,
-                retry_after: None,
-                message: format!("the command printed more than {} bytes", self.max_response_bytes),
-            });
-        }
-        let text = String::from_utf8_lossy(&output.stdout).into_owned();
+        let text = String::from_utf8_lossy(&stdout).into_owned();
         if text.trim().is_empty() {
             return Err(failed(format!("the command printed nothing; its stderr: {}", stderr.trim())));
         }
         Ok(text)
+    }
+}
+
+/// How much of a command's stderr is kept (its end: where the error usually is).
+const STDERR_TAIL_BYTES: usize = 8 << 10;
+
+/// Why reading a command's answer stopped early.
+enum Stop {
+    Read(std::io::Error),
+    TooLarge,
+}
+
+/// Reads `reader` to its end, keeping only its last `keep` bytes (memory stays under `2 × keep`).
+async fn read_tail(mut reader: impl AsyncRead + Unpin, keep: usize) -> Vec<u8> {
+    let mut tail = Vec::new();
+    let mut chunk = [0u8; 8 << 10];
+    // A read error ends the tail like an end of file: stderr only explains, it decides nothing.
+    while let Ok(n @ 1..) = reader.read(&mut chunk).await {
+        tail.extend_from_slice(&chunk[..n]);
+        if tail.len() > 2 * keep {
+            tail.drain(..tail.len() - keep);
+        }
+    }
+    if tail.len() > keep {
+        tail.drain(..tail.len() - keep);
+    }
+    tail
+}
+
+/// SIGKILL to a command's process group when dropped (a timeout, an answer over the limit, a
+/// cancelled call), unless its leader was reaped first.
+struct GroupKill(Option<u32>);
+
+impl Drop for GroupKill {
+    fn drop(&mut self) {
+        if let Some(pgid) = self.0.and_then(|id| i32::try_from(id).ok()).filter(|&id| id > 0) {
+            // SAFETY: kill(2) takes no pointers; a negative pid names the process group.
+            unsafe { libc::kill(-pgid, libc::SIGKILL) };
+        }
     }
 }
 
@@ -117,5 +184,120 @@ impl LlmClient for CommandClient {
             ((content, prompt_tokens, completion_tokens), faults)
         });
         self.meter.settle(request.operator, result, started.elapsed().as_secs_f64())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use super::*;
+    use crate::{Message, Operator};
+
+    fn client(script: &str, max_response_bytes: usize) -> CommandClient {
+        client_with_timeout(script, max_response_bytes, 60.0)
+    }
+
+    fn client_with_timeout(script: &str, max_response_bytes: usize, request_timeout_s: f64) -> CommandClient {
+        let config = LlmConfig {
+            max_retries: 0,
+            request_timeout_s,
+            max_response_bytes,
+            command: Some(trajevo_config::CommandConfig {
+                argv: vec!["sh".into(), "-c".into(), script.into()],
+                env: Default::default(),
+            }),
+            ..LlmConfig::default()
+        };
+        CommandClient::new(&config, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap()
+    }
+
+    fn request() -> ChatRequest {
+        ChatRequest {
+            operator: Operator::Mutation,
+            model: "m".into(),
+            temperature: 1.0,
+            messages: vec![Message::user("x")],
+        }
+    }
+
+    /// Whether `pid` is a live (not zombie) process.
+    fn alive(pid: u32) -> bool {
+        std::fs::read_to_string(format!("/proc/{pid}/stat"))
+            .ok()
+            .and_then(|s| s.rfind(')').map(|i| !s[i + 2..].starts_with('Z')))
+            .unwrap_or(false)
+    }
+
+    fn wait_for_pid_file(path: &Path) -> u32 {
+        for _ in 0..100 {
+            if let Some(pid) = std::fs::read_to_string(path).ok().and_then(|s| s.trim().parse().ok()) {
+                return pid;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        panic!("{} was never written", path.display());
+    }
+
+    /// Whether the process whose pid is in `pid_file` is still alive a second after the call; it is
+    /// killed if so, so that a failing test leaves nothing behind.
+    fn survives(pid_file: &Path) -> bool {
+        let pid = wait_for_pid_file(pid_file);
+        for _ in 0..50 {
+            if !alive(pid) {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        // SAFETY: kill(2) takes no pointers.
+        unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+        true
+    }
+
+    #[tokio::test]
+    async fn a_timeout_kills_the_whole_process_group() {
+        let dir = tempfile::tempdir().unwrap();
+        let pid_file = dir.path().join("pid");
+        let script = format!("sleep 1000 >/dev/null 2>&1 & echo $! > {}; sleep 1000", pid_file.display());
+        let err = client_with_timeout(&script, 1 << 20, 0.5).chat(request()).await.unwrap_err();
+        assert!(matches!(&err, LlmError::Exhausted { faults, .. } if faults == &[Fault::Timeout]), "{err:?}");
+        assert!(!survives(&pid_file), "the command's background job outlived the timeout");
+    }
+
+    #[tokio::test]
+    async fn only_the_end_of_a_flood_on_stderr_is_kept() {
+        let script = "head -c 50000000 /dev/zero | tr '\\0' e >&2; echo last words >&2; exit 3";
+        let started = Instant::now();
+        let err = client(script, 1 << 20).chat(request()).await.unwrap_err();
+        let LlmError::Exhausted { faults, last, .. } = &err else { panic!("{err:?}") };
+        assert_eq!(faults, &[Fault::CommandFailed]);
+        assert!(last.contains("exit status: 3") && last.ends_with("last words"), "{last:.300}");
+        assert!(last.len() < 2200, "{}", last.len());
+        assert!(started.elapsed() < Duration::from_secs(20));
+    }
+
+    #[tokio::test]
+    async fn a_flood_of_output_is_cut_at_the_limit_and_its_process_group_killed() {
+        let dir = tempfile::tempdir().unwrap();
+        let (pid_file, done) = (dir.path().join("pid"), dir.path().join("done"));
+        // 200 MB against a 1 MiB limit, with a background job that would outlive the program.
+        let script = format!(
+            "sleep 1000 >/dev/null 2>&1 & echo $! > {}; head -c 200000000 /dev/zero; touch {}",
+            pid_file.display(),
+            done.display()
+        );
+        let started = Instant::now();
+        let err = client(&script, 1 << 20).chat(request()).await.unwrap_err();
+        let elapsed = started.elapsed();
+        assert!(!survives(&pid_file), "the command's background job outlived the call");
+        assert!(!done.exists(), "the command printed all of its output: it was read past the limit");
+        match &err {
+            LlmError::Exhausted { faults, last, .. } => {
+                assert_eq!(faults, &[Fault::TooLarge]);
+                assert!(last.contains("1048576") && last.contains("llm.max_response_bytes"), "{last}");
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(elapsed < Duration::from_secs(10), "{elapsed:?}");
     }
 }

@@ -203,3 +203,67 @@ fn error_chain(e: &dyn std::error::Error) -> String {
     }
     text
 }
+
+#[cfg(test)]
+mod tests {
+    use std::sync::atomic::AtomicU64;
+
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+    use super::*;
+    use crate::{Message, Operator};
+
+    /// Serves one endless 200 answer (no Content-Length) and counts the body bytes it got to send.
+    async fn flooding_server(sent: Arc<AtomicU64>) -> String {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let url = format!("http://{}/v1", listener.local_addr().unwrap());
+        tokio::spawn(async move {
+            let (mut socket, _) = listener.accept().await.unwrap();
+            let mut request = [0u8; 4096];
+            let _ = socket.read(&mut request).await;
+            let head = "HTTP/1.1 200 OK\r\ncontent-type: application/json\r\nconnection: close\r\n\r\n";
+            socket.write_all(head.as_bytes()).await.unwrap();
+            let chunk = vec![b' '; 64 << 10];
+            // At most 1 GiB, so the test ends even if the client never stops reading.
+            for _ in 0..(1 << 14) {
+                if socket.write_all(&chunk).await.is_err() {
+                    break;
+                }
+                sent.fetch_add(chunk.len() as u64, Ordering::Relaxed);
+            }
+        });
+        url
+    }
+
+    #[tokio::test]
+    async fn a_huge_body_is_refused_while_it_streams() {
+        let sent = Arc::new(AtomicU64::new(0));
+        let url = flooding_server(sent.clone()).await;
+        let config = LlmConfig {
+            api_key_env: String::new(),
+            max_retries: 0,
+            max_response_bytes: 1 << 20,
+            ..LlmConfig::default()
+        };
+        let client = OpenAiClient::new(&config, &url, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap();
+        let request = ChatRequest {
+            operator: Operator::Mutation,
+            model: "m".into(),
+            temperature: 1.0,
+            messages: vec![Message::user("x")],
+        };
+        let err = client.chat(request).await.unwrap_err();
+        match &err {
+            LlmError::Exhausted { faults, last, .. } => {
+                assert_eq!(faults, &[Fault::TooLarge]);
+                assert!(last.contains("1048576") && last.contains("llm.max_response_bytes"), "{last}");
+            }
+            other => panic!("{other:?}"),
+        }
+        // The connection was dropped at the limit: the server got nowhere near the end of its body
+        // (what it sent beyond the limit sits in the socket buffers).
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        let sent = sent.load(Ordering::Relaxed);
+        assert!(sent < 64 << 20, "{sent} bytes were sent: the body was read past the limit");
+    }
+}
