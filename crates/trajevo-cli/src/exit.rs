@@ -1,6 +1,7 @@
 use clap::Parser;
 
 use crate::cli::Cli;
+use crate::render;
 
 pub use std::process::ExitCode;
 
@@ -37,7 +38,9 @@ pub fn main() -> ExitCode {
     match runtime.block_on(crate::commands::run(cli)) {
         Ok(code) => code,
         Err(err) => {
-            eprintln!("error: {err:#}");
+            // Errors quote what they met (an endpoint's message, a file's line): never obeyed as
+            // control characters. A quoted text on one line is escaped where it is quoted.
+            eprintln!("error: {}", render::escape_untrusted(&format!("{err:#}"), render::Shape::Lines));
             ExitCode::from(code_for(&err))
         }
     }

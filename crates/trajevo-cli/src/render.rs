@@ -1,4 +1,5 @@
-//! Human-readable tables and the JSON form of reports.
+//! Human-readable tables and the JSON form of reports, and [`escape_untrusted`] for every text that
+//! comes from outside.
 
 use std::fmt::Write;
 
@@ -7,9 +8,58 @@ use trajevo_data::{Part, Split};
 use trajevo_eval::EvalReport;
 use trajevo_metrics::MetricMode;
 
+/// How an untrusted text is laid out where it is printed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Shape {
+    /// Several lines of their own (a candidate's output): newlines are kept.
+    Lines,
+    /// A field on one line (a failure message, an error text): newlines are shown too, so the text
+    /// cannot start a line that looks like one of ours.
+    OneLine,
+}
+
+/// Text the project did not write (a candidate's output or failure, an LLM endpoint's answer or
+/// error, a file's contents), made safe to print on a terminal: control characters are shown as
+/// escapes instead of being obeyed (a window title, a clipboard write, a screen clear, a cursor
+/// move, a carriage return over our own text). The C0 controls but tab (and newline in
+/// [`Shape::Lines`]) and DEL become `\n`, `\r` or `\x1b`; the C1 controls (U+0080–U+009F, which some
+/// terminals obey like ESC sequences), the bidirectional overrides and the line and paragraph
+/// separators become `\u{9b}`.
+pub(crate) fn escape_untrusted(text: &str, shape: Shape) -> String {
+    let mut out = String::with_capacity(text.len());
+    for c in text.chars() {
+        match c {
+            '\n' if shape == Shape::Lines => out.push('\n'),
+            '\t' => out.push('\t'),
+            '\n' => out.push_str("\\n"),
+            '\r' => out.push_str("\\r"),
+            '\0'..='\x1f' | '\x7f' => {
+                let _ = write!(out, "\\x{:02x}", c as u32);
+            }
+            '\u{80}'..='\u{9f}'
+            | '\u{61c}'
+            | '\u{200e}'
+            | '\u{200f}'
+            | '\u{202a}'..='\u{202e}'
+            | '\u{2066}'..='\u{2069}'
+            | '\u{2028}'
+            | '\u{2029}' => {
+                let _ = write!(out, "\\u{{{:x}}}", c as u32);
+            }
+            c => out.push(c),
+        }
+    }
+    out
+}
+
+/// A one-line field from outside (see [`escape_untrusted`]).
+pub(crate) fn one_line(text: impl std::fmt::Display) -> String {
+    escape_untrusted(&text.to_string(), Shape::OneLine)
+}
+
 pub(crate) fn eval_report(heuristic: &str, r: &EvalReport) -> String {
     let mut out = String::new();
-    let _ = writeln!(out, "heuristic   {heuristic}");
+    let _ = writeln!(out, "heuristic   {}", one_line(heuristic));
     let _ = writeln!(out, "split       {} / {} ({} scenes, {} agents)", r.split, r.part, r.scenes, r.agents);
     let _ = writeln!(out, "protocol    metric {}, K = 20, seed {} before every scene", r.metric, r.seed);
     match (&r.summary, &r.failure) {
@@ -28,15 +78,19 @@ pub(crate) fn eval_report(heuristic: &str, r: &EvalReport) -> String {
         }
         (None, Some(f)) => {
             let _ = writeln!(out, "FAILED      {}", f.kind);
-            let _ = writeln!(out, "reason      {}", f.message);
+            let _ = writeln!(out, "reason      {}", one_line(&f.message));
             let _ = writeln!(out, "time        {:.2} s", r.seconds);
         }
         (None, None) => {}
     }
     if r.output_bytes > 0 {
-        let tail: String =
-            r.output.lines().rev().take(10).collect::<Vec<_>>().into_iter().rev().collect::<Vec<_>>().join("\n");
-        let _ = writeln!(out, "output      {} bytes from the candidate; last lines:\n{tail}", r.output_bytes);
+        // Each line marked as the candidate's, so that none can pass for a line of this report.
+        let output = escape_untrusted(&r.output, Shape::Lines);
+        let tail: Vec<&str> = output.lines().rev().take(10).collect::<Vec<_>>().into_iter().rev().collect();
+        let _ = writeln!(out, "output      {} bytes from the candidate; last lines:", r.output_bytes);
+        for line in tail {
+            let _ = writeln!(out, "  | {line}");
+        }
     }
     out
 }
@@ -104,7 +158,7 @@ pub(crate) fn baselines_table(
         for r in row {
             let _ = write!(out, " {:>13}", cell(r, 1.0, 4));
             if let Some(f) = &r.failure {
-                failures.push(format!("{name} on {}: {f}", r.split));
+                failures.push(format!("{name} on {}: {}", r.split, one_line(f)));
             }
         }
         if has_all {
@@ -120,4 +174,75 @@ pub(crate) fn baselines_table(
         let _ = writeln!(out, "failed: {f}");
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn control_characters_are_shown_not_obeyed() {
+        let hostile = "\x1b]0;title\x07 \x1b]52;c;ZXZpbA==\x07 \x1b[2J \u{9b}31m \x7f \0 a\tb\r\nc";
+        let lines = escape_untrusted(hostile, Shape::Lines);
+        assert_eq!(
+            lines,
+            concat!(r"\x1b]0;title\x07 \x1b]52;c;ZXZpbA==\x07 \x1b[2J \u{9b}31m \x7f \x00 a", "\t", r"b\r", "\nc")
+        );
+        let one = escape_untrusted(hostile, Shape::OneLine);
+        assert!(one.ends_with(concat!("a\tb", r"\r\nc")) && !one.contains('\n'), "{one}");
+        for text in [&lines, &one] {
+            assert!(!text.chars().any(|c| c.is_control() && c != '\n' && c != '\t'), "{text:?}");
+        }
+    }
+
+    #[test]
+    fn ordinary_text_is_left_alone() {
+        let text = "J = 0.6·minADE + 0.4·minFDE → 0.5231 (× 100 px), “quoted”, ünïcødé, 日本語\n\tindented";
+        assert_eq!(escape_untrusted(text, Shape::Lines), text);
+    }
+
+    #[test]
+    fn bidirectional_overrides_and_separators_are_shown() {
+        let text = "a\u{202e}b\u{2066}c\u{2028}d\u{200f}";
+        assert_eq!(escape_untrusted(text, Shape::OneLine), r"a\u{202e}b\u{2066}c\u{2028}d\u{200f}");
+    }
+
+    fn failed(message: &str) -> EvalReport {
+        EvalReport {
+            split: Split::Eth,
+            part: Part::Test,
+            metric: MetricMode::Joint,
+            seed: 3,
+            scenes: 1,
+            agents: 2,
+            status: trajevo_eval::Status::Failed,
+            summary: None,
+            failure: Some(trajevo_python::Failure {
+                kind: trajevo_python::FailureKind::PythonError,
+                message: message.into(),
+            }),
+            seconds: 0.1,
+            ms_per_scene: None,
+            output: "\x1b[2Jcleared\nminADE      0.0100 m\n".into(),
+            output_bytes: 30,
+            max_rss_kb: 0,
+            from_cache: false,
+            scene_seconds: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn reports_and_tables_escape_what_the_candidate_wrote() {
+        let report = failed("boom\nminADE      0.0100 m\x1b]0;t\x07");
+        let texts = [
+            eval_report("h\x1b.py", &report),
+            baselines_table(&["CVM"], &[vec![report.clone()]], MetricMode::Joint, Part::Test, 3),
+        ];
+        for text in &texts {
+            assert!(!text.chars().any(|c| c.is_control() && c != '\n'), "{text}");
+            let forged = |l: &str| l.trim_start().starts_with("minADE") && l.contains("0.0100");
+            assert!(!text.lines().any(forged), "{text}");
+        }
+        assert!(texts[0].contains("  | minADE      0.0100 m"), "{}", texts[0]);
+    }
 }

@@ -26,7 +26,9 @@ async fn fetch(root: &std::path::Path, base_url: &str) -> anyhow::Result<ExitCod
     let report = trajevo_data::fetch(base_url, &manifest, root, |event| {
         match &event {
             FetchEvent::Present { path } | FetchEvent::Downloaded { path, .. } => progress.set_message(path.clone()),
-            FetchEvent::Failed { path, message } => progress.println(format!("failed: {path}: {message}")),
+            FetchEvent::Failed { path, message } => {
+                progress.println(format!("failed: {path}: {}", crate::render::one_line(message)))
+            }
         }
         progress.inc(1);
     })
@@ -40,6 +42,7 @@ async fn fetch(root: &std::path::Path, base_url: &str) -> anyhow::Result<ExitCod
         report.failed.len()
     );
     if let Some(first) = report.failed.first() {
+        let first = crate::render::one_line(first);
         return Err(usage(format!("{} file(s) could not be fetched; first: {first}", report.failed.len())));
     }
     Ok(ExitCode::SUCCESS)

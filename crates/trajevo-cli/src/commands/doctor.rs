@@ -62,7 +62,7 @@ pub(crate) async fn run(data_dir: &std::path::Path, as_json: bool) -> anyhow::Re
                 w.python.split_whitespace().next().unwrap_or(""),
                 w.numpy
             ),
-            Err(e) => println!("python      the evaluator worker does not start: {e}"),
+            Err(e) => println!("python      the evaluator worker does not start: {}", crate::render::one_line(e)),
         }
         println!("\nsandbox of every candidate:");
         for (name, active, what) in protections.describe() {

@@ -14,6 +14,7 @@ use trajevo_llm::{CommandClient, CostMeter, MockServer, OpenAiClient};
 use crate::ExitCode;
 use crate::cli::{MockArgs, ResumeArgs, RunArgs};
 use crate::exit::usage;
+use crate::render;
 
 const INTERRUPTED: u8 = 130;
 
@@ -208,18 +209,19 @@ async fn execute(
     match result {
         None => {
             let summary = search.write_interrupted()?;
-            print!("{}", render_summary(&summary));
+            print!("{}", render::escape_untrusted(&render_summary(&summary), render::Shape::Lines));
             eprintln!("interrupted; continue with: trajevo-rs resume {}", dir.display());
             Ok(ExitCode::from(INTERRUPTED))
         }
         Some(Err(EvolveError::SeedFailed(f))) => {
-            Err(usage(format!("the seed heuristic failed ({f}); fix evolution.seed_heuristic")))
+            Err(usage(format!("the seed heuristic failed ({}); fix evolution.seed_heuristic", render::one_line(f))))
         }
         Some(Err(e)) => Err(e.into()),
         Some(Ok(summary)) => {
-            print!("{}", render_summary(&summary));
+            print!("{}", render::escape_untrusted(&render_summary(&summary), render::Shape::Lines));
             if summary.status == "llm_error" {
-                let reason = summary.stop_reason.clone().unwrap_or_default();
+                // The LLM endpoint's own words: on one line, under our hint.
+                let reason = render::one_line(summary.stop_reason.as_deref().unwrap_or_default());
                 return Err(usage(format!(
                     "{reason}\nfix the [llm] section, then continue with: trajevo-rs resume {}",
                     dir.display()
@@ -264,10 +266,14 @@ fn progress_display() -> Arc<dyn Fn(Progress) + Send + Sync> {
                     ));
                 }
             }
-            Progress::Notice(text) => match bar.as_ref() {
-                Some(b) => b.println(text),
-                None => eprintln!("{text}"),
-            },
+            Progress::Notice(text) => {
+                // A notice may quote an LLM endpoint's error.
+                let text = render::one_line(&text);
+                match bar.as_ref() {
+                    Some(b) => b.println(text),
+                    None => eprintln!("{text}"),
+                }
+            }
         }
     })
 }

@@ -11,6 +11,7 @@ use trajevo_python::{ExecutorConfig, ForkServer, Limits};
 
 use crate::ExitCode;
 use crate::exit::{CANDIDATE_FAILED, usage};
+use crate::render;
 
 pub(crate) fn export(run_dir: &Path, out: Option<PathBuf>) -> anyhow::Result<ExitCode> {
     let read = |name: &str| {
@@ -77,7 +78,7 @@ pub(crate) async fn time(
     let evaluator = Evaluator::new(ForkServer::new(config), limits, Default::default());
     let report = evaluator.evaluate(&source, &target).await.context("timing failed")?;
     if let Some(f) = &report.failure {
-        eprintln!("error: the heuristic failed: {f}");
+        eprintln!("error: the heuristic failed: {}", render::one_line(f));
         return Ok(ExitCode::from(CANDIDATE_FAILED));
     }
     let mut times = report.scene_seconds.clone();
@@ -92,7 +93,7 @@ pub(crate) async fn time(
         });
         println!("{v}");
     } else {
-        println!("heuristic   {}", file.display());
+        println!("heuristic   {}", render::one_line(file.display()));
         println!(
             "scenes      {} ({split} {part}, {agents:.1} agents on average), one core, numpy reseeded per scene",
             times.len()

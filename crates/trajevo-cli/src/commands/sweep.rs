@@ -14,6 +14,7 @@ use trajevo_metrics::MetricMode;
 use crate::ExitCode;
 use crate::cli::SweepArgs;
 use crate::exit::usage;
+use crate::render;
 
 const TABLE_BASELINES: [&str; 3] = ["CVM", "CVM-S", "LinReg"];
 
@@ -46,7 +47,7 @@ pub(crate) async fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
             let result = one_run(base, &folder, &config_dir, split, seed, per_run_llm, per_run_workers).await;
             match &result {
                 Ok(s) => eprintln!("  {split} seed {seed}: {} (best J {:.4})", s.status, s.best_objective),
-                Err(e) => eprintln!("  {split} seed {seed}: failed: {e:#}"),
+                Err(e) => eprintln!("  {split} seed {seed}: failed: {}", render::one_line(format!("{e:#}"))),
             }
             ((split, seed), result)
         }
