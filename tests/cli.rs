@@ -260,3 +260,25 @@ fn doctor_reports_the_sandbox_python_and_data() {
     let human = stdout(&trajevo(&["doctor"]));
     assert!(human.contains("[on ] seccomp filter") && human.contains("RLIMIT_AS"), "{human}");
 }
+
+#[test]
+fn doctor_reads_the_data_folder_like_every_other_command() {
+    let empty = tempfile::tempdir().unwrap();
+    let empty_dir = empty.path().to_str().unwrap();
+    let doctor = |env: &str, args: &[&str]| {
+        let out = Command::new(common::worker_program()).arg("doctor").args(args).env("TRAJEVO_DATA", env).output();
+        let out = out.unwrap();
+        assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+        out
+    };
+    // $TRAJEVO_DATA, as eval, baselines, time and data check read it.
+    let v: serde_json::Value = serde_json::from_str(&stdout(&doctor(empty_dir, &["--json"]))).unwrap();
+    assert_eq!(v["data_dir"], empty_dir);
+    assert!(v["data"].as_str().unwrap().starts_with("103 of 103 files missing"), "{v}");
+    let shared = common::data_dir();
+    let v: serde_json::Value = serde_json::from_str(&stdout(&doctor(shared.to_str().unwrap(), &["--json"]))).unwrap();
+    assert!(v["data"].as_str().unwrap().starts_with("all 103 files"), "{v}");
+    // --data-dir wins over it.
+    let out = doctor(shared.to_str().unwrap(), &["--data-dir", empty_dir]);
+    assert!(stdout(&out).contains(&format!("data        {empty_dir} (103 of 103")), "{}", stdout(&out));
+}
