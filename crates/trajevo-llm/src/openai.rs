@@ -138,7 +138,9 @@ impl OpenAiClient {
         }
         let text = String::from_utf8_lossy(&bytes);
         if !status.is_success() {
-            let message = api_message(&text).unwrap_or_else(|| text.chars().take(300).collect());
+            // Shown to the user and journaled: the provider's words, within reason.
+            let message: String =
+                api_message(&text).unwrap_or_else(|| text.to_string()).chars().take(MAX_ERROR_CHARS).collect();
             let code = status.as_u16();
             if code == 429 && text.contains("insufficient_quota") {
                 return Err(AttemptError::Fatal(LlmError::Permanent {
@@ -185,6 +187,9 @@ impl LlmClient for OpenAiClient {
         self.meter.settle(request.operator, result, started.elapsed().as_secs_f64())
     }
 }
+
+/// Longest error text kept from a provider's refusal.
+const MAX_ERROR_CHARS: usize = 500;
 
 /// The provider's own error message, when the body has the usual `{"error": {"message": ...}}`.
 fn api_message(body: &str) -> Option<String> {
@@ -233,6 +238,47 @@ mod tests {
             }
         });
         url
+    }
+
+    /// Answers one request with `status` and `body`.
+    async fn one_answer(status: &'static str, body: String) -> String {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let url = format!("http://{}/v1", listener.local_addr().unwrap());
+        tokio::spawn(async move {
+            let (mut socket, _) = listener.accept().await.unwrap();
+            let mut request = [0u8; 4096];
+            let _ = socket.read(&mut request).await;
+            let head = format!("HTTP/1.1 {status}\r\ncontent-length: {}\r\nconnection: close\r\n\r\n", body.len());
+            let _ = socket.write_all(head.as_bytes()).await;
+            let _ = socket.write_all(body.as_bytes()).await;
+        });
+        url
+    }
+
+    fn request() -> ChatRequest {
+        ChatRequest {
+            operator: Operator::Mutation,
+            model: "m".into(),
+            temperature: 1.0,
+            messages: vec![Message::user("x")],
+        }
+    }
+
+    fn config(max_response_bytes: usize) -> LlmConfig {
+        LlmConfig { api_key_env: String::new(), max_retries: 0, max_response_bytes, ..LlmConfig::default() }
+    }
+
+    #[tokio::test]
+    async fn a_refusals_text_is_kept_short() {
+        let long = "x".repeat(100_000);
+        for body in [format!("{{\"error\": {{\"message\": \"{long}\"}}}}"), long.clone()] {
+            let url = one_answer("401 Unauthorized", body).await;
+            let client = OpenAiClient::new(&config(1 << 20), &url, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap();
+            match client.chat(request()).await.unwrap_err() {
+                LlmError::Permanent { status: 401, message, .. } => assert_eq!(message.len(), MAX_ERROR_CHARS),
+                other => panic!("{other:?}"),
+            }
+        }
     }
 
     #[tokio::test]
