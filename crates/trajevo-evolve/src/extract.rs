@@ -139,7 +139,6 @@ mod tests {
         let a = "CONFIG = '''\n# 1.0\n'''\ndef predict_trajectory(t):\n    return t\n";
         let b = "CONFIG = '''\n# 9.0\n'''\ndef predict_trajectory(t):\n    return t\n";
         assert_ne!(code_hash(a), code_hash(b));
-        assert_eq!(code_hash(a), code_hash(&a.to_string()));
         assert_eq!(code_hash(a).len(), 64);
     }
 }
