@@ -138,7 +138,9 @@ impl OpenAiClient {
         }
         let text = String::from_utf8_lossy(&bytes);
         if !status.is_success() {
-            let message = api_message(&text).unwrap_or_else(|| text.chars().take(300).collect());
+            // Shown to the user and journaled: the provider's words, within reason.
+            let message: String =
+                api_message(&text).unwrap_or_else(|| text.to_string()).chars().take(MAX_ERROR_CHARS).collect();
             let code = status.as_u16();
             if code == 429 && text.contains("insufficient_quota") {
                 return Err(AttemptError::Fatal(LlmError::Permanent {
@@ -186,6 +188,9 @@ impl LlmClient for OpenAiClient {
     }
 }
 
+/// Longest error text kept from a provider's refusal.
+const MAX_ERROR_CHARS: usize = 500;
+
 /// The provider's own error message, when the body has the usual `{"error": {"message": ...}}`.
 fn api_message(body: &str) -> Option<String> {
     let v: serde_json::Value = serde_json::from_str(body).ok()?;
@@ -202,4 +207,109 @@ fn error_chain(e: &dyn std::error::Error) -> String {
         source = s.source();
     }
     text
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::atomic::AtomicU64;
+
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+    use super::*;
+    use crate::{Message, Operator};
+
+    /// Serves one endless 200 answer (no Content-Length) and counts the body bytes it got to send.
+    async fn flooding_server(sent: Arc<AtomicU64>) -> String {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let url = format!("http://{}/v1", listener.local_addr().unwrap());
+        tokio::spawn(async move {
+            let (mut socket, _) = listener.accept().await.unwrap();
+            let mut request = [0u8; 4096];
+            let _ = socket.read(&mut request).await;
+            let head = "HTTP/1.1 200 OK\r\ncontent-type: application/json\r\nconnection: close\r\n\r\n";
+            socket.write_all(head.as_bytes()).await.unwrap();
+            let chunk = vec![b' '; 64 << 10];
+            // At most 1 GiB, so the test ends even if the client never stops reading.
+            for _ in 0..(1 << 14) {
+                if socket.write_all(&chunk).await.is_err() {
+                    break;
+                }
+                sent.fetch_add(chunk.len() as u64, Ordering::Relaxed);
+            }
+        });
+        url
+    }
+
+    /// Answers one request with `status` and `body`.
+    async fn one_answer(status: &'static str, body: String) -> String {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let url = format!("http://{}/v1", listener.local_addr().unwrap());
+        tokio::spawn(async move {
+            let (mut socket, _) = listener.accept().await.unwrap();
+            let mut request = [0u8; 4096];
+            let _ = socket.read(&mut request).await;
+            let head = format!("HTTP/1.1 {status}\r\ncontent-length: {}\r\nconnection: close\r\n\r\n", body.len());
+            let _ = socket.write_all(head.as_bytes()).await;
+            let _ = socket.write_all(body.as_bytes()).await;
+        });
+        url
+    }
+
+    fn request() -> ChatRequest {
+        ChatRequest {
+            operator: Operator::Mutation,
+            model: "m".into(),
+            temperature: 1.0,
+            messages: vec![Message::user("x")],
+        }
+    }
+
+    fn config(max_response_bytes: usize) -> LlmConfig {
+        LlmConfig { api_key_env: String::new(), max_retries: 0, max_response_bytes, ..LlmConfig::default() }
+    }
+
+    #[tokio::test]
+    async fn a_refusals_text_is_kept_short() {
+        let long = "x".repeat(100_000);
+        for body in [format!("{{\"error\": {{\"message\": \"{long}\"}}}}"), long.clone()] {
+            let url = one_answer("401 Unauthorized", body).await;
+            let client = OpenAiClient::new(&config(1 << 20), &url, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap();
+            match client.chat(request()).await.unwrap_err() {
+                LlmError::Permanent { status: 401, message, .. } => assert_eq!(message.len(), MAX_ERROR_CHARS),
+                other => panic!("{other:?}"),
+            }
+        }
+    }
+
+    #[tokio::test]
+    async fn a_huge_body_is_refused_while_it_streams() {
+        let sent = Arc::new(AtomicU64::new(0));
+        let url = flooding_server(sent.clone()).await;
+        let config = LlmConfig {
+            api_key_env: String::new(),
+            max_retries: 0,
+            max_response_bytes: 1 << 20,
+            ..LlmConfig::default()
+        };
+        let client = OpenAiClient::new(&config, &url, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap();
+        let request = ChatRequest {
+            operator: Operator::Mutation,
+            model: "m".into(),
+            temperature: 1.0,
+            messages: vec![Message::user("x")],
+        };
+        let err = client.chat(request).await.unwrap_err();
+        match &err {
+            LlmError::Exhausted { faults, last, .. } => {
+                assert_eq!(faults, &[Fault::TooLarge]);
+                assert!(last.contains("1048576") && last.contains("llm.max_response_bytes"), "{last}");
+            }
+            other => panic!("{other:?}"),
+        }
+        // The connection was dropped at the limit: the server got nowhere near the end of its body
+        // (what it sent beyond the limit sits in the socket buffers).
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        let sent = sent.load(Ordering::Relaxed);
+        assert!(sent < 64 << 20, "{sent} bytes were sent: the body was read past the limit");
+    }
 }
