@@ -79,7 +79,18 @@ pub fn leftover_processes(workers: usize) -> Vec<(u32, u32, String)> {
     let me = std::process::id();
     let all = descendants(me);
     let direct: Vec<_> = all.iter().filter(|p| p.1 == me).cloned().collect();
-    let mut out: Vec<_> = all.iter().filter(|p| p.1 != me).cloned().collect();
+    // Each worker has one zygote (its pristine copy that forks the candidates); anything else below a
+    // worker is a leftover.
+    let mut out = Vec::new();
+    for worker in &direct {
+        let below: Vec<_> = all.iter().filter(|p| p.1 == worker.0).cloned().collect();
+        if below.len() > 1 {
+            out.extend(below.iter().cloned());
+        }
+        for z in &below {
+            out.extend(all.iter().filter(|p| p.1 == z.0).cloned());
+        }
+    }
     if direct.len() > workers {
         out.extend(direct);
     }

@@ -351,6 +351,7 @@ mod tests {
             max_rss_kb: 0,
             from_cache: false,
             scene_seconds: Vec::new(),
+            rounds: 0,
         }
     }
 

@@ -64,6 +64,9 @@ pub struct EvalReport {
     /// Duration of each scene's call, when the limits asked for it.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub scene_seconds: Vec<f64>,
+    /// Rounds the scenes were delivered in (overlapping scenes of one file wait for each other's commit).
+    #[serde(default)]
+    pub rounds: usize,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -164,6 +167,7 @@ impl<E: CandidateExecutor> Evaluator<E> {
             max_rss_kb: outcome.max_rss_kb,
             from_cache: false,
             scene_seconds: outcome.scene_seconds,
+            rounds: outcome.rounds,
         })
     }
 }

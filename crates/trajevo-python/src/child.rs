@@ -1,9 +1,9 @@
 //! What runs in the forked child: forget what the worker holds, isolate, drop every privilege, lock
 //! the process down, then hand the candidate to the runner.
 //!
-//! The forked process `C` first unmaps every buffer of the worker's that holds observations or
-//! predictions (the split's observations, the output buffer), so nothing but the current round of
-//! scenes will ever be within its reach. It then enters its namespaces and its filesystem view and
+//! The forked process `C` is a copy of the zygote, which never held an observation, a prediction or
+//! another candidate's output, so nothing but the rounds it is given will ever be within its reach.
+//! It enters its namespaces and its filesystem view and
 //! drops its privileges ([`crate::isolate`]). With a PID namespace, `C` forks the candidate process
 //! `G` (PID 1 there) and stays as its supervisor: it waits for `G` and reports how it ended on a
 //! channel `G` does not hold. Without one, `C` runs the candidate itself.
@@ -69,15 +69,13 @@ pub(crate) struct Scratch {
 /// Runs in the child right after `fork`: never returns.
 ///
 /// # Safety
-/// Must be called only in a freshly forked child of the single-threaded worker, after
-/// `PyOS_AfterFork_Child`, with the GIL held (as inherited from the worker). `forget` must list
-/// mappings this process does not use afterwards.
+/// Must be called only in a freshly forked child of the single-threaded zygote, after
+/// `PyOS_AfterFork_Child`, with the GIL held (as inherited).
 #[allow(clippy::too_many_arguments)]
 pub(crate) unsafe fn main(
     py: Python<'_>,
     runner: &Bound<'_, PyModule>,
     confinement: &Confinement,
-    forget: &[(*mut u8, usize)],
     request: &RunRequest,
     scratch: Option<Scratch>,
     fds: Fds<'_>,
@@ -90,10 +88,7 @@ pub(crate) unsafe fn main(
     // child owns, before any candidate code runs.
     unsafe {
         libc::setpgid(0, 0);
-        for &(ptr, len) in forget {
-            libc::munmap(ptr.cast(), len);
-        }
-        // Die with the worker; if it is already gone, do not run at all.
+        // Die with the zygote; if it is already gone, do not run at all.
         libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong);
         if libc::getppid() != zygote {
             libc::_exit(STEP_PARENT);

@@ -62,7 +62,7 @@ impl Namespaces {
 }
 
 /// Who the candidate becomes, decided once by the worker.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub(crate) struct Ids {
     /// uid/gid the candidate switches to (inside its user namespace when there is one).
     pub uid: u32,

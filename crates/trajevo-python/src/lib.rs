@@ -29,3 +29,4 @@ mod sandbox;
 mod schedule;
 mod sys;
 mod worker;
+mod zygote;

@@ -133,6 +133,9 @@ pub struct RunOutcome {
     /// The probe's report.
     #[serde(default)]
     pub sandbox: Option<SandboxReport>,
+    /// Rounds the scenes were delivered in (see `schedule.rs`).
+    #[serde(default)]
+    pub rounds: usize,
 }
 
 /// The worker's versions, sent once when it is ready.

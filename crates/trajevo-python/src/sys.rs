@@ -100,31 +100,20 @@ pub(crate) enum ExitStatus {
     Signaled(i32),
 }
 
-/// Reaps `pid`: `Ok(None)` with `block = false` when it is still running. Also returns the child's
-/// peak RSS (KiB).
-pub(crate) fn wait(pid: libc::pid_t, block: bool) -> io::Result<Option<(ExitStatus, u64)>> {
+/// Blocks until `pid` ends: its raw wait status and peak RSS (KiB).
+pub(crate) fn wait_raw(pid: libc::pid_t) -> io::Result<(i32, u64)> {
     let mut status = 0;
     // SAFETY: wait4 with valid out-pointers.
     let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-    let flags = if block { 0 } else { libc::WNOHANG };
     loop {
-        let ret = unsafe { libc::wait4(pid, &mut status, flags, &mut usage) };
-        if ret < 0 {
-            let err = io::Error::last_os_error();
-            if err.kind() == io::ErrorKind::Interrupted {
-                continue;
-            }
+        let ret = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
+        if ret == pid {
+            return Ok((status, usage.ru_maxrss as u64));
+        }
+        let err = io::Error::last_os_error();
+        if ret >= 0 || err.kind() != io::ErrorKind::Interrupted {
             return Err(err);
         }
-        if ret == 0 {
-            return Ok(None);
-        }
-        let exit = if libc::WIFSIGNALED(status) {
-            ExitStatus::Signaled(libc::WTERMSIG(status))
-        } else {
-            ExitStatus::Exited(libc::WEXITSTATUS(status))
-        };
-        return Ok(Some((exit, usage.ru_maxrss as u64)));
     }
 }
 

@@ -18,12 +18,13 @@ use std::time::{Duration, Instant};
 use pyo3::prelude::*;
 use pyo3::types::PyModule;
 
-use crate::child::{self, Scratch};
+use crate::child;
 use crate::isolate::{self, Ids, Namespaces, View};
 use crate::protocol::{self, Job, RunOutcome, RunRequest, SandboxReport, WorkerInfo};
 use crate::sandbox::{self, Policy, Protections};
 use crate::schedule;
 use crate::sys::{self, ExitStatus, OUTPUT_FD};
+use crate::zygote::{self, ScratchLayout};
 use crate::{Failure, FailureKind};
 
 const RUNNER_SOURCE: &str = include_str!("../../../python/trajevo_runner.py");
@@ -87,8 +88,6 @@ fn serve() -> io::Result<()> {
         (input, output)
     };
     let capacity = sys::fd_size(OUTPUT_FD)?;
-    // SAFETY: the output memfd is sealed against shrinking; this mapping lives as long as the worker.
-    let mut predictions = unsafe { memmap2::MmapOptions::new().len(capacity as usize).map_mut(OUTPUT_FD)? };
     let tmp_base = PathBuf::from(std::env::var_os("TRAJEVO_WORKER_TMP").unwrap_or_else(|| "/tmp".into()));
 
     Python::attach(|py| -> io::Result<()> {
@@ -99,9 +98,14 @@ fn serve() -> io::Result<()> {
                 return Ok(());
             }
         };
-        let mut env = Env { confinement, tmp_base, counter: 0 };
+        // The zygote is forked now, before this process holds any observation, prediction or
+        // candidate output: every child is forked from it.
+        let zygote = start_zygote(py, &runner, &confinement)?;
+        // SAFETY: the output memfd is sealed against shrinking; this mapping lives as long as the worker.
+        let mut predictions = unsafe { memmap2::MmapOptions::new().len(capacity as usize).map_mut(OUTPUT_FD)? };
+        let mut env = Env { confinement, tmp_base, counter: 0, zygote };
         let mut datasets: VecDeque<Dataset> = VecDeque::new();
-        let info = match env.probe_namespaces(py, &runner, &mut predictions) {
+        let info = match env.probe_namespaces(py, &mut predictions) {
             Ok(info) => info,
             Err(message) => {
                 protocol::write_frame(&mut output, protocol::ERROR, &[message.as_bytes()])?;
@@ -124,7 +128,7 @@ fn serve() -> io::Result<()> {
                     let mut payload = vec![0u8; len];
                     input.read_exact(&mut payload)?;
                     let request: RunRequest = serde_json::from_slice(&payload)?;
-                    let reply = env.run(py, &runner, &datasets, &request, &mut predictions);
+                    let reply = env.run(&datasets, &request, &mut predictions);
                     match reply {
                         Ok(outcome) => {
                             protocol::write_frame(&mut output, protocol::RESULT, &[&serde_json::to_vec(&outcome)?])?
@@ -165,6 +169,7 @@ fn load(input: &mut File, len: usize) -> io::Result<Dataset> {
 
 /// What every child of this worker gets: the sandbox on offer, the paths it may read, its view of
 /// the filesystem and the ids it runs as.
+#[derive(Clone)]
 pub(crate) struct Confinement {
     pub offer: Protections,
     pub policy: Policy,
@@ -176,6 +181,36 @@ struct Env {
     confinement: Confinement,
     tmp_base: PathBuf,
     counter: u64,
+    zygote: OwnedFd,
+}
+
+/// Forks the zygote (see `zygote.rs`) and returns the worker's end of its socket.
+fn start_zygote(py: Python<'_>, runner: &Bound<'_, PyModule>, confinement: &Confinement) -> io::Result<OwnedFd> {
+    let (ours, theirs) = zygote::socketpair()?;
+    // SAFETY: this process is single-threaded and holds the GIL; PyOS_BeforeFork/AfterFork_* keep the
+    // interpreter's locks consistent. The zygote never returns from zygote::serve.
+    let pid = unsafe {
+        pyo3::ffi::PyOS_BeforeFork();
+        let pid = libc::fork();
+        if pid == 0 {
+            pyo3::ffi::PyOS_AfterFork_Child();
+            // Dies with the worker; keeps only its socket (as fd 3) and the standard fds.
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong);
+            if libc::dup2(theirs.as_raw_fd(), 3) < 0 {
+                libc::_exit(child::STEP_FDS);
+            }
+            sys::close_from(4);
+            let sock = OwnedFd::from_raw_fd(3);
+            zygote::serve(py, runner, confinement, sock);
+        }
+        pyo3::ffi::PyOS_AfterFork_Parent();
+        pid
+    };
+    if pid < 0 {
+        return Err(io::Error::last_os_error());
+    }
+    drop(theirs);
+    Ok(ours)
 }
 
 fn start_python<'py>(py: Python<'py>, tmp_base: &Path) -> Result<(Bound<'py, PyModule>, Confinement), String> {
@@ -207,12 +242,7 @@ fn start_python<'py>(py: Python<'py>, tmp_base: &Path) -> Result<(Bound<'py, PyM
 impl Env {
     /// Tries the strongest isolation first and keeps the first that works in a real child; says why
     /// the stronger ones did not.
-    fn probe_namespaces(
-        &mut self,
-        py: Python<'_>,
-        runner: &Bound<'_, PyModule>,
-        predictions: &mut memmap2::MmapMut,
-    ) -> Result<WorkerInfo, String> {
+    fn probe_namespaces(&mut self, py: Python<'_>, predictions: &mut memmap2::MmapMut) -> Result<WorkerInfo, String> {
         // SAFETY: a plain id getter.
         let root = unsafe { libc::geteuid() } == 0;
         let all = Namespaces { user: true, mount: true, ipc: true, uts: true, net: true, pid: true };
@@ -240,7 +270,7 @@ impl Env {
                 max_capture_bytes: 4096,
                 max_output_bytes: 1 << 20,
             };
-            match self.run(py, runner, &VecDeque::new(), &request, predictions) {
+            match self.run(&VecDeque::new(), &request, predictions) {
                 Ok(RunOutcome { sandbox: Some(report), .. }) => {
                     let mut offer = self.confinement.offer.clone();
                     offer.notes = notes;
@@ -269,12 +299,11 @@ impl Env {
         Err(format!("no sandbox configuration could run a child here: {}", notes.join("; ")))
     }
 
-    /// Forks a child for the job, supervises it (rounds, timeout, output capture) and reaps it. `Err`
-    /// is an evaluator-side problem (not the candidate's), sent back as an ERROR frame.
+    /// Has the zygote fork a child for the job and supervises it (rounds, timeout, output capture)
+    /// until the zygote reaped it. `Err` is an evaluator-side problem (not the candidate's), sent back
+    /// as an ERROR frame.
     fn run(
         &mut self,
-        py: Python<'_>,
-        runner: &Bound<'_, PyModule>,
         datasets: &VecDeque<Dataset>,
         request: &RunRequest,
         predictions: &mut memmap2::MmapMut,
@@ -300,54 +329,48 @@ impl Env {
         }
         self.counter += 1;
         let dir = self.tmp_base.join(format!("candidate-{}", self.counter));
-        std::fs::create_dir(&dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
         let pipe = |what: &str| sys::pipe().map_err(|e| format!("pipe ({what}): {e}"));
         let (go_r, go_w) = pipe("rounds")?;
         let (done_r, done_w) = pipe("messages")?;
         let (ctl_r, ctl_w) = pipe("control")?;
         let (map_r, map_w) = pipe("id maps")?;
         let (capture_r, capture_w) = pipe("capture")?;
-        let zygote = std::process::id() as libc::pid_t;
-        // Everything that holds observations or predictions, for the child to unmap at once.
-        let mut forget: Vec<(*mut u8, usize)> =
-            datasets.iter().map(|d| (d.region.as_ptr() as *mut u8, d.region.len())).collect();
-        forget.push((predictions.as_mut_ptr(), predictions.len()));
-        let scratch = plan.as_mut().map(|p| p.scratch());
-        let started = Instant::now();
-
-        // SAFETY: this process is single-threaded and holds the GIL; PyOS_BeforeFork/AfterFork_* keep the
-        // interpreter's locks consistent on both sides. The child never returns from child::main.
-        let pid = unsafe {
-            pyo3::ffi::PyOS_BeforeFork();
-            let pid = libc::fork();
-            if pid == 0 {
-                pyo3::ffi::PyOS_AfterFork_Child();
-                let fds = child::Fds { go: &go_r, done: &done_w, ctl: &ctl_w, map: &map_r, capture: &capture_w };
-                child::main(py, runner, &self.confinement, &forget, request, scratch, fds, &dir, zygote);
-            }
-            pyo3::ffi::PyOS_AfterFork_Parent();
-            pid
+        let order = zygote::Order {
+            request: request.clone(),
+            dir: dir.clone(),
+            scratch: plan.as_ref().map(|p| p.layout()),
+            offer: self.confinement.offer.clone(),
+            ids: self.confinement.ids,
         };
-        if pid < 0 {
-            let _ = std::fs::remove_dir_all(&dir);
-            return Err(format!("fork: {}", io::Error::last_os_error()));
+        let mut fds =
+            vec![go_r.as_raw_fd(), done_w.as_raw_fd(), ctl_w.as_raw_fd(), map_r.as_raw_fd(), capture_w.as_raw_fd()];
+        if let Some(p) = &plan {
+            fds.push(p.memfd.as_raw_fd());
         }
-        // Also set the group from this side, so killpg works even before the child ran a single instruction.
-        // SAFETY: setpgid on our own child.
-        unsafe { libc::setpgid(pid, pid) };
+        let started = Instant::now();
+        let body = serde_json::to_vec(&order).expect("an order serialises");
+        zygote::send(&self.zygote, &body, &fds).map_err(|e| format!("the zygote is gone ({e})"))?;
         drop((go_r, done_w, ctl_w, map_r, capture_w));
+        let pid = match zygote::recv(&self.zygote, 4096) {
+            Ok(Some((answer, _))) => match zygote::parse_answer(&answer) {
+                Ok(zygote::Answer::Forked(pid)) => pid,
+                Ok(zygote::Answer::Failed(message)) => return Err(message),
+                Ok(zygote::Answer::Reaped { .. }) | Err(_) => return Err("the zygote answered out of turn".into()),
+            },
+            Ok(None) => return Err("the zygote is gone".into()),
+            Err(e) => return Err(format!("the zygote is gone ({e})")),
+        };
         let ends = Ends { go: go_w, done: done_r, ctl: ctl_r, map: Some(map_w), capture: capture_r };
-        let supervised = Supervisor {
+        Supervisor {
             pid,
             request,
             confinement: &self.confinement,
+            zygote: &self.zygote,
             plan: plan.as_mut(),
             output: predictions,
             started,
         }
-        .run(ends);
-        let _ = std::fs::remove_dir_all(&dir);
-        supervised
+        .run(ends)
     }
 }
 
@@ -370,7 +393,7 @@ struct Plan<'d> {
     rounds: Vec<Vec<u32>>,
     samples: usize,
     /// A fresh memfd per candidate (a reused one would hold the last candidate's last round).
-    _memfd: OwnedFd,
+    memfd: OwnedFd,
     map: memmap2::MmapMut,
     obs_at: usize,
     pred_at: usize,
@@ -388,11 +411,11 @@ impl<'d> Plan<'d> {
         let memfd = sys::memfd("trajevo-round", (floats * 4).max(4096) as u64)?;
         // SAFETY: a shared mapping of a memfd this worker created and sized.
         let map = unsafe { memmap2::MmapOptions::new().len((floats * 4).max(4096)).map_mut(&memfd)? };
-        Ok(Plan { dataset, rounds, samples, _memfd: memfd, map, obs_at, pred_at })
+        Ok(Plan { dataset, rounds, samples, memfd, map, obs_at, pred_at })
     }
 
-    fn scratch(&mut self) -> Scratch {
-        Scratch { ptr: self.map.as_mut_ptr(), len: self.map.len(), obs_at: self.obs_at, pred_at: self.pred_at }
+    fn layout(&self) -> ScratchLayout {
+        ScratchLayout { len: self.map.len(), obs_at: self.obs_at, pred_at: self.pred_at }
     }
 
     fn floats(&mut self) -> &mut [f32] {
@@ -563,6 +586,8 @@ struct Supervisor<'a, 'd> {
     pid: libc::pid_t,
     request: &'a RunRequest,
     confinement: &'a Confinement,
+    /// Says when the child was reaped (it is the zygote's child, not ours).
+    zygote: &'a OwnedFd,
     plan: Option<&'a mut Plan<'d>>,
     output: &'a mut memmap2::MmapMut,
     started: Instant,
@@ -603,7 +628,7 @@ impl Supervisor<'_, '_> {
             Ok((d, c, k, Ok(()))) => (d, c, k),
             Ok((_, _, _, Err(e))) | Err(e) => {
                 kill_group(self.pid);
-                let _ = sys::wait(self.pid, true);
+                let _ = self.reaped(true);
                 return Ok(self.failed(FailureKind::WorkerLost, format!("cannot watch the child: {e}")));
             }
         };
@@ -636,6 +661,7 @@ impl Supervisor<'_, '_> {
                 libc::pollfd { fd: fd(&done), events: libc::POLLIN, revents: 0 },
                 libc::pollfd { fd: fd(&ctl), events: libc::POLLIN, revents: 0 },
                 libc::pollfd { fd: fd(&capture), events: libc::POLLIN, revents: 0 },
+                libc::pollfd { fd: self.zygote.as_raw_fd(), events: libc::POLLIN, revents: 0 },
             ];
             // SAFETY: poll on a valid array of pollfds.
             unsafe { libc::poll(fds.as_mut_ptr(), fds.len() as libc::nfds_t, wait_ms.max(1)) };
@@ -676,7 +702,7 @@ impl Supervisor<'_, '_> {
                 }
             }
             if reaped.is_none() {
-                reaped = sys::wait(self.pid, false).ok().flatten();
+                reaped = self.reaped(false)?;
             }
             if reaped.is_some() {
                 capture.drain();
@@ -698,11 +724,10 @@ impl Supervisor<'_, '_> {
         }
         // Kill the child (and, through its PID namespace or group, everything it started).
         kill_group(self.pid);
-        let (exit, max_rss_kb) =
-            match reaped.map(Ok).unwrap_or_else(|| sys::wait(self.pid, true).map(|r| r.expect("blocking wait"))) {
-                Ok(r) => r,
-                Err(e) => return Ok(self.failed(FailureKind::WorkerLost, format!("wait: {e}"))),
-            };
+        let (exit, max_rss_kb) = match reaped {
+            Some(r) => r,
+            None => self.reaped(true)?.ok_or("the zygote did not say how the child ended")?,
+        };
         let (exit, max_rss_kb) = match (self.confinement.offer.namespaces.pid, p.reported_exit) {
             (true, Some((status, rss))) => (decode_status(status), rss.max(max_rss_kb)),
             _ => (exit, max_rss_kb),
@@ -713,6 +738,7 @@ impl Supervisor<'_, '_> {
             wall_seconds: self.started.elapsed().as_secs_f64(),
             max_rss_kb,
             scenes_done: p.committed_scenes,
+            rounds: self.plan.as_ref().map_or(0, |plan| plan.rounds.len()),
             ..RunOutcome::default()
         };
         let scenes = self.plan.as_ref().map_or(0, |plan| plan.scenes());
@@ -858,6 +884,25 @@ impl Supervisor<'_, '_> {
             }
         }
         Ok(())
+    }
+
+    /// The zygote's word that the child was reaped: `Ok(None)` while it runs (`block = false`).
+    fn reaped(&self, block: bool) -> Result<Option<(ExitStatus, u64)>, String> {
+        if !block {
+            let mut fd = libc::pollfd { fd: self.zygote.as_raw_fd(), events: libc::POLLIN, revents: 0 };
+            // SAFETY: poll on one valid pollfd, without waiting.
+            if unsafe { libc::poll(&mut fd, 1, 0) } <= 0 {
+                return Ok(None);
+            }
+        }
+        match zygote::recv(self.zygote, 64) {
+            Ok(Some((answer, _))) => match zygote::parse_answer(&answer) {
+                Ok(zygote::Answer::Reaped { status, max_rss_kb }) => Ok(Some((decode_status(status), max_rss_kb))),
+                _ => Err("the zygote answered out of turn".into()),
+            },
+            Ok(None) => Err("the zygote is gone".into()),
+            Err(e) => Err(format!("the zygote is gone ({e})")),
+        }
     }
 
     fn failed(&self, kind: FailureKind, message: String) -> RunOutcome {

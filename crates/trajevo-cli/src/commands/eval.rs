@@ -35,6 +35,7 @@ pub(crate) async fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
             "failure": report.failure,
             "seconds": report.seconds,
             "ms_per_scene": report.ms_per_scene,
+            "rounds": report.rounds,
             "output": report.output,
             "output_bytes": report.output_bytes,
             "max_rss_kb": report.max_rss_kb,
