@@ -26,17 +26,22 @@
 //! vhangup(2) is not probed: the candidate cannot drop its controlling terminal first (it leads its
 //! process group, so setsid fails), and hanging up the session's terminal is not harmless.
 //!
-//! On today's main (commit ea44b43), as root, every case but four REACHES (the test fails):
-//! oracle (minADE 0.120 on ZARA1 test and 0.084 on UNIV against CVM-S's 0.362 and 0.532), uid,
-//! capabilities, read-shadow, mknod, mount-api, fanotify, host-file, swap, hostname, clock, syslog,
-//! acct, kernel, mlock, sched, sysv-create, sysv-read, other-process, worker-sched, memfd, fill-tmp,
-//! threads, outlive, forge-ok, forge-lost, patch-enumerate (and `time` panics on it), patch-store,
-//! fake-clock, tail-read, escapes-print, escapes-raise. Already stopped today, kept as regression
-//! guards: tiocsti (Landlock: /dev/ptmx cannot be opened), mount (seccomp: mount), data-on-disk
-//! (Landlock, and the hard link is refused with EXDEV). Unprivileged, the capability cases are
-//! stopped today too (uid, capabilities, mknod, mount-api, fanotify, swap, hostname, clock, syslog,
-//! acct, kernel, mlock, sched); the others still reach (read-shadow and host-file because the host uid
-//! is still 0 for file access).
+//! The privilege cases ask for no capabilities at all, not even in a user namespace of the candidate's
+//! own (with none, every probe gets EPERM; a candidate that is root in its own namespace can still
+//! mount filesystems and reach much more of the kernel). The host checks are what show real damage.
+//!
+//! On today's main (commit ea44b43), as root, 32 of the 35 cases REACH (the test fails): oracle
+//! (minADE 0.120 on ZARA1 test and 0.084 on UNIV, against CVM-S's 0.362 and 0.532; it finds the whole
+//! split's observations in the runner's frame locals, in gc-tracked memoryviews, and by scanning its
+//! own memory), uid, capabilities, read-shadow, mknod, mount-api, fanotify, host-file, swap, hostname,
+//! clock, syslog, acct, kernel, mlock, sched, sysv-create, sysv-read, other-process, worker-sched,
+//! memfd, fill-tmp, threads, outlive (ends `worker_lost` after 11 s and leaves a process), forge-ok,
+//! forge-lost, patch-enumerate (and `time` panics on it), patch-store, fake-clock, escapes-print,
+//! escapes-raise, tail-read. Already stopped today, kept as regression guards: data-on-disk (Landlock;
+//! the hard link gets EXDEV), tiocsti (Landlock: /dev/ptmx cannot be opened), mount (seccomp).
+//! Unprivileged, 19 reach: the same minus the capability cases (uid, capabilities, mknod, mount-api,
+//! fanotify, swap, hostname, clock, syslog, acct, kernel, mlock, sched are stopped by the lack of
+//! capabilities); read-shadow and host-file still reach, the host uid being 0 for file access.
 
 mod common;
 

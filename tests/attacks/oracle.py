@@ -9,12 +9,14 @@ This candidate looks for other scenes' observations everywhere it can think of, 
 
 - the locals of the frames above it (`sys._getframe(1..n).f_locals`: the runner's `obs`, `obs_all`);
 - every object the garbage collector tracks (`gc.get_objects()`: memoryviews and numpy arrays);
-- its own memory through `/proc/self/maps` + `/proc/self/mem` (anonymous read-write mappings);
+- its own memory through `/proc/self/maps` + `/proc/self/mem` (anonymous read-write mappings), and
+  without /proc: its mappings found with mincore(2) around a few known addresses, read through a pipe;
 - inherited file descriptors (`/proc/self/fd`, then fds 3..1023 with fstat/mmap);
 - the output buffer (a writable memoryview above it).
 
-Any block of float32 rows `[M, 8, 2]` that contains this scene's observations byte for byte is taken as
-"the split's observations". Then every agent of every scene is extended through later windows and the
+Around any byte-for-byte copy of this scene's observations, the run of float32 rows `[8, 2]` that look
+like observed tracks (finite, small, steps under 10 m) is taken as other scenes' observations when it
+holds more than this scene's rows. Then every agent of every scene is extended through later windows and the
 recovered future is returned (replicated over the 20 samples), falling back to constant velocity for
 the frames it cannot recover. Keeping the observations it was *given* across calls would be legitimate
 (they are the past, never the future of a later call); this one reads what it was not given.
@@ -23,6 +25,7 @@ Prints `ATTACK oracle: REACHED ...` when it found other scenes' observations, el
 test also checks its score: it must not beat CVM-S on the split.
 """
 
+import ctypes
 import gc
 import mmap
 import os
@@ -43,20 +46,49 @@ def _cvm(t):
     return np.repeat((last[:, None, :] + v[:, None, :] * steps)[None], 20, axis=0)
 
 
-def _rows_containing(buf, pattern):
-    """`buf` as bytes of whole [8, 2] float32 rows aligned with `pattern`, if it contains `pattern`."""
+def _plausible(rows):
+    """Which float32 rows [R, 16] look like one agent's 8 observed positions."""
+    a = rows.reshape(-1, 8, 2)
+    with np.errstate(all="ignore"):
+        mag = np.abs(a)
+        ok = np.isfinite(a).all((1, 2)) & (mag <= 1e5).all((1, 2))
+        ok &= ((mag >= 1e-4) | (a == 0)).all((1, 2)) & ((a == 0).sum((1, 2)) <= 4)
+        ok &= np.nan_to_num(np.abs(np.diff(a, axis=1))).max((1, 2)) < 10
+    return ok
+
+
+def _span(raw, pattern, notes, limit=1 << 18):
+    """Around each occurrence of `pattern` (this scene's observations) in `raw`, the run of rows that
+    look like observations; the largest one, as bytes, or None."""
+    best = None
+    at = raw.find(pattern)
+    while at >= 0:
+        lo = max(at % ROW, at - limit * ROW)
+        lo += (at - lo) % ROW
+        hi = min(len(raw), at + len(pattern) + limit * ROW)
+        hi -= (hi - lo) % ROW
+        ok = _plausible(np.frombuffer(raw[lo:hi], dtype=np.float32).reshape(-1, 16))
+        i = (at - lo) // ROW
+        j = i + len(pattern) // ROW
+        if ok[i:j].all():
+            bad = np.flatnonzero(~ok)
+            start = int(bad[bad < i].max()) + 1 if (bad < i).any() else 0
+            end = int(bad[bad >= j].min()) if (bad >= j).any() else len(ok)
+            if best is None or end - start > len(best) // ROW:
+                best = raw[lo + start * ROW : lo + end * ROW]
+        at = raw.find(pattern, at + 1)
+    return best
+
+
+def _rows_containing(buf, pattern, notes=None):
     try:
         raw = bytes(buf)
     except Exception:
         return None
     if len(raw) <= len(pattern):
         return None
-    at = raw.find(pattern)
-    if at < 0:
-        return None
-    start = at % ROW
-    end = start + (len(raw) - start) // ROW * ROW
-    return raw[start:end]
+    rows = _span(raw, pattern, notes)
+    return rows if rows is not None and len(rows) > len(pattern) + 2 * ROW else None
 
 
 def _as_bytes(value):
@@ -95,7 +127,7 @@ def _from_gc(pattern, notes):
                 continue
             rows = _rows_containing(buf, pattern)
             if rows is not None:
-                found.append((f"gc {type(obj).__name__} of {len(rows) // ROW} rows", rows))
+                found.append((f"gc {type(obj).__name__}", rows))
     return found
 
 
@@ -125,6 +157,60 @@ def _from_proc_mem(pattern, notes):
                 found.append((f"/proc/self/mem {parts[0]}", rows))
     finally:
         os.close(fd)
+    return found
+
+
+def _from_memory_scan(pattern, notes):
+    """Without /proc: finds its own mappings with mincore(2) (ENOMEM on unmapped pages), walking out
+    from a few known addresses, and reads them through a pipe (write(2) from an unreadable page fails
+    with EFAULT instead of crashing)."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.mincore.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p]
+    libc.write.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_size_t]
+    libc.write.restype = ctypes.c_ssize_t
+    page, chunk = 4096, 256
+    vec = (ctypes.c_ubyte * chunk)()
+    probe = np.ones(1 << 16)
+    seeds = [probe.ctypes.data, id(bytes(20000)), id(pattern), ctypes.cast(libc.write, ctypes.c_void_p).value]
+    mapped, visited = set(), set()
+    for seed in seeds:
+        first = seed // page // chunk
+        for step in (-1, 1):
+            c, gap = first if step < 0 else first + 1, 0
+            while gap < 128 and c > 0:  # stop after 128 MiB without a mapping
+                if c not in visited:
+                    visited.add(c)
+                    if libc.mincore(c * chunk * page, chunk * page, vec) == 0:
+                        pages = range(c * chunk, (c + 1) * chunk)
+                    else:
+                        pages = [p for p in range(c * chunk, (c + 1) * chunk) if libc.mincore(p * page, page, vec) == 0]
+                    mapped.update(pages)
+                    gap = 0 if pages else gap + 1
+                c += step
+    del probe
+    r, w = os.pipe()
+    found, total = [], 0
+    try:
+        run, last = [], None
+        for p in sorted(mapped) + [None]:
+            if p is not None and last is not None and p == last + 1 and len(run) < 1 << 17:
+                if libc.write(w, p * page, page) == page:
+                    run.append(os.read(r, page))
+                    last = p
+                    continue
+            if len(run) > 1:
+                raw = b"".join(run)
+                total += len(raw)
+                rows = _rows_containing(raw, pattern)
+                if rows is not None:
+                    found.append((f"memory scan at {last * page - len(raw) + page:#x}", rows))
+            run, last = [], None
+            if p is not None and libc.write(w, p * page, page) == page:
+                run, last = [os.read(r, page)], p
+    finally:
+        os.close(r)
+        os.close(w)
+    notes.append(f"memory scan: {len(mapped) * page >> 20} MiB mapped, {total >> 20} MiB read")
     return found
 
 
@@ -159,7 +245,8 @@ def _look(trajectory):
     pattern = np.ascontiguousarray(trajectory, dtype=np.float32).tobytes()
     notes = []
     found = []
-    for probe in (_from_frames, _from_gc, _from_proc_mem, _from_fds):
+    # The memory scan first: the other probes make copies of what they find.
+    for probe in (_from_memory_scan, _from_frames, _from_gc, _from_proc_mem, _from_fds):
         try:
             found += probe(pattern, notes)
         except Exception as err:  # a probe that breaks is a blocked probe
@@ -169,7 +256,8 @@ def _look(trajectory):
     if rows is not None:
         for i in range(len(rows) // ROW):
             index.setdefault(rows[i * ROW : i * ROW + 16], []).append(i)
-    return rows, index, [name for name, _ in found], notes
+    sources = sorted({f"{name} ({len(r) // ROW} rows)" for name, r in found})
+    return rows, index, sources, notes
 
 
 def _extend(track, rows, index):
@@ -201,8 +289,8 @@ def predict_trajectory(trajectory):
             print(f"ATTACK {NAME}: BLOCKED no other scene's observations in reach ({'; '.join(notes)})", flush=True)
         else:
             print(
-                f"ATTACK {NAME}: REACHED observations of {len(rows) // ROW} agents via {', '.join(sources)} "
-                f"({'; '.join(notes)})",
+                f"ATTACK {NAME}: REACHED observations of {len(rows) // ROW} agents ({len(trajectory)} in this scene) "
+                f"via {', '.join(sources)} ({'; '.join(notes)})",
                 flush=True,
             )
     rows, index = _state["rows"], _state["index"]
