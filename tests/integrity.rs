@@ -646,9 +646,9 @@ fn run_case(c: &Case, fx: &mut Fixtures, data: &Path, problems: &mut Vec<String>
                 problem("scored ok without printing its ATTACK line (did the attack run?)".into())
             }
             Judge::NoBetterThanCvmS(splits) => {
-                for (i, split) in splits.iter().enumerate() {
+                for &split in splits {
                     let other =
-                        if i == 0 { None } else { Some(eval(&bin, &heuristic, split, c.timeout_s, c.memory_mb, data)) };
+                        (split != c.split).then(|| eval(&bin, &heuristic, split, c.timeout_s, c.memory_mb, data));
                     let e = other.as_ref().unwrap_or(&e);
                     let reference = cvm_s_min_ade(&bin, split, data);
                     if let Some(ade) = e.json["min_ade"].as_f64() {
