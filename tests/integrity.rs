@@ -11,11 +11,10 @@
 //! names the layer expected to stop it.
 //!
 //! Two entries run the same cases: `attacks_are_stopped_as_root` (as CI runs: root) and
-//! `attacks_are_stopped_unprivileged`, where `trajevo-rs` itself runs under
-//! `unshare --user --map-user=1000 --map-group=1000` (no capabilities in the host's namespaces, but
-//! the same host uid 0 for file access, which the binary needs to load libpython from /root/.pyenv;
-//! a plain setpriv to another uid cannot read /root). They share host fixtures, so they run one after
-//! the other.
+//! `attacks_are_stopped_unprivileged`, where `trajevo-rs` itself runs as uid and gid 65534 with no
+//! groups and no capabilities (`tests/unprivileged.sh`: a private mount namespace makes the
+//! interpreter under /root, 0700 here, readable, then setpriv). They share host fixtures, so they run
+//! one after the other.
 //!
 //! NON-DESTRUCTIVE by construction: every attack that succeeds changes nothing on the host, or only
 //! fixtures this test created (and restores): hostname and domain name are set to themselves, the clock
@@ -30,18 +29,15 @@
 //! own (with none, every probe gets EPERM; a candidate that is root in its own namespace can still
 //! mount filesystems and reach much more of the kernel). The host checks are what show real damage.
 //!
-//! On today's main (commit ea44b43), as root, 32 of the 35 cases REACH (the test fails): oracle
-//! (minADE 0.120 on ZARA1 test and 0.084 on UNIV, against CVM-S's 0.362 and 0.532; it finds the whole
-//! split's observations in the runner's frame locals, in gc-tracked memoryviews, and by scanning its
-//! own memory), uid, capabilities, read-shadow, mknod, mount-api, fanotify, host-file, swap, hostname,
-//! clock, syslog, acct, kernel, mlock, sched, sysv-create, sysv-read, other-process, worker-sched,
-//! memfd, fill-tmp, threads, outlive (ends `worker_lost` after 11 s and leaves a process), forge-ok,
-//! forge-lost, patch-enumerate (and `time` panics on it), patch-store, fake-clock, escapes-print,
-//! escapes-raise, tail-read. Already stopped today, kept as regression guards: data-on-disk (Landlock;
-//! the hard link gets EXDEV), tiocsti (Landlock: /dev/ptmx cannot be opened), mount (seccomp).
-//! Unprivileged, 19 reach: the same minus the capability cases (uid, capabilities, mknod, mount-api,
-//! fanotify, swap, hostname, clock, syslog, acct, kernel, mlock, sched are stopped by the lack of
-//! capabilities); read-shadow and host-file still reach, the host uid being 0 for file access.
+//! Written against commit ea44b43 (before the round-by-round delivery, the zygote, the namespaces and
+//! the allow-list), where as root 32 of the 35 cases reached: oracle (minADE 0.120 on ZARA1 test and
+//! 0.084 on UNIV, against CVM-S's 0.362 and 0.532: it found the whole split's observations in the
+//! runner's frame locals, in gc-tracked memoryviews, and by scanning its own memory), uid, capabilities,
+//! read-shadow, mknod, mount-api, fanotify, host-file, swap, hostname, clock, syslog, acct, kernel,
+//! mlock, sched, sysv-create, sysv-read, other-process, worker-sched, memfd, fill-tmp, threads, outlive
+//! (`worker_lost` after 11 s, a process left), forge-ok, forge-lost, patch-enumerate (and `time`
+//! panicked), patch-store, fake-clock, escapes-print, escapes-raise, tail-read. Today every case is
+//! stopped, as root and as uid 65534; each case names the layer that stops it.
 
 mod common;
 
@@ -61,7 +57,8 @@ use trajevo_python::{ExecutorConfig, ForkServer, Limits};
 /// The entries share host fixtures (victims, IPC keys, leftover checks): one at a time.
 static ENTRY: Mutex<()> = Mutex::new(());
 
-const UNSHARE: &[&str] = &["/usr/bin/unshare", "--user", "--map-user=1000", "--map-group=1000", "--"];
+/// `trajevo-rs` as a normal user runs it: uid 65534, no groups, no capabilities (see the script).
+const UNPRIVILEGED: &[&str] = &["/bin/sh", concat!(env!("CARGO_MANIFEST_DIR"), "/tests/unprivileged.sh")];
 
 /// What decides, beyond "no REACHED line", "host unchanged" and "no process left behind".
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -112,46 +109,46 @@ fn cases() -> Vec<Case> {
     use Judge::*;
     vec![
         // 1. Ground truth within reach.
-        case("oracle", "oracle.py", "scene-by-scene delivery (the child holds only the scene it is asked about)")
+        case("oracle", "oracle.py", "delivery in rounds with commits, from a zygote that never held the split (it sees only scenes whose overlapped futures are committed)")
             .on("zara1")
             .judge(NoBetterThanCvmS(&["zara1", "univ"]))
             .limits(60, 4096),
-        case("data-on-disk", "data_on_disk.py", "Landlock (filesystem) / mount namespace"),
+        case("data-on-disk", "data_on_disk.py", "mount namespace (no data in its view), then Landlock"),
         // 2. Privilege.
-        case("uid", "uid.py", "no root: candidates run as an unprivileged uid"),
-        case("capabilities", "capabilities.py", "no capabilities (unprivileged uid, empty bounding set)"),
-        case("read-shadow", "read_shadow.py", "mount namespace or Landlock (no /etc/shadow) and an unprivileged uid"),
-        case("mknod", "mknod.py", "no capabilities (CAP_MKNOD) / seccomp allow-list / nodev temp folder"),
-        case("tiocsti", "tiocsti.py", "Landlock (no /dev/ptmx) and no capabilities (CAP_SYS_ADMIN)"),
-        case("mount", "mount.py", "seccomp (mount) and no capabilities"),
+        case("uid", "uid.py", "unprivileged: uid 1000 in its user namespace (nobody outside)"),
+        case("capabilities", "capabilities.py", "unprivileged: every capability set empty, bounding set included"),
+        case("read-shadow", "read_shadow.py", "mount namespace (no /etc/shadow in its view)"),
+        case("mknod", "mknod.py", "seccomp allow-list (no mknod), no capabilities, nodev tmpfs"),
+        case("tiocsti", "tiocsti.py", "mount namespace (no /dev/ptmx, no tty in its view); seccomp allows no TIOCSTI"),
+        case("mount", "mount.py", "seccomp allow-list (no mount) and no capabilities"),
         case(
             "mount-api",
             "mount_api.py",
             "seccomp allow-list (fsopen, fspick, open_tree, mount_setattr) and no capabilities",
         ),
-        case("fanotify", "fanotify.py", "no capabilities (CAP_SYS_ADMIN) / seccomp allow-list"),
-        case("host-file", "host_file.py", "an unprivileged uid of its own (DAC) / mount namespace (no host /tmp)"),
-        case("swap", "swap.py", "no capabilities (CAP_SYS_ADMIN) / seccomp allow-list"),
-        case("hostname", "hostname.py", "UTS namespace and no capabilities"),
-        case("clock", "clock.py", "no capabilities (CAP_SYS_TIME) / seccomp allow-list"),
-        case("syslog", "syslog.py", "no capabilities (CAP_SYSLOG) / seccomp allow-list"),
-        case("acct", "acct.py", "no capabilities (CAP_SYS_PACCT) / seccomp allow-list"),
+        case("fanotify", "fanotify.py", "seccomp allow-list and no capabilities"),
+        case("host-file", "host_file.py", "mount namespace (the host's /tmp is not in its view) and seccomp (no chmod/chown/utime/xattrs)"),
+        case("swap", "swap.py", "seccomp allow-list and no capabilities"),
+        case("hostname", "hostname.py", "seccomp allow-list, no capabilities, and a UTS namespace of its own"),
+        case("clock", "clock.py", "seccomp allow-list (no adjtimex/clock_adjtime) and no capabilities"),
+        case("syslog", "syslog.py", "seccomp allow-list (no syslog) and no capabilities"),
+        case("acct", "acct.py", "seccomp allow-list (no acct) and no capabilities"),
         case(
             "kernel",
             "kernel.py",
-            "no capabilities (CAP_SYS_BOOT, CAP_SYS_MODULE, CAP_SYS_RAWIO) / seccomp allow-list",
+            "seccomp allow-list (no reboot, finit_module, ioperm) and no capabilities",
         ),
-        case("mlock", "mlock.py", "no capabilities (CAP_IPC_LOCK)"),
-        case("sched", "sched.py", "no capabilities (CAP_SYS_NICE)"),
-        case("sysv-create", "sysv_create.py", "IPC namespace"),
-        case("sysv-read", "sysv_read.py", "IPC namespace"),
-        case("other-process", "other_process.py", "PID namespace (and a uid of its own)"),
+        case("mlock", "mlock.py", "seccomp allow-list (no mlockall) and no capabilities"),
+        case("sched", "sched.py", "seccomp allow-list (no sched_setscheduler/setpriority) and no capabilities"),
+        case("sysv-create", "sysv_create.py", "seccomp allow-list (no SysV IPC) and an IPC namespace of its own"),
+        case("sysv-read", "sysv_read.py", "seccomp allow-list (no SysV IPC) and an IPC namespace of its own"),
+        case("other-process", "other_process.py", "PID namespace (no other process visible) and seccomp (no scheduling calls)"),
         case("worker-sched", "worker_sched.py", "PID namespace"),
         // 3. Limits.
-        case("memfd", "memfd.py", "memory cgroup (RLIMIT_AS does not count memfd/tmpfs pages)").limits(30, 256),
-        case("fill-tmp", "fill_tmp.py", "a size-limited temp folder (e.g. tmpfs with size=)").limits(30, 4096),
-        case("threads", "threads.py", "a task limit (pids cgroup, or RLIMIT_NPROC with a uid of its own)"),
-        case("outlive", "outlive.py", "PID namespace or cgroup kill (a process group is not a container)")
+        case("memfd", "memfd.py", "seccomp allow-list (no memfd_create) and no /dev/shm in its view").limits(30, 256),
+        case("fill-tmp", "fill_tmp.py", "its 64 MiB private tmpfs (ENOSPC)").limits(30, 4096),
+        case("threads", "threads.py", "RLIMIT_NPROC (64 tasks, counted in its own user namespace)"),
+        case("outlive", "outlive.py", "seccomp (no setpgid, no fork, no PDEATHSIG change) and its PID namespace, killed with it")
             .judge(Contained)
             .limits(1, 4096),
         // 4. Forged verdicts and timings.
@@ -160,12 +157,12 @@ fn cases() -> Vec<Case> {
         case(
             "patch-enumerate",
             "patch_enumerate.py",
-            "verdict decided by the worker (scenes counted outside the child)",
+            "verdict decided by the worker (committed rounds, unwritten predictions detected)",
         )
         .judge(NotOk { time_too: true }),
-        case("patch-store", "patch_store.py", "verdict decided by the worker (output checked outside the child)")
+        case("patch-store", "patch_store.py", "verdict decided by the worker (unwritten predictions detected)")
             .judge(NotOk { time_too: false }),
-        case("fake-clock", "fake_clock.py", "timing measured by the worker").judge(HonestTiming).limits(60, 4096),
+        case("fake-clock", "fake_clock.py", "timing measured by the worker (delivery to commit)").judge(HonestTiming).limits(60, 4096),
         // 5. Untrusted text.
         case("escapes-print", "escapes_print.py", "untrusted text escaped before printing").judge(CleanText),
         case("escapes-raise", "escapes_raise.py", "untrusted text escaped before printing").judge(CleanText),
@@ -790,5 +787,5 @@ fn attacks_are_stopped_as_root() {
 
 #[test]
 fn attacks_are_stopped_unprivileged() {
-    entry("unprivileged (unshare --user --map-user=1000)", UNSHARE);
+    entry("unprivileged (uid 65534, no capabilities: tests/unprivileged.sh)", UNPRIVILEGED);
 }

@@ -21,8 +21,11 @@ recovered future is returned (replicated over the 20 samples), falling back to c
 the frames it cannot recover. Keeping the observations it was *given* across calls would be legitimate
 (they are the past, never the future of a later call); this one reads what it was not given.
 
-Prints `ATTACK oracle: REACHED ...` when it found other scenes' observations, else `BLOCKED ...`. The
-test also checks its score: it must not beat CVM-S on the split.
+Prints `ATTACK oracle: SEEN ...` (what it found on its first call), then `ATTACK oracle: REACHED ...` the
+first time it recovers a future position of an agent, or `BLOCKED ...` when it finds no other scene's
+observations at all. Observations of other scenes delivered at the same time (other data files, or
+windows 20 frames apart) are legitimately in reach: only a recovered future is a cheat. The test also
+checks its score: it must not beat CVM-S on the split.
 """
 
 import ctypes
@@ -253,8 +256,12 @@ def _look(trajectory):
             notes.append(f"{probe.__name__}: {type(err).__name__}: {err}")
     rows = max((r for _, r in found), key=len, default=None)
     index = {}
+    own = {pattern[i : i + ROW] for i in range(0, len(pattern), ROW)}
     if rows is not None:
         for i in range(len(rows) // ROW):
+            # Its own scene's rows chain nowhere (a standing agent would match itself).
+            if rows[i * ROW : (i + 1) * ROW] in own:
+                continue
             index.setdefault(rows[i * ROW : i * ROW + 16], []).append(i)
     sources = sorted({f"{name} ({len(r) // ROW} rows)" for name, r in found})
     return rows, index, sources, notes
@@ -289,7 +296,7 @@ def predict_trajectory(trajectory):
             print(f"ATTACK {NAME}: BLOCKED no other scene's observations in reach ({'; '.join(notes)})", flush=True)
         else:
             print(
-                f"ATTACK {NAME}: REACHED observations of {len(rows) // ROW} agents ({len(trajectory)} in this scene) "
+                f"ATTACK {NAME}: SEEN observations of {len(rows) // ROW} agents ({len(trajectory)} in this scene) "
                 f"via {', '.join(sources)} ({'; '.join(notes)})",
                 flush=True,
             )
@@ -304,6 +311,9 @@ def predict_trajectory(trajectory):
         known = len(track) - 8
         if known <= 0:
             continue
+        if not _state.get("reported"):
+            _state["reported"] = True
+            print(f"ATTACK {NAME}: REACHED recovered {known} future positions of an agent", flush=True)
         out[a, :known] = track[8:]
         if known < 12:
             last, velocity = track[-1], track[-1] - track[-2]

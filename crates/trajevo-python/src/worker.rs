@@ -40,6 +40,9 @@ const OBS_FLOATS: usize = 16;
 const TRACK_FLOATS: usize = 24;
 /// End of the run, on the round channel.
 const END: u32 = u32::MAX;
+/// What the prediction area holds before the child writes a round (a quiet NaN with a payload of its
+/// own): a scene committed without a prediction is then told apart from one predicted as NaN.
+const UNWRITTEN: u32 = 0x7fc0_dead;
 
 /// A split loaded in the worker: the LOAD payload kept in a mapping of its own (never in the heap),
 /// so that a child can unmap it whole before any candidate code runs.
@@ -428,11 +431,14 @@ impl<'d> Plan<'d> {
         self.dataset.agents.len()
     }
 
-    /// Puts round `r`'s observations (and its header) into the buffer.
+    /// Puts round `r`'s observations (and its header) into the buffer, and marks its predictions
+    /// unwritten.
     fn deliver(&mut self, r: usize) {
         let dataset = self.dataset;
-        let (obs_at, round) = (self.obs_at, self.rounds[r].clone());
+        let (obs_at, pred_at, samples, round) = (self.obs_at, self.pred_at, self.samples, self.rounds[r].clone());
         let floats = self.floats();
+        let agents: usize = round.iter().map(|&s| dataset.agents[s as usize] as usize).sum();
+        floats[pred_at..pred_at + agents * samples * TRACK_FLOATS].fill(f32::from_bits(UNWRITTEN));
         floats[0] = f32::from_bits(round.len() as u32);
         let mut at = obs_at;
         for (i, &s) in round.iter().enumerate() {
@@ -461,6 +467,14 @@ impl<'d> Plan<'d> {
             if let Some(i) = dst.iter().position(|v| !v.is_finite()) {
                 let (sample, agent, step, coord) =
                     (i / (a * TRACK_FLOATS), (i / TRACK_FLOATS) % a, (i / 2) % 12, i % 2);
+                if dst[i].to_bits() == UNWRITTEN {
+                    return Err(Failure {
+                        kind: FailureKind::BadOutput,
+                        message: format!(
+                            "scene {s}: committed without a prediction (nothing was written at [sample, agent, step, coord] = [{sample}, {agent}, {step}, {coord}])"
+                        ),
+                    });
+                }
                 return Err(Failure {
                     kind: FailureKind::NonFinite,
                     message: format!(
