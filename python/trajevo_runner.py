@@ -28,7 +28,7 @@ from json import dumps
 from struct import pack, unpack
 
 import numpy as np
-from numpy import asarray, copyto, frombuffer, isfinite
+from numpy import asarray, copyto, frombuffer
 from numpy.random import seed as _seed
 
 OBS_LEN = 8
@@ -98,15 +98,8 @@ def _store(result, out, n, k):
         raise _Failure("bad_output", f"expected {expected} of floats, got {_describe(array)}")
     if array.shape != (k, n, FUT_LEN, 2):
         raise _Failure("bad_output", f"expected {expected}, got {_describe(array)}")
+    # Finiteness is the worker's to check (in Rust, on what was committed), with the position.
     copyto(out, array, casting="unsafe")
-    finite = isfinite(out)
-    if not finite.all():
-        where = tuple(int(i) for i in np.argwhere(~finite)[0])
-        raise _Failure(
-            "non_finite",
-            f"prediction is not finite (as float32) at [sample, agent, step, coord] = "
-            f"{list(where)}: {array[where]!r}",
-        )
 
 
 def _send(fd, data):

@@ -13,7 +13,7 @@ use crate::{EvalReport, EvalTarget};
 
 /// Changes whenever an evaluation of the same code could give another result (runner, kernel,
 /// protocol) or the cache's format changes: cached results of other versions are never used.
-pub const EVALUATOR_VERSION: &str = concat!("trajevo-eval ", env!("CARGO_PKG_VERSION"), " protocol 4");
+pub const EVALUATOR_VERSION: &str = concat!("trajevo-eval ", env!("CARGO_PKG_VERSION"), " protocol 5");
 
 /// An entry larger than this is not one we wrote (reports are a few KiB; output is capped at 64 KiB).
 const MAX_ENTRY_BYTES: u64 = 16 << 20;

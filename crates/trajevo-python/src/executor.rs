@@ -173,10 +173,11 @@ impl Predictions {
 
 impl Drop for Predictions {
     fn drop(&mut self) {
-        if let Some(mut worker) = self.worker.take() {
-            if worker.clear_output(self.len * 4).is_ok() {
-                self.pool.put(worker);
-            }
+        // The buffer is not cleared: a candidate is scored only when the worker copied every one of
+        // its scenes into it, and no child ever maps it. Keeping its pages saves faulting them in
+        // again for every candidate.
+        if let Some(worker) = self.worker.take() {
+            self.pool.put(worker);
         }
     }
 }
@@ -274,9 +275,7 @@ impl CandidateExecutor for ForkServer {
                 predictions: Some(Predictions { worker: Some(worker), pool: self.pool.clone(), len, _permit: permit }),
             }),
             Ok(Ok(outcome)) => {
-                if worker.clear_output(len * 4).is_ok() {
-                    self.pool.put(worker);
-                }
+                self.pool.put(worker);
                 Ok(Execution { outcome, predictions: None })
             }
             Ok(Err(WorkerFault::Refused(message))) => {
@@ -356,7 +355,8 @@ struct Worker {
     child: Child,
     stdin: ChildStdin,
     stdout: ChildStdout,
-    memfd: OwnedFd,
+    /// The output buffer the worker writes (kept open for the worker's whole life).
+    _memfd: OwnedFd,
     output: memmap2::Mmap,
     /// Batches loaded in the worker, oldest first (the worker keeps the same MAX_DATASETS).
     loaded: VecDeque<u64>,
@@ -421,7 +421,7 @@ impl Worker {
             }
             Err(_) => return Err(ExecutorError::Startup(format!("no answer within {STARTUP_TIMEOUT:?}"))),
         };
-        Ok(Worker { child, stdin, stdout, memfd, output, loaded: VecDeque::new(), info, _tmp: tmp })
+        Ok(Worker { child, stdin, stdout, _memfd: memfd, output, loaded: VecDeque::new(), info, _tmp: tmp })
     }
 
     /// Sends `request`, loading `batch` first unless it is loaded (a transform needs no batch: id 0).
@@ -450,10 +450,6 @@ impl Worker {
             (protocol::ERROR, payload) => Err(WorkerFault::Refused(String::from_utf8_lossy(&payload).into_owned())),
             (kind, _) => Err(WorkerFault::Lost(format!("unexpected reply {kind} to RUN"))),
         }
-    }
-
-    fn clear_output(&mut self, bytes: usize) -> std::io::Result<()> {
-        sys::punch_hole(self.memfd.as_raw_fd(), bytes as u64)
     }
 }
 

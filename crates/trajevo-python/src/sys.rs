@@ -56,19 +56,6 @@ pub(crate) fn memfd(name: &str, len: u64) -> io::Result<OwnedFd> {
     }
 }
 
-/// Gives the first `len` bytes of the memfd back to the kernel; they read as zeros afterwards, so a
-/// candidate that claims success without writing cannot be scored on a previous candidate's output.
-pub(crate) fn punch_hole(fd: RawFd, len: u64) -> io::Result<()> {
-    if len == 0 {
-        return Ok(());
-    }
-    // SAFETY: fallocate on an fd the caller owns.
-    check(unsafe {
-        libc::fallocate(fd, libc::FALLOC_FL_PUNCH_HOLE | libc::FALLOC_FL_KEEP_SIZE, 0, len as libc::off_t)
-    })?;
-    Ok(())
-}
-
 pub(crate) fn fd_size(fd: RawFd) -> io::Result<u64> {
     // SAFETY: fstat into a zeroed stat struct.
     unsafe {
