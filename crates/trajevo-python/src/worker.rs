@@ -679,8 +679,14 @@ impl Supervisor<'_, '_> {
             ];
             // SAFETY: poll on a valid array of pollfds.
             unsafe { libc::poll(fds.as_mut_ptr(), fds.len() as libc::nfds_t, wait_ms.max(1)) };
-            capture.drain();
-            ctl.drain();
+            // Read only what poll said is ready: a round trip costs few system calls.
+            let ready = |i: usize| fds[i].revents != 0;
+            if ready(2) {
+                capture.drain();
+            }
+            if ready(1) {
+                ctl.drain();
+            }
             // The supervisor's channel: 'U' (ids to map), 'X' + status + peak RSS (how the candidate ended).
             while ctl_seen < ctl.kept.len() {
                 match ctl.kept[ctl_seen] {
@@ -702,7 +708,9 @@ impl Supervisor<'_, '_> {
                     _ => break,
                 }
             }
-            done.drain();
+            if ready(0) {
+                done.drain();
+            }
             inbox.append(&mut done.kept);
             if p.failure.is_none() && !p.finished && p.result.is_none() {
                 if let Err(violation) = self.handle_messages(&mut inbox, &mut p, &go) {
@@ -715,8 +723,8 @@ impl Supervisor<'_, '_> {
                     p.exit_by = Some(Instant::now() + EXIT_GRACE);
                 }
             }
-            if reaped.is_none() {
-                reaped = self.reaped(false)?;
+            if reaped.is_none() && ready(3) {
+                reaped = self.reaped(true)?;
             }
             if reaped.is_some() {
                 capture.drain();
