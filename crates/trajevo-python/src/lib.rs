@@ -2,14 +2,15 @@
 //! uses pyo3.
 //!
 //! [`ForkServer`] is a pool of worker processes (the `trajevo-rs` binary started as `__worker`, see
-//! [`worker_main`]). Each worker embeds CPython, imports numpy once, stays single-threaded, and forks
-//! one child per candidate: the child gets only the observations of an [`ObsBatch`], runs under
-//! [`Limits`] (wall-clock timeout with SIGKILL, RLIMIT_AS/CPU/FSIZE/NOFILE, scrubbed environment,
-//! empty temp dir, captured output, and the Landlock + seccomp sandbox of `sandbox.rs`, whose
-//! availability [`probe`] reports as [`Protections`]), and writes its predictions straight into a sealed memfd shared
-//! with the scoring process. [`CandidateExecutor::execute`] returns an [`Execution`]: the
-//! [`RunOutcome`] (with a typed [`Failure`] when it failed) and, on success, [`Predictions`] read in
-//! place from that buffer. The ground truth never leaves the scoring process.
+//! [`worker_main`]). Each worker embeds CPython, imports numpy once, stays single-threaded, and forks a
+//! pristine *zygote* before it holds anything; the zygote forks one child per candidate. A child enters
+//! its own user, mount, IPC, UTS, network and PID namespaces, drops every privilege, and runs under
+//! [`Limits`], Landlock and a seccomp allow-list (what is active is [`Protections`], probed by the worker
+//! and measured from inside a child as [`SandboxReport`]). The worker delivers an [`ObsBatch`]'s scenes
+//! in rounds, commits each round's predictions into a sealed memfd the child never maps, and decides the
+//! verdict itself. [`CandidateExecutor::execute`] returns an [`Execution`]: the [`RunOutcome`] (with a
+//! typed [`Failure`] when it failed) and, on success, [`Predictions`] read in place from that buffer. The
+//! ground truth never leaves the scoring process.
 
 pub use executor::{
     CandidateExecutor, Execution, ExecutorConfig, ExecutorError, ForkServer, Limits, ObsBatch, Predictions, SAMPLES,

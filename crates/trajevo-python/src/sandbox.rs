@@ -1,15 +1,14 @@
-//! The candidate child's confinement beyond rlimits, with what works unprivileged on Linux:
+//! The last two layers of a candidate child's confinement, after its namespaces and privilege drop
+//! (`isolate.rs`) and its rlimits:
 //!
-//! - **Landlock** (filesystem and, from ABI 4, TCP): the child may read only the interpreter's own
-//!   paths (its prefix and `sys.path` entries, `/usr`, `/lib*`, `/etc`, a few `/dev` nodes), may write only
-//!   in its temp folder, may not bind or connect TCP sockets, and (ABI 6+) may not signal processes
-//!   outside its sandbox, such as its worker. The benchmark files, and with them the future, stay out of
-//!   reach.
-//! - **seccomp** (a BPF filter): no sockets at all (so no network, loopback or DNS), no `execve`, no new
-//!   processes (threads are allowed), no raising of rlimits, no ptrace, namespaces, mounts, BPF or
-//!   keyrings.
+//! - **Landlock** (filesystem and, from ABI 4, TCP): reads only below the interpreter's own paths,
+//!   writes only in its temp folder, no TCP bind or connect, and (ABI 6+) no signals to processes
+//!   outside its sandbox. A second fence behind the mount namespace's view.
+//! - **seccomp** (a BPF allow-list): only the system calls CPython and numpy need; `ioctl`, `prctl`,
+//!   `prlimit64` and `clone` only with harmless arguments; everything else EPERM; foreign architectures
+//!   and the x32 ABI kill the process.
 //!
-//! [`probe`] says what this kernel offers; [`apply`] installs both in the calling (child) process.
+//! [`probe`] says what this kernel offers of both; [`apply`] installs them in the calling (child) process.
 
 use std::ffi::CString;
 use std::os::unix::ffi::OsStrExt;
