@@ -78,14 +78,19 @@ fn a_failing_command_is_a_failed_call_with_its_stderr_journaled() {
     let cfg = write_config(tmp.path(), &text);
     let out = tmp.path().join("runs");
     let o = trajevo(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]);
-    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    // Every call fails: the run stops after a few in a row, with its own status and exit code.
+    assert_eq!(o.status.code(), Some(4), "{}", String::from_utf8_lossy(&o.stderr));
     let run = run_dir(&out);
     let events = journal(&run);
     let failed: Vec<&Value> = events.iter().filter(|e| e["event"] == "llm" && e["error"].is_string()).collect();
     assert!(!failed.is_empty());
     let error = failed[0]["error"].as_str().unwrap();
     assert!(error.contains("model exploded") && error.contains("exit status: 7"), "{error}");
-    assert!(summary(&run)["failures_by_kind"]["llm_failed"].as_u64().unwrap() > 0);
+    assert_eq!(failed[0]["attempts"], 1);
+    let s = summary(&run);
+    assert_eq!(s["status"], "llm_unavailable", "{s}");
+    assert!(s["stop_reason"].as_str().unwrap().contains("in a row"), "{s}");
+    assert!(s["failures_by_kind"]["llm_failed"].as_u64().unwrap() > 0);
     // A program that does not exist stops the run at once, with what to fix.
     let cfg = write_config(
         tmp.path(),

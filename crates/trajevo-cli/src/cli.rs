@@ -110,26 +110,49 @@ pub(crate) struct ResumeArgs {
     pub run_dir: PathBuf,
 }
 
+/// Every fault of the mock has a flag (`[llm.mock]` has the same names); rates are shares of requests
+/// (0 to 1), drawn independently per request from the seed.
 #[derive(Debug, Args)]
 pub(crate) struct MockArgs {
+    /// Port on 127.0.0.1 (0: any free one; the URL is printed).
     #[arg(long, default_value_t = 8000)]
     pub port: u16,
-    #[arg(long, default_value_t = 20)]
-    pub latency_ms: u64,
-    /// Share of requests answered 429 (with Retry-After: 1).
-    #[arg(long, default_value_t = 0.0)]
-    pub rate_429: f64,
-    /// Share of requests answered 500.
-    #[arg(long, default_value_t = 0.0)]
-    pub rate_500: f64,
-    /// Share of answers that hold no code.
-    #[arg(long, default_value_t = 0.0)]
-    pub rate_no_code: f64,
-    /// Share of truncated (malformed) JSON answers.
-    #[arg(long, default_value_t = 0.0)]
-    pub rate_malformed: f64,
+    /// Seed of the answers and of the fault draws.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Delay before every answer, milliseconds.
+    #[arg(long, default_value_t = 20)]
+    pub latency_ms: u64,
+    /// Share answered 429; half of those carry `Retry-After: <--retry-after-s>`, half none.
+    #[arg(long, default_value_t = 0.0)]
+    pub rate_429: f64,
+    /// `Retry-After` seconds on half of the 429s; negative: never sent.
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true)]
+    pub retry_after_s: i64,
+    /// Share answered 500, 502 and 503 (in turn).
+    #[arg(long, default_value_t = 0.0)]
+    pub rate_500: f64,
+    /// Share delayed by --slow-ms (a timeout when that exceeds the client's limit).
+    #[arg(long, default_value_t = 0.0)]
+    pub rate_slow: f64,
+    /// Delay of the slow answers, milliseconds.
+    #[arg(long, default_value_t = 2000)]
+    pub slow_ms: u64,
+    /// Share of truncated (malformed) JSON bodies.
+    #[arg(long, default_value_t = 0.0)]
+    pub rate_malformed: f64,
+    /// Share whose connection drops in the middle of the body.
+    #[arg(long, default_value_t = 0.0)]
+    pub rate_reset: f64,
+    /// Share answered with `"choices": []`.
+    #[arg(long, default_value_t = 0.0)]
+    pub rate_empty_choices: f64,
+    /// Share answered with a 2 MiB body.
+    #[arg(long, default_value_t = 0.0)]
+    pub rate_oversize: f64,
+    /// Share of code prompts answered without code.
+    #[arg(long, default_value_t = 0.0)]
+    pub rate_no_code: f64,
 }
 
 #[derive(Debug, Args)]

@@ -88,6 +88,8 @@ pub struct EvaluatorConfig {
 pub enum Provider {
     /// Any OpenAI-compatible chat-completions endpoint: OpenAI, Gemini, Ollama, vLLM, llama.cpp, OpenRouter.
     Openai,
+    /// Anthropic's Messages API (`{base_url}/messages`, `x-api-key`, `anthropic-version`).
+    Anthropic,
     /// The built-in mock server, started in-process: a demo and test provider, not a real LLM.
     Mock,
     /// Any local program: the request as JSON on stdin, the answer on stdout (`[llm.command]`).
@@ -119,6 +121,18 @@ pub struct LlmConfig {
     pub max_cost_usd: Option<f64>,
     /// Largest accepted response body, bytes.
     pub max_response_bytes: usize,
+    /// Ask for the answer as server-sent events and accumulate them: long answers keep the connection
+    /// busy (proxies cut idle ones), and `request_timeout_s` bounds the silence between two events
+    /// instead of the whole answer.
+    pub stream: bool,
+    /// The answer's token limit (`max_tokens`); Anthropic requires one (4096 when unset), other
+    /// providers use their own default when unset.
+    pub max_tokens: Option<u32>,
+    /// The longest `Retry-After` waited out; a provider asking for more (a daily quota used up) stops
+    /// the run with that reason, to be resumed later.
+    pub max_retry_after_s: f64,
+    /// Calls failing in a row (each after all its retries) that stop the run: the provider is down.
+    pub max_failed_calls_in_row: u32,
     /// Model and temperature for reflections, when they differ.
     pub reflector: Option<ReflectorConfig>,
     /// Settings of the mock server (provider = "mock").
@@ -231,6 +245,10 @@ impl Default for LlmConfig {
             price_output_per_mtok: 0.0,
             max_cost_usd: None,
             max_response_bytes: 1 << 20,
+            stream: false,
+            max_tokens: None,
+            max_retry_after_s: 120.0,
+            max_failed_calls_in_row: 5,
             reflector: None,
             mock: MockConfig::default(),
             command: None,
@@ -362,13 +380,40 @@ impl Config {
             );
         }
         let l = &self.llm;
-        if l.provider == Provider::Openai {
+        if matches!(l.provider, Provider::Openai | Provider::Anthropic) {
             if !(l.base_url.starts_with("http://") || l.base_url.starts_with("https://")) {
                 return bad("llm.base_url", format!("must be an http(s) URL, not {:?}", l.base_url));
             }
             if l.model.is_empty() {
                 return bad("llm.model", "must name a model".into());
             }
+        }
+        if l.provider == Provider::Anthropic {
+            if l.base_url.contains("api.openai.com") {
+                return bad(
+                    "llm.base_url",
+                    "is OpenAI's with provider = \"anthropic\": set base_url = \"https://api.anthropic.com/v1\"".into(),
+                );
+            }
+            // Anthropic's range is 0..1; the API refuses more with a 400 at the first call.
+            if l.temperature > 1.0 {
+                return bad(
+                    "llm.temperature",
+                    format!("must be between 0 and 1 with provider = \"anthropic\", not {}", l.temperature),
+                );
+            }
+        }
+        if l.max_tokens == Some(0) {
+            return bad("llm.max_tokens", "must be at least 1 (or left out)".into());
+        }
+        if !(l.max_retry_after_s.is_finite() && l.max_retry_after_s > 0.0) {
+            return bad(
+                "llm.max_retry_after_s",
+                format!("must be a positive number of seconds, not {}", l.max_retry_after_s),
+            );
+        }
+        if l.max_failed_calls_in_row == 0 {
+            return bad("llm.max_failed_calls_in_row", "must be at least 1".into());
         }
         if l.provider == Provider::Command && l.command.as_ref().is_none_or(|c| c.argv.is_empty()) {
             return bad(
@@ -503,6 +548,13 @@ mod tests {
             ("[run]\nsplit = \"eth\"\n[llm]\nbase_url = \"api.openai.com\"\n", "llm.base_url"),
             ("[run]\nsplit = \"eth\"\n[llm.mock]\nrate_429 = 2\n", "llm.mock.rate_429"),
             ("[run]\nsplit = \"eth\"\n[evaluator]\nworkers = 0\n", "evaluator.workers"),
+            ("[run]\nsplit = \"eth\"\n[llm]\nprovider = \"anthropic\"\n", "llm.base_url"),
+            (
+                "[run]\nsplit = \"eth\"\n[llm]\nprovider = \"anthropic\"\nbase_url = \"https://api.anthropic.com/v1\"\ntemperature = 1.5\n",
+                "llm.temperature",
+            ),
+            ("[run]\nsplit = \"eth\"\n[llm]\nmax_retry_after_s = 0\n", "llm.max_retry_after_s"),
+            ("[run]\nsplit = \"eth\"\n[llm]\nmax_failed_calls_in_row = 0\n", "llm.max_failed_calls_in_row"),
         ] {
             match parse(text) {
                 Err(ConfigError::Invalid { key: k, .. }) => assert_eq!(k, key, "{text}"),

@@ -1,10 +1,11 @@
-use trajevo_llm::{ChatRequest, ChatResponse, CommandClient, LlmClient, LlmError, OpenAiClient};
+use trajevo_llm::{AnthropicClient, ChatRequest, ChatResponse, CommandClient, LlmClient, LlmError, OpenAiClient};
 
 use crate::OfflineClient;
 
 /// The provider a config picks, as one type for the search.
 pub enum AnyLlm {
     Http(OpenAiClient),
+    Anthropic(AnthropicClient),
     Command(CommandClient),
     Offline(OfflineClient),
 }
@@ -13,6 +14,7 @@ impl LlmClient for AnyLlm {
     async fn chat(&self, request: ChatRequest) -> Result<ChatResponse, LlmError> {
         match self {
             AnyLlm::Http(c) => c.chat(request).await,
+            AnyLlm::Anthropic(c) => c.chat(request).await,
             AnyLlm::Command(c) => c.chat(request).await,
             AnyLlm::Offline(c) => c.chat(request).await,
         }

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 use serde::{Deserialize, Serialize};
-use trajevo_llm::{ChatResponse, Fault, Message, Operator};
+use trajevo_llm::{ChatResponse, Fault, Message, Operator, Outcome, Spent};
 use trajevo_metrics::Summary;
 use trajevo_python::Failure;
 
@@ -48,6 +48,18 @@ pub enum Event {
         attempts: u32,
         faults: Vec<Fault>,
         latency_s: f64,
+        /// The tokens are estimates: the provider reported no usage.
+        #[serde(default)]
+        tokens_estimated: bool,
+        /// How the answer came out (`answer`, `refusal`, `truncated`); none for a failed call.
+        #[serde(default)]
+        outcome: Option<Outcome>,
+        /// The provider's finish reason, as sent (`stop`, `length`, `end_turn`, ...).
+        #[serde(default)]
+        finish_reason: Option<String>,
+        /// What the model said when it declined.
+        #[serde(default)]
+        refusal: Option<String>,
     },
     /// An individual and its evaluation on the fitness scenes.
     Candidate(CandidateRecord),
@@ -100,10 +112,17 @@ impl CandidateRecord {
     }
 }
 
+/// A journaled call that failed after its retries: its error and what it took.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FailedCall {
+    pub error: String,
+    pub spent: Spent,
+}
+
 /// What a journal already holds, for a resumed run.
 #[derive(Debug, Default)]
 pub struct Replay {
-    pub llm: HashMap<String, Result<ChatResponse, String>>,
+    pub llm: HashMap<String, Result<ChatResponse, FailedCall>>,
     pub candidates: HashMap<String, CandidateRecord>,
     pub test: Option<(String, Option<Summary>, Option<Failure>)>,
     /// Lines that could not be read (a torn last line after a crash).
@@ -208,6 +227,10 @@ pub fn read_journal(path: &Path) -> Result<Replay, EvolveError> {
                 attempts,
                 faults,
                 latency_s,
+                tokens_estimated,
+                outcome,
+                finish_reason,
+                refusal,
                 ..
             } => {
                 let result = match (answer, error) {
@@ -219,8 +242,23 @@ pub fn read_journal(path: &Path) -> Result<Replay, EvolveError> {
                         attempts,
                         faults,
                         latency_s,
+                        tokens_estimated,
+                        outcome: outcome.unwrap_or_default(),
+                        finish_reason,
+                        refusal,
                     }),
-                    (None, error) => Err(error.unwrap_or_default()),
+                    (None, error) => Err(FailedCall {
+                        error: error.unwrap_or_default(),
+                        spent: Spent {
+                            prompt_tokens,
+                            completion_tokens,
+                            tokens_estimated,
+                            cost_usd,
+                            attempts,
+                            faults,
+                            latency_s,
+                        },
+                    }),
                 };
                 replay.llm.insert(key, result);
             }

@@ -11,7 +11,7 @@
 pub use any::AnyLlm;
 pub use data::fitness_scenes;
 pub use extract::{code_hash, extract_code};
-pub use journal::{CandidateRecord, Event, Origin, Replay, RunDir, read_journal};
+pub use journal::{CandidateRecord, Event, FailedCall, Origin, Replay, RunDir, read_journal};
 pub use offline::OfflineClient;
 pub use plan::{Plan, plan};
 pub use rng::Rng;

@@ -28,9 +28,8 @@ impl OfflineClient {
     async fn transform(&self, op: &str, sources: Vec<String>, seed: u64) -> Result<String, LlmError> {
         let request = serde_json::json!({"op": op, "sources": sources, "seed": seed}).to_string();
         self.executor.transform(request, Duration::from_secs(10)).await.map_err(|e| LlmError::Exhausted {
-            attempts: 1,
             last: e.to_string(),
-            faults: vec![],
+            spent: trajevo_llm::Spent { attempts: 1, ..Default::default() },
         })
     }
 }

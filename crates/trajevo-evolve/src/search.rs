@@ -15,7 +15,9 @@ use std::time::Instant;
 use tokio::sync::OnceCell;
 use trajevo_config::Config;
 use trajevo_eval::{EvalTarget, Evaluator};
-use trajevo_llm::{ChatRequest, ChatResponse, CostMeter, LlmClient, LlmError, Message, Operator, Totals};
+use trajevo_llm::{
+    ChatRequest, ChatResponse, CostMeter, LlmClient, LlmError, Message, Operator, Outcome, Spent, Totals,
+};
 use trajevo_metrics::Summary;
 use trajevo_python::{CandidateExecutor, Failure, FailureKind};
 
@@ -94,8 +96,10 @@ struct State {
     seed_objective: Option<f64>,
     best: Option<CandidateRecord>,
     failures: BTreeMap<FailureKind, u64>,
-    /// Why the search stops early (a permanent LLM error, the cost cap).
+    /// Why the search stops early (a permanent LLM error, the cost cap, a provider not answering).
     stop: Option<LlmError>,
+    /// The error of the last LLM call that failed (for the summary of a run whose calls all failed).
+    last_llm_error: Option<String>,
     /// Early stop: a candidate whose partial J exceeds this is stopped (set per generation).
     early_stop_above: Option<f64>,
 }
@@ -284,14 +288,29 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
             self.generation_done(g, &elitist)?;
         }
 
+        // A run whose every LLM call failed did not evolve anything: it does not end "completed".
+        let llm = self.meter.totals();
+        if llm.calls > 0 && llm.failed_calls == llm.calls {
+            let mut state = self.state();
+            if state.stop.is_none() {
+                let last = state.last_llm_error.clone().unwrap_or_default();
+                state.stop = Some(LlmError::Unavailable {
+                    message: format!("every LLM call of the run failed ({} calls); the last: {last}", llm.calls),
+                    hint: "Nothing was evolved: check the provider (or the command), then resume the run or start a new one"
+                        .into(),
+                });
+            }
+        }
         let status = match &self.state().stop {
             None => "completed",
             Some(LlmError::CostCap { .. }) => "cost_cap",
+            Some(LlmError::Unavailable { .. }) => "llm_unavailable",
             Some(_) => "llm_error",
         };
-        // The held-out test part, once, for the final best; not after a permanent LLM error (the run
-        // is to be fixed and resumed, and will be tested then).
-        let test = if status == "llm_error" { None } else { self.test_best(&elitist).await? };
+        // The held-out test part, once, for the final best; not after an LLM error (the run is to be
+        // fixed, or waited for, and resumed, and will be tested then).
+        let test =
+            if matches!(status, "llm_error" | "llm_unavailable") { None } else { self.test_best(&elitist).await? };
         let summary = self.summary(status, Some(&elitist.record), generation, test);
         if let Some(code) = &elitist.code {
             self.run.write_file("best.py", code.as_bytes())?;
@@ -356,10 +375,7 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
         answer: Result<ChatResponse, AskError>,
     ) -> Result<Option<Individual>, EvolveError> {
         let code = match answer {
-            Ok(response) => extract_code(&response.content).map_err(|why| Failure {
-                kind: FailureKind::NoCode,
-                message: format!("{why}; the answer began: {:.200}", response.content),
-            }),
+            Ok(response) => code_of(&response),
             Err(AskError::Stopped) => return Ok(None),
             Err(AskError::Failed(message)) => Err(Failure { kind: FailureKind::LlmFailed, message }),
         };
@@ -458,11 +474,17 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
     /// One LLM call, answered from the journal when it was made before.
     async fn ask(&self, key: String, operator: Operator, messages: Vec<Message>) -> Result<ChatResponse, AskError> {
         if let Some(previous) = self.replay.llm.get(&key) {
-            match previous {
-                Ok(response) => self.meter.replay(operator, response),
-                Err(_) => self.meter.replay_failure(operator),
-            }
-            return previous.clone().map_err(AskError::Failed);
+            return match previous {
+                Ok(response) => {
+                    self.meter.replay(operator, response);
+                    Ok(response.clone())
+                }
+                Err(failed) => {
+                    self.meter.replay_failure(operator, &failed.spent);
+                    self.state().last_llm_error = Some(failed.error.clone());
+                    Err(AskError::Failed(failed.error.clone()))
+                }
+            };
         }
         if self.state().stop.is_some() {
             return Err(AskError::Stopped);
@@ -473,24 +495,32 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
         let temperature = reflector.and_then(|r| r.temperature).unwrap_or(llm.temperature);
         let request = ChatRequest { operator, model: model.clone(), temperature, messages: messages.clone() };
         let result = self.llm.chat(request).await;
-        let event = |answer: Option<String>, error: Option<String>, r: Option<&ChatResponse>| Event::Llm {
-            key: key.clone(),
-            operator,
-            model: model.clone(),
-            prompt: messages.clone(),
-            answer,
-            error,
-            prompt_tokens: r.map_or(0, |r| r.prompt_tokens),
-            completion_tokens: r.map_or(0, |r| r.completion_tokens),
-            cost_usd: r.map_or(0.0, |r| r.cost_usd),
-            attempts: r.map_or(0, |r| r.attempts),
-            faults: r.map(|r| r.faults.clone()).unwrap_or_default(),
-            latency_s: r.map_or(0.0, |r| r.latency_s),
-        };
+        // A failed call is journaled with what it took too (attempts, faults, latency, billed tokens),
+        // so that a resumed run's summary counts it as this session does.
+        let event =
+            |answer: Option<String>, error: Option<String>, spent: Spent, r: Option<&ChatResponse>| Event::Llm {
+                key: key.clone(),
+                operator,
+                model: model.clone(),
+                prompt: messages.clone(),
+                answer,
+                error,
+                prompt_tokens: spent.prompt_tokens,
+                completion_tokens: spent.completion_tokens,
+                cost_usd: spent.cost_usd,
+                attempts: spent.attempts,
+                faults: spent.faults,
+                latency_s: spent.latency_s,
+                tokens_estimated: spent.tokens_estimated,
+                outcome: r.map(|r| r.outcome),
+                finish_reason: r.and_then(|r| r.finish_reason.clone()),
+                refusal: r.and_then(|r| r.refusal.clone()),
+            };
         match result {
             Ok(response) => {
                 // Journaled before use: a crash after this line never repeats the call.
-                if self.run.append(&event(Some(response.content.clone()), None, Some(&response))).is_err() {
+                let line = event(Some(response.content.clone()), None, response.spent(), Some(&response));
+                if self.run.append(&line).is_err() {
                     return Err(AskError::Failed("cannot write the journal".into()));
                 }
                 Ok(response)
@@ -506,7 +536,8 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
             }
             Err(err) => {
                 let message = err.to_string();
-                let _ = self.run.append(&event(None, Some(message.clone()), None));
+                let _ = self.run.append(&event(None, Some(message.clone()), err.spent(), None));
+                self.state().last_llm_error = Some(message.clone());
                 Err(AskError::Failed(message))
             }
         }
@@ -591,6 +622,41 @@ enum AskError {
     Stopped,
     /// The call failed after its retries (journaled).
     Failed(String),
+}
+
+/// The code of an answer, or why there is none: a refusal, an answer cut off inside its code, or an
+/// answer without code.
+fn code_of(response: &ChatResponse) -> Result<String, Failure> {
+    let no_code = |message: String| Failure { kind: FailureKind::NoCode, message };
+    let reason = response.finish_reason.as_deref().unwrap_or("length");
+    match response.outcome {
+        Outcome::Refusal => {
+            let said = response.refusal.as_deref().unwrap_or_default();
+            return Err(no_code(format!("the model refused: {:.300}", said.trim())));
+        }
+        // An open fence (or code without any) at the end of a cut answer: the code is incomplete, and
+        // evaluating it would only report a syntax error.
+        Outcome::Truncated if cut_in_code(&response.content) => {
+            return Err(no_code(format!(
+                "the answer was cut off at the model's output limit (finish reason {reason:?}) before its code ended;                  raise llm.max_tokens (or the provider's limit), or ask for shorter code"
+            )));
+        }
+        _ => {}
+    }
+    extract_code(&response.content).map_err(|why| {
+        let cut = if response.outcome == Outcome::Truncated {
+            format!(" (the answer was cut off at the model's output limit, finish reason {reason:?})")
+        } else {
+            String::new()
+        };
+        no_code(format!("{why}{cut}; the answer began: {:.200}", response.content))
+    })
+}
+
+/// Whether a cut answer ends inside code: an odd number of fence lines, or no fence at all.
+fn cut_in_code(answer: &str) -> bool {
+    let fences = answer.lines().filter(|l| l.trim_start().starts_with("```")).count();
+    fences % 2 == 1 || fences == 0
 }
 
 fn best_of<'a>(individuals: impl IntoIterator<Item = &'a Individual>) -> Option<&'a Individual> {

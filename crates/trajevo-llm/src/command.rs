@@ -1,14 +1,15 @@
 //! `provider = "command"`: any local program answers.
 
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWriteExt};
-use tokio::sync::Semaphore;
 use trajevo_config::LlmConfig;
 
-use crate::retry::{AttemptError, with_retries};
-use crate::{ChatRequest, ChatResponse, CostMeter, Fault, LlmClient, LlmError, RetryPolicy};
+use crate::http::Scrubber;
+use crate::layers::{Layers, Reply};
+use crate::retry::AttemptError;
+use crate::{ChatRequest, ChatResponse, CostMeter, Fault, LlmClient, LlmError, Outcome, RetryPolicy};
 
 /// Runs the configured command once per call (retried like HTTP faults).
 #[derive(Debug, Clone)]
@@ -17,8 +18,7 @@ pub struct CommandClient {
     env: Vec<(String, String)>,
     timeout: Duration,
     policy: RetryPolicy,
-    permits: Arc<Semaphore>,
-    meter: Arc<CostMeter>,
+    layers: Arc<Layers>,
     max_response_bytes: usize,
 }
 
@@ -32,8 +32,8 @@ impl CommandClient {
             env: command.env.iter().map(|(k, v)| (k.clone(), v.clone())).collect(),
             timeout: Duration::from_secs_f64(config.request_timeout_s),
             policy: RetryPolicy::new(config.max_retries),
-            permits: Arc::new(Semaphore::new(config.max_concurrency.max(1))),
-            meter,
+            // A program has no key to leak; its output is its own.
+            layers: Arc::new(Layers::new(config, meter, Scrubber::default())),
             max_response_bytes: config.max_response_bytes,
         })
     }
@@ -43,9 +43,8 @@ impl CommandClient {
         self
     }
 
-    async fn attempt(&self, request: &ChatRequest) -> Result<String, AttemptError> {
-        let failed =
-            |message: String| AttemptError::Transient { fault: Fault::CommandFailed, retry_after: None, message };
+    async fn attempt(&self, request: &ChatRequest) -> Result<Reply, AttemptError> {
+        let failed = |message: String| AttemptError::transient(Fault::CommandFailed, message);
         let mut child = tokio::process::Command::new(&self.argv[0])
             .args(&self.argv[1..])
             .envs(self.env.iter().cloned())
@@ -103,20 +102,21 @@ impl CommandClient {
             }
             Ok(Err(Stop::Read(e))) => return Err(failed(format!("reading the command's output: {e}"))),
             Ok(Err(Stop::TooLarge)) => {
-                return Err(AttemptError::Transient {
-                    fault: Fault::TooLarge,
-                    retry_after: None,
-                    message: format!(
+                return Err(AttemptError::transient(
+                    Fault::TooLarge,
+                    format!(
                         "the command printed more than {limit} bytes (llm.max_response_bytes); it was stopped there"
                     ),
-                });
+                ));
             }
             Err(_) => {
-                return Err(AttemptError::Transient {
-                    fault: Fault::Timeout,
-                    retry_after: None,
-                    message: format!("the command gave no answer within {:.0} s", self.timeout.as_secs_f64()),
-                });
+                return Err(AttemptError::transient(
+                    Fault::Timeout,
+                    format!(
+                        "the command gave no answer within {:.0} s (llm.request_timeout_s)",
+                        self.timeout.as_secs_f64()
+                    ),
+                ));
             }
         };
         let stderr = String::from_utf8_lossy(&stderr);
@@ -128,7 +128,15 @@ impl CommandClient {
         if text.trim().is_empty() {
             return Err(failed(format!("the command printed nothing; its stderr: {}", stderr.trim())));
         }
-        Ok(text)
+        // A command reports no usage: the layers estimate its tokens.
+        Ok(Reply {
+            content: text,
+            refusal: None,
+            finish_reason: None,
+            outcome: Outcome::Answer,
+            usage: None,
+            hidden_chars: 0,
+        })
     }
 }
 
@@ -173,23 +181,14 @@ impl Drop for GroupKill {
 
 impl LlmClient for CommandClient {
     async fn chat(&self, request: ChatRequest) -> Result<ChatResponse, LlmError> {
-        let _permit = self.permits.acquire().await.expect("semaphore never closed");
-        self.meter.admit()?;
-        let started = Instant::now();
-        let result = with_retries(&self.policy, |_| self.attempt(&request)).await;
-        // A command reports no usage: estimate tokens as characters / 4 (for the cost report).
-        let prompt_tokens: u64 = request.messages.iter().map(|m| m.content.len() as u64 / 4).sum();
-        let result = result.map(|(content, faults)| {
-            let completion_tokens = content.len() as u64 / 4;
-            ((content, prompt_tokens, completion_tokens), faults)
-        });
-        self.meter.settle(request.operator, result, started.elapsed().as_secs_f64())
+        self.layers.call(&self.policy, &request, |_| self.attempt(&request)).await
     }
 }
 
 #[cfg(test)]
 mod tests {
     use std::path::Path;
+    use std::time::Instant;
 
     use super::*;
     use crate::{Message, Operator};
@@ -260,7 +259,7 @@ mod tests {
         let pid_file = dir.path().join("pid");
         let script = format!("sleep 1000 >/dev/null 2>&1 & echo $! > {}; sleep 1000", pid_file.display());
         let err = client_with_timeout(&script, 1 << 20, 0.5).chat(request()).await.unwrap_err();
-        assert!(matches!(&err, LlmError::Exhausted { faults, .. } if faults == &[Fault::Timeout]), "{err:?}");
+        assert!(matches!(&err, LlmError::Exhausted { spent, .. } if spent.faults == [Fault::Timeout]), "{err:?}");
         assert!(!survives(&pid_file), "the command's background job outlived the timeout");
     }
 
@@ -269,8 +268,8 @@ mod tests {
         let script = "head -c 50000000 /dev/zero | tr '\\0' e >&2; echo last words >&2; exit 3";
         let started = Instant::now();
         let err = client(script, 1 << 20).chat(request()).await.unwrap_err();
-        let LlmError::Exhausted { faults, last, .. } = &err else { panic!("{err:?}") };
-        assert_eq!(faults, &[Fault::CommandFailed]);
+        let LlmError::Exhausted { spent, last } = &err else { panic!("{err:?}") };
+        assert_eq!(spent.faults, [Fault::CommandFailed]);
         assert!(last.contains("exit status: 3") && last.ends_with("last words"), "{last:.300}");
         assert!(last.len() < 2200, "{}", last.len());
         assert!(started.elapsed() < Duration::from_secs(20));
@@ -292,8 +291,8 @@ mod tests {
         assert!(!survives(&pid_file), "the command's background job outlived the call");
         assert!(!done.exists(), "the command printed all of its output: it was read past the limit");
         match &err {
-            LlmError::Exhausted { faults, last, .. } => {
-                assert_eq!(faults, &[Fault::TooLarge]);
+            LlmError::Exhausted { spent, last } => {
+                assert_eq!(spent.faults, [Fault::TooLarge]);
                 assert!(last.contains("1048576") && last.contains("llm.max_response_bytes"), "{last}");
             }
             other => panic!("{other:?}"),

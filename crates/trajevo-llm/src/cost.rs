@@ -1,7 +1,7 @@
 use std::collections::BTreeMap;
 use std::sync::Mutex;
 
-use crate::{Fault, LlmError, Operator};
+use crate::{Fault, LlmError, Operator, Spent};
 
 /// Running totals of a run's LLM use.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -14,6 +14,9 @@ pub struct Totals {
     pub retries: u64,
     pub faults: BTreeMap<Fault, u64>,
     pub calls_by_operator: BTreeMap<Operator, u64>,
+    /// Calls whose tokens are estimates (the provider reported no usage).
+    #[serde(default)]
+    pub estimated_calls: u64,
 }
 
 /// Prices and the cost cap, shared by every client of a run.
@@ -44,7 +47,8 @@ impl CostMeter {
     }
 
     /// Books a finished call (`ok` = an answer came back) with the faults it met and how many of them
-    /// were followed by a retry; returns its cost.
+    /// were followed by a retry (`estimated`: its tokens are estimates); returns its cost.
+    #[allow(clippy::too_many_arguments)]
     pub fn record(
         &self,
         operator: Operator,
@@ -53,11 +57,13 @@ impl CostMeter {
         faults: &[Fault],
         retries: u64,
         ok: bool,
+        estimated: bool,
     ) -> f64 {
         let cost = self.cost(prompt, completion);
         let mut t = self.totals.lock().expect("meter lock");
         t.calls += 1;
         t.failed_calls += u64::from(!ok);
+        t.estimated_calls += u64::from(estimated);
         t.prompt_tokens += prompt;
         t.completion_tokens += completion;
         t.cost_usd += cost;
@@ -71,54 +77,29 @@ impl CostMeter {
 
     /// Books a call answered from the journal (a resumed run), so totals cover the whole run.
     pub fn replay(&self, operator: Operator, response: &crate::ChatResponse) {
+        self.replay_spent(operator, &response.spent(), true);
+    }
+
+    /// Books a failed call taken from the journal (a resumed run), with the attempts, faults and
+    /// tokens it had.
+    pub fn replay_failure(&self, operator: Operator, spent: &Spent) {
+        self.replay_spent(operator, spent, false);
+    }
+
+    fn replay_spent(&self, operator: Operator, spent: &Spent, ok: bool) {
         let mut t = self.totals.lock().expect("meter lock");
         t.calls += 1;
-        t.prompt_tokens += response.prompt_tokens;
-        t.completion_tokens += response.completion_tokens;
-        t.cost_usd += response.cost_usd;
-        t.retries += response.faults.len() as u64;
-        for f in &response.faults {
+        t.failed_calls += u64::from(!ok);
+        t.estimated_calls += u64::from(spent.tokens_estimated);
+        t.prompt_tokens += spent.prompt_tokens;
+        t.completion_tokens += spent.completion_tokens;
+        t.cost_usd += spent.cost_usd;
+        // Every attempt but the last was followed by a retry (journals from before attempts were
+        // recorded for failed calls say 0: no retry).
+        t.retries += u64::from(spent.attempts.saturating_sub(1));
+        for f in &spent.faults {
             *t.faults.entry(*f).or_default() += 1;
         }
-        *t.calls_by_operator.entry(operator).or_default() += 1;
-    }
-
-    /// Books the outcome of a retried call (the answer with its prompt and completion tokens, or the
-    /// error, and the faults met either way) and turns it into the caller's result.
-    pub(crate) fn settle(
-        &self,
-        operator: Operator,
-        result: crate::retry::Retried<(String, u64, u64)>,
-        latency_s: f64,
-    ) -> Result<crate::ChatResponse, LlmError> {
-        match result {
-            Ok(((content, prompt_tokens, completion_tokens), faults)) => {
-                let retries = faults.len() as u64;
-                let cost_usd = self.record(operator, prompt_tokens, completion_tokens, &faults, retries, true);
-                Ok(crate::ChatResponse {
-                    content,
-                    prompt_tokens,
-                    completion_tokens,
-                    cost_usd,
-                    attempts: retries as u32 + 1,
-                    faults,
-                    latency_s,
-                })
-            }
-            Err((err, faults)) => {
-                // After the last transient fault of an exhausted call nothing was retried.
-                let retries = faults.len() as u64 - u64::from(matches!(err, LlmError::Exhausted { .. }));
-                self.record(operator, 0, 0, &faults, retries, false);
-                Err(err)
-            }
-        }
-    }
-
-    /// Books a failed call taken from the journal (a resumed run).
-    pub fn replay_failure(&self, operator: Operator) {
-        let mut t = self.totals.lock().expect("meter lock");
-        t.calls += 1;
-        t.failed_calls += 1;
         *t.calls_by_operator.entry(operator).or_default() += 1;
     }
 
@@ -136,14 +117,15 @@ mod tests {
         let meter = CostMeter::new(1.0, 2.0, Some(0.003));
         assert!(meter.admit().is_ok());
         // 1000 prompt tokens at $1/M + 500 completion at $2/M = $0.002.
-        assert!((meter.record(Operator::Init, 1000, 500, &[], 0, true) - 0.002).abs() < 1e-12);
+        assert!((meter.record(Operator::Init, 1000, 500, &[], 0, true, false) - 0.002).abs() < 1e-12);
         assert!(meter.admit().is_ok());
-        meter.record(Operator::Mutation, 1000, 500, &[Fault::RateLimited], 1, true);
+        meter.record(Operator::Mutation, 1000, 500, &[Fault::RateLimited], 1, true, true);
         let err = meter.admit().unwrap_err();
         assert!(matches!(err, LlmError::CostCap { .. }), "{err:?}");
-        meter.replay_failure(Operator::Crossover);
+        let failed = Spent { attempts: 2, faults: vec![Fault::ServerError, Fault::ServerError], ..Spent::default() };
+        meter.replay_failure(Operator::Crossover, &failed);
         let t = meter.totals();
-        assert_eq!((t.calls, t.failed_calls, t.retries, t.prompt_tokens), (3, 1, 1, 2000));
-        assert_eq!(t.faults[&Fault::RateLimited], 1);
+        assert_eq!((t.calls, t.failed_calls, t.retries, t.prompt_tokens, t.estimated_calls), (3, 1, 2, 2000, 1));
+        assert_eq!((t.faults[&Fault::RateLimited], t.faults[&Fault::ServerError]), (1, 2));
     }
 }

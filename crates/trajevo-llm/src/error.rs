@@ -7,6 +7,7 @@ pub enum Fault {
     Timeout,
     Connection,
     MalformedJson,
+    /// No choice, or a choice with neither text nor a refusal.
     EmptyChoices,
     TooLarge,
     /// A `command` provider exited non-zero or printed nothing.
@@ -28,18 +29,37 @@ impl Fault {
     }
 }
 
+/// What a call took, answered or not: tokens (measured from `usage`, or estimated when no response
+/// carried any), their cost, the requests sent, the transient faults met and the wall time.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Spent {
+    pub prompt_tokens: u64,
+    pub completion_tokens: u64,
+    /// The tokens are estimates (characters / 4): the provider reported no usage.
+    pub tokens_estimated: bool,
+    pub cost_usd: f64,
+    /// Requests sent (1 + retries).
+    pub attempts: u32,
+    pub faults: Vec<Fault>,
+    pub latency_s: f64,
+}
+
 #[derive(Debug, Clone, thiserror::Error)]
 pub enum LlmError {
     /// The provider refused in a way retrying cannot fix (status 0: it could not be reached at all);
     /// the run must stop.
-    #[error("{}: {message}. {hint}", if *status == 0 { "the LLM API cannot be reached".to_string() } else { format!("the LLM API refused the request (HTTP {status})") })]
+    #[error("{}", permanent_text(*status, message, hint))]
     Permanent { status: u16, message: String, hint: String },
     /// The cost cap is reached: no new calls.
     #[error("the cost cap of ${cap:.2} is reached (${spent:.4} spent); no new LLM calls are made")]
     CostCap { spent: f64, cap: f64 },
     /// Every attempt met a transient fault.
-    #[error("the LLM call failed after {attempts} attempts; last fault: {last}")]
-    Exhausted { attempts: u32, last: String, faults: Vec<Fault> },
+    #[error("the LLM call failed after {} attempt{}; last fault: {last}", spent.attempts, if spent.attempts == 1 { "" } else { "s" })]
+    Exhausted { last: String, spent: Spent },
+    /// The provider is not answering for now (calls failing in a row, a `Retry-After` past the
+    /// ceiling): nothing is wrong with the config, the run can be resumed later.
+    #[error("{}", sentences(&[message, hint]))]
+    Unavailable { message: String, hint: String },
     #[error("LLM client setup failed: {0}")]
     Setup(String),
 }
@@ -47,6 +67,59 @@ pub enum LlmError {
 impl LlmError {
     /// Errors that end the run (as opposed to one failed call).
     pub fn is_fatal(&self) -> bool {
-        matches!(self, LlmError::Permanent { .. } | LlmError::CostCap { .. } | LlmError::Setup(_))
+        !matches!(self, LlmError::Exhausted { .. })
+    }
+
+    /// Faults and attempts of a failed call (empty for errors that stop the run).
+    pub fn spent(&self) -> Spent {
+        match self {
+            LlmError::Exhausted { spent, .. } => spent.clone(),
+            _ => Spent::default(),
+        }
+    }
+}
+
+fn permanent_text(status: u16, message: &str, hint: &str) -> String {
+    let what = if status == 0 {
+        "the LLM API cannot be reached".to_string()
+    } else {
+        format!("the LLM API refused the request (HTTP {status})")
+    };
+    sentences(&[&format!("{what}: {message}"), hint])
+}
+
+/// Joins sentences with ". ", whatever punctuation each already ends with (a provider's message
+/// usually has its own period): never "..", never ". .".
+pub(crate) fn sentences(parts: &[&str]) -> String {
+    let mut out = String::new();
+    for part in parts.iter().map(|p| p.trim()).filter(|p| !p.is_empty()) {
+        if !out.is_empty() {
+            if !out.ends_with(['.', '!', '?']) {
+                out.push('.');
+            }
+            out.push(' ');
+        }
+        out.push_str(part);
+    }
+    if !out.is_empty() && !out.ends_with(['.', '!', '?']) {
+        out.push('.');
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sentences_never_double_their_periods() {
+        assert_eq!(
+            sentences(&["Incorrect API key provided.", "Check the key."]),
+            "Incorrect API key provided. Check the key."
+        );
+        assert_eq!(sentences(&["no period", "hint"]), "no period. hint.");
+        assert_eq!(sentences(&["asked?", ""]), "asked?");
+        let e = LlmError::Permanent { status: 401, message: "Bad key.".into(), hint: "Check it.".into() };
+        assert_eq!(e.to_string(), "the LLM API refused the request (HTTP 401): Bad key. Check it.");
     }
 }

@@ -1,26 +1,33 @@
 //! LLM access: the [`LlmClient`] trait the evolution engine calls, the [`OpenAiClient`] for any
-//! OpenAI-compatible chat-completions API (OpenAI, Gemini, Ollama, vLLM, llama.cpp, OpenRouter), and
-//! a [`CommandClient`] for any local program, and the [`MockServer`] used by the quickstart and the
-//! tests.
+//! OpenAI-compatible chat-completions API (OpenAI, Gemini, OpenRouter, DeepSeek, Ollama, vLLM,
+//! llama.cpp, LiteLLM), the [`AnthropicClient`] for Anthropic's Messages API, a [`CommandClient`] for
+//! any local program, and the [`MockServer`] used by the quickstart and the tests.
 //!
 //! A [`ChatRequest`] carries the [`Operator`] that asks (init, reflection, crossover, mutation) so
-//! usage can be told apart. The client bounds concurrency, retries transient faults with
-//! [`RetryPolicy`] (exponential backoff, jitter, `Retry-After`), stops at permanent errors with a hint
-//! ([`LlmError`]), and books every call's tokens and cost in a shared [`CostMeter`], which refuses new
-//! calls once the configured cap is reached.
+//! usage can be told apart. Every provider's call goes through the same layers (`layers.rs`): a
+//! concurrency permit, the halt after a permanent error, the cost cap of the shared [`CostMeter`],
+//! retries of transient faults with [`RetryPolicy`] (exponential backoff, jitter, `Retry-After`,
+//! `retry-after-ms`), and settlement: the answer classified once ([`Outcome`]: answer, refusal,
+//! truncated), its tokens measured from `usage` or estimated, its cost booked, the API key scrubbed
+//! from whatever leaves. Errors ([`LlmError`]) say what happened and what to do.
 
-pub use client::{ChatRequest, ChatResponse, LlmClient, Message, Operator, Role};
+pub use anthropic::AnthropicClient;
+pub use client::{ChatRequest, ChatResponse, LlmClient, Message, Operator, Outcome, Role};
 pub use command::CommandClient;
 pub use cost::{CostMeter, Totals};
-pub use error::{Fault, LlmError};
+pub use error::{Fault, LlmError, Spent};
 pub use mock::{MockServer, mock_answer};
 pub use openai::OpenAiClient;
 pub use retry::RetryPolicy;
 
+mod anthropic;
 mod client;
 mod command;
 mod cost;
 mod error;
+mod http;
+mod layers;
 mod mock;
 mod openai;
 mod retry;
+mod status;

@@ -3,6 +3,13 @@
 //! constants; prompts that ask for an answer without code (reflections) get short hints. Latency and
 //! faults (429 with or without `Retry-After`, 500, slow answers, malformed JSON, answers without code)
 //! are injected at the configured rates, reproducibly from the seed.
+//!
+//! It is the reference others test against, so it speaks OpenAI's schema strictly (checked with the
+//! official `openai` Python client by `tests/conformance.rs`): completions carry `id`, `object`,
+//! `created`, `model`, `system_fingerprint`, `choices` (with `message.refusal`, `logprobs`,
+//! `finish_reason`) and `usage`; errors are JSON `{"error": {"message", "type", "param", "code"}}`;
+//! `"stream": true` is answered with server-sent `chat.completion.chunk`s (and a usage chunk when
+//! `stream_options.include_usage` asks); `GET /v1/models` lists a model.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -13,7 +20,7 @@ use axum::Json;
 use axum::extract::State;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
-use axum::routing::post;
+use axum::routing::{get, post};
 use trajevo_config::MockConfig;
 
 /// A running mock server; stopped when dropped.
@@ -34,7 +41,12 @@ impl MockServer {
         let listener = tokio::net::TcpListener::bind(("127.0.0.1", port)).await?;
         let addr = listener.local_addr()?;
         let state = Arc::new(MockState { config, requests: AtomicU64::new(0) });
-        let app = axum::Router::new().route("/v1/chat/completions", post(chat)).with_state(state.clone());
+        let app = axum::Router::new()
+            .route("/v1/chat/completions", post(chat))
+            .route("/v1/models", get(models))
+            .route("/v1/models/{model}", get(model))
+            .fallback(not_found)
+            .with_state(state.clone());
         let task = tokio::spawn(async move {
             let _ = axum::serve(listener, app).await;
         });
@@ -106,20 +118,18 @@ async fn chat(State(state): State<Arc<MockState>>, body: String) -> Response {
     let request: serde_json::Value = match serde_json::from_str(&body) {
         Ok(v) => v,
         Err(e) => {
-            return (StatusCode::BAD_REQUEST, format!("{{\"error\":{{\"message\":\"bad JSON: {e}\"}}}}"))
-                .into_response();
+            return api_error(
+                StatusCode::BAD_REQUEST,
+                "invalid_request_error",
+                None,
+                &format!("the body is not JSON: {e}"),
+            );
         }
     };
     // `model = "status-401"` (and so on) answers with that error: a way for tests to reach every
     // permanent-error path. `status-429-quota` is OpenAI's out-of-quota 429.
     if let Some(code) = request["model"].as_str().and_then(|m| m.strip_prefix("status-")) {
-        let (code, body) = match code {
-            "429-quota" => {
-                (429, r#"{"error":{"message":"You exceeded your current quota","code":"insufficient_quota"}}"#)
-            }
-            other => (other.parse().unwrap_or(500), r#"{"error":{"message":"refused by the mock"}}"#),
-        };
-        return (StatusCode::from_u16(code).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR), body).into_response();
+        return refusal_by_status(code);
     }
     // Faults, each drawn in a fixed order so a seed gives the same sequence.
     let draws: Vec<f64> = (0..9).map(|_| rng.unit()).collect();
@@ -130,46 +140,34 @@ async fn chat(State(state): State<Arc<MockState>>, body: String) -> Response {
         if c.retry_after_s >= 0 && half < 0.5 {
             headers.insert(header::RETRY_AFTER, HeaderValue::from(c.retry_after_s));
         }
-        let body = r#"{"error":{"message":"Rate limit reached (mock)","type":"rate_limit_error"}}"#;
-        return (StatusCode::TOO_MANY_REQUESTS, headers, body).into_response();
+        let error = api_error(
+            StatusCode::TOO_MANY_REQUESTS,
+            "requests",
+            Some("rate_limit_exceeded"),
+            "Rate limit reached (mock)",
+        );
+        return (headers, error).into_response();
     }
     if f500 < c.rate_500 {
         let status = [StatusCode::INTERNAL_SERVER_ERROR, StatusCode::BAD_GATEWAY, StatusCode::SERVICE_UNAVAILABLE]
             [(n % 3) as usize];
-        return (status, r#"{"error":{"message":"server error (mock)"}}"#).into_response();
+        return api_error(status, "server_error", None, "The server had an error while processing your request (mock)");
     }
     if fslow < c.rate_slow {
         tokio::time::sleep(Duration::from_millis(c.slow_ms)).await;
     }
+    let shape = Shape::of(&request, format!("mock-{n}"));
     if freset < c.rate_reset {
-        // Half a body, then the connection drops.
-        let chunks: Vec<Result<&'static str, std::io::Error>> = vec![
-            Ok(r#"{"id":"mock","choices":[{"message":{"content":"```python\nimport"#),
-            Err(std::io::Error::other("reset")),
-        ];
-        return (
-            [(header::CONTENT_TYPE, "application/json")],
-            axum::body::Body::from_stream(futures_util::stream::iter(chunks)),
-        )
-            .into_response();
+        return shape.reset();
     }
     if fempty < c.rate_empty_choices {
-        return Json(serde_json::json!({"id": format!("mock-{n}"), "object": "chat.completion", "choices": []}))
-            .into_response();
+        return shape.empty();
     }
     if fbig < c.rate_oversize {
-        let content = "x".repeat(2 << 20);
-        return Json(
-            serde_json::json!({"choices": [{"index": 0, "message": {"role": "assistant", "content": content}}]}),
-        )
-        .into_response();
+        return shape.answer("x".repeat(2 << 20), 1);
     }
     if fmal < c.rate_malformed {
-        return (
-            [(header::CONTENT_TYPE, "application/json")],
-            r#"{"id":"mock","choices":[{"message":{"content":"def predi"#,
-        )
-            .into_response();
+        return shape.malformed();
     }
     let prompt: String = request["messages"]
         .as_array()
@@ -180,17 +178,192 @@ async fn chat(State(state): State<Arc<MockState>>, body: String) -> Response {
     } else {
         answer(&prompt, &mut rng)
     };
-    let model = request["model"].as_str().unwrap_or("mock").to_string();
     let prompt_tokens = (prompt.len() / 4) as u64;
-    let completion_tokens = (content.len() / 4) as u64;
-    Json(serde_json::json!({
-        "id": format!("mock-{n}"),
-        "object": "chat.completion",
-        "model": model,
-        "choices": [{"index": 0, "message": {"role": "assistant", "content": content}, "finish_reason": "stop"}],
-        "usage": {"prompt_tokens": prompt_tokens, "completion_tokens": completion_tokens, "total_tokens": prompt_tokens + completion_tokens},
-    }))
-    .into_response()
+    shape.answer(content, prompt_tokens)
+}
+
+/// A JSON error body in OpenAI's shape: `{"error": {"message", "type", "param", "code"}}`.
+fn api_error(status: StatusCode, kind: &str, code: Option<&str>, message: &str) -> Response {
+    let body = serde_json::json!({"error": {"message": message, "type": kind, "param": null, "code": code}});
+    (status, Json(body)).into_response()
+}
+
+/// `model = "status-<code>"`: the error a real provider sends with that status.
+fn refusal_by_status(code: &str) -> Response {
+    let (status, kind, code, message) = match code {
+        "429-quota" => (
+            429,
+            "insufficient_quota",
+            Some("insufficient_quota"),
+            "You exceeded your current quota, please check your plan and billing details (mock)",
+        ),
+        "401" => (401, "invalid_request_error", Some("invalid_api_key"), "Incorrect API key provided (mock)"),
+        "403" => (
+            403,
+            "invalid_request_error",
+            Some("unsupported_country_region_territory"),
+            "Country, region, or territory not supported (mock)",
+        ),
+        "404" => (
+            404,
+            "invalid_request_error",
+            Some("model_not_found"),
+            "The model does not exist or you do not have access to it (mock)",
+        ),
+        "400" => (400, "invalid_request_error", None, "Invalid request (mock)"),
+        other => (other.parse().unwrap_or(500), "server_error", None, "refused by the mock"),
+    };
+    api_error(StatusCode::from_u16(status).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR), kind, code, message)
+}
+
+/// How a completion is put: whole (`chat.completion`) or, when the request asked for `stream`, as
+/// server-sent `chat.completion.chunk`s.
+struct Shape {
+    id: String,
+    model: String,
+    created: u64,
+    stream: bool,
+    include_usage: bool,
+}
+
+/// Sent with every completion, as OpenAI does (its value names the mock's "backend").
+const FINGERPRINT: &str = "fp_trajevo_mock";
+
+impl Shape {
+    fn of(request: &serde_json::Value, id: String) -> Shape {
+        Shape {
+            id,
+            model: request["model"].as_str().unwrap_or("mock").to_string(),
+            created: std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs()),
+            stream: request["stream"].as_bool().unwrap_or(false),
+            include_usage: request["stream_options"]["include_usage"].as_bool().unwrap_or(false),
+        }
+    }
+
+    fn usage(prompt_tokens: u64, completion_tokens: u64) -> serde_json::Value {
+        serde_json::json!({"prompt_tokens": prompt_tokens, "completion_tokens": completion_tokens, "total_tokens": prompt_tokens + completion_tokens})
+    }
+
+    fn chunk(&self, choices: serde_json::Value, usage: Option<serde_json::Value>) -> String {
+        let mut chunk = serde_json::json!({
+            "id": self.id, "object": "chat.completion.chunk", "created": self.created, "model": self.model,
+            "system_fingerprint": FINGERPRINT, "choices": choices,
+        });
+        if let Some(u) = usage {
+            chunk["usage"] = u;
+        }
+        format!("data: {chunk}\n\n")
+    }
+
+    fn events(parts: Vec<Result<String, std::io::Error>>) -> Response {
+        (
+            [(header::CONTENT_TYPE, "text/event-stream"), (header::CACHE_CONTROL, "no-cache")],
+            axum::body::Body::from_stream(futures_util::stream::iter(parts)),
+        )
+            .into_response()
+    }
+
+    /// The answer, with its usage (completion tokens: characters / 4).
+    fn answer(&self, content: String, prompt_tokens: u64) -> Response {
+        let completion_tokens = (content.len() / 4) as u64;
+        let usage = Shape::usage(prompt_tokens, completion_tokens);
+        if !self.stream {
+            return Json(serde_json::json!({
+                "id": self.id, "object": "chat.completion", "created": self.created, "model": self.model,
+                "system_fingerprint": FINGERPRINT,
+                "choices": [{"index": 0, "message": {"role": "assistant", "content": content, "refusal": null}, "logprobs": null, "finish_reason": "stop"}],
+                "usage": usage,
+            }))
+            .into_response();
+        }
+        let mut parts = vec![Ok(self.chunk(
+            serde_json::json!([{"index": 0, "delta": {"role": "assistant", "content": "", "refusal": null}, "logprobs": null, "finish_reason": null}]),
+            self.include_usage.then_some(serde_json::Value::Null),
+        ))];
+        // Pieces of about 64 characters, on character boundaries.
+        let chars: Vec<char> = content.chars().collect();
+        for piece in chars.chunks(64) {
+            let piece: String = piece.iter().collect();
+            parts.push(Ok(self.chunk(
+                serde_json::json!([{"index": 0, "delta": {"content": piece}, "logprobs": null, "finish_reason": null}]),
+                self.include_usage.then_some(serde_json::Value::Null),
+            )));
+        }
+        parts.push(Ok(self.chunk(
+            serde_json::json!([{"index": 0, "delta": {}, "logprobs": null, "finish_reason": "stop"}]),
+            self.include_usage.then_some(serde_json::Value::Null),
+        )));
+        if self.include_usage {
+            parts.push(Ok(self.chunk(serde_json::json!([]), Some(usage))));
+        }
+        parts.push(Ok("data: [DONE]\n\n".into()));
+        Shape::events(parts)
+    }
+
+    /// No choice at all (billed, as a real provider's would be).
+    fn empty(&self) -> Response {
+        if self.stream {
+            let usage = self.include_usage.then(|| Shape::usage(1, 0));
+            return Shape::events(vec![Ok(self.chunk(serde_json::json!([]), usage)), Ok("data: [DONE]\n\n".into())]);
+        }
+        Json(serde_json::json!({
+            "id": self.id, "object": "chat.completion", "created": self.created, "model": self.model,
+            "system_fingerprint": FINGERPRINT, "choices": [], "usage": Shape::usage(1, 0),
+        }))
+        .into_response()
+    }
+
+    /// The start of an answer, then the connection drops.
+    fn reset(&self) -> Response {
+        let start = if self.stream {
+            self.chunk(serde_json::json!([{"index": 0, "delta": {"role": "assistant", "content": "```python\nimport"}, "logprobs": null, "finish_reason": null}]), None)
+        } else {
+            format!(
+                r#"{{"id":"{}","object":"chat.completion","created":{},"choices":[{{"message":{{"content":"```python\nimport"#,
+                self.id, self.created
+            )
+        };
+        let parts: Vec<Result<String, std::io::Error>> = vec![Ok(start), Err(std::io::Error::other("reset"))];
+        let kind = if self.stream { "text/event-stream" } else { "application/json" };
+        ([(header::CONTENT_TYPE, kind)], axum::body::Body::from_stream(futures_util::stream::iter(parts)))
+            .into_response()
+    }
+
+    /// A body cut in the middle of its JSON (the whole of what is sent).
+    fn malformed(&self) -> Response {
+        if self.stream {
+            return Shape::events(vec![
+                Ok(r#"data: {"id":"mock","object":"chat.completion.chunk","choices":[{"delta":{"content":"def predi"#
+                    .to_string()
+                    + "\n\n"),
+                Ok("data: [DONE]\n\n".into()),
+            ]);
+        }
+        ([(header::CONTENT_TYPE, "application/json")], r#"{"id":"mock","choices":[{"message":{"content":"def predi"#)
+            .into_response()
+    }
+}
+
+/// `GET /v1/models`: the mock answers to any model name; it lists one.
+async fn models() -> Response {
+    Json(serde_json::json!({"object": "list", "data": [model_object("mock")]})).into_response()
+}
+
+async fn model(axum::extract::Path(id): axum::extract::Path<String>) -> Response {
+    Json(model_object(&id)).into_response()
+}
+
+fn model_object(id: &str) -> serde_json::Value {
+    serde_json::json!({"id": id, "object": "model", "created": 1_700_000_000, "owned_by": "trajevo-rs"})
+}
+
+async fn not_found(uri: axum::http::Uri) -> Response {
+    api_error(
+        StatusCode::NOT_FOUND,
+        "invalid_request_error",
+        Some("unknown_url"),
+        &format!("Unknown request URL: {} (mock)", uri.path()),
+    )
 }
 
 /// Hints for reflection prompts (those that ask for an answer without code), else a heuristic.
@@ -386,19 +559,23 @@ mod tests {
     #[tokio::test]
     async fn permanent_errors_stop_at_once_with_what_to_fix() {
         let server = MockServer::start(MockConfig { latency_ms: 0, ..MockConfig::default() }, 0).await.unwrap();
-        let c = client(&server, 5);
         for (model, status, hint) in [
-            ("status-401", 401, "API key"),
+            ("status-401", 401, "llm.api_key_env"),
             ("status-403", 403, "no access"),
             ("status-404", 404, "llm.model"),
             ("status-400", 400, "rejected"),
             ("status-429-quota", 429, "quota"),
         ] {
+            // A client stops at its first permanent error: one client each.
+            let c = client(&server, 5);
             let mut r = request("x");
             r.model = model.into();
-            let err = c.chat(r).await.unwrap_err();
+            let err = c.chat(r.clone()).await.unwrap_err();
             assert!(matches!(err, LlmError::Permanent { status: s, .. } if s == status), "{model}: {err:?}");
             assert!(err.to_string().contains(hint), "{model}: {err}");
+            // The next call on that client ends with the same error, without a request.
+            let again = c.chat(r).await.unwrap_err();
+            assert_eq!(again.to_string(), err.to_string());
         }
         // One request each: no retries on permanent errors.
         assert_eq!(server.requests(), 5);

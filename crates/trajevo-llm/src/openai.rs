@@ -1,71 +1,49 @@
-use std::fmt;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
+//! `provider = "openai"`: `POST {base_url}/chat/completions` in the OpenAI format, which OpenAI, Gemini's
+//! OpenAI endpoint, OpenRouter, DeepSeek, vLLM, llama.cpp, Ollama and LiteLLM serve. Their quirks, all
+//! read here: content as a string or a list of parts; `refusal`; `reasoning_content` (DeepSeek) and
+//! `reasoning` (OpenRouter, Ollama) besides the answer; errors as `{"error": {...}}` (also with HTTP
+//! 200: OpenRouter), as a one-element list (Gemini), or flat with `"object": "error"` (vLLM); codes as
+//! strings or numbers; Google's `retryDelay`; server-sent events when `llm.stream` is on.
 
-use tokio::sync::Semaphore;
+use std::sync::Arc;
+use std::time::{Duration, SystemTime};
+
+use serde_json::Value;
+use tokio::time::Instant;
 use trajevo_config::LlmConfig;
 
-use crate::retry::{AttemptError, parse_retry_after, with_retries};
+use crate::http::{ApiKey, Http, Scrubber, SseReader, read_key, retry_after, short, text_of};
+use crate::layers::{Layers, Parsed, Reply};
+use crate::retry::{AttemptError, Usage};
+use crate::status::{ErrorInfo, failure};
 use crate::{ChatRequest, ChatResponse, CostMeter, Fault, LlmClient, LlmError, RetryPolicy};
 
-/// An API key that never shows in Debug output or logs.
-#[derive(Clone)]
-struct ApiKey(String);
-
-impl fmt::Debug for ApiKey {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str("ApiKey(***)")
-    }
-}
-
-/// A client for `POST {base_url}/chat/completions` in the OpenAI format.
+/// A client for any OpenAI-compatible chat-completions API.
 #[derive(Debug, Clone)]
 pub struct OpenAiClient {
-    http: reqwest::Client,
+    http: Arc<Http>,
+    layers: Arc<Layers>,
     base_url: String,
     key: Option<ApiKey>,
     key_env: String,
     policy: RetryPolicy,
-    permits: Arc<Semaphore>,
-    meter: Arc<CostMeter>,
-    max_response_bytes: usize,
-    /// Until one answer came back, a connection failure means a wrong URL (fatal), not a blip.
-    reached: Arc<AtomicBool>,
+    stream: bool,
+    max_tokens: Option<u32>,
 }
 
 impl OpenAiClient {
     /// Reads the key from the environment variable the config names (none when it is empty).
     pub fn new(config: &LlmConfig, base_url: &str, meter: Arc<CostMeter>) -> Result<OpenAiClient, LlmError> {
-        let key = if config.api_key_env.is_empty() {
-            None
-        } else {
-            match std::env::var(&config.api_key_env) {
-                Ok(k) if !k.trim().is_empty() => Some(ApiKey(k.trim().to_string())),
-                _ => {
-                    return Err(LlmError::Setup(format!(
-                        "the environment variable {} (llm.api_key_env) holds no API key; export it, or set \
-                         llm.api_key_env = \"\" for a server that needs none (Ollama, vLLM, llama.cpp)",
-                        config.api_key_env
-                    )));
-                }
-            }
-        };
-        let http = reqwest::Client::builder()
-            .timeout(Duration::from_secs_f64(config.request_timeout_s))
-            .connect_timeout(Duration::from_secs(10))
-            .build()
-            .map_err(|e| LlmError::Setup(format!("HTTP client: {e}")))?;
+        let key = read_key(config, "Ollama, vLLM, llama.cpp")?;
         Ok(OpenAiClient {
-            http,
+            http: Arc::new(Http::new(config)?),
+            layers: Arc::new(Layers::new(config, meter, Scrubber::new(key.as_ref()))),
             base_url: base_url.trim_end_matches('/').to_string(),
             key,
             key_env: config.api_key_env.clone(),
             policy: RetryPolicy::new(config.max_retries),
-            permits: Arc::new(Semaphore::new(config.max_concurrency.max(1))),
-            meter,
-            max_response_bytes: config.max_response_bytes,
-            reached: Arc::new(AtomicBool::new(false)),
+            stream: config.stream,
+            max_tokens: config.max_tokens,
         })
     }
 
@@ -75,143 +53,274 @@ impl OpenAiClient {
     }
 
     pub fn meter(&self) -> &Arc<CostMeter> {
-        &self.meter
+        self.layers.meter()
     }
 
-    async fn attempt(&self, request: &ChatRequest) -> Result<(String, u64, u64), AttemptError> {
+    async fn attempt(&self, request: &ChatRequest) -> Result<Reply, AttemptError> {
         let url = format!("{}/chat/completions", self.base_url);
-        let body = serde_json::json!({
+        let mut body = serde_json::json!({
             "model": request.model,
             "messages": request.messages,
             "temperature": request.temperature,
         });
-        let mut builder = self.http.post(&url).json(&body);
+        if let Some(max) = self.max_tokens {
+            body["max_tokens"] = max.into();
+        }
+        if self.stream {
+            body["stream"] = true.into();
+            // Without it OpenAI (and servers that follow it) send no usage in a stream.
+            body["stream_options"] = serde_json::json!({"include_usage": true});
+        }
+        let mut builder = self.http.client.post(&url).json(&body);
         if let Some(key) = &self.key {
             builder = builder.bearer_auth(&key.0);
         }
-        let transient = |fault, message: String| AttemptError::Transient { fault, retry_after: None, message };
-        let mut response = match builder.send().await {
-            Ok(r) => r,
-            Err(e) if e.is_timeout() => return Err(transient(Fault::Timeout, format!("no answer from {url} in time"))),
-            Err(e) if !self.reached.load(Ordering::Relaxed) && (e.is_connect() || e.is_request()) => {
-                return Err(AttemptError::Fatal(LlmError::Permanent {
-                    status: 0,
-                    message: format!("cannot connect to {url}: {}", error_chain(&e)),
-                    hint: "Check llm.base_url (it should end in the API version, e.g. https://api.openai.com/v1) \
-                           and that the server is running."
-                        .into(),
-                }));
-            }
-            Err(e) => return Err(transient(Fault::Connection, error_chain(&e))),
-        };
-        self.reached.store(true, Ordering::Relaxed);
-        let status = response.status();
-        let retry_after =
-            response.headers().get("retry-after").and_then(|v| v.to_str().ok()).and_then(parse_retry_after);
-        // Read the body with a size bound.
-        let mut bytes = Vec::new();
-        loop {
-            match response.chunk().await {
-                Ok(Some(chunk)) => {
-                    if bytes.len() + chunk.len() > self.max_response_bytes {
-                        return Err(transient(
-                            Fault::TooLarge,
-                            format!(
-                                "response over the {} byte limit (llm.max_response_bytes)",
-                                self.max_response_bytes
-                            ),
-                        ));
-                    }
-                    bytes.extend_from_slice(&chunk);
-                }
-                Ok(None) => break,
-                Err(e) if e.is_timeout() => {
-                    return Err(transient(Fault::Timeout, "timed out reading the answer".into()));
-                }
-                Err(e) => {
-                    return Err(transient(
-                        Fault::Connection,
-                        format!("connection lost mid-answer: {}", error_chain(&e)),
-                    ));
-                }
-            }
+        let started = Instant::now();
+        let mut response = self.http.send(builder, &url).await?;
+        let status = response.status().as_u16();
+        let wait = retry_after(response.headers(), SystemTime::now());
+        let is_sse = response
+            .headers()
+            .get(reqwest::header::CONTENT_TYPE)
+            .and_then(|v| v.to_str().ok())
+            .is_some_and(|v| v.starts_with("text/event-stream"));
+        if is_sse && status == 200 {
+            return self.read_stream(&mut response).await;
         }
+        // Without streaming the whole exchange has one deadline; a server that ignored `stream`
+        // answered with JSON, read the same way.
+        let bytes = self.http.body(&mut response, started + self.http.timeout).await?;
         let text = String::from_utf8_lossy(&bytes);
-        if !status.is_success() {
-            // Shown to the user and journaled: the provider's words, within reason.
-            let message: String =
-                api_message(&text).unwrap_or_else(|| text.to_string()).chars().take(MAX_ERROR_CHARS).collect();
-            let code = status.as_u16();
-            if code == 429 && text.contains("insufficient_quota") {
-                return Err(AttemptError::Fatal(LlmError::Permanent {
-                    status: code,
-                    message,
-                    hint: "The account has no quota left: add credit, or use another key or provider.".into(),
-                }));
-            }
-            if matches!(code, 408 | 409 | 425 | 429) || status.is_server_error() {
-                let fault = if code == 429 {
-                    Fault::RateLimited
-                } else if code == 408 {
-                    Fault::Timeout
-                } else {
-                    Fault::ServerError
-                };
-                return Err(AttemptError::Transient { fault, retry_after, message: format!("HTTP {code}: {message}") });
-            }
-            let hint = match code {
-                401 => format!("Check the API key in ${} (llm.api_key_env).", self.key_env),
-                403 => "The key has no access to this model or endpoint.".into(),
-                404 => "Model or URL not found: check llm.model and llm.base_url (it should end in /v1 or the provider's equivalent).".into(),
-                400 | 422 => "The request was rejected: check llm.model, llm.temperature and that the endpoint is OpenAI-compatible.".into(),
-                _ => "Check the llm section of the config.".into(),
-            };
-            return Err(AttemptError::Fatal(LlmError::Permanent { status: code, message, hint }));
-        }
-        let value: serde_json::Value = serde_json::from_str(&text)
-            .map_err(|e| transient(Fault::MalformedJson, format!("the answer is not valid JSON: {e}")))?;
-        let Some(content) = value.pointer("/choices/0/message/content").and_then(|c| c.as_str()) else {
-            return Err(transient(Fault::EmptyChoices, "the answer has no choices[0].message.content".into()));
+        self.classify(status, &text, wait)
+    }
+
+    /// A whole (non-streamed) response.
+    fn classify(&self, status: u16, text: &str, wait: Option<Duration>) -> Result<Reply, AttemptError> {
+        let value: Option<Value> = serde_json::from_str(text).ok();
+        // Gemini wraps its errors in a one-element list.
+        let value = match value {
+            Some(Value::Array(mut items)) if items.len() == 1 => Some(items.remove(0)),
+            other => other,
         };
-        let usage = |key: &str| value.pointer(&format!("/usage/{key}")).and_then(|v| v.as_u64()).unwrap_or(0);
-        Ok((content.to_string(), usage("prompt_tokens"), usage("completion_tokens")))
+        let wait = wait.or_else(|| value.as_ref().and_then(google_retry_delay));
+        if let Some(info) = value.as_ref().and_then(error_info) {
+            let status = if status == 200 { info.implied_status() } else { status };
+            return Err(failure(status, &info, wait, value.as_ref().and_then(usage), &self.key_env));
+        }
+        if status != 200 {
+            let info = ErrorInfo { message: short(text), ..ErrorInfo::default() };
+            return Err(failure(status, &info, wait, None, &self.key_env));
+        }
+        let Some(value) = value else {
+            let e = serde_json::from_str::<Value>(text).err().map(|e| e.to_string()).unwrap_or_default();
+            return Err(AttemptError::transient(Fault::MalformedJson, format!("the answer is not valid JSON: {e}")));
+        };
+        let usage = usage(&value);
+        let Some(choice) = value.pointer("/choices/0") else {
+            return Err(AttemptError::Transient {
+                fault: Fault::EmptyChoices,
+                retry_after: None,
+                message: "the answer has no choices".into(),
+                usage,
+            });
+        };
+        // OpenRouter reports a provider failing mid-answer in the choice itself.
+        if let Some(info) = choice.get("error").and_then(error_object) {
+            return Err(failure(info.implied_status(), &info, wait, usage, &self.key_env));
+        }
+        let message = &choice["message"];
+        let finish_reason = choice["finish_reason"].as_str().map(str::to_string);
+        Reply::classify(parsed(
+            text_of(&message["content"]).unwrap_or_default(),
+            message["refusal"].as_str().map(str::to_string),
+            hidden_text(message).len(),
+            finish_reason,
+            usage,
+        ))
+    }
+
+    /// Server-sent `chat.completion.chunk`s, accumulated: content, refusal and reasoning deltas, the
+    /// finish reason, and the usage chunk (`stream_options.include_usage`). Each chunk must come within
+    /// the request timeout of the one before: a stream that goes quiet is a timeout.
+    async fn read_stream(&self, response: &mut reqwest::Response) -> Result<Reply, AttemptError> {
+        let mut sse = SseReader::default();
+        let mut acc = Stream::default();
+        let mut received = 0usize;
+        loop {
+            let chunk = self.http.chunk(response, Instant::now() + self.http.timeout).await?;
+            let events = match &chunk {
+                Some(bytes) => {
+                    received += bytes.len();
+                    self.http.check_size(received)?;
+                    sse.feed(bytes)
+                }
+                None => sse.finish().into_iter().collect(),
+            };
+            for event in events {
+                acc.event(&event.data, &self.key_env)?;
+            }
+            if chunk.is_none() || acc.done {
+                break;
+            }
+        }
+        if !acc.done && acc.finish_reason.is_none() {
+            return Err(AttemptError::transient(
+                Fault::Connection,
+                "the stream ended before the answer was complete".into(),
+            ));
+        }
+        Reply::classify(parsed(
+            acc.content,
+            Some(acc.refusal).filter(|r| !r.is_empty()),
+            acc.hidden,
+            acc.finish_reason,
+            acc.usage,
+        ))
+    }
+}
+
+/// A streamed answer so far.
+#[derive(Debug, Default)]
+struct Stream {
+    content: String,
+    refusal: String,
+    hidden: usize,
+    finish_reason: Option<String>,
+    usage: Option<Usage>,
+    /// `data: [DONE]` came.
+    done: bool,
+}
+
+impl Stream {
+    fn event(&mut self, data: &str, key_env: &str) -> Result<(), AttemptError> {
+        if data.trim() == "[DONE]" {
+            self.done = true;
+            return Ok(());
+        }
+        let chunk: Value = serde_json::from_str(data).map_err(|e| {
+            AttemptError::transient(Fault::MalformedJson, format!("a streamed chunk is not valid JSON: {e}"))
+        })?;
+        // An error mid-stream (OpenRouter, LiteLLM): classified like an error response.
+        if let Some(info) = error_info(&chunk) {
+            return Err(failure(info.implied_status(), &info, None, usage(&chunk).or(self.usage), key_env));
+        }
+        if let Some(u) = usage(&chunk) {
+            self.usage = Some(u);
+        }
+        let Some(choice) = chunk.pointer("/choices/0") else { return Ok(()) };
+        if let Some(info) = choice.get("error").and_then(error_object) {
+            return Err(failure(info.implied_status(), &info, None, self.usage, key_env));
+        }
+        let delta = &choice["delta"];
+        self.content.push_str(&text_of(&delta["content"]).unwrap_or_default());
+        self.refusal.push_str(delta["refusal"].as_str().unwrap_or_default());
+        self.hidden += hidden_text(delta).len();
+        if let Some(r) = choice["finish_reason"].as_str() {
+            self.finish_reason = Some(r.to_string());
+        }
+        Ok(())
     }
 }
 
 impl LlmClient for OpenAiClient {
     async fn chat(&self, request: ChatRequest) -> Result<ChatResponse, LlmError> {
-        let _permit = self.permits.acquire().await.expect("semaphore never closed");
-        self.meter.admit()?;
-        let started = Instant::now();
-        let result = with_retries(&self.policy, |_| self.attempt(&request)).await;
-        self.meter.settle(request.operator, result, started.elapsed().as_secs_f64())
+        self.layers.call(&self.policy, &request, |_| self.attempt(&request)).await
     }
 }
 
-/// Longest error text kept from a provider's refusal.
-const MAX_ERROR_CHARS: usize = 500;
-
-/// The provider's own error message, when the body has the usual `{"error": {"message": ...}}`.
-fn api_message(body: &str) -> Option<String> {
-    let v: serde_json::Value = serde_json::from_str(body).ok()?;
-    let e = v.get("error")?;
-    e.get("message").and_then(|m| m.as_str()).map(str::to_string).or_else(|| e.as_str().map(str::to_string))
+/// The OpenAI vocabulary of finish reasons: `length` (vLLM and Ollama say it too) is the output limit,
+/// `content_filter` a declined answer.
+fn parsed(
+    content: String,
+    refusal: Option<String>,
+    hidden_chars: usize,
+    finish_reason: Option<String>,
+    usage: Option<Usage>,
+) -> Parsed {
+    let reason = finish_reason.as_deref().unwrap_or_default();
+    Parsed {
+        content,
+        refusal,
+        truncated: matches!(reason, "length" | "max_tokens"),
+        filtered: matches!(reason, "content_filter" | "safety" | "refusal"),
+        finish_reason,
+        usage,
+        hidden_chars,
+    }
 }
 
-fn error_chain(e: &dyn std::error::Error) -> String {
-    let mut text = e.to_string();
-    let mut source = e.source();
-    while let Some(s) = source {
-        text.push_str(": ");
-        text.push_str(&s.to_string());
-        source = s.source();
+/// Reasoning text a model sent besides its answer.
+fn hidden_text(message: &Value) -> String {
+    ["reasoning_content", "reasoning"].iter().filter_map(|k| message[*k].as_str()).collect()
+}
+
+/// `usage`, when the response has one with numbers (`prompt_tokens`/`completion_tokens`, or the
+/// `input_tokens`/`output_tokens` some proxies pass through).
+fn usage(value: &Value) -> Option<Usage> {
+    let u = value.get("usage").filter(|u| u.is_object())?;
+    let n = |keys: [&str; 2]| keys.iter().find_map(|k| u[*k].as_u64());
+    let (prompt, completion) = (n(["prompt_tokens", "input_tokens"]), n(["completion_tokens", "output_tokens"]));
+    (prompt.is_some() || completion.is_some())
+        .then(|| Usage { prompt: prompt.unwrap_or(0), completion: completion.unwrap_or(0) })
+}
+
+/// The error a body carries: `{"error": {...}}` (or `{"error": "text"}`), or vLLM's flat
+/// `{"object": "error", "message": ...}`.
+fn error_info(value: &Value) -> Option<ErrorInfo> {
+    if let Some(e) = value.get("error").filter(|e| !e.is_null()) {
+        return error_object(e);
     }
-    text
+    (value["object"] == "error").then(|| error_object(value)).flatten()
+}
+
+fn error_object(e: &Value) -> Option<ErrorInfo> {
+    let text = |v: &Value| match v {
+        Value::String(s) => Some(s.clone()),
+        Value::Number(n) => Some(n.to_string()),
+        _ => None,
+    };
+    if let Some(s) = e.as_str() {
+        return Some(ErrorInfo { message: short(s), ..ErrorInfo::default() });
+    }
+    if !e.is_object() {
+        return None;
+    }
+    // OpenRouter puts the upstream provider's own words in `metadata.raw`.
+    let mut message = text(&e["message"]).unwrap_or_else(|| "(no message)".into());
+    if let Some(raw) = e.pointer("/metadata/raw").and_then(|r| r.as_str()) {
+        message = format!("{message} ({raw})");
+    }
+    Some(ErrorInfo {
+        message: short(&message),
+        code: text(&e["code"]),
+        kind: text(&e["type"]).or_else(|| text(&e["status"])),
+    })
+}
+
+/// Google's `RetryInfo`: `"retryDelay": "30s"` somewhere in the error's details.
+fn google_retry_delay(value: &Value) -> Option<Duration> {
+    match value {
+        Value::Object(map) => map.iter().find_map(|(k, v)| {
+            if k == "retryDelay" {
+                v.as_str()?
+                    .trim()
+                    .strip_suffix('s')?
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|s| s.is_finite() && *s >= 0.0)
+                    .map(Duration::from_secs_f64)
+            } else {
+                google_retry_delay(v)
+            }
+        }),
+        Value::Array(items) => items.iter().find_map(google_retry_delay),
+        _ => None,
+    }
 }
 
 #[cfg(test)]
 mod tests {
-    use std::sync::atomic::AtomicU64;
+    use std::sync::atomic::{AtomicU64, Ordering};
 
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
@@ -219,14 +328,13 @@ mod tests {
     use crate::{Message, Operator};
 
     /// Serves one endless 200 answer (no Content-Length) and counts the body bytes it got to send.
-    async fn flooding_server(sent: Arc<AtomicU64>) -> String {
+    async fn flooding_server(sent: Arc<AtomicU64>, head: &'static str) -> String {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let url = format!("http://{}/v1", listener.local_addr().unwrap());
         tokio::spawn(async move {
             let (mut socket, _) = listener.accept().await.unwrap();
             let mut request = [0u8; 4096];
             let _ = socket.read(&mut request).await;
-            let head = "HTTP/1.1 200 OK\r\ncontent-type: application/json\r\nconnection: close\r\n\r\n";
             socket.write_all(head.as_bytes()).await.unwrap();
             let chunk = vec![b' '; 64 << 10];
             // At most 1 GiB, so the test ends even if the client never stops reading.
@@ -275,7 +383,9 @@ mod tests {
             let url = one_answer("401 Unauthorized", body).await;
             let client = OpenAiClient::new(&config(1 << 20), &url, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap();
             match client.chat(request()).await.unwrap_err() {
-                LlmError::Permanent { status: 401, message, .. } => assert_eq!(message.len(), MAX_ERROR_CHARS),
+                LlmError::Permanent { status: 401, message, .. } => {
+                    assert_eq!(message.len(), crate::http::MAX_ERROR_CHARS)
+                }
                 other => panic!("{other:?}"),
             }
         }
@@ -283,33 +393,36 @@ mod tests {
 
     #[tokio::test]
     async fn a_huge_body_is_refused_while_it_streams() {
-        let sent = Arc::new(AtomicU64::new(0));
-        let url = flooding_server(sent.clone()).await;
-        let config = LlmConfig {
-            api_key_env: String::new(),
-            max_retries: 0,
-            max_response_bytes: 1 << 20,
-            ..LlmConfig::default()
-        };
-        let client = OpenAiClient::new(&config, &url, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap();
-        let request = ChatRequest {
-            operator: Operator::Mutation,
-            model: "m".into(),
-            temperature: 1.0,
-            messages: vec![Message::user("x")],
-        };
-        let err = client.chat(request).await.unwrap_err();
-        match &err {
-            LlmError::Exhausted { faults, last, .. } => {
-                assert_eq!(faults, &[Fault::TooLarge]);
-                assert!(last.contains("1048576") && last.contains("llm.max_response_bytes"), "{last}");
+        for (head, stream) in [
+            ("HTTP/1.1 200 OK\r\ncontent-type: application/json\r\nconnection: close\r\n\r\n", false),
+            ("HTTP/1.1 200 OK\r\ncontent-type: text/event-stream\r\nconnection: close\r\n\r\n", true),
+        ] {
+            let sent = Arc::new(AtomicU64::new(0));
+            let url = flooding_server(sent.clone(), head).await;
+            let config = LlmConfig { stream, ..config(1 << 20) };
+            let client = OpenAiClient::new(&config, &url, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap();
+            let err = client.chat(request()).await.unwrap_err();
+            match &err {
+                LlmError::Exhausted { spent, last } => {
+                    assert_eq!(spent.faults, &[Fault::TooLarge]);
+                    assert!(last.contains("1048576") && last.contains("llm.max_response_bytes"), "{last}");
+                }
+                other => panic!("{other:?}"),
             }
-            other => panic!("{other:?}"),
+            // The connection was dropped at the limit: the server got nowhere near the end of its body
+            // (what it sent beyond the limit sits in the socket buffers).
+            tokio::time::sleep(Duration::from_millis(100)).await;
+            let sent = sent.load(Ordering::Relaxed);
+            assert!(sent < 64 << 20, "{sent} bytes were sent: the body was read past the limit");
         }
-        // The connection was dropped at the limit: the server got nowhere near the end of its body
-        // (what it sent beyond the limit sits in the socket buffers).
-        tokio::time::sleep(Duration::from_millis(100)).await;
-        let sent = sent.load(Ordering::Relaxed);
-        assert!(sent < 64 << 20, "{sent} bytes were sent: the body was read past the limit");
+    }
+
+    #[test]
+    fn google_retry_delay_is_found_in_the_details() {
+        let v: Value = serde_json::from_str(
+            r#"{"error":{"code":429,"status":"RESOURCE_EXHAUSTED","details":[{"@type":"type.googleapis.com/google.rpc.RetryInfo","retryDelay":"31s"}]}}"#,
+        )
+        .unwrap();
+        assert_eq!(google_retry_delay(&v), Some(Duration::from_secs(31)));
     }
 }

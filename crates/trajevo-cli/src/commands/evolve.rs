@@ -9,7 +9,7 @@ use trajevo_config::{Config, Provider};
 use trajevo_data::Part;
 use trajevo_eval::{BASELINES, EvalTarget};
 use trajevo_evolve::{AnyLlm, EvolveError, OfflineClient, Progress, RunDir, RunSummary, Search, fitness_scenes, plan};
-use trajevo_llm::{CommandClient, CostMeter, MockServer, OpenAiClient};
+use trajevo_llm::{AnthropicClient, CommandClient, CostMeter, MockServer, OpenAiClient};
 
 use crate::ExitCode;
 use crate::cli::{MockArgs, ResumeArgs, RunArgs};
@@ -17,6 +17,9 @@ use crate::exit::usage;
 use crate::render;
 
 const INTERRUPTED: u8 = 130;
+/// The LLM provider kept failing (calls failing in a row, a wait past `llm.max_retry_after_s`, every
+/// call failed): nothing to fix in the config; resume once it answers.
+const LLM_UNAVAILABLE: u8 = 4;
 
 pub(crate) async fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let mut config = Config::load(&args.config).map_err(|e| usage(e.to_string()))?;
@@ -65,11 +68,30 @@ pub(crate) async fn mock(args: MockArgs) -> anyhow::Result<ExitCode> {
         seed: args.seed,
         latency_ms: args.latency_ms,
         rate_429: args.rate_429,
+        retry_after_s: args.retry_after_s,
         rate_500: args.rate_500,
-        rate_no_code: args.rate_no_code,
+        rate_slow: args.rate_slow,
+        slow_ms: args.slow_ms,
         rate_malformed: args.rate_malformed,
-        ..trajevo_config::MockConfig::default()
+        rate_reset: args.rate_reset,
+        rate_empty_choices: args.rate_empty_choices,
+        rate_oversize: args.rate_oversize,
+        rate_no_code: args.rate_no_code,
     };
+    for (key, rate) in [
+        ("rate_429", config.rate_429),
+        ("rate_500", config.rate_500),
+        ("rate_slow", config.rate_slow),
+        ("rate_malformed", config.rate_malformed),
+        ("rate_reset", config.rate_reset),
+        ("rate_empty_choices", config.rate_empty_choices),
+        ("rate_oversize", config.rate_oversize),
+        ("rate_no_code", config.rate_no_code),
+    ] {
+        if !(0.0..=1.0).contains(&rate) {
+            return Err(usage(format!("--{} must be between 0 and 1, not {rate}", key.replace('_', "-"))));
+        }
+    }
     let server =
         MockServer::start(config, args.port).await.with_context(|| format!("cannot listen on port {}", args.port))?;
     println!("mock LLM listening: base_url = \"{}\" (any model name; Ctrl-C stops)", server.base_url());
@@ -124,10 +146,11 @@ fn dry_run(config: &Config) -> String {
         Provider::Offline => {
             "no LLM: the offline control (constants perturbed and mixed, empty reflections)".to_string()
         }
-        Provider::Openai => format!(
-            "{} at {} (key from ${})",
+        Provider::Openai | Provider::Anthropic => format!(
+            "{} at {}{} (key from ${})",
             config.llm.model,
             config.llm.base_url,
+            if config.llm.provider == Provider::Anthropic { ", Anthropic Messages API" } else { "" },
             if config.llm.api_key_env.is_empty() { "<none>" } else { &config.llm.api_key_env }
         ),
     };
@@ -174,6 +197,10 @@ async fn execute(
             let client =
                 OpenAiClient::new(llm_config, &llm_config.base_url, meter.clone()).map_err(|e| usage(e.to_string()))?;
             (None, AnyLlm::Http(client))
+        }
+        Provider::Anthropic => {
+            let client = AnthropicClient::new(llm_config, meter.clone()).map_err(|e| usage(e.to_string()))?;
+            (None, AnyLlm::Anthropic(client))
         }
         Provider::Command => {
             let client = CommandClient::new(llm_config, meter.clone()).map_err(|e| usage(e.to_string()))?;
@@ -226,6 +253,14 @@ async fn execute(
                     "{reason}\nfix the [llm] section, then continue with: trajevo-rs resume {}",
                     dir.display()
                 )));
+            }
+            if summary.status == "llm_unavailable" {
+                let reason = render::one_line(summary.stop_reason.as_deref().unwrap_or_default());
+                eprintln!(
+                    "error: {reason}\nthe config needs no change: once the provider answers, continue with: trajevo-rs resume {}",
+                    dir.display()
+                );
+                return Ok(ExitCode::from(LLM_UNAVAILABLE));
             }
             Ok(ExitCode::SUCCESS)
         }

@@ -110,6 +110,9 @@ pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<Exit
                         format!("command {:?}", config.llm.command.as_ref().map(|c| c.argv.clone()).unwrap_or_default())
                     }
                     trajevo_config::Provider::Openai => format!("{} at {}", config.llm.model, config.llm.base_url),
+                    trajevo_config::Provider::Anthropic => {
+                        format!("{} at {} (Anthropic Messages API)", config.llm.model, config.llm.base_url)
+                    }
                 },
             ),
             ("wall time".into(), format!("{:.1} s", summary.wall_seconds)),

@@ -1,0 +1,416 @@
+//! What every HTTP provider shares: the client (User-Agent, connect timeout), the key, sending with
+//! the failure classified (unreachable vs transient), reading a body under the size limit and the
+//! timeouts, server-sent events, and the retry headers.
+
+use std::fmt;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, SystemTime};
+
+use tokio::time::Instant;
+use trajevo_config::LlmConfig;
+
+use crate::retry::AttemptError;
+use crate::{Fault, LlmError};
+
+/// Sent with every request: providers ask for one (and some throttle anonymous clients harder).
+pub(crate) const USER_AGENT: &str = concat!("trajevo-rs/", env!("CARGO_PKG_VERSION"));
+
+/// Longest error text kept from a provider's refusal.
+pub(crate) const MAX_ERROR_CHARS: usize = 500;
+
+/// An API key that never shows in Debug output or logs.
+#[derive(Clone)]
+pub(crate) struct ApiKey(pub(crate) String);
+
+impl fmt::Debug for ApiKey {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("ApiKey(***)")
+    }
+}
+
+/// Reads the key from the environment variable `llm.api_key_env` names (none when it is empty).
+pub(crate) fn read_key(config: &LlmConfig, keyless_servers: &str) -> Result<Option<ApiKey>, LlmError> {
+    if config.api_key_env.is_empty() {
+        return Ok(None);
+    }
+    match std::env::var(&config.api_key_env) {
+        Ok(k) if !k.trim().is_empty() => Ok(Some(ApiKey(k.trim().to_string()))),
+        _ => Err(LlmError::Setup(format!(
+            "the environment variable {} (llm.api_key_env) holds no API key; export it, or set llm.api_key_env = \"\" \
+             for a server that needs none ({keyless_servers})",
+            config.api_key_env
+        ))),
+    }
+}
+
+/// Removes the key from text a server sent back (an error that quotes the `Authorization` header, an
+/// echoing proxy) before it is shown, journaled or kept: the key is a secret even from the run folder.
+#[derive(Clone, Default)]
+pub(crate) struct Scrubber(Option<String>);
+
+impl fmt::Debug for Scrubber {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("Scrubber(***)")
+    }
+}
+
+impl Scrubber {
+    /// Keys shorter than this are placeholders (`EMPTY`, `ollama`), not secrets; replacing them would
+    /// only garble answers.
+    const MIN_SECRET: usize = 8;
+
+    pub(crate) fn new(key: Option<&ApiKey>) -> Scrubber {
+        Scrubber(key.map(|k| k.0.clone()).filter(|k| k.len() >= Self::MIN_SECRET))
+    }
+
+    pub(crate) fn clean(&self, text: &str) -> String {
+        match &self.0 {
+            Some(key) if text.contains(key.as_str()) => text.replace(key.as_str(), "[the API key]"),
+            _ => text.to_string(),
+        }
+    }
+
+    pub(crate) fn clean_error(&self, err: LlmError) -> LlmError {
+        match err {
+            LlmError::Permanent { status, message, hint } => {
+                LlmError::Permanent { status, message: self.clean(&message), hint: self.clean(&hint) }
+            }
+            LlmError::Exhausted { last, spent } => LlmError::Exhausted { last: self.clean(&last), spent },
+            LlmError::Unavailable { message, hint } => {
+                LlmError::Unavailable { message: self.clean(&message), hint: self.clean(&hint) }
+            }
+            LlmError::Setup(message) => LlmError::Setup(self.clean(&message)),
+            other => other,
+        }
+    }
+}
+
+/// The reqwest client of a provider, and whether its server ever answered.
+#[derive(Debug)]
+pub(crate) struct Http {
+    pub(crate) client: reqwest::Client,
+    /// Waiting for the response head, and (without streaming) for the whole body.
+    pub(crate) timeout: Duration,
+    pub(crate) max_response_bytes: usize,
+    /// Until one answer came back, a refused connection or a failed DNS lookup means a wrong URL
+    /// (fatal); after that, a server restarting.
+    reached: AtomicBool,
+}
+
+impl Http {
+    pub(crate) fn new(config: &LlmConfig) -> Result<Http, LlmError> {
+        let client = reqwest::Client::builder()
+            .user_agent(USER_AGENT)
+            .connect_timeout(Duration::from_secs(10))
+            .build()
+            .map_err(|e| LlmError::Setup(format!("HTTP client: {e}")))?;
+        Ok(Http {
+            client,
+            timeout: Duration::from_secs_f64(config.request_timeout_s),
+            max_response_bytes: config.max_response_bytes,
+            reached: AtomicBool::new(false),
+        })
+    }
+
+    /// Sends the request and waits for the response head (within the request timeout).
+    pub(crate) async fn send(
+        &self,
+        builder: reqwest::RequestBuilder,
+        url: &str,
+    ) -> Result<reqwest::Response, AttemptError> {
+        let sent = tokio::time::timeout(self.timeout, builder.send()).await;
+        match sent {
+            Err(_) => Err(AttemptError::transient(
+                Fault::Timeout,
+                format!("no answer from {url} within {:.0} s (llm.request_timeout_s)", self.timeout.as_secs_f64()),
+            )),
+            Ok(Ok(response)) => {
+                self.reached.store(true, Ordering::Relaxed);
+                Ok(response)
+            }
+            Ok(Err(e)) => Err(self.send_error(&e, url)),
+        }
+    }
+
+    /// A failed send. Only a refused connection or a failed name lookup, before the server ever
+    /// answered, means the URL is wrong; a connection that opened and then closed (a reset, a proxy
+    /// dropping it, a server restarting) is a transient fault like any other.
+    fn send_error(&self, e: &reqwest::Error, url: &str) -> AttemptError {
+        if e.is_timeout() {
+            return AttemptError::transient(
+                Fault::Timeout,
+                format!("no answer from {url} in time: {}", error_chain(e)),
+            );
+        }
+        if e.is_connect() && unreachable(e) && !self.reached.load(Ordering::Relaxed) {
+            return AttemptError::Fatal(LlmError::Permanent {
+                status: 0,
+                message: format!("cannot connect to {url}: {}", error_chain(e)),
+                hint: "Check llm.base_url (it should end in the API version, e.g. https://api.openai.com/v1) and that \
+                       the server is running"
+                    .into(),
+            });
+        }
+        AttemptError::transient(Fault::Connection, format!("the connection to {url} failed: {}", error_chain(e)))
+    }
+
+    /// The whole body, within the size limit and the time left until `deadline`.
+    pub(crate) async fn body(
+        &self,
+        response: &mut reqwest::Response,
+        deadline: Instant,
+    ) -> Result<Vec<u8>, AttemptError> {
+        let mut bytes = Vec::new();
+        while let Some(chunk) = self.chunk(response, deadline).await? {
+            self.check_size(bytes.len() + chunk.len())?;
+            bytes.extend_from_slice(&chunk);
+        }
+        Ok(bytes)
+    }
+
+    /// The next piece of the body, or `None` at its end; a timeout past `deadline`.
+    pub(crate) async fn chunk(
+        &self,
+        response: &mut reqwest::Response,
+        deadline: Instant,
+    ) -> Result<Option<Vec<u8>>, AttemptError> {
+        match tokio::time::timeout_at(deadline, response.chunk()).await {
+            Err(_) => Err(AttemptError::transient(
+                Fault::Timeout,
+                "timed out reading the answer (llm.request_timeout_s)".into(),
+            )),
+            Ok(Ok(chunk)) => Ok(chunk.map(|c| c.to_vec())),
+            Ok(Err(e)) if e.is_timeout() => {
+                Err(AttemptError::transient(Fault::Timeout, "timed out reading the answer".into()))
+            }
+            Ok(Err(e)) => Err(AttemptError::transient(
+                Fault::Connection,
+                format!("connection lost mid-answer: {}", error_chain(&e)),
+            )),
+        }
+    }
+
+    pub(crate) fn check_size(&self, len: usize) -> Result<(), AttemptError> {
+        if len > self.max_response_bytes {
+            return Err(AttemptError::transient(
+                Fault::TooLarge,
+                format!("response over the {} byte limit (llm.max_response_bytes)", self.max_response_bytes),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A refused connection or a failed name lookup, somewhere in the error's chain.
+fn unreachable(e: &reqwest::Error) -> bool {
+    let mut source: Option<&(dyn std::error::Error + 'static)> = Some(e);
+    while let Some(s) = source {
+        if let Some(io) = s.downcast_ref::<std::io::Error>() {
+            if matches!(io.kind(), std::io::ErrorKind::ConnectionRefused | std::io::ErrorKind::AddrNotAvailable) {
+                return true;
+            }
+        }
+        // hyper-util's connector names its lookup failures so.
+        if s.to_string().starts_with("dns error") {
+            return true;
+        }
+        source = s.source();
+    }
+    false
+}
+
+pub(crate) fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut source = e.source();
+    while let Some(s) = source {
+        let part = s.to_string();
+        // reqwest and hyper repeat their source's words in their own.
+        if !text.contains(&part) {
+            text.push_str(": ");
+            text.push_str(&part);
+        }
+        source = s.source();
+    }
+    text
+}
+
+/// How long the server asks to wait: `retry-after-ms` (milliseconds; OpenAI's and Azure's) first,
+/// then `retry-after` as delta-seconds or as an HTTP date (relative to `now`).
+pub(crate) fn retry_after(headers: &reqwest::header::HeaderMap, now: SystemTime) -> Option<Duration> {
+    let header = |name: &str| headers.get(name).and_then(|v| v.to_str().ok());
+    if let Some(ms) = header("retry-after-ms").and_then(|v| v.trim().parse::<f64>().ok()) {
+        if ms.is_finite() && ms >= 0.0 {
+            return Some(Duration::from_secs_f64(ms / 1000.0));
+        }
+    }
+    header("retry-after").and_then(|v| parse_retry_after(v, now))
+}
+
+/// `Retry-After`: delta-seconds, or an HTTP date (IMF-fixdate, RFC 850 or asctime; a date in the past
+/// means now).
+pub(crate) fn parse_retry_after(value: &str, now: SystemTime) -> Option<Duration> {
+    let value = value.trim();
+    if let Ok(s) = value.parse::<f64>() {
+        return (s.is_finite() && s >= 0.0).then(|| Duration::from_secs_f64(s));
+    }
+    let at = parse_http_date(value)?;
+    Some(at.duration_since(now).unwrap_or(Duration::ZERO))
+}
+
+fn parse_http_date(value: &str) -> Option<SystemTime> {
+    // IMF-fixdate is RFC 2822 with GMT; RFC 850 and asctime dates are obsolete but still allowed.
+    let parsed = chrono::DateTime::parse_from_rfc2822(value)
+        .map(|d| d.timestamp())
+        .ok()
+        .or_else(|| {
+            chrono::NaiveDateTime::parse_from_str(value, "%A, %d-%b-%y %H:%M:%S GMT")
+                .ok()
+                .map(|d| d.and_utc().timestamp())
+        })
+        .or_else(|| {
+            chrono::NaiveDateTime::parse_from_str(value, "%a %b %e %H:%M:%S %Y").ok().map(|d| d.and_utc().timestamp())
+        })?;
+    let secs = u64::try_from(parsed).ok()?;
+    Some(SystemTime::UNIX_EPOCH + Duration::from_secs(secs))
+}
+
+/// One server-sent event: its `event:` name (if any) and its `data:` lines joined.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub(crate) struct SseEvent {
+    pub(crate) event: Option<String>,
+    pub(crate) data: String,
+}
+
+/// Splits a `text/event-stream` body into events as its bytes arrive (comment lines, such as
+/// OpenRouter's `: OPENROUTER PROCESSING` and DeepSeek's `: keep-alive`, are skipped).
+#[derive(Debug, Default)]
+pub(crate) struct SseReader {
+    pending: Vec<u8>,
+    current: SseEvent,
+    has_data: bool,
+}
+
+impl SseReader {
+    pub(crate) fn feed(&mut self, bytes: &[u8]) -> Vec<SseEvent> {
+        self.pending.extend_from_slice(bytes);
+        let mut events = Vec::new();
+        while let Some(end) = self.pending.iter().position(|&b| b == b'\n') {
+            let line: Vec<u8> = self.pending.drain(..=end).collect();
+            let line = String::from_utf8_lossy(&line);
+            let line = line.trim_end_matches(['\n', '\r']);
+            if line.is_empty() {
+                if self.has_data || self.current.event.is_some() {
+                    events.push(std::mem::take(&mut self.current));
+                    self.has_data = false;
+                }
+                continue;
+            }
+            if line.starts_with(':') {
+                continue;
+            }
+            let (field, value) =
+                line.split_once(':').map(|(f, v)| (f, v.strip_prefix(' ').unwrap_or(v))).unwrap_or((line, ""));
+            match field {
+                "event" => self.current.event = Some(value.to_string()),
+                "data" => {
+                    if self.has_data {
+                        self.current.data.push('\n');
+                    }
+                    self.current.data.push_str(value);
+                    self.has_data = true;
+                }
+                _ => {}
+            }
+        }
+        events
+    }
+
+    /// The event left when the stream ends without its blank line.
+    pub(crate) fn finish(&mut self) -> Option<SseEvent> {
+        let rest = std::mem::take(&mut self.pending);
+        let mut events = self.feed_tail(&rest);
+        events.pop()
+    }
+
+    fn feed_tail(&mut self, rest: &[u8]) -> Vec<SseEvent> {
+        let mut tail = rest.to_vec();
+        tail.extend_from_slice(b"\n\n");
+        self.feed(&tail)
+    }
+}
+
+/// The text of a JSON value that is either a string or a list of parts (`[{"type": "text", "text":
+/// ...}]`, as Mistral and some proxies send): the text parts joined, other parts (images, thinking)
+/// left out.
+pub(crate) fn text_of(value: &serde_json::Value) -> Option<String> {
+    match value {
+        serde_json::Value::String(s) => Some(s.clone()),
+        serde_json::Value::Array(parts) => Some(
+            parts
+                .iter()
+                .filter_map(|p| match p {
+                    serde_json::Value::String(s) => Some(s.as_str()),
+                    p if matches!(p["type"].as_str(), Some("text" | "output_text") | None) => p["text"].as_str(),
+                    _ => None,
+                })
+                .collect(),
+        ),
+        _ => None,
+    }
+}
+
+/// A provider's message, cut to a length that fits a line of the report.
+pub(crate) fn short(text: &str) -> String {
+    text.trim().chars().take(MAX_ERROR_CHARS).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn retry_after_reads_ms_seconds_and_dates() {
+        let now = SystemTime::UNIX_EPOCH + Duration::from_secs(1_445_412_480); // Wed, 21 Oct 2015 07:28:00 GMT
+        assert_eq!(parse_retry_after(" 3 ", now), Some(Duration::from_secs(3)));
+        assert_eq!(parse_retry_after("0.5", now), Some(Duration::from_millis(500)));
+        assert_eq!(parse_retry_after("Wed, 21 Oct 2015 07:28:30 GMT", now), Some(Duration::from_secs(30)));
+        assert_eq!(parse_retry_after("Wednesday, 21-Oct-15 07:29:00 GMT", now), Some(Duration::from_secs(60)));
+        assert_eq!(parse_retry_after("Wed Oct 21 07:28:10 2015", now), Some(Duration::from_secs(10)));
+        // A date in the past: now.
+        assert_eq!(parse_retry_after("Wed, 21 Oct 2015 07:00:00 GMT", now), Some(Duration::ZERO));
+        assert_eq!(parse_retry_after("-1", now), None);
+        assert_eq!(parse_retry_after("soon", now), None);
+        let mut headers = reqwest::header::HeaderMap::new();
+        headers.insert("retry-after", "1".parse().unwrap());
+        headers.insert("retry-after-ms", "2500".parse().unwrap());
+        assert_eq!(retry_after(&headers, now), Some(Duration::from_millis(2500)));
+    }
+
+    #[test]
+    fn sse_events_split_across_chunks_with_comments() {
+        let mut r = SseReader::default();
+        let mut got = r.feed(b": OPENROUTER PROCESSING\n\ndata: {\"a\"");
+        assert!(got.is_empty());
+        got.extend(r.feed(b":1}\r\n\r\nevent: message_stop\ndata: {}\n\ndata: [DONE]"));
+        got.extend(r.finish());
+        let data: Vec<&str> = got.iter().map(|e| e.data.as_str()).collect();
+        assert_eq!(data, ["{\"a\":1}", "{}", "[DONE]"]);
+        assert_eq!(got[1].event.as_deref(), Some("message_stop"));
+    }
+
+    #[test]
+    fn text_parts_are_joined_and_others_left_out() {
+        let v = serde_json::json!([{"type": "text", "text": "a"}, {"type": "image_url", "image_url": {}}, {"type": "text", "text": "b"}]);
+        assert_eq!(text_of(&v).as_deref(), Some("ab"));
+        assert_eq!(text_of(&serde_json::json!("x")).as_deref(), Some("x"));
+        assert_eq!(text_of(&serde_json::Value::Null), None);
+    }
+
+    #[test]
+    fn the_key_is_scrubbed_and_placeholders_are_not() {
+        let s = Scrubber::new(Some(&ApiKey("sk-abcdefgh123".into())));
+        assert_eq!(s.clean("Bearer sk-abcdefgh123 is bad"), "Bearer [the API key] is bad");
+        let placeholder = Scrubber::new(Some(&ApiKey("EMPTY".into())));
+        assert_eq!(placeholder.clean("EMPTY answer"), "EMPTY answer");
+    }
+}
