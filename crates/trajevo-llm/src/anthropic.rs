@@ -15,7 +15,7 @@ use serde_json::Value;
 use tokio::time::Instant;
 use trajevo_config::LlmConfig;
 
-use crate::http::{ApiKey, Http, Scrubber, SseReader, read_key, retry_after, short};
+use crate::http::{ApiKey, Http, Scrubber, SseReader, key_hint, read_key, retry_after, short};
 use crate::layers::{Layers, Parsed, Reply};
 use crate::retry::{AttemptError, Usage};
 use crate::status::{ErrorInfo, failure};
@@ -34,7 +34,7 @@ pub struct AnthropicClient {
     layers: Arc<Layers>,
     base_url: String,
     key: Option<ApiKey>,
-    key_env: String,
+    key_hint: String,
     policy: RetryPolicy,
     stream: bool,
     max_tokens: u32,
@@ -47,8 +47,8 @@ impl AnthropicClient {
             http: Arc::new(Http::new(config)?),
             layers: Arc::new(Layers::new(config, meter, Scrubber::new(key.as_ref()))),
             base_url: config.base_url.trim_end_matches('/').to_string(),
+            key_hint: key_hint(key.as_ref(), &config.api_key_env),
             key,
-            key_env: config.api_key_env.clone(),
             policy: RetryPolicy::new(config.max_retries),
             stream: config.stream,
             max_tokens: config.max_tokens.unwrap_or(DEFAULT_MAX_TOKENS),
@@ -57,6 +57,18 @@ impl AnthropicClient {
 
     pub fn with_policy(mut self, policy: RetryPolicy) -> AnthropicClient {
         self.policy = policy;
+        self
+    }
+
+    /// Uses `key` instead of the one `llm.api_key_env` names (for a program that holds its key
+    /// elsewhere). Call it before cloning the client.
+    pub fn with_api_key(mut self, key: impl Into<String>) -> AnthropicClient {
+        let key = ApiKey(key.into());
+        Arc::get_mut(&mut self.layers)
+            .expect("with_api_key is called before the client is cloned")
+            .set_scrubber(Scrubber::new(Some(&key)));
+        self.key_hint = key_hint(Some(&key), "");
+        self.key = Some(key);
         self
     }
 
@@ -116,7 +128,7 @@ impl AnthropicClient {
         let value: Option<Value> = serde_json::from_str(&text).ok();
         if let Some(info) = value.as_ref().and_then(error_info) {
             let status = if status == 200 { info.implied_status() } else { status };
-            return Err(failure(status, &info, wait, None, &self.key_env));
+            return Err(failure(status, &info, wait, None, &self.key_hint));
         }
         if status != 200 {
             return Err(failure(
@@ -124,7 +136,7 @@ impl AnthropicClient {
                 &ErrorInfo { message: short(&text), ..ErrorInfo::default() },
                 wait,
                 None,
-                &self.key_env,
+                &self.key_hint,
             ));
         }
         let Some(value) = value else {
@@ -176,7 +188,7 @@ impl AnthropicClient {
                     "message_stop" => stopped = true,
                     "error" => {
                         let info = error_info(&data).unwrap_or_default();
-                        return Err(failure(info.implied_status(), &info, None, None, &self.key_env));
+                        return Err(failure(info.implied_status(), &info, None, None, &self.key_hint));
                     }
                     _ => {}
                 }

@@ -43,6 +43,17 @@ pub(crate) fn read_key(config: &LlmConfig, keyless_servers: &str) -> Result<Opti
     }
 }
 
+/// What to check when a provider refuses the key (HTTP 401): where it came from, or that none was sent.
+pub(crate) fn key_hint(key: Option<&ApiKey>, key_env: &str) -> String {
+    match (key, key_env.is_empty()) {
+        (None, _) => "No API key was sent (llm.api_key_env is empty): set llm.api_key_env to the variable that holds \
+                      the key"
+            .into(),
+        (Some(_), false) => format!("Check the API key in ${key_env} (llm.api_key_env)"),
+        (Some(_), true) => "Check the API key given to the client".into(),
+    }
+}
+
 /// Removes the key from text a server sent back (an error that quotes the `Authorization` header, an
 /// echoing proxy) before it is shown, journaled or kept: the key is a secret even from the run folder.
 #[derive(Clone, Default)]

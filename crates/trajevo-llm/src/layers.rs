@@ -113,6 +113,10 @@ impl Layers {
         &self.meter
     }
 
+    pub(crate) fn set_scrubber(&mut self, scrub: Scrubber) {
+        self.scrub = scrub;
+    }
+
     fn halted(&self) -> Option<LlmError> {
         self.halt.borrow().clone()
     }

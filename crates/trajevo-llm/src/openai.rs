@@ -12,7 +12,7 @@ use serde_json::Value;
 use tokio::time::Instant;
 use trajevo_config::LlmConfig;
 
-use crate::http::{ApiKey, Http, Scrubber, SseReader, read_key, retry_after, short, text_of};
+use crate::http::{ApiKey, Http, Scrubber, SseReader, key_hint, read_key, retry_after, short, text_of};
 use crate::layers::{Layers, Parsed, Reply};
 use crate::retry::{AttemptError, Usage};
 use crate::status::{ErrorInfo, failure};
@@ -25,7 +25,7 @@ pub struct OpenAiClient {
     layers: Arc<Layers>,
     base_url: String,
     key: Option<ApiKey>,
-    key_env: String,
+    key_hint: String,
     policy: RetryPolicy,
     stream: bool,
     max_tokens: Option<u32>,
@@ -39,8 +39,8 @@ impl OpenAiClient {
             http: Arc::new(Http::new(config)?),
             layers: Arc::new(Layers::new(config, meter, Scrubber::new(key.as_ref()))),
             base_url: base_url.trim_end_matches('/').to_string(),
+            key_hint: key_hint(key.as_ref(), &config.api_key_env),
             key,
-            key_env: config.api_key_env.clone(),
             policy: RetryPolicy::new(config.max_retries),
             stream: config.stream,
             max_tokens: config.max_tokens,
@@ -49,6 +49,18 @@ impl OpenAiClient {
 
     pub fn with_policy(mut self, policy: RetryPolicy) -> OpenAiClient {
         self.policy = policy;
+        self
+    }
+
+    /// Uses `key` instead of the one `llm.api_key_env` names (for a program that holds its key
+    /// elsewhere). Call it before cloning the client.
+    pub fn with_api_key(mut self, key: impl Into<String>) -> OpenAiClient {
+        let key = ApiKey(key.into());
+        Arc::get_mut(&mut self.layers)
+            .expect("with_api_key is called before the client is cloned")
+            .set_scrubber(Scrubber::new(Some(&key)));
+        self.key_hint = key_hint(Some(&key), "");
+        self.key = Some(key);
         self
     }
 
@@ -105,11 +117,11 @@ impl OpenAiClient {
         let wait = wait.or_else(|| value.as_ref().and_then(google_retry_delay));
         if let Some(info) = value.as_ref().and_then(error_info) {
             let status = if status == 200 { info.implied_status() } else { status };
-            return Err(failure(status, &info, wait, value.as_ref().and_then(usage), &self.key_env));
+            return Err(failure(status, &info, wait, value.as_ref().and_then(usage), &self.key_hint));
         }
         if status != 200 {
             let info = ErrorInfo { message: short(text), ..ErrorInfo::default() };
-            return Err(failure(status, &info, wait, None, &self.key_env));
+            return Err(failure(status, &info, wait, None, &self.key_hint));
         }
         let Some(value) = value else {
             let e = serde_json::from_str::<Value>(text).err().map(|e| e.to_string()).unwrap_or_default();
@@ -126,7 +138,7 @@ impl OpenAiClient {
         };
         // OpenRouter reports a provider failing mid-answer in the choice itself.
         if let Some(info) = choice.get("error").and_then(error_object) {
-            return Err(failure(info.implied_status(), &info, wait, usage, &self.key_env));
+            return Err(failure(info.implied_status(), &info, wait, usage, &self.key_hint));
         }
         let message = &choice["message"];
         let finish_reason = choice["finish_reason"].as_str().map(str::to_string);
@@ -157,7 +169,7 @@ impl OpenAiClient {
                 None => sse.finish().into_iter().collect(),
             };
             for event in events {
-                acc.event(&event.data, &self.key_env)?;
+                acc.event(&event.data, &self.key_hint)?;
             }
             if chunk.is_none() || acc.done {
                 break;
@@ -192,7 +204,7 @@ struct Stream {
 }
 
 impl Stream {
-    fn event(&mut self, data: &str, key_env: &str) -> Result<(), AttemptError> {
+    fn event(&mut self, data: &str, key_hint: &str) -> Result<(), AttemptError> {
         if data.trim() == "[DONE]" {
             self.done = true;
             return Ok(());
@@ -202,14 +214,14 @@ impl Stream {
         })?;
         // An error mid-stream (OpenRouter, LiteLLM): classified like an error response.
         if let Some(info) = error_info(&chunk) {
-            return Err(failure(info.implied_status(), &info, None, usage(&chunk).or(self.usage), key_env));
+            return Err(failure(info.implied_status(), &info, None, usage(&chunk).or(self.usage), key_hint));
         }
         if let Some(u) = usage(&chunk) {
             self.usage = Some(u);
         }
         let Some(choice) = chunk.pointer("/choices/0") else { return Ok(()) };
         if let Some(info) = choice.get("error").and_then(error_object) {
-            return Err(failure(info.implied_status(), &info, None, self.usage, key_env));
+            return Err(failure(info.implied_status(), &info, None, self.usage, key_hint));
         }
         let delta = &choice["delta"];
         self.content.push_str(&text_of(&delta["content"]).unwrap_or_default());

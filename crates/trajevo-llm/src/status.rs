@@ -74,13 +74,14 @@ impl ErrorInfo {
     }
 }
 
-/// What an error with `status` (the HTTP status, or what a 200's error body implies) means.
+/// What an error with `status` (the HTTP status, or what a 200's error body implies) means;
+/// `key_hint` says what to check when the key is refused.
 pub(crate) fn failure(
     status: u16,
     info: &ErrorInfo,
     retry_after: Option<Duration>,
     usage: Option<Usage>,
-    key_env: &str,
+    key_hint: &str,
 ) -> AttemptError {
     let message = info.message.clone();
     let permanent = |hint: String| AttemptError::Fatal(LlmError::Permanent { status, message: message.clone(), hint });
@@ -104,10 +105,7 @@ pub(crate) fn failure(
         return AttemptError::Transient { fault, retry_after, message: format!("{what}: {message}"), usage };
     }
     permanent(match status {
-        401 if key_env.is_empty() => {
-            "No API key was sent (llm.api_key_env is empty): set llm.api_key_env to the variable that holds the key".into()
-        }
-        401 => format!("Check the API key in ${key_env} (llm.api_key_env)"),
+        401 => key_hint.to_string(),
         403 => "The key has no access to this model or endpoint (or the provider refuses it from here)".into(),
         404 => "Model or URL not found: check llm.model and llm.base_url (it should end in /v1 or the provider's equivalent)"
             .into(),
@@ -142,7 +140,7 @@ mod tests {
         assert!(matches!(&q, AttemptError::Fatal(e) if e.to_string().contains("credit")));
         let c = failure(400, &info(None, None, "prompt is too long: 210000 tokens > 200000 maximum"), None, None, "K");
         assert!(matches!(&c, AttemptError::Fatal(e) if e.to_string().contains("context window")));
-        let k = failure(401, &info(None, None, "no key"), None, None, "");
-        assert!(matches!(&k, AttemptError::Fatal(e) if e.to_string().contains("llm.api_key_env is empty")));
+        let k = failure(401, &info(None, None, "no key"), None, None, "Check the key");
+        assert!(matches!(&k, AttemptError::Fatal(e) if e.to_string().ends_with("no key. Check the key.")), "{k:?}");
     }
 }

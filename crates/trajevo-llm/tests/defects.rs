@@ -298,9 +298,6 @@ const KEY: &str = "sk-test-0123456789abcdef-SECRET";
 /// Defect 9: The key never shows, even when the server echoes it back (in an error or in an answer).
 #[tokio::test]
 async fn d9_the_api_key_is_scrubbed_from_what_the_server_echoes() {
-    // SAFETY (edition 2024): set before any thread of this test reads the environment; the name is
-    // this test's own.
-    unsafe { std::env::set_var("TRAJEVO_TEST_ECHO_KEY", KEY) };
     let echo = |code: u16| {
         move |_: usize, request: &str| {
             let auth = request.lines().find(|l| l.to_ascii_lowercase().starts_with("authorization:")).unwrap_or("");
@@ -309,10 +306,11 @@ async fn d9_the_api_key_is_scrubbed_from_what_the_server_echoes() {
             status(code, &[], &body)
         }
     };
-    let config = LlmConfig { api_key_env: "TRAJEVO_TEST_ECHO_KEY".into(), ..LlmConfig::default() };
+    // The key as the environment would give it (the binary's tests read it from there).
+    let config = config();
     for code in [401, 500] {
         let server = Scripted::start_with(echo(code)).await;
-        let c = client(&server.url, &config, meter(), 1);
+        let c = client(&server.url, &config, meter(), 1).with_api_key(KEY);
         let err = c.chat(request("x")).await.unwrap_err();
         assert!(server.request(0).contains(KEY), "the key was not sent");
         assert!(!err.to_string().contains(KEY) && !format!("{err:?}").contains(KEY), "HTTP {code}: {err}");
@@ -322,7 +320,7 @@ async fn d9_the_api_key_is_scrubbed_from_what_the_server_echoes() {
         ok(&completion(&format!("you sent {}", auth.trim())))
     })
     .await;
-    let answer = client(&server.url, &config, meter(), 0).chat(request("x")).await.unwrap();
+    let answer = client(&server.url, &config, meter(), 0).with_api_key(KEY).chat(request("x")).await.unwrap();
     assert!(!answer.content.contains(KEY), "{}", answer.content);
 }
 
