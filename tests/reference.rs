@@ -1,5 +1,5 @@
-//! The evaluator reproduces the reference protocol: scene counts (SPEC §2) and the CVM / CVM-S figures
-//! on every test split (SPEC §3, to ±0.005).
+//! The evaluator reproduces the reference protocol: scene counts (`docs/protocol.md`, Scenes) and the CVM / CVM-S figures
+//! on every test split (`docs/protocol.md`, Reference figures, to ±0.005).
 
 mod common;
 
@@ -9,7 +9,7 @@ use std::time::Duration;
 use trajevo_data::{Part, Split, load_split};
 use trajevo_eval::{BASELINES, EvalTarget, Status};
 
-/// SPEC §2: scenes per split and part.
+/// `docs/protocol.md`: scenes per split and part.
 const SCENE_COUNTS: [(Split, [usize; 3]); 5] = [
     (Split::Eth, [2785, 660, 70]),
     (Split::Hotel, [2594, 621, 301]),
@@ -18,7 +18,7 @@ const SCENE_COUNTS: [(Split, [usize; 3]); 5] = [
     (Split::Zara2, [2112, 501, 921]),
 ];
 
-/// SPEC §3: (split, CVM minADE, minFDE, CVM-S minADE, minFDE) on the test parts.
+/// `docs/protocol.md`: (split, CVM minADE, minFDE, CVM-S minADE, minFDE) on the test parts.
 const REFERENCE: [(Split, f64, f64, f64, f64); 6] = [
     (Split::Eth, 1.0139, 2.2369, 0.9246, 2.0158),
     (Split::Hotel, 0.3186, 0.6120, 0.2689, 0.5105),

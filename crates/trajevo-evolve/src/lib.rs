@@ -1,4 +1,4 @@
-//! The evolutionary search of trajevo-rs (TrajEvo, SPEC §4) for one held-out split.
+//! The evolutionary search of trajevo-rs (TrajEvo, `docs/method.md`) for one held-out split.
 //!
 //! A [`Search`] owns the LLM client, the evaluator, the split's fitness and test scenes and the
 //! [`RunDir`]. It asks the LLM through the prompt templates of `prompts/`, pulls code out of the

@@ -1,4 +1,4 @@
-//! The TrajEvo loop (SPEC §4): seed, initial population, then generations of selection, short-term
+//! The TrajEvo loop (`docs/method.md`): seed, initial population, then generations of selection, short-term
 //! reflection, crossover, long-term reflection and CGES mutation; the held-out test part is scored
 //! once, at the end, for the final best.
 //!
