@@ -153,7 +153,7 @@ pub(crate) struct EvaluatorArgs {
     /// Address-space cap per candidate, MiB.
     #[arg(long, default_value_t = 4096, value_name = "MIB")]
     pub memory_mb: u64,
-    /// Candidates evaluated at once (default: one per core).
+    /// Workers (default: one per core; `eval` splits its candidate's scenes across them).
     #[arg(long)]
     pub workers: Option<usize>,
     #[command(flatten)]

@@ -1,9 +1,11 @@
-use std::sync::{Arc, OnceLock};
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Instant;
 
 use trajevo_data::{Part, SceneSet, Split};
-use trajevo_metrics::{MetricMode, MetricsError, Summary, score_batch};
-use trajevo_python::{CandidateExecutor, ExecutorError, Failure, FailureKind, Limits, ObsBatch, SAMPLES};
+use trajevo_metrics::{MetricMode, MetricsError, SceneScore, Summary, score_batch};
+use trajevo_python::{CandidateExecutor, ExecutorError, Failure, FailureKind, Limits, ObsBatch, RunOutcome, SAMPLES};
 
 use crate::EvalCache;
 
@@ -15,13 +17,55 @@ pub struct EvalTarget {
     batch: Arc<ObsBatch>,
     agents: Vec<u32>,
     fingerprint: OnceLock<String>,
+    /// The scenes cut into n contiguous shards, per n, made when first asked for.
+    shards: Mutex<HashMap<usize, Arc<Vec<Shard>>>>,
 }
+
+/// A contiguous run of a target's scenes, evaluated by a worker of its own.
+struct Shard {
+    first: usize,
+    batch: Arc<ObsBatch>,
+    scenes: Arc<SceneSet>,
+}
+
+/// A shard has at least this many scenes: below, a second worker costs more than it saves.
+const MIN_SHARD_SCENES: usize = 50;
 
 impl EvalTarget {
     pub fn new(split: Split, part: Part, scenes: SceneSet) -> EvalTarget {
         let agents = scenes.agent_counts();
         let batch = Arc::new(ObsBatch::with_origins(agents.clone(), scenes.obs.clone(), scenes.origins()));
-        EvalTarget { split, part, scenes: Arc::new(scenes), batch, agents, fingerprint: OnceLock::new() }
+        EvalTarget {
+            split,
+            part,
+            scenes: Arc::new(scenes),
+            batch,
+            agents,
+            fingerprint: OnceLock::new(),
+            shards: Mutex::new(HashMap::new()),
+        }
+    }
+
+    /// The scenes in `n` contiguous shards of (nearly) equal scene counts.
+    fn shards(&self, n: usize) -> Arc<Vec<Shard>> {
+        let mut cache = self.shards.lock().expect("shard cache");
+        cache
+            .entry(n)
+            .or_insert_with(|| {
+                let total = self.scenes.len();
+                let per = total.div_ceil(n);
+                let shards = (0..total)
+                    .step_by(per.max(1))
+                    .map(|first| {
+                        let indices: Vec<usize> = (first..(first + per).min(total)).collect();
+                        let scenes = self.scenes.select(&indices);
+                        let batch = ObsBatch::with_origins(scenes.agent_counts(), scenes.obs.clone(), scenes.origins());
+                        Shard { first, batch: Arc::new(batch), scenes: Arc::new(scenes) }
+                    })
+                    .collect();
+                Arc::new(shards)
+            })
+            .clone()
     }
 
     /// A hash of exactly these scenes (observations, futures, agents), for cache keys.
@@ -77,17 +121,22 @@ pub enum EvalError {
     Join(String),
 }
 
-/// Runs candidates through an executor and scores them.
+/// Runs candidates through an executor and scores them. When fewer candidates are being evaluated
+/// than the executor has workers, a candidate's scenes are split across the idle workers and the
+/// results merged scene by scene, in order: the same figures as one worker (every scene's call starts
+/// from the same reseeded RNG), in a fraction of the time.
 pub struct Evaluator<E> {
     executor: E,
     limits: Limits,
     mode: MetricMode,
     cache: Option<EvalCache>,
+    /// Evaluations under way (they share the workers).
+    pending: AtomicUsize,
 }
 
 impl<E: CandidateExecutor> Evaluator<E> {
     pub fn new(executor: E, limits: Limits, mode: MetricMode) -> Evaluator<E> {
-        Evaluator { executor, limits, mode, cache: None }
+        Evaluator { executor, limits, mode, cache: None, pending: AtomicUsize::new(0) }
     }
 
     /// Results are looked up in, and stored to, `cache`.
@@ -123,32 +172,10 @@ impl<E: CandidateExecutor> Evaluator<E> {
 
     async fn run(&self, source: &str, target: &EvalTarget) -> Result<EvalReport, EvalError> {
         let started = Instant::now();
-        let execution = self.executor.execute(source, &target.batch, &self.limits).await?;
-        let outcome = execution.outcome;
-        let mut failure = outcome.failure.clone();
-        let mut summary = None;
-        if let Some(predictions) = execution.predictions {
-            let scenes = target.scenes.clone();
-            let agents = target.agents.clone();
-            let mode = self.mode;
-            // Scoring is CPU work: off the async threads. The lease moves along and is dropped there,
-            // which hands the worker back.
-            let scored = tokio::task::spawn_blocking(move || {
-                let result = score_batch(predictions.as_slice(), &scenes.fut, &agents, SAMPLES, mode);
-                drop(predictions);
-                result.map(|scores| Summary::from_scores(&scores, mode, SAMPLES, scenes.total_agents()))
-            })
-            .await
-            .map_err(|e| EvalError::Join(e.to_string()))?;
-            match scored {
-                Ok(s) => summary = Some(s),
-                // The child checks finiteness too; this catches a tampered buffer.
-                Err(e @ MetricsError::NonFinite { .. }) => {
-                    failure = Some(Failure { kind: FailureKind::NonFinite, message: e.to_string() })
-                }
-                Err(e) => failure = Some(Failure { kind: FailureKind::BadOutput, message: e.to_string() }),
-            }
-        }
+        let pending = self.pending.fetch_add(1, Ordering::SeqCst) + 1;
+        let result = self.run_shards(source, target, pending).await;
+        self.pending.fetch_sub(1, Ordering::SeqCst);
+        let (outcome, failure, summary) = result?;
         let scenes = target.scenes.len();
         Ok(EvalReport {
             split: target.split,
@@ -170,4 +197,99 @@ impl<E: CandidateExecutor> Evaluator<E> {
             rounds: outcome.rounds,
         })
     }
+
+    /// How many shards a candidate gets: the workers not taken by other evaluations under way, and
+    /// no shard under `MIN_SHARD_SCENES` scenes. Timing scene by scene stays on one worker.
+    fn shard_count(&self, scenes: usize, pending: usize) -> usize {
+        if self.limits.time_scenes {
+            return 1;
+        }
+        (self.executor.workers() / pending.max(1)).min(scenes / MIN_SHARD_SCENES).max(1)
+    }
+
+    async fn run_shards(
+        &self,
+        source: &str,
+        target: &EvalTarget,
+        pending: usize,
+    ) -> Result<(RunOutcome, Option<Failure>, Option<Summary>), EvalError> {
+        let n = self.shard_count(target.scenes.len(), pending);
+        let (shards, whole);
+        let parts: Vec<(usize, &Arc<ObsBatch>, &Arc<SceneSet>)> = if n == 1 {
+            whole = [(0, &target.batch, &target.scenes)];
+            whole.to_vec()
+        } else {
+            shards = target.shards(n);
+            shards.iter().map(|s| (s.first, &s.batch, &s.scenes)).collect()
+        };
+        type ShardRun = Result<(usize, RunOutcome, Option<Vec<SceneScore>>), EvalError>;
+        let runs = futures_util::future::join_all(parts.iter().map(|&(first, batch, scenes)| async move {
+            let execution = self.executor.execute(source, batch, &self.limits).await?;
+            let mut outcome = execution.outcome;
+            let Some(predictions) = execution.predictions else { return ShardRun::Ok((first, outcome, None)) };
+            let (scenes, mode) = (scenes.clone(), self.mode);
+            // Scoring is CPU work: off the async threads. The lease moves along and is dropped there,
+            // which hands the worker back.
+            let scored = tokio::task::spawn_blocking(move || {
+                let agents = scenes.agent_counts();
+                let result = score_batch(predictions.as_slice(), &scenes.fut, &agents, SAMPLES, mode);
+                drop(predictions);
+                result
+            })
+            .await
+            .map_err(|e| EvalError::Join(e.to_string()))?;
+            match scored {
+                Ok(scores) => Ok((first, outcome, Some(scores))),
+                // The worker checks finiteness too; this catches a tampered buffer.
+                Err(e) => {
+                    let kind = if matches!(e, MetricsError::NonFinite { .. }) {
+                        FailureKind::NonFinite
+                    } else {
+                        FailureKind::BadOutput
+                    };
+                    outcome.failure = Some(Failure { kind, message: e.to_string() });
+                    Ok((first, outcome, None))
+                }
+            }
+        }))
+        .await;
+        let mut merged = RunOutcome::default();
+        let mut scores: Vec<SceneScore> = Vec::with_capacity(target.scenes.len());
+        let mut failure = None;
+        let mut complete = true;
+        let mut call_seconds = Some(0.0);
+        for run in runs {
+            let (first, outcome, shard_scores) = run?;
+            // The first failing shard in scene order speaks for the candidate, with its scene numbers.
+            if failure.is_none() {
+                failure = outcome.failure.clone().map(|f| if n > 1 { renumber(f, first) } else { f });
+            }
+            call_seconds = call_seconds.zip(outcome.call_seconds).map(|(a, b)| a + b);
+            merged.output.push_str(&outcome.output);
+            merged.output_bytes += outcome.output_bytes;
+            merged.max_rss_kb = merged.max_rss_kb.max(outcome.max_rss_kb);
+            merged.rounds += outcome.rounds;
+            merged.scenes_done += outcome.scenes_done;
+            merged.scene_seconds.extend(outcome.scene_seconds);
+            match shard_scores {
+                Some(s) => scores.extend(s),
+                None => complete = false,
+            }
+        }
+        merged.call_seconds = if failure.is_none() { call_seconds } else { None };
+        let summary = (complete && failure.is_none())
+            .then(|| Summary::from_scores(&scores, self.mode, SAMPLES, target.scenes.total_agents()));
+        Ok((merged, failure, summary))
+    }
+}
+
+/// A shard's failure in the whole target's scene numbers.
+fn renumber(failure: Failure, first: usize) -> Failure {
+    let message = match failure.message.strip_prefix("scene ").and_then(|rest| rest.split_once(':')) {
+        Some((n, rest)) if n.parse::<usize>().is_ok() => {
+            format!("scene {}:{rest}", n.parse::<usize>().expect("checked") + first)
+        }
+        _ => failure.message,
+    };
+    Failure { message, ..failure }
 }

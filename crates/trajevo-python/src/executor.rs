@@ -185,6 +185,12 @@ impl Drop for Predictions {
 /// Runs candidate sources over a split's observations. The fork-server is the backend today; an
 /// own-GIL subinterpreter backend can implement this trait once numpy and pyo3 support it.
 pub trait CandidateExecutor: Send + Sync {
+    /// Candidates this executor runs at once (an evaluator splits one candidate across them when
+    /// it is alone).
+    fn workers(&self) -> usize {
+        1
+    }
+
     fn execute(
         &self,
         source: &str,
@@ -242,6 +248,10 @@ impl ForkServer {
 }
 
 impl CandidateExecutor for ForkServer {
+    fn workers(&self) -> usize {
+        ForkServer::workers(self)
+    }
+
     async fn execute(&self, source: &str, batch: &Arc<ObsBatch>, limits: &Limits) -> Result<Execution, ExecutorError> {
         let (permit, mut worker) = self.checkout().await?;
         let len = batch.prediction_len();

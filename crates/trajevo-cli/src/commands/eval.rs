@@ -13,7 +13,8 @@ pub(crate) async fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
     let root = super::data_dir(&args.evaluator.data);
     let scenes = trajevo_data::load_split(&root, args.split, args.part)?;
     let target = EvalTarget::new(args.split, args.part, scenes);
-    let evaluator = super::evaluator(&args.evaluator, 1, 20.0)?;
+    // Every core: the candidate's scenes are split across the workers (same figures as one).
+    let evaluator = super::evaluator(&args.evaluator, usize::MAX, 20.0)?;
     let report = evaluator.evaluate(&source, &target).await.context("evaluation failed")?;
 
     if args.json {
