@@ -307,7 +307,8 @@ impl Config {
         if e.init_pop_size == 0 {
             return bad("evolution.init_pop_size", "must be at least 1".into());
         }
-        if self.run.budget <= e.init_pop_size as u32 {
+        // The seed and the initial population come first; a budget they use up leaves no generation.
+        if self.run.budget <= e.init_pop_size as u32 + 1 {
             return bad(
                 "run.budget",
                 format!(
@@ -498,6 +499,8 @@ mod tests {
             ("[run]\n", "run.split"),
             ("[run]\nsplit = \"sdd\"\n", "run.split"),
             ("[run]\nsplit = \"eth\"\nbudget = 5\n", "run.budget"),
+            // 1 + init_pop_size (8) = 9 leaves no room for a generation.
+            ("[run]\nsplit = \"eth\"\nbudget = 9\n", "run.budget"),
             ("[run]\nsplit = \"eth\"\n[data]\nfitness_part = \"test\"\n", "data.fitness_part"),
             ("[run]\nsplit = \"eth\"\n[llm]\ntemperature = 3.0\n", "llm.temperature"),
             ("[run]\nsplit = \"eth\"\n[llm]\nbase_url = \"api.openai.com\"\n", "llm.base_url"),

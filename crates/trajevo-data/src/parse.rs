@@ -15,8 +15,9 @@ pub struct Row {
 const COLUMNS: [&str; 4] = ["frame", "ped_id", "x", "y"];
 
 /// Reads a Social-GAN text file: four whitespace-separated (normally tab) numeric columns
-/// `frame ped_id x y` per line. Blank lines are allowed; anything else malformed is an error naming
-/// the file and line.
+/// `frame ped_id x y` per line. Blank lines at the end are allowed; a blank line between rows (a
+/// row lost) and anything else malformed is an error naming the file and line. Positions must fit
+/// float32, the type candidates get them in.
 pub fn parse_file(path: &Path) -> Result<Vec<Row>, DataError> {
     let text = std::fs::read_to_string(path).map_err(|source| DataError::Io { path: path.to_path_buf(), source })?;
     parse_str(&text, path)
@@ -25,10 +26,15 @@ pub fn parse_file(path: &Path) -> Result<Vec<Row>, DataError> {
 /// [`parse_file`] on text already in memory; `path` is only used in messages.
 pub fn parse_str(text: &str, path: &Path) -> Result<Vec<Row>, DataError> {
     let mut rows = Vec::new();
+    let mut blank = None;
     for (index, raw) in text.lines().enumerate() {
         let line = index + 1;
         if raw.trim().is_empty() {
+            blank = blank.or(Some(line));
             continue;
+        }
+        if let Some(line) = blank {
+            return Err(DataError::BlankLine { path: path.to_path_buf(), line });
         }
         let fields: Vec<&str> = raw.split_whitespace().collect();
         if fields.len() != COLUMNS.len() {
@@ -45,6 +51,16 @@ pub fn parse_str(text: &str, path: &Path) -> Result<Vec<Row>, DataError> {
             })?;
             if !parsed.is_finite() {
                 return Err(DataError::NotFinite {
+                    path: path.to_path_buf(),
+                    line,
+                    column: column + 1,
+                    name: COLUMNS[column],
+                    value: field.to_string(),
+                });
+            }
+            // x and y reach candidates as float32: a value it cannot hold is the data's fault.
+            if column >= 2 && !(parsed as f32).is_finite() {
+                return Err(DataError::NotFloat32 {
                     path: path.to_path_buf(),
                     line,
                     column: column + 1,
@@ -72,10 +88,30 @@ mod tests {
     }
 
     #[test]
-    fn reads_tabs_and_skips_blank_lines() {
-        let rows = parse("10\t1.0\t8.46\t3.59\n\n20\t2.0\t-1.5\t0\n").unwrap();
+    fn reads_tabs_and_tolerates_blank_lines_at_the_end() {
+        let rows = parse("10\t1.0\t8.46\t3.59\n20\t2.0\t-1.5\t0\n\n \n").unwrap();
         assert_eq!(rows.len(), 2);
-        assert_eq!(rows[1], Row { frame: 20.0, ped: 2.0, x: -1.5, y: 0.0, line: 3 });
+        assert_eq!(rows[1], Row { frame: 20.0, ped: 2.0, x: -1.5, y: 0.0, line: 2 });
+    }
+
+    /// Issue 16, 9: a blank line between rows is a row lost, not nothing.
+    #[test]
+    fn a_blank_line_between_rows_is_an_error_with_its_line() {
+        let err = parse("10\t1.0\t8.46\t3.59\n\t\n20\t2.0\t-1.5\t0\n").unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.starts_with("t.txt:2:") && msg.contains("blank"), "{msg}");
+    }
+
+    /// Issue 16, 5: values are handed to candidates as float32; one that float32 cannot hold is the
+    /// data's fault, said with its file and line.
+    #[test]
+    fn values_beyond_float32_are_rejected_with_their_line() {
+        for bad in ["1e300", "-3.5e38", "4e38"] {
+            let err = parse(&format!("10\t1\t2\t3\n20\t1\t{bad}\t3\n")).unwrap_err();
+            let msg = err.to_string();
+            assert!(msg.starts_with("t.txt:2:") && msg.contains("float32") && msg.contains(bad), "{bad}: {msg}");
+        }
+        assert!(parse("10\t1\t3.0e38\t3\n").is_ok());
     }
 
     #[test]

@@ -1,7 +1,7 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use crate::{DataError, Part, Row, Split, parse_file};
+use crate::{DataError, Manifest, Part, Row, Split, parse_file};
 
 /// Observed frames per scene (3.2 s at 2.5 fps).
 pub const OBS_LEN: usize = 8;
@@ -211,6 +211,7 @@ pub fn load_split(root: &Path, split: Split, part: Part) -> Result<SceneSet, Dat
     if files.is_empty() {
         return Err(DataError::EmptyDir { path: dir });
     }
+    check_complete(root, &dir, &files)?;
     files.sort();
     let mut set = SceneSet::default();
     for path in files {
@@ -218,6 +219,27 @@ pub fn load_split(root: &Path, split: Split, part: Part) -> Result<SceneSet, Dat
         set.append(build_scenes(&rows, &path)?);
     }
     Ok(set)
+}
+
+/// A folder holding benchmark files (names the checksum manifest lists) must hold all of them: one
+/// missing would quietly shrink the split. Folders of other files are taken as they are.
+fn check_complete(root: &Path, dir: &Path, files: &[PathBuf]) -> Result<(), DataError> {
+    let Ok(rel) = dir.strip_prefix(root) else { return Ok(()) };
+    let prefix = format!("{}/", rel.to_string_lossy());
+    let listed: Vec<String> = Manifest::builtin()
+        .entries
+        .into_iter()
+        .filter_map(|e| e.path.strip_prefix(&prefix).filter(|name| !name.contains('/')).map(str::to_string))
+        .collect();
+    let present: Vec<String> =
+        files.iter().filter_map(|f| f.file_name()).map(|n| n.to_string_lossy().into_owned()).collect();
+    if !present.iter().any(|p| listed.contains(p)) {
+        return Ok(());
+    }
+    match listed.into_iter().find(|name| !present.contains(name)) {
+        Some(file) => Err(DataError::MissingFile { dir: dir.to_path_buf(), file }),
+        None => Ok(()),
+    }
 }
 
 #[cfg(test)]
@@ -317,6 +339,26 @@ mod tests {
         let err = load_split(dir.path(), Split::Zara1, Part::Test).unwrap_err();
         assert!(matches!(err, DataError::EmptyDir { .. }), "{err:?}");
         assert!(matches!(load_split(dir.path(), Split::Sdd, Part::Train), Err(DataError::SddPart(_))));
+    }
+
+    /// Issue 16, 9: a benchmark folder with one of its files missing is an error, not a smaller set.
+    #[test]
+    fn a_missing_benchmark_file_is_an_error_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let part = dir.path().join("eth_ucy/eth/val");
+        std::fs::create_dir_all(&part).unwrap();
+        let listed: Vec<String> = crate::Manifest::builtin()
+            .entries
+            .into_iter()
+            .filter_map(|e| e.path.strip_prefix("eth_ucy/eth/val/").map(str::to_string))
+            .collect();
+        assert!(listed.len() > 2, "{listed:?}");
+        for name in &listed[1..] {
+            std::fs::write(part.join(name), file(&[(1, 0, 20), (2, 0, 20)])).unwrap();
+        }
+        assert!(load_split(dir.path(), Split::Eth, Part::Val).is_err_and(|e| e.to_string().contains(&listed[0])));
+        std::fs::write(part.join(&listed[0]), file(&[(1, 0, 20), (2, 0, 20)])).unwrap();
+        assert_eq!(load_split(dir.path(), Split::Eth, Part::Val).unwrap().len(), listed.len());
     }
 
     #[test]
