@@ -57,6 +57,18 @@ fn eval_json_has_the_documented_keys_and_exit_code_zero() {
     assert!((v["min_ade"].as_f64().unwrap() - 0.4240).abs() < 0.005);
 }
 
+/// Issue 16, 9: a byte-order mark (as some editors save UTF-8) is not part of the program.
+#[test]
+fn a_byte_order_mark_before_a_heuristic_is_not_a_syntax_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("bom.py");
+    std::fs::write(&file, format!("\u{feff}{}", common::repo_file("python/baselines/cvm.py"))).unwrap();
+    let out = trajevo(&["eval", "--heuristic", file.to_str().unwrap(), "--split", "zara1", "--json"]);
+    assert_eq!(out.status.code(), Some(0), "{}{}", stdout(&out), stderr(&out));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
+    assert_eq!(v["status"], "ok", "{v}");
+}
+
 #[test]
 fn eval_metric_modes_and_seed_are_reported() {
     let out = trajevo(&[

@@ -7,7 +7,8 @@ pub const ENTRY: &str = "predict_trajectory";
 /// called `predict_trajectory`, the last top-level function (helpers usually come first) is aliased
 /// to that name. `Err` says why nothing usable was found.
 pub fn extract_code(answer: &str) -> Result<String, String> {
-    let answer = answer.replace("\r\n", "\n");
+    // A byte-order mark is an encoding artefact, not code: it would hide the line it starts.
+    let answer = answer.replace("\r\n", "\n").replace('\u{feff}', "");
     let blocks = fenced_blocks(&answer);
     let code = match blocks.iter().find(|b| defines_function(b)) {
         Some(block) => block.clone(),
@@ -101,6 +102,19 @@ mod tests {
     fn takes_the_python_block() {
         let answer = "Sure! Here it is:\n\n```python\nimport numpy as np\n\ndef predict_trajectory(t):\n    return t\n```\nHope it helps.";
         assert_eq!(extract_code(answer).unwrap(), "import numpy as np\n\ndef predict_trajectory(t):\n    return t\n");
+    }
+
+    /// Issue 16, 9: a byte-order mark before the code (an answer as some tools save it) is not text
+    /// that hides the first line.
+    #[test]
+    fn a_byte_order_mark_before_unfenced_code_is_dropped() {
+        for answer in [
+            "\u{feff}import numpy as np\n\ndef predict_trajectory(t):\n    return np.zeros(1)\n",
+            "```python\n\u{feff}import numpy as np\n\ndef predict_trajectory(t):\n    return np.zeros(1)\n```",
+        ] {
+            let code = extract_code(answer).unwrap();
+            assert!(code.starts_with("import numpy as np\n"), "{code:?}");
+        }
     }
 
     #[test]
