@@ -128,7 +128,7 @@ pub struct LlmConfig {
 }
 
 /// `provider = "command"`: each call runs `argv` with `env` added to this process's environment, writes
-/// `{"messages", "model", "temperature", "operator"}` as JSON to its stdin and takes its stdout as the
+/// `{"key", "messages", "model", "temperature", "operator"}` as JSON to its stdin and takes its stdout as the
 /// answer. `llm.request_timeout_s` bounds each run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

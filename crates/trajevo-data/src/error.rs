@@ -10,11 +10,17 @@ pub enum DataError {
     NotNumeric { path: PathBuf, line: usize, column: usize, name: &'static str, value: String },
     #[error("{path}:{line}: column {column} ({name}) is not finite: {value:?}")]
     NotFinite { path: PathBuf, line: usize, column: usize, name: &'static str, value: String },
-    #[error("{path}:{line}: column {column} ({name}) is {value}, beyond what float32 (a candidate's input) can hold; fix or restore the file (`trajevo-rs data fetch`)")]
+    #[error(
+        "{path}:{line}: column {column} ({name}) is {value}, beyond what float32 (a candidate's input) can hold; fix or restore the file (`trajevo-rs data fetch`)"
+    )]
     NotFloat32 { path: PathBuf, line: usize, column: usize, name: &'static str, value: String },
-    #[error("{path}:{line}: blank line between data rows (a lost row?); the benchmark files have none: restore the file (`trajevo-rs data fetch`) or delete the line")]
+    #[error(
+        "{path}:{line}: blank line between data rows (a lost row?); the benchmark files have none: restore the file (`trajevo-rs data fetch`) or delete the line"
+    )]
     BlankLine { path: PathBuf, line: usize },
-    #[error("{dir} lacks {file}, one of the benchmark's files (the split would have fewer scenes); restore it with `trajevo-rs data fetch`, or point --data-dir / TRAJEVO_DATA at a complete copy")]
+    #[error(
+        "{dir} lacks {file}, one of the benchmark's files (the split would have fewer scenes); restore it with `trajevo-rs data fetch`, or point --data-dir / TRAJEVO_DATA at a complete copy"
+    )]
     MissingFile { dir: PathBuf, file: String },
     #[error("{path}:{line}: pedestrian {ped} appears twice in frame {frame} (first at line {first_line})")]
     DuplicateRow { path: PathBuf, line: usize, first_line: usize, frame: f64, ped: f64 },

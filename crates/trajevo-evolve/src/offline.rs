@@ -17,12 +17,26 @@ use crate::extract::python_blocks;
 pub struct OfflineClient {
     executor: ForkServer,
     seed: u64,
+    /// Calls without a key (outside a search) are told apart by their order.
     calls: AtomicU64,
 }
 
 impl OfflineClient {
     pub fn new(executor: ForkServer, seed: u64) -> OfflineClient {
         OfflineClient { executor, seed, calls: AtomicU64::new(0) }
+    }
+
+    /// A call's own number: from its key (`init/3`, `g2/mutate/1`), so that a run is the same whatever
+    /// the order its calls are made in, and a resumed run continues it exactly.
+    fn call_number(&self, key: &str) -> u64 {
+        if key.is_empty() {
+            return self.calls.fetch_add(1, Ordering::Relaxed);
+        }
+        if let Some(i) = key.strip_prefix("init/").and_then(|i| i.parse().ok()) {
+            return i;
+        }
+        // FNV-1a: stable across platforms and versions.
+        key.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3))
     }
 
     async fn transform(&self, op: &str, sources: Vec<String>, seed: u64) -> Result<String, LlmError> {
@@ -38,7 +52,7 @@ impl OfflineClient {
 impl LlmClient for OfflineClient {
     async fn chat(&self, request: ChatRequest) -> Result<ChatResponse, LlmError> {
         let started = Instant::now();
-        let n = self.calls.fetch_add(1, Ordering::Relaxed);
+        let n = self.call_number(&request.key);
         let seed = self.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ n;
         let prompt = request.messages.last().map(|m| m.content.as_str()).unwrap_or_default();
         let blocks = python_blocks(prompt);

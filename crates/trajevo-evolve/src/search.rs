@@ -471,7 +471,8 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
         let reflector = llm.reflector.as_ref().filter(|_| operator == Operator::Reflection);
         let model = reflector.and_then(|r| r.model.clone()).unwrap_or_else(|| llm.model.clone());
         let temperature = reflector.and_then(|r| r.temperature).unwrap_or(llm.temperature);
-        let request = ChatRequest { operator, model: model.clone(), temperature, messages: messages.clone() };
+        let request =
+            ChatRequest { key: key.clone(), operator, model: model.clone(), temperature, messages: messages.clone() };
         let result = self.llm.chat(request).await;
         let event = |answer: Option<String>, error: Option<String>, r: Option<&ChatResponse>| Event::Llm {
             key: key.clone(),

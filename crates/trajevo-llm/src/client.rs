@@ -49,6 +49,10 @@ impl Operator {
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ChatRequest {
+    /// The call's place in the search (`init/3`, `g2/crossover/7`): calls with the same prompt (the
+    /// initial population's) are still different calls. Empty outside a search.
+    #[serde(default)]
+    pub key: String,
     pub operator: Operator,
     pub model: String,
     pub temperature: f64,

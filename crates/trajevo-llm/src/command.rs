@@ -66,6 +66,7 @@ impl CommandClient {
         // yet reaped (its id cannot have been reused).
         let mut group = GroupKill(child.id());
         let body = serde_json::json!({
+            "key": request.key,
             "messages": request.messages,
             "model": request.model,
             "temperature": request.temperature,
@@ -214,6 +215,7 @@ mod tests {
 
     fn request() -> ChatRequest {
         ChatRequest {
+            key: String::new(),
             operator: Operator::Mutation,
             model: "m".into(),
             temperature: 1.0,

@@ -2,11 +2,17 @@
 //! for code get a valid heuristic built from a small pool of real strategies with randomised
 //! constants; prompts that ask for an answer without code (reflections) get short hints. Latency and
 //! faults (429 with or without `Retry-After`, 500, slow answers, malformed JSON, answers without code)
-//! are injected at the configured rates, reproducibly from the seed.
+//! are injected at the configured rates.
+//!
+//! Everything is a function of the request and the seed, never of the order requests arrive in: the
+//! answer of the model, the messages and the call's key (header `X-Trajevo-Call`), and the faults of
+//! that plus the attempt number (header `X-Trajevo-Attempt`, else how often this very request came
+//! before). So a run is reproducible, and a resumed run continues it exactly.
 
+use std::collections::HashMap;
 use std::net::SocketAddr;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use axum::Json;
@@ -15,6 +21,8 @@ use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::post;
 use trajevo_config::MockConfig;
+
+use crate::openai::{ATTEMPT_HEADER, CALL_HEADER};
 
 /// A running mock server; stopped when dropped.
 pub struct MockServer {
@@ -26,6 +34,8 @@ pub struct MockServer {
 struct MockState {
     config: MockConfig,
     requests: AtomicU64,
+    /// Requests seen per identity, the attempt number of clients that do not send it.
+    seen: Mutex<HashMap<u64, u32>>,
 }
 
 impl MockServer {
@@ -33,7 +43,7 @@ impl MockServer {
     pub async fn start(config: MockConfig, port: u16) -> std::io::Result<MockServer> {
         let listener = tokio::net::TcpListener::bind(("127.0.0.1", port)).await?;
         let addr = listener.local_addr()?;
-        let state = Arc::new(MockState { config, requests: AtomicU64::new(0) });
+        let state = Arc::new(MockState { config, requests: AtomicU64::new(0), seen: Mutex::new(HashMap::new()) });
         let app = axum::Router::new().route("/v1/chat/completions", post(chat)).with_state(state.clone());
         let task = tokio::spawn(async move {
             let _ = axum::serve(listener, app).await;
@@ -98,10 +108,34 @@ impl Rng {
     }
 }
 
-async fn chat(State(state): State<Arc<MockState>>, body: String) -> Response {
-    let n = state.requests.fetch_add(1, Ordering::Relaxed);
+/// FNV-1a over the parts (each followed by a separator), 64 bits: stable across platforms and
+/// versions, unlike std's hasher.
+fn fnv(parts: &[&[u8]]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for part in parts {
+        for &b in part.iter().chain(&[0xff]) {
+            h ^= u64::from(b);
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+    h
+}
+
+/// What makes a request the one it is: model, temperature, messages and the call's key.
+fn identity(request: &serde_json::Value, key: &str) -> u64 {
+    let model = request["model"].as_str().unwrap_or_default();
+    let temperature = request["temperature"].as_f64().unwrap_or_default().to_bits().to_le_bytes();
+    let mut parts: Vec<&[u8]> = vec![model.as_bytes(), &temperature, key.as_bytes()];
+    for m in request["messages"].as_array().into_iter().flatten() {
+        parts.push(m["role"].as_str().unwrap_or_default().as_bytes());
+        parts.push(m["content"].as_str().unwrap_or_default().as_bytes());
+    }
+    fnv(&parts)
+}
+
+async fn chat(State(state): State<Arc<MockState>>, headers: HeaderMap, body: String) -> Response {
+    state.requests.fetch_add(1, Ordering::Relaxed);
     let c = &state.config;
-    let mut rng = Rng::new(c.seed, n);
     tokio::time::sleep(Duration::from_millis(c.latency_ms)).await;
     let request: serde_json::Value = match serde_json::from_str(&body) {
         Ok(v) => v,
@@ -121,9 +155,21 @@ async fn chat(State(state): State<Arc<MockState>>, body: String) -> Response {
         };
         return (StatusCode::from_u16(code).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR), body).into_response();
     }
-    // Faults, each drawn in a fixed order so a seed gives the same sequence.
-    let draws: Vec<f64> = (0..9).map(|_| rng.unit()).collect();
-    let [f429, f500, fslow, fmal, fnocode, freset, fempty, fbig, half] = draws[..] else { unreachable!() };
+    let header = |name: &str| headers.get(name).and_then(|v| v.to_str().ok());
+    let id = identity(&request, header(CALL_HEADER).unwrap_or_default());
+    let attempt = match header(ATTEMPT_HEADER).and_then(|a| a.parse::<u32>().ok()) {
+        Some(a) => a,
+        None => {
+            let mut seen = state.seen.lock().expect("mock lock");
+            let n = seen.entry(id).or_insert(0);
+            *n += 1;
+            *n - 1
+        }
+    };
+    // Faults: a stream of their own per attempt, each drawn in a fixed order.
+    let mut faults = Rng::new(c.seed ^ id, 1 + u64::from(attempt));
+    let draws: Vec<f64> = (0..9).map(|_| faults.unit()).collect();
+    let [f429, f500, fslow, fmal, freset, fempty, fbig, half, which] = draws[..] else { unreachable!() };
     if f429 < c.rate_429 {
         let mut headers = HeaderMap::new();
         // Half of the 429s say when to come back, half do not.
@@ -135,7 +181,7 @@ async fn chat(State(state): State<Arc<MockState>>, body: String) -> Response {
     }
     if f500 < c.rate_500 {
         let status = [StatusCode::INTERNAL_SERVER_ERROR, StatusCode::BAD_GATEWAY, StatusCode::SERVICE_UNAVAILABLE]
-            [(n % 3) as usize];
+            [(which * 3.0) as usize % 3];
         return (status, r#"{"error":{"message":"server error (mock)"}}"#).into_response();
     }
     if fslow < c.rate_slow {
@@ -154,7 +200,7 @@ async fn chat(State(state): State<Arc<MockState>>, body: String) -> Response {
             .into_response();
     }
     if fempty < c.rate_empty_choices {
-        return Json(serde_json::json!({"id": format!("mock-{n}"), "object": "chat.completion", "choices": []}))
+        return Json(serde_json::json!({"id": format!("mock-{id:016x}"), "object": "chat.completion", "choices": []}))
             .into_response();
     }
     if fbig < c.rate_oversize {
@@ -175,7 +221,9 @@ async fn chat(State(state): State<Arc<MockState>>, body: String) -> Response {
         .as_array()
         .map(|m| m.iter().filter_map(|x| x["content"].as_str()).collect::<Vec<_>>().join("\n"))
         .unwrap_or_default();
-    let content = if fnocode < c.rate_no_code && !prompt.contains("without code") {
+    // The answer: the same at every attempt of this request.
+    let mut rng = Rng::new(c.seed ^ id, 0);
+    let content = if rng.unit() < c.rate_no_code && !prompt.contains("without code") {
         "I would improve the heuristic by considering the social context of each pedestrian.".to_string()
     } else {
         answer(&prompt, &mut rng)
@@ -184,7 +232,7 @@ async fn chat(State(state): State<Arc<MockState>>, body: String) -> Response {
     let prompt_tokens = (prompt.len() / 4) as u64;
     let completion_tokens = (content.len() / 4) as u64;
     Json(serde_json::json!({
-        "id": format!("mock-{n}"),
+        "id": format!("mock-{id:016x}"),
         "object": "chat.completion",
         "model": model,
         "choices": [{"index": 0, "message": {"role": "assistant", "content": content}, "finish_reason": "stop"}],
@@ -202,10 +250,10 @@ fn answer(prompt: &str, rng: &mut Rng) -> String {
     }
 }
 
-/// The mock's answer to a prompt, without the server (for `trajevo-rs mock-answer` and the command
-/// provider's example script).
-pub fn mock_answer(prompt: &str, seed: u64) -> String {
-    answer(prompt, &mut Rng::new(seed, prompt.len() as u64))
+/// The mock's answer to a prompt of the call `key`, without the server (for `trajevo-rs mock-answer`
+/// and the command provider's example script): a function of its arguments.
+pub fn mock_answer(prompt: &str, key: &str, seed: u64) -> String {
+    answer(prompt, &mut Rng::new(seed ^ fnv(&[key.as_bytes(), prompt.as_bytes()]), 0))
 }
 
 const HINTS: &[&str] = &[
@@ -316,11 +364,12 @@ mod tests {
         let meter = Arc::new(CostMeter::new(1.0, 1.0, None));
         let policy =
             RetryPolicy { max_retries: retries, base: Duration::from_millis(1), max_delay: Duration::from_millis(5) };
-        OpenAiClient::new(&config, &server.base_url(), meter).unwrap().with_policy(policy)
+        OpenAiClient::new(&config, &server.base_url(), meter).unwrap().with_policy(policy).with_call_headers()
     }
 
     fn request(text: &str) -> ChatRequest {
         ChatRequest {
+            key: String::new(),
             operator: Operator::Mutation,
             model: "m".into(),
             temperature: 1.0,
@@ -339,6 +388,42 @@ mod tests {
         assert!(code.prompt_tokens > 0 && code.completion_tokens > 0 && code.cost_usd > 0.0);
         let hints = c.chat(request("Compare them. Answer in plain text, without code.")).await.unwrap();
         assert!(hints.content.starts_with("1. ") && !hints.content.contains("```"), "{}", hints.content);
+    }
+
+    /// Issue 16, 7: an answer depends on the request (and the seed), not on when it arrives.
+    #[tokio::test]
+    async fn answers_depend_on_the_request_not_on_the_arrival_order() {
+        let config = MockConfig { latency_ms: 0, rate_429: 0.3, retry_after_s: 0, ..MockConfig::default() };
+        let prompts: Vec<String> = (0..6).map(|i| format!("Write a heuristic, variant {i}.")).collect();
+        let mut answers = Vec::new();
+        for order in [vec![0, 1, 2, 3, 4, 5], vec![5, 3, 1, 0, 2, 4]] {
+            let server = MockServer::start(config.clone(), 0).await.unwrap();
+            let c = client(&server, 20);
+            let mut got = vec![String::new(); prompts.len()];
+            for i in order {
+                got[i] = c.chat(request(&prompts[i])).await.unwrap().content;
+            }
+            answers.push((got, c.meter().totals().retries));
+        }
+        assert_eq!(answers[0], answers[1]);
+        assert!(answers[0].0.iter().collect::<std::collections::HashSet<_>>().len() > 1);
+    }
+
+    /// The initial population's calls share one prompt: their keys tell them apart.
+    #[tokio::test]
+    async fn calls_with_one_prompt_differ_by_their_key() {
+        let server = MockServer::start(MockConfig { latency_ms: 0, ..MockConfig::default() }, 0).await.unwrap();
+        let c = client(&server, 0);
+        let ask = |key: &str| {
+            let mut r = request("Write a heuristic.");
+            r.key = key.into();
+            c.chat(r)
+        };
+        let (a, b, again) = (ask("init/0").await.unwrap(), ask("init/1").await.unwrap(), ask("init/0").await.unwrap());
+        assert_ne!(a.content, b.content);
+        assert_eq!(a.content, again.content);
+        assert_eq!(mock_answer("p", "init/0", 7), mock_answer("p", "init/0", 7));
+        assert_ne!(mock_answer("p", "init/0", 7), mock_answer("p", "init/1", 7));
     }
 
     #[tokio::test]

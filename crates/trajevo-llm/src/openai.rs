@@ -32,6 +32,9 @@ pub struct OpenAiClient {
     max_response_bytes: usize,
     /// Until one answer came back, a connection failure means a wrong URL (fatal), not a blip.
     reached: Arc<AtomicBool>,
+    /// Send the call's key and attempt as `X-Trajevo-Call` / `X-Trajevo-Attempt` (for the mock, whose
+    /// answers depend on them; not sent to real providers).
+    call_headers: bool,
 }
 
 impl OpenAiClient {
@@ -66,7 +69,14 @@ impl OpenAiClient {
             meter,
             max_response_bytes: config.max_response_bytes,
             reached: Arc::new(AtomicBool::new(false)),
+            call_headers: false,
         })
+    }
+
+    /// Sends the call's key and attempt number along (see [`MockServer`](crate::MockServer)).
+    pub fn with_call_headers(mut self) -> OpenAiClient {
+        self.call_headers = true;
+        self
     }
 
     pub fn with_policy(mut self, policy: RetryPolicy) -> OpenAiClient {
@@ -78,7 +88,7 @@ impl OpenAiClient {
         &self.meter
     }
 
-    async fn attempt(&self, request: &ChatRequest) -> Result<(String, u64, u64), AttemptError> {
+    async fn attempt(&self, request: &ChatRequest, attempt: u32) -> Result<(String, u64, u64), AttemptError> {
         let url = format!("{}/chat/completions", self.base_url);
         let body = serde_json::json!({
             "model": request.model,
@@ -88,6 +98,9 @@ impl OpenAiClient {
         let mut builder = self.http.post(&url).json(&body);
         if let Some(key) = &self.key {
             builder = builder.bearer_auth(&key.0);
+        }
+        if self.call_headers {
+            builder = builder.header(CALL_HEADER, &request.key).header(ATTEMPT_HEADER, attempt);
         }
         let transient = |fault, message: String| AttemptError::Transient { fault, retry_after: None, message };
         let mut response = match builder.send().await {
@@ -183,10 +196,14 @@ impl LlmClient for OpenAiClient {
         let _permit = self.permits.acquire().await.expect("semaphore never closed");
         self.meter.admit()?;
         let started = Instant::now();
-        let result = with_retries(&self.policy, |_| self.attempt(&request)).await;
+        let result = with_retries(&self.policy, |n| self.attempt(&request, n)).await;
         self.meter.settle(request.operator, result, started.elapsed().as_secs_f64())
     }
 }
+
+/// Headers of [`OpenAiClient::with_call_headers`].
+pub(crate) const CALL_HEADER: &str = "x-trajevo-call";
+pub(crate) const ATTEMPT_HEADER: &str = "x-trajevo-attempt";
 
 /// Longest error text kept from a provider's refusal.
 const MAX_ERROR_CHARS: usize = 500;
@@ -257,6 +274,7 @@ mod tests {
 
     fn request() -> ChatRequest {
         ChatRequest {
+            key: String::new(),
             operator: Operator::Mutation,
             model: "m".into(),
             temperature: 1.0,
@@ -293,6 +311,7 @@ mod tests {
         };
         let client = OpenAiClient::new(&config, &url, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap();
         let request = ChatRequest {
+            key: String::new(),
             operator: Operator::Mutation,
             model: "m".into(),
             temperature: 1.0,

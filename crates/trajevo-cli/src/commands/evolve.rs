@@ -93,7 +93,8 @@ pub(crate) fn mock_answer(seed: Option<u64>) -> anyhow::Result<ExitCode> {
     let seed = seed.unwrap_or_else(|| {
         std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
     });
-    print!("{}", trajevo_llm::mock_answer(&prompt, seed));
+    let key = request["key"].as_str().unwrap_or_default();
+    print!("{}", trajevo_llm::mock_answer(&prompt, key, seed));
     Ok(ExitCode::SUCCESS)
 }
 
@@ -167,7 +168,7 @@ async fn execute(
                 "demo: answers come from the built-in mock LLM, not a real model (set [llm] provider = \"openai\")"
             );
             let keyless = trajevo_config::LlmConfig { api_key_env: String::new(), ..llm_config.clone() };
-            let client = OpenAiClient::new(&keyless, &server.base_url(), meter.clone())?;
+            let client = OpenAiClient::new(&keyless, &server.base_url(), meter.clone())?.with_call_headers();
             (Some(server), AnyLlm::Http(client))
         }
         Provider::Openai => {
