@@ -1,6 +1,7 @@
 //! Crash safety: a run is killed with SIGKILL at random moments (during LLM calls, evaluations and
 //! journal writes alike) 20 times and resumed each time. Nothing journaled is lost or repeated, the
-//! workers die with their run, a torn last line is tolerated, and the last resume finishes the run.
+//! workers die with their run, a torn last line is tolerated, the last resume finishes the run, and
+//! its summary is the one of the same run made without interruption.
 
 mod common;
 
@@ -30,6 +31,25 @@ fn keys(events: &[Value], kind: &str, field: &str) -> Vec<String> {
     events.iter().filter(|e| e["event"] == kind).map(|e| e[field].as_str().unwrap().to_string()).collect()
 }
 
+fn run_folder(out: &Path) -> PathBuf {
+    std::fs::read_dir(out)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.join("config.toml").is_file() && !p.file_name().unwrap().to_string_lossy().starts_with('.'))
+        .unwrap()
+}
+
+/// `summary.json` without what two histories of one run differ in by nature: the folder, the times,
+/// the number of invocations.
+fn comparable(run: &Path) -> Value {
+    let mut s: Value = serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    for key in ["run_dir", "wall_seconds", "invocations"] {
+        s.as_object_mut().unwrap().remove(key);
+    }
+    s
+}
+
 #[test]
 fn twenty_kills_and_resumes_lose_and_repeat_nothing() {
     let tmp = tempfile::tempdir().unwrap();
@@ -39,6 +59,16 @@ fn twenty_kills_and_resumes_lose_and_repeat_nothing() {
         .replacen("max_concurrency = 8", "max_concurrency = 2", 1);
     let cfg = tmp.path().join("run.toml");
     std::fs::write(&cfg, config).unwrap();
+
+    // The same run without interruption, for the comparison at the end.
+    let reference = tmp.path().join("reference");
+    let o = Command::new(common::worker_program())
+        .args(["run", cfg.to_str().unwrap(), "--output-dir", reference.to_str().unwrap()])
+        .env("TRAJEVO_DATA", common::data_dir())
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let reference = run_folder(&reference);
 
     let mut run: Option<PathBuf> = None;
     let mut seen_llm: HashSet<String> = HashSet::new();
@@ -63,18 +93,14 @@ fn twenty_kills_and_resumes_lose_and_repeat_nothing() {
         let workers: Vec<u32> = common::descendants(child.id()).into_iter().map(|p| p.0).collect();
         child.kill().unwrap();
         let output = child.wait_with_output().unwrap();
-        if String::from_utf8_lossy(&output.stderr).contains("unreadable journal line") {
+        if String::from_utf8_lossy(&output.stderr).contains("a torn last line") {
             warned += 1;
         }
         std::thread::sleep(Duration::from_millis(100));
         let alive: Vec<u32> = workers.into_iter().filter(|&p| common::alive(p)).collect();
         assert!(alive.is_empty(), "trial {trial}: workers outlived their killed run: {alive:?}");
 
-        let dir = run
-            .get_or_insert_with(|| {
-                std::fs::read_dir(&out).unwrap().flatten().map(|e| e.path()).find(|p| !p.ends_with("cache")).unwrap()
-            })
-            .clone();
+        let dir = run.get_or_insert_with(|| run_folder(&out)).clone();
         let (events, torn) = journal(&dir);
         torn_max = torn_max.max(torn);
         assert!(
@@ -109,7 +135,7 @@ fn twenty_kills_and_resumes_lose_and_repeat_nothing() {
         .unwrap();
     assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(
-        warned > 0 || String::from_utf8_lossy(&o.stderr).contains("unreadable journal line"),
+        warned > 0 || String::from_utf8_lossy(&o.stderr).contains("a torn last line"),
         "the torn line was not reported"
     );
     let (events, _) = journal(&dir);
@@ -120,6 +146,15 @@ fn twenty_kills_and_resumes_lose_and_repeat_nothing() {
     let llm = keys(&events, "llm", "key");
     assert_eq!(llm.len(), llm.iter().collect::<HashSet<_>>().len());
     assert!(seen_llm.iter().all(|k| llm.contains(k)));
+    assert_eq!(
+        comparable(&dir),
+        comparable(&reference),
+        "the interrupted run ended otherwise than the uninterrupted one"
+    );
+    assert_eq!(
+        std::fs::read_to_string(dir.join("best.py")).unwrap(),
+        std::fs::read_to_string(reference.join("best.py")).unwrap()
+    );
     eprintln!(
         "crash safety: {KILLS} kills, {} LLM answers and {} evaluations journaled before the last kill, \
          {torn_max} torn line(s) in the journal, reported by {warned} resume(s); final run: {} LLM calls, {} candidates",

@@ -34,6 +34,15 @@ fn only_run_dir(output: &Path) -> PathBuf {
     dirs[0].clone()
 }
 
+/// The run folder, once it exists (a run makes it under a hidden name, renamed when complete).
+fn run_folder(output: &Path) -> Option<PathBuf> {
+    std::fs::read_dir(output)
+        .ok()?
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| !p.ends_with("cache") && !p.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.')))
+}
+
 fn events(run: &Path) -> Vec<Value> {
     std::fs::read_to_string(run.join("events.jsonl"))
         .unwrap()
@@ -121,7 +130,17 @@ fn smoke_whole_run_against_the_mock() {
     let replayed = tmp.path().join("replayed");
     std::fs::create_dir_all(&replayed).unwrap();
     std::fs::copy(run.join("config.toml"), replayed.join("config.toml")).unwrap();
-    let llm_only: Vec<&str> = text.lines().filter(|l| l.contains("\"event\":\"llm\"")).collect();
+    // A journal put together by hand does not chain: its lines go in without their time and checksum,
+    // as lines of a journal of a version before checksums.
+    let llm_only: Vec<String> = text
+        .lines()
+        .filter(|l| l.contains("\"event\":\"llm\""))
+        .map(|l| {
+            let mut v: Value = serde_json::from_str(l).unwrap();
+            v.as_object_mut().unwrap().retain(|k, _| k != "at" && k != "h");
+            v.to_string()
+        })
+        .collect();
     std::fs::write(replayed.join("events.jsonl"), llm_only.join("\n") + "\n").unwrap();
     let o = trajevo(&["resume", replayed.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
@@ -147,7 +166,7 @@ fn twenty_percent_injected_faults_still_complete_the_budget() {
         tmp.path(),
         &[(
             "latency_ms = 50",
-            "latency_ms = 5\nrate_429 = 0.1\nretry_after_s = 0\nrate_500 = 0.1\nrate_malformed = 0.03\nrate_no_code = 0.05",
+            "latency_ms = 5\nrate_429 = 0.1\nretry_after_s = 0\nrate_500 = 0.1\nrate_malformed = 0.03\nrate_no_code = 0.1",
         )],
     );
     let o = trajevo(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]);
@@ -209,8 +228,7 @@ fn sigkill_mid_run_then_resume_finishes_without_repeating_anything() {
     let deadline = std::time::Instant::now() + Duration::from_secs(60);
     loop {
         std::thread::sleep(Duration::from_millis(100));
-        let run =
-            std::fs::read_dir(&out).ok().and_then(|d| d.flatten().map(|e| e.path()).find(|p| !p.ends_with("cache")));
+        let run = run_folder(&out);
         let n = run.map(|r| events(&r).iter().filter(|e| e["event"] == "llm").count()).unwrap_or(0);
         if n >= 12 || std::time::Instant::now() > deadline {
             break;
@@ -233,6 +251,16 @@ fn sigkill_mid_run_then_resume_finishes_without_repeating_anything() {
     let keys: HashSet<String> = of_kind(&after, "llm").iter().map(|e| e["key"].as_str().unwrap().to_string()).collect();
     assert!(answered.is_subset(&keys));
     assert_eq!(of_kind(&after, "run_started").iter().filter(|e| e["resumed"] == true).count(), 1);
+    // The walk's own events are not journaled again by the resumed walk.
+    for kind in ["cges", "generation"] {
+        let generations: Vec<u64> = of_kind(&after, kind).iter().map(|e| e["generation"].as_u64().unwrap()).collect();
+        let unique: HashSet<u64> = generations.iter().copied().collect();
+        assert_eq!(generations.len(), unique.len(), "{kind} events journaled twice: {generations:?}");
+    }
+    // The time of both sessions: the resumed one alone is shorter.
+    let finished = of_kind(&after, "run_finished");
+    let resumed_seconds = finished.last().unwrap()["seconds"].as_f64().expect("each session records its time");
+    assert!(summary(&run)["wall_seconds"].as_f64().unwrap() > resumed_seconds, "{}", summary(&run));
 }
 
 #[test]
@@ -250,8 +278,7 @@ fn ctrl_c_stops_cleanly_and_the_run_resumes() {
     let deadline = std::time::Instant::now() + Duration::from_secs(60);
     while std::time::Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(100));
-        let run =
-            std::fs::read_dir(&out).ok().and_then(|d| d.flatten().map(|e| e.path()).find(|p| !p.ends_with("cache")));
+        let run = run_folder(&out);
         if run.is_some_and(|r| events(&r).iter().filter(|e| e["event"] == "llm").count() >= 5) {
             break;
         }

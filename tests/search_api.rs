@@ -10,7 +10,7 @@ use std::time::Duration;
 use trajevo_config::Config;
 use trajevo_data::{Part, Split, load_split};
 use trajevo_eval::{BASELINES, EvalTarget};
-use trajevo_evolve::{Event, RunDir, Search, read_journal};
+use trajevo_evolve::{Event, RunDir, RunManifest, Search, read_journal};
 use trajevo_llm::{ChatRequest, ChatResponse, CostMeter, LlmClient, LlmError, Operator};
 
 /// Answers by a script: `code` for code prompts (`late_code`, when set, for crossover and mutation),
@@ -60,8 +60,9 @@ async fn search_with(
     let llm = Scripted { code: cvm_s, late_code, calls: AtomicUsize::new(0), fail_from };
     let meter = Arc::new(CostMeter::new(0.0, 0.0, None));
     let evaluator = common::evaluator(1, Duration::from_secs(20));
-    let run = RunDir::create(dir, "t", &config.to_toml()).unwrap();
     let seed = BASELINES.iter().find(|b| b.name == "CVM").unwrap().source.to_string();
+    let manifest = RunManifest::new(&config, &root, &fitness, &test, &seed).unwrap();
+    let run = RunDir::create(dir, "t", &config.to_toml(), &manifest, "run").unwrap();
     let search = Search::new(config, llm, meter, evaluator, fitness, test, run, seed, Arc::new(|_| {})).unwrap();
     search.run().await.unwrap()
 }
@@ -70,6 +71,7 @@ fn journal(dir: &std::path::Path) -> Vec<Event> {
     let run = std::fs::read_dir(dir).unwrap().next().unwrap().unwrap().path();
     let text = std::fs::read_to_string(run.join("events.jsonl")).unwrap();
     assert!(read_journal(&run.join("events.jsonl")).unwrap().skipped_lines.is_empty());
+    // Lines carry their time and checksum besides the event's fields.
     text.lines().map(|l| serde_json::from_str(l).unwrap()).collect()
 }
 

@@ -106,8 +106,12 @@ pub(crate) struct SweepArgs {
 
 #[derive(Debug, Args)]
 pub(crate) struct ResumeArgs {
-    /// A folder made by `trajevo-rs run` (it holds config.toml and events.jsonl).
+    /// A folder made by `trajevo-rs run` (it holds config.toml, manifest.json and events.jsonl).
     pub run_dir: PathBuf,
+    /// Go on although the config or data differ from the run's manifest (the change is journaled,
+    /// and evaluations on other scenes are done again); without it such a resume is refused.
+    #[arg(long)]
+    pub allow_changed: bool,
 }
 
 #[derive(Debug, Args)]

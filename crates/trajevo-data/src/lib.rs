@@ -9,7 +9,7 @@
 
 pub use error::DataError;
 pub use fetch::{FetchEvent, FetchReport, fetch};
-pub use manifest::{FileStatus, Manifest, ManifestEntry};
+pub use manifest::{FileStatus, Manifest, ManifestEntry, sha256_file};
 pub use parse::{Row, parse_file, parse_str};
 pub use scenes::{FUT_LEN, OBS_LEN, SEQ_LEN, SceneMeta, SceneSet, build_scenes, load_split, split_dir};
 pub use split::{Part, Split};

@@ -81,8 +81,8 @@ fn hex(digest: &[u8]) -> String {
     digest.iter().map(|b| format!("{b:02x}")).collect()
 }
 
-/// `None` when the file does not exist.
-pub(crate) fn sha256_file(path: &Path) -> Result<Option<String>, DataError> {
+/// The sha256 (lowercase hex) of a file's bytes; `None` when the file does not exist.
+pub fn sha256_file(path: &Path) -> Result<Option<String>, DataError> {
     let io = |source| DataError::Io { path: PathBuf::from(path), source };
     let mut file = match std::fs::File::open(path) {
         Ok(file) => file,

@@ -1,19 +1,33 @@
-//! The run directory: `config.toml`, the append-only journal `events.jsonl`, `candidates/<id>.py`,
-//! `best.py`, `summary.json`. Every journal line is flushed and synced when written, so a crash loses
-//! at most the line being written; reading tolerates a torn last line.
+//! The run directory: `config.toml`, `manifest.json`, the append-only journal `events.jsonl`,
+//! `candidates/<id>.py`, `best.py`, `summary.json`, and `lock` (see [`FolderLock`]).
+//!
+//! Every journal line is synced when written and carries `"at"` (when) and `"h"`: 128 bits, in hex,
+//! of sha256(the previous line's `h` ‖ the line without its `h`). A chain, so a changed, removed or
+//! reordered line is found and named. A crash loses at most the line being written: a last line
+//! without its newline that does not verify is torn, and cut off when the run goes on; any other line
+//! that does not verify stops a resume. Journals of versions without checksums are read as they were
+//! (their lines are "legacy"), and chained from their last line on.
 
 use std::collections::HashMap;
 use std::fs::{File, OpenOptions};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
+use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
 use trajevo_llm::{ChatResponse, Fault, Message, Operator};
 use trajevo_metrics::Summary;
 use trajevo_python::Failure;
 
-use crate::EvolveError;
+use crate::extract::{code_hash, extract_code};
+use crate::lock::FolderLock;
+use crate::manifest::RunManifest;
+use crate::{EvolveError, RunSummary};
+
+pub const JOURNAL_FILE: &str = "events.jsonl";
+pub const MANIFEST_FILE: &str = "manifest.json";
 
 /// How an individual came to be.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -29,12 +43,39 @@ pub enum Origin {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "event", rename_all = "snake_case")]
 pub enum Event {
+    /// An invocation (`run` or `resume`) begins.
     RunStarted {
         time: String,
         version: String,
         resumed: bool,
+        /// 1 for the `run`, then one more per `resume`.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        invocation: Option<u32>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        command: Option<String>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        pid: Option<u32>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        host: Option<String>,
+        /// The sha256 of `manifest.json` this invocation works under.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        manifest_sha256: Option<String>,
     },
-    /// An LLM call, keyed by its place in the search (`init/3`, `g2/crossover/7`, ...).
+    /// A change of the config or data, accepted by `resume --allow-changed`; `manifest.json` now
+    /// records the new state.
+    ConfigChanged {
+        time: String,
+        changes: Vec<String>,
+        manifest_sha256: String,
+    },
+    /// A torn last line (a crash in the middle of a write) was cut off before this invocation went on.
+    TornLineRemoved {
+        time: String,
+        line: usize,
+        bytes: usize,
+    },
+    /// An LLM call, keyed by its place in the search (`init/3`, `g2/crossover/7`, ...). A failed
+    /// call has `error`, and the attempts and faults it met.
     Llm {
         key: String,
         operator: Operator,
@@ -65,15 +106,25 @@ pub enum Event {
         best_objective: Option<f64>,
         evaluations: u32,
     },
-    /// The final best on the held-out test part (once per run).
+    /// The final best on the held-out test part: a success, or a failure that `resume` tries again.
     Test {
         id: String,
         summary: Option<Summary>,
         failure: Option<Failure>,
+        /// The fingerprint of the test scenes.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        scenes: Option<String>,
     },
+    /// An invocation ends (`completed`, `cost_cap`, `llm_error`, `test_failed`, `interrupted`).
     RunFinished {
         time: String,
         status: String,
+        /// Wall time of this invocation.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        seconds: Option<f64>,
+        /// The signal that stopped it.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        signal: Option<String>,
     },
 }
 
@@ -91,6 +142,9 @@ pub struct CandidateRecord {
     /// evaluation cache) another one: no evaluation ran.
     pub cached: bool,
     pub seconds: f64,
+    /// The fingerprint of the fitness scenes it was scored on (absent in old journals).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scenes: Option<String>,
 }
 
 impl CandidateRecord {
@@ -100,71 +154,422 @@ impl CandidateRecord {
     }
 }
 
-/// What a journal already holds, for a resumed run.
+/// A journal line: the event and when it was written (absent on legacy lines).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Entry {
+    pub event: Event,
+    pub at: Option<chrono::DateTime<chrono::Utc>>,
+}
+
+/// A journaled test of a best: its id, the result, and the fingerprint of the test scenes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TestRecord {
+    pub id: String,
+    pub summary: Option<Summary>,
+    pub failure: Option<Failure>,
+    pub scenes: Option<String>,
+}
+
+/// What a journal already holds, for a resumed run (the last record of a key wins).
 #[derive(Debug, Default)]
 pub struct Replay {
     pub llm: HashMap<String, Result<ChatResponse, String>>,
     pub candidates: HashMap<String, CandidateRecord>,
-    pub test: Option<(String, Option<Summary>, Option<Failure>)>,
-    /// Lines that could not be read (a torn last line after a crash).
+    /// The last test of the final best.
+    pub test: Option<TestRecord>,
+    pub cges: HashMap<u32, Event>,
+    pub generations: HashMap<u32, Event>,
+    /// Legacy lines that could not be read (torn by a crash of a version without checksums).
     pub skipped_lines: Vec<usize>,
 }
 
-/// An open run directory.
+impl Replay {
+    pub fn from_entries(entries: &[Entry]) -> Replay {
+        let mut replay = Replay::default();
+        for entry in entries {
+            match &entry.event {
+                Event::Llm {
+                    key,
+                    answer,
+                    error,
+                    prompt_tokens,
+                    completion_tokens,
+                    cost_usd,
+                    attempts,
+                    faults,
+                    latency_s,
+                    ..
+                } => {
+                    let result = match (answer, error) {
+                        (Some(content), _) => Ok(ChatResponse {
+                            content: content.clone(),
+                            prompt_tokens: *prompt_tokens,
+                            completion_tokens: *completion_tokens,
+                            cost_usd: *cost_usd,
+                            attempts: *attempts,
+                            faults: faults.clone(),
+                            latency_s: *latency_s,
+                        }),
+                        (None, error) => Err(error.clone().unwrap_or_default()),
+                    };
+                    replay.llm.insert(key.clone(), result);
+                }
+                Event::Candidate(record) => {
+                    replay.candidates.insert(record.id.clone(), record.clone());
+                }
+                Event::Test { id, summary, failure, scenes } => {
+                    replay.test = Some(TestRecord {
+                        id: id.clone(),
+                        summary: summary.clone(),
+                        failure: failure.clone(),
+                        scenes: scenes.clone(),
+                    })
+                }
+                e @ Event::Cges { generation, .. } => {
+                    replay.cges.insert(*generation, e.clone());
+                }
+                e @ Event::Generation { generation, .. } => {
+                    replay.generations.insert(*generation, e.clone());
+                }
+                _ => {}
+            }
+        }
+        replay
+    }
+}
+
+/// A journal as read and verified.
+#[derive(Debug, Default)]
+pub struct Journal {
+    pub entries: Vec<Entry>,
+    /// Lines without checksums (written by a version of trajevo-rs that did not checksum them).
+    pub legacy_lines: usize,
+    /// Unreadable legacy lines, skipped.
+    pub skipped_lines: Vec<usize>,
+    /// A torn last line: its number and length in bytes.
+    pub torn: Option<(usize, usize)>,
+    pub exists: bool,
+    /// The chain value the next line continues from.
+    next_link: String,
+    /// Bytes up to the end of the last good line.
+    good_len: u64,
+    /// The last line verified but lacks its newline (a crash just before it).
+    missing_newline: bool,
+}
+
+/// `,"h":"` + 32 hex digits + `"}`.
+const SUFFIX_LEN: usize = 6 + 32 + 2;
+
+/// The chain: 128 bits of sha256(previous link ‖ "\n" ‖ the line without its `h`).
+fn link(previous: &str, body: &[u8]) -> String {
+    let mut hasher = Sha256::new();
+    hasher.update(previous.as_bytes());
+    hasher.update(b"\n");
+    hasher.update(body);
+    hasher.finalize()[..16].iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Where the chain starts after `prefix`, the legacy lines of a journal that had no checksums.
+fn legacy_link(prefix: &[u8]) -> String {
+    if prefix.is_empty() { String::new() } else { link("legacy", prefix) }
+}
+
+fn has_checksum(line: &[u8]) -> bool {
+    let n = line.len();
+    n > SUFFIX_LEN && line.ends_with(b"\"}") && &line[n - SUFFIX_LEN..n - SUFFIX_LEN + 6] == b",\"h\":\""
+}
+
+/// A checked line's event, time and link; `Err` says why it does not verify.
+fn verify(line: &[u8], previous: &str) -> Result<(Entry, String), String> {
+    if !has_checksum(line) {
+        return Err(if line.is_empty() { "is empty".into() } else { "has no checksum (\"h\")".into() });
+    }
+    let n = line.len();
+    let h = std::str::from_utf8(&line[n - 34..n - 2]).map_err(|_| "has a damaged checksum".to_string())?;
+    let mut body = line[..n - SUFFIX_LEN].to_vec();
+    body.push(b'}');
+    if link(previous, &body) != h {
+        return Err("fails its checksum: it was changed after it was written, or a line before it was removed \
+                    or changed"
+            .into());
+    }
+    let value: serde_json::Value = serde_json::from_slice(&body).map_err(|e| format!("is not JSON ({e})"))?;
+    let at = value["at"].as_str().and_then(|t| chrono::DateTime::parse_from_rfc3339(t).ok()).map(|t| t.to_utc());
+    let event = serde_json::from_value(value)
+        .map_err(|e| format!("holds an event this version does not know ({e}); use the trajevo-rs that wrote it"))?;
+    Ok((Entry { event, at }, h.to_string()))
+}
+
+impl Journal {
+    /// Reads and verifies `events.jsonl` (a missing file is an empty journal with `exists` false).
+    pub fn read(path: &Path) -> Result<Journal, EvolveError> {
+        let mut journal = Journal::default();
+        let bytes = match std::fs::read(path) {
+            Ok(b) => b,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(journal),
+            Err(e) => return Err(EvolveError::io(path, e)),
+        };
+        journal.exists = true;
+        let mut chain: Option<String> = None;
+        let (mut pos, mut number) = (0usize, 0usize);
+        while pos < bytes.len() {
+            number += 1;
+            let newline = bytes[pos..].iter().position(|&b| b == b'\n').map(|i| pos + i);
+            let line = &bytes[pos..newline.unwrap_or(bytes.len())];
+            let next = newline.map_or(bytes.len(), |i| i + 1);
+            let complete = newline.is_some();
+            if chain.is_none() && !has_checksum(line) {
+                // A legacy line (or the torn last line of a legacy journal).
+                let blank = line.iter().all(u8::is_ascii_whitespace);
+                match serde_json::from_slice::<Event>(line) {
+                    _ if blank => {}
+                    Ok(event) => {
+                        journal.entries.push(Entry { event, at: None });
+                        journal.legacy_lines += 1;
+                    }
+                    Err(_) if !complete => journal.torn = Some((number, line.len())),
+                    Err(_) => journal.skipped_lines.push(number),
+                }
+                if complete {
+                    journal.good_len = next as u64;
+                }
+                pos = next;
+                continue;
+            }
+            let previous = chain.clone().unwrap_or_else(|| legacy_link(&bytes[..pos]));
+            match verify(line, &previous) {
+                Ok((entry, h)) => {
+                    journal.entries.push(entry);
+                    chain = Some(h);
+                    journal.good_len = next as u64;
+                    journal.missing_newline = !complete;
+                }
+                Err(_) if !complete => journal.torn = Some((number, line.len())),
+                Err(reason) => {
+                    let reason = if std::str::from_utf8(line).is_err() { "is not UTF-8".to_string() } else { reason };
+                    return Err(EvolveError::JournalDamaged { path: path.to_path_buf(), line: number, reason });
+                }
+            }
+            pos = next;
+        }
+        journal.next_link = chain.unwrap_or_else(|| legacy_link(&bytes[..journal.good_len as usize]));
+        Ok(journal)
+    }
+
+    pub fn replay(&self) -> Replay {
+        let mut replay = Replay::from_entries(&self.entries);
+        replay.skipped_lines = self.skipped_lines.clone();
+        replay
+    }
+
+    /// The status the last invocation ended with, if it ended.
+    pub fn last_status(&self) -> Option<&str> {
+        self.entries.iter().rev().find_map(|e| match &e.event {
+            Event::RunStarted { .. } => Some(None),
+            Event::RunFinished { status, .. } => Some(Some(status.as_str())),
+            _ => None,
+        })?
+    }
+
+    /// The sha256 of `manifest.json` the journal last recorded.
+    pub fn manifest_sha256(&self) -> Option<&str> {
+        self.entries.iter().rev().find_map(|e| match &e.event {
+            Event::RunStarted { manifest_sha256: Some(h), .. } => Some(h.as_str()),
+            Event::ConfigChanged { manifest_sha256, .. } => Some(manifest_sha256.as_str()),
+            _ => None,
+        })
+    }
+}
+
+/// Reads `events.jsonl`'s replay (verifying it).
+pub fn read_journal(path: &Path) -> Result<Replay, EvolveError> {
+    Ok(Journal::read(path)?.replay())
+}
+
+/// The open journal of a run folder.
+struct Writer {
+    file: File,
+    link: String,
+    len: u64,
+    entries: Vec<Entry>,
+    /// A write failed (its error): nothing more is appended, the journal ends at its last good line.
+    failed: Option<(Option<i32>, String)>,
+}
+
+/// A run folder this process writes, under its lock.
 pub struct RunDir {
     pub path: PathBuf,
-    events: Mutex<File>,
+    _lock: FolderLock,
+    journal: Mutex<Writer>,
+    started: Instant,
+}
+
+/// A run folder opened to resume: locked, its journal verified, not yet written to.
+pub struct ExistingRun {
+    pub path: PathBuf,
+    lock: FolderLock,
+    pub journal: Journal,
+    /// `manifest.json`, absent in folders of versions before it.
+    pub manifest: Option<RunManifest>,
 }
 
 impl RunDir {
-    /// Creates `<output_dir>/<name>-<timestamp>/` with the resolved config.
-    pub fn create(output_dir: &Path, name: &str, config_toml: &str) -> Result<RunDir, EvolveError> {
+    /// Creates `<output_dir>/<name>-<timestamp>/` with the resolved config, the manifest and the
+    /// journal's first line, all in a hidden folder renamed into place when complete: a run folder
+    /// never exists half-made.
+    pub fn create(
+        output_dir: &Path,
+        name: &str,
+        config_toml: &str,
+        manifest: &RunManifest,
+        command: &str,
+    ) -> Result<RunDir, EvolveError> {
+        std::fs::create_dir_all(output_dir).map_err(|e| EvolveError::io(output_dir, e))?;
         let stamp = chrono::Utc::now().format("%Y%m%d-%H%M%S");
-        let mut path = output_dir.join(format!("{name}-{stamp}"));
         let mut n = 1;
-        while path.exists() {
+        let (path, temp) = loop {
+            let base = if n == 1 { format!("{name}-{stamp}") } else { format!("{name}-{stamp}-{n}") };
             n += 1;
-            path = output_dir.join(format!("{name}-{stamp}-{n}"));
+            let (path, temp) = (output_dir.join(&base), output_dir.join(format!(".{base}.new")));
+            if path.exists() {
+                continue;
+            }
+            match std::fs::create_dir(&temp) {
+                Ok(()) => break (path, temp),
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+                Err(e) => return Err(EvolveError::io(&temp, e)),
+            }
+        };
+        let made = (|| {
+            let lock = FolderLock::acquire(&temp, command)?;
+            std::fs::create_dir(temp.join("candidates")).map_err(|e| EvolveError::io(&temp, e))?;
+            write_atomic(&temp.join("config.toml"), config_toml.as_bytes())?;
+            let manifest_sha256 = write_manifest(&temp, manifest)?;
+            let file = temp.join(JOURNAL_FILE);
+            let events =
+                OpenOptions::new().create_new(true).append(true).open(&file).map_err(|e| EvolveError::io(&file, e))?;
+            let run = RunDir::with_writer(temp.clone(), lock, events, Journal::default());
+            run.append(&run.started_event(1, command, false, manifest_sha256))?;
+            std::fs::rename(&temp, &path).map_err(|e| EvolveError::io(&path, e))?;
+            Ok(RunDir { path: path.clone(), ..run })
+        })();
+        if made.is_err() {
+            let _ = std::fs::remove_dir_all(&temp);
         }
-        std::fs::create_dir_all(path.join("candidates")).map_err(|e| EvolveError::io(&path, e))?;
-        write_atomic(&path.join("config.toml"), config_toml.as_bytes())?;
-        RunDir::open_events(path)
+        made
     }
 
-    /// Opens an existing run directory for appending (resume).
-    pub fn open(path: &Path) -> Result<RunDir, EvolveError> {
+    /// Opens an existing run folder to resume it: takes its lock, verifies its journal and checks
+    /// that nothing the journal stands on is missing. Nothing is written yet.
+    pub fn open(path: &Path, command: &str) -> Result<ExistingRun, EvolveError> {
         if !path.join("config.toml").is_file() {
             return Err(EvolveError::NotARun(path.to_path_buf()));
         }
-        std::fs::create_dir_all(path.join("candidates")).map_err(|e| EvolveError::io(path, e))?;
-        RunDir::open_events(path.to_path_buf())
-    }
-
-    fn open_events(path: PathBuf) -> Result<RunDir, EvolveError> {
-        let file = path.join("events.jsonl");
-        // A torn last line (no newline) must not glue onto the next event.
-        if let Ok(bytes) = std::fs::read(&file) {
-            if bytes.last().is_some_and(|&b| b != b'\n') {
-                let mut f = OpenOptions::new().append(true).open(&file).map_err(|e| EvolveError::io(&file, e))?;
-                f.write_all(b"\n").map_err(|e| EvolveError::io(&file, e))?;
+        let lock = FolderLock::acquire(path, command)?;
+        let journal = Journal::read(&path.join(JOURNAL_FILE))?;
+        let manifest_path = path.join(MANIFEST_FILE);
+        let manifest = match std::fs::read(&manifest_path) {
+            Ok(bytes) => {
+                let recorded = journal.manifest_sha256();
+                if recorded.is_some_and(|h| h != sha256_hex(&bytes)) {
+                    return Err(EvolveError::ManifestChanged { path: manifest_path });
+                }
+                Some(serde_json::from_slice::<RunManifest>(&bytes).map_err(|e| EvolveError::ManifestUnreadable {
+                    path: manifest_path.clone(),
+                    message: e.to_string(),
+                })?)
             }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                if journal.manifest_sha256().is_some() {
+                    return Err(EvolveError::ManifestMissing { path: manifest_path });
+                }
+                None
+            }
+            Err(e) => return Err(EvolveError::io(&manifest_path, e)),
+        };
+        // Work was done (a manifest is written with the journal's first line, candidates and the
+        // summary after it): without its journal, the run cannot go on, nor start again unseen.
+        let worked = manifest.is_some()
+            || path.join("summary.json").exists()
+            || std::fs::read_dir(path.join("candidates")).is_ok_and(|mut d| d.next().is_some());
+        if journal.entries.is_empty() && worked {
+            return Err(EvolveError::JournalMissing { path: path.join(JOURNAL_FILE), exists: journal.exists });
         }
-        let events = OpenOptions::new().create(true).append(true).open(&file).map_err(|e| EvolveError::io(&file, e))?;
-        Ok(RunDir { path, events: Mutex::new(events) })
+        Ok(ExistingRun { path: path.to_path_buf(), lock, journal, manifest })
     }
 
-    /// Appends one event, flushed and synced.
+    fn with_writer(path: PathBuf, lock: FolderLock, file: File, journal: Journal) -> RunDir {
+        let writer =
+            Writer { file, link: journal.next_link, len: journal.good_len, entries: journal.entries, failed: None };
+        RunDir { path, _lock: lock, journal: Mutex::new(writer), started: Instant::now() }
+    }
+
+    fn started_event(&self, invocation: u32, command: &str, resumed: bool, manifest_sha256: String) -> Event {
+        Event::RunStarted {
+            time: now(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            resumed,
+            invocation: Some(invocation),
+            command: Some(command.into()),
+            pid: Some(std::process::id()),
+            host: crate::lock::hostname().into(),
+            manifest_sha256: Some(manifest_sha256),
+        }
+    }
+
+    /// Appends one event, synced. After a failed write the journal is cut back to its last good
+    /// line and nothing more is appended: no line is ever left torn in the middle.
     pub fn append(&self, event: &Event) -> Result<(), EvolveError> {
-        let mut line = serde_json::to_vec(event).expect("events serialise");
-        line.push(b'\n');
-        let file = self.path.join("events.jsonl");
-        let mut events = self.events.lock().expect("journal lock");
-        events.write_all(&line).map_err(|e| EvolveError::io(&file, e))?;
-        events.sync_data().map_err(|e| EvolveError::io(&file, e))
+        let file = self.path.join(JOURNAL_FILE);
+        let mut w = self.journal.lock().expect("journal lock");
+        if let Some((os, message)) = &w.failed {
+            // The same error again, whichever task meets it first.
+            let error = os.map_or_else(|| std::io::Error::other(message.clone()), std::io::Error::from_raw_os_error);
+            return Err(EvolveError::io(&file, error));
+        }
+        let at = chrono::Utc::now();
+        let mut body = serde_json::to_vec(event).expect("events serialise");
+        body.pop();
+        body.extend_from_slice(b",\"at\":");
+        body.extend(serde_json::to_vec(&at.to_rfc3339_opts(chrono::SecondsFormat::Millis, true)).expect("a time"));
+        body.push(b'}');
+        let h = link(&w.link, &body);
+        body.pop();
+        body.extend_from_slice(format!(",\"h\":\"{h}\"}}\n").as_bytes());
+        let written = w.file.write_all(&body).and_then(|_| w.file.sync_data());
+        if let Err(e) = written {
+            let len = w.len;
+            let _ = w.file.set_len(len);
+            w.failed = Some((e.raw_os_error(), e.to_string()));
+            return Err(EvolveError::io(&file, e));
+        }
+        w.link = h;
+        w.len += body.len() as u64;
+        w.entries.push(Entry { event: event.clone(), at: Some(at) });
+        Ok(())
+    }
+
+    /// Every entry of the journal, from its first line (earlier invocations included).
+    pub fn entries(&self) -> Vec<Entry> {
+        self.journal.lock().expect("journal lock").entries.clone()
+    }
+
+    pub fn replay(&self) -> Replay {
+        Replay::from_entries(&self.journal.lock().expect("journal lock").entries)
+    }
+
+    /// Wall time of this invocation so far.
+    pub fn seconds(&self) -> f64 {
+        self.started.elapsed().as_secs_f64()
     }
 
     pub fn write_candidate(&self, id: &str, code: &str) -> Result<(), EvolveError> {
         write_atomic(&self.path.join("candidates").join(format!("{id}.py")), code.as_bytes())
+    }
+
+    /// Writes a candidate's file if it is missing or not the journaled code.
+    pub fn restore_candidate(&self, id: &str, code: &str) -> Result<bool, EvolveError> {
+        restore(&self.path.join("candidates").join(format!("{id}.py")), code)
     }
 
     pub fn read_candidate(&self, id: &str) -> Option<String> {
@@ -174,71 +579,202 @@ impl RunDir {
     pub fn write_file(&self, name: &str, bytes: &[u8]) -> Result<(), EvolveError> {
         write_atomic(&self.path.join(name), bytes)
     }
-
-    /// Reads the journal of this directory.
-    pub fn replay(&self) -> Result<Replay, EvolveError> {
-        read_journal(&self.path.join("events.jsonl"))
-    }
 }
 
-/// Reads `events.jsonl`; unreadable lines are skipped and reported (only a torn last line is expected).
-pub fn read_journal(path: &Path) -> Result<Replay, EvolveError> {
-    let mut replay = Replay::default();
-    let text = match std::fs::read_to_string(path) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(replay),
-        Err(e) => return Err(EvolveError::io(path, e)),
-    };
-    for (i, line) in text.lines().enumerate() {
-        if line.trim().is_empty() {
-            continue;
+impl ExistingRun {
+    /// Whether the run is over: its last invocation completed it. `resume` leaves it as it is.
+    pub fn is_complete(&self) -> bool {
+        self.journal.last_status() == Some("completed")
+    }
+
+    /// What the reader of the journal should be told (once each).
+    pub fn notices(&self) -> Vec<String> {
+        let j = &self.journal;
+        let mut out = Vec::new();
+        if j.legacy_lines > 0 {
+            out.push(format!(
+                "{}: the first {} line(s) were written without checksums (by an earlier trajevo-rs) and are taken as \
+                 they are; new lines are checksummed",
+                self.path.join(JOURNAL_FILE).display(),
+                j.legacy_lines + j.skipped_lines.len()
+            ));
         }
-        let Ok(event) = serde_json::from_str::<Event>(line) else {
-            replay.skipped_lines.push(i + 1);
-            continue;
+        if let Some(last) = j.skipped_lines.last() {
+            out.push(format!(
+                "{}: skipped {} unreadable line(s) without checksums (last: {last}), torn by crashes of an earlier version",
+                self.path.join(JOURNAL_FILE).display(),
+                j.skipped_lines.len()
+            ));
+        }
+        if let Some((line, bytes)) = j.torn {
+            out.push(format!(
+                "{}:{line}: a torn last line ({bytes} bytes: a crash in the middle of a write) is skipped{}",
+                self.path.join(JOURNAL_FILE).display(),
+                if self.is_complete() { "" } else { " and removed when the run goes on" }
+            ));
+        }
+        out
+    }
+
+    /// The run's best so far: the last generation's elitist.
+    fn best_id(&self) -> Option<String> {
+        self.journal.entries.iter().rev().find_map(|e| match &e.event {
+            Event::Generation { best_id, .. } => best_id.clone(),
+            _ => None,
+        })
+    }
+
+    /// Puts back what can be derived from the journal and the manifest and is missing or differs:
+    /// candidate files, `best.py`, and `summary.json` (only when missing). Returns what it wrote.
+    pub fn restore_files(&self) -> Result<Vec<PathBuf>, EvolveError> {
+        let replay = self.journal.replay();
+        let seed = self.manifest.as_ref().map(|m| m.seed_heuristic.code.as_str());
+        let code_of = |record: &CandidateRecord| -> Option<String> {
+            let code = match record.id.as_str() {
+                "seed" => seed.map(str::to_string)?,
+                id => match replay.llm.get(&llm_key(id)?)? {
+                    Ok(answer) => extract_code(&answer.content).ok()?,
+                    Err(_) => return None,
+                },
+            };
+            (Some(code_hash(&code)) == record.code_hash).then_some(code)
         };
-        match event {
-            Event::Llm {
-                key,
-                answer,
-                error,
-                prompt_tokens,
-                completion_tokens,
-                cost_usd,
-                attempts,
-                faults,
-                latency_s,
-                ..
-            } => {
-                let result = match (answer, error) {
-                    (Some(content), _) => Ok(ChatResponse {
-                        content,
-                        prompt_tokens,
-                        completion_tokens,
-                        cost_usd,
-                        attempts,
-                        faults,
-                        latency_s,
-                    }),
-                    (None, error) => Err(error.unwrap_or_default()),
-                };
-                replay.llm.insert(key, result);
+        let mut restored = Vec::new();
+        let mut ids: Vec<&String> = replay.candidates.keys().collect();
+        ids.sort();
+        for id in ids {
+            if let Some(code) = code_of(&replay.candidates[id]) {
+                let path = self.path.join("candidates").join(format!("{id}.py"));
+                if restore(&path, &code)? {
+                    restored.push(path);
+                }
             }
-            Event::Candidate(record) => {
-                replay.candidates.insert(record.id.clone(), record);
-            }
-            Event::Test { id, summary, failure } => replay.test = Some((id, summary, failure)),
-            _ => {}
         }
+        if let Some(code) = self.best_id().and_then(|id| replay.candidates.get(&id)).and_then(code_of) {
+            if restore(&self.path.join("best.py"), &code)? {
+                restored.push(self.path.join("best.py"));
+            }
+        }
+        let summary = self.path.join("summary.json");
+        if !summary.exists() {
+            if let (Some(manifest), Some(status)) = (&self.manifest, self.journal.last_status()) {
+                let s = RunSummary::from_entries(
+                    &self.journal.entries,
+                    &crate::summary::SummaryInput {
+                        status,
+                        stop_reason: None,
+                        run_dir: &self.path,
+                        config: &manifest.config,
+                        fitness_scenes: manifest.fitness.scenes,
+                        best_id: self.best_id().as_deref(),
+                    },
+                );
+                write_atomic(&summary, &s.to_json())?;
+                restored.push(summary);
+            }
+        }
+        Ok(restored)
     }
-    Ok(replay)
+
+    /// Goes on writing the run: cuts a torn last line, records `manifest` when it is new (a folder of
+    /// a version before manifests, or a change `--allow-changed` accepted, journaled with `changes`),
+    /// and journals this invocation's start.
+    pub fn continue_run(
+        self,
+        manifest: &RunManifest,
+        changes: &[String],
+        command: &str,
+    ) -> Result<RunDir, EvolveError> {
+        let candidates = self.path.join("candidates");
+        std::fs::create_dir_all(&candidates).map_err(|e| EvolveError::io(&candidates, e))?;
+        let file = self.path.join(JOURNAL_FILE);
+        let io = |e| EvolveError::io(&file, e);
+        let mut events = OpenOptions::new().create(true).append(true).open(&file).map_err(io)?;
+        let torn = self.journal.torn;
+        if torn.is_some() {
+            events.set_len(self.journal.good_len).map_err(io)?;
+        }
+        if self.journal.missing_newline {
+            events.write_all(b"\n").map_err(io)?;
+        }
+        let invocation =
+            1 + self.journal.entries.iter().filter(|e| matches!(e.event, Event::RunStarted { .. })).count() as u32;
+        let mut journal = self.journal;
+        journal.good_len += u64::from(journal.missing_newline);
+        // The recorded manifest stands unless there is none yet or a change was accepted.
+        let manifest_sha256 = if self.manifest.is_some() && changes.is_empty() {
+            let path = self.path.join(MANIFEST_FILE);
+            sha256_hex(&std::fs::read(&path).map_err(|e| EvolveError::io(&path, e))?)
+        } else {
+            write_manifest(&self.path, manifest)?
+        };
+        let run = RunDir::with_writer(self.path, self.lock, events, journal);
+        if let Some((line, bytes)) = torn {
+            run.append(&Event::TornLineRemoved { time: now(), line, bytes })?;
+        }
+        if !changes.is_empty() {
+            run.append(&Event::ConfigChanged {
+                time: now(),
+                changes: changes.to_vec(),
+                manifest_sha256: manifest_sha256.clone(),
+            })?;
+        }
+        run.append(&run.started_event(invocation, command, true, manifest_sha256))?;
+        Ok(run)
+    }
 }
 
-/// Write to a temp file and rename: readers never see half a file.
+/// The LLM call that wrote a candidate: `g0-init3` ← `init/3`, `g2-x7` ← `g2/crossover/7`,
+/// `g2-m1` ← `g2/mutate/1`.
+pub fn llm_key(id: &str) -> Option<String> {
+    if let Some(i) = id.strip_prefix("g0-init") {
+        return Some(format!("init/{i}"));
+    }
+    let (g, rest) = id.strip_prefix('g')?.split_once('-')?;
+    if let Some(p) = rest.strip_prefix('x') {
+        Some(format!("g{g}/crossover/{p}"))
+    } else {
+        rest.strip_prefix('m').map(|m| format!("g{g}/mutate/{m}"))
+    }
+}
+
+fn write_manifest(dir: &Path, manifest: &RunManifest) -> Result<String, EvolveError> {
+    let bytes = manifest.to_json();
+    write_atomic(&dir.join(MANIFEST_FILE), &bytes)?;
+    Ok(sha256_hex(&bytes))
+}
+
+pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Writes `code` to `path` unless it already holds exactly that; whether it wrote.
+fn restore(path: &Path, code: &str) -> Result<bool, EvolveError> {
+    if std::fs::read(path).is_ok_and(|b| b == code.as_bytes()) {
+        return Ok(false);
+    }
+    write_atomic(path, code.as_bytes())?;
+    Ok(true)
+}
+
+/// Write to a temp file, sync, and rename: readers never see half a file, and a failed write leaves
+/// no temp file behind.
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), EvolveError> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).map_err(|e| EvolveError::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| EvolveError::io(path, e))
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{name}.tmp"));
+    let written = (|| {
+        let mut f = File::create(&tmp).map_err(|e| EvolveError::io(&tmp, e))?;
+        f.write_all(bytes).and_then(|_| f.sync_data()).map_err(|e| EvolveError::io(&tmp, e))?;
+        std::fs::rename(&tmp, path).map_err(|e| EvolveError::io(path, e))
+    })();
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written
+}
+
+pub(crate) fn now() -> String {
+    chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Secs, true)
 }
 
 #[cfg(test)]
@@ -256,34 +792,168 @@ mod tests {
             failure: None,
             cached: false,
             seconds: 0.1,
+            scenes: None,
         })
     }
 
+    /// A run folder with events `a`, `b`, `c` after its first line, and its journal's path.
+    fn folder(dir: &Path) -> PathBuf {
+        let run = RunDir::create(dir, "t", "x = 1\n", &RunManifest::sample(), "run").unwrap();
+        for id in ["a", "b", "c"] {
+            run.append(&record(id)).unwrap();
+        }
+        run.path.join(JOURNAL_FILE)
+    }
+
+    fn lines(path: &Path) -> Vec<Vec<u8>> {
+        std::fs::read(path).unwrap().split(|&b| b == b'\n').filter(|l| !l.is_empty()).map(<[u8]>::to_vec).collect()
+    }
+
+    fn write_lines(path: &Path, lines: &[Vec<u8>]) {
+        std::fs::write(path, lines.iter().flat_map(|l| l.iter().copied().chain([b'\n'])).collect::<Vec<u8>>()).unwrap();
+    }
+
     #[test]
-    fn journal_round_trips_and_tolerates_a_torn_last_line() {
+    fn lines_carry_a_chain_and_read_back() {
         let dir = tempfile::tempdir().unwrap();
-        let run = RunDir::create(dir.path(), "t", "x = 1\n").unwrap();
-        run.append(&record("a")).unwrap();
-        run.append(&record("b")).unwrap();
-        drop(run);
-        let events = dir.path().read_dir().unwrap().next().unwrap().unwrap().path().join("events.jsonl");
-        let mut text = std::fs::read_to_string(&events).unwrap();
-        text.push_str("{\"event\":\"candidate\",\"id\":\"c\",\"gener");
-        std::fs::write(&events, text).unwrap();
-        let replay = read_journal(&events).unwrap();
-        assert_eq!(replay.candidates.len(), 2);
-        assert_eq!(replay.skipped_lines, vec![3]);
-        // Reopening appends after the torn line, on a line of its own.
-        let run = RunDir::open(events.parent().unwrap()).unwrap();
-        run.append(&record("d")).unwrap();
-        let replay = run.replay().unwrap();
-        assert!(replay.candidates.contains_key("d") && replay.candidates.len() == 3);
-        assert_eq!(replay.skipped_lines, vec![3]);
+        let path = folder(dir.path());
+        let journal = Journal::read(&path).unwrap();
+        assert_eq!(journal.entries.len(), 4);
+        assert!(journal.entries.iter().all(|e| e.at.is_some()));
+        assert_eq!((journal.legacy_lines, journal.torn), (0, None));
+        assert!(lines(&path).iter().all(|l| has_checksum(l)));
+        assert!(matches!(journal.entries[0].event, Event::RunStarted { invocation: Some(1), .. }));
+    }
+
+    /// Issue 16, 4: any damage but a torn last line is named with its line.
+    #[test]
+    fn damage_anywhere_but_a_torn_last_line_is_named_with_its_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = folder(dir.path());
+        let intact = lines(&path);
+        type Damage = Box<dyn Fn(&mut Vec<Vec<u8>>)>;
+        let cases: Vec<(&str, Damage, usize)> = vec![
+            ("a changed character", Box::new(|l| l[1][20] ^= 1), 2),
+            ("a removed line", Box::new(|l| drop(l.remove(1))), 2),
+            ("two lines swapped", Box::new(|l| l.swap(1, 2)), 2),
+            ("a byte that is not UTF-8", Box::new(|l| l[2][25] = 0xff), 3),
+            ("a blank line", Box::new(|l| l.insert(1, vec![])), 2),
+            ("a complete last line changed", Box::new(|l| l[3][20] ^= 1), 4),
+        ];
+        for (what, damage, at) in cases {
+            let mut l = intact.clone();
+            damage(&mut l);
+            write_lines(&path, &l);
+            match Journal::read(&path) {
+                Err(EvolveError::JournalDamaged { line, reason, .. }) => assert_eq!(line, at, "{what}: {reason}"),
+                other => panic!("{what}: {other:?}"),
+            }
+            let message = Journal::read(&path).unwrap_err().to_string();
+            assert!(message.contains(&format!("events.jsonl:{at}:")) && message.contains("head -n"), "{message}");
+        }
+    }
+
+    /// A torn last line (any bytes, UTF-8 or not) is skipped, then cut off and journaled when the run
+    /// goes on; the journal verifies afterwards.
+    #[test]
+    fn a_torn_last_line_is_skipped_then_cut_off() {
+        for tail in [
+            &b"{\"event\":\"candidate\",\"id\":\"d\",\"gen"[..],
+            "{\"event\":\"llm\",\"answer\":\"caf\u{e9}".as_bytes(),
+        ] {
+            let dir = tempfile::tempdir().unwrap();
+            let path = folder(dir.path());
+            let mut bytes = std::fs::read(&path).unwrap();
+            bytes.extend_from_slice(&tail[..tail.len() - 1]);
+            std::fs::write(&path, &bytes).unwrap();
+            let journal = Journal::read(&path).unwrap();
+            assert_eq!((journal.entries.len(), journal.torn), (4, Some((5, tail.len() - 1))));
+            let existing = RunDir::open(path.parent().unwrap(), "resume").unwrap();
+            assert!(existing.notices().iter().any(|n| n.contains(":5: a torn last line")), "{:?}", existing.notices());
+            let run = existing.continue_run(&RunManifest::sample(), &[], "resume").unwrap();
+            run.append(&record("d")).unwrap();
+            drop(run);
+            let journal = Journal::read(&path).unwrap();
+            assert_eq!(journal.torn, None);
+            let kinds: Vec<bool> =
+                journal.entries.iter().map(|e| matches!(e.event, Event::TornLineRemoved { line: 5, .. })).collect();
+            assert_eq!(kinds, [false, false, false, false, true, false, false]);
+        }
+    }
+
+    /// A journal of a version without checksums: read as it is, unreadable lines skipped, then
+    /// chained on from its last line (so damage to its old lines is found too from then on).
+    #[test]
+    fn a_legacy_journal_is_read_and_chained_on() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("old");
+        std::fs::create_dir_all(run.join("candidates")).unwrap();
+        std::fs::write(run.join("config.toml"), "x = 1\n").unwrap();
+        let legacy = |id: &str| serde_json::to_string(&record(id)).unwrap();
+        let text = format!("{}\n{{\"event\":\"candidate\",\"gen\n{}\n", legacy("a"), legacy("b"));
+        std::fs::write(run.join(JOURNAL_FILE), &text).unwrap();
+        let existing = RunDir::open(&run, "resume").unwrap();
+        assert!(existing.manifest.is_none());
+        assert_eq!((existing.journal.legacy_lines, existing.journal.skipped_lines.clone()), (2, vec![2]));
+        assert_eq!(existing.notices().len(), 2, "{:?}", existing.notices());
+        let continued = existing.continue_run(&RunManifest::sample(), &[], "resume").unwrap();
+        continued.append(&record("c")).unwrap();
+        drop(continued);
+        let journal = Journal::read(&run.join(JOURNAL_FILE)).unwrap();
+        assert_eq!((journal.entries.len(), journal.legacy_lines), (4, 2));
+        assert!(run.join(MANIFEST_FILE).is_file());
+        let changed = std::fs::read_to_string(run.join(JOURNAL_FILE)).unwrap().replacen("\"a\"", "\"z\"", 1);
+        std::fs::write(run.join(JOURNAL_FILE), changed).unwrap();
+        assert!(matches!(Journal::read(&run.join(JOURNAL_FILE)), Err(EvolveError::JournalDamaged { line: 4, .. })));
+    }
+
+    #[test]
+    fn a_lost_journal_or_manifest_of_a_started_run_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = folder(dir.path());
+        let run = path.parent().unwrap();
+        std::fs::write(&path, b"").unwrap();
+        assert!(matches!(RunDir::open(run, "resume"), Err(EvolveError::JournalMissing { exists: true, .. })));
+        std::fs::remove_file(&path).unwrap();
+        assert!(matches!(RunDir::open(run, "resume"), Err(EvolveError::JournalMissing { exists: false, .. })));
+
+        let dir = tempfile::tempdir().unwrap();
+        let path = folder(dir.path());
+        let run = path.parent().unwrap();
+        let manifest = run.join(MANIFEST_FILE);
+        std::fs::write(
+            &manifest,
+            std::fs::read_to_string(&manifest).unwrap().replace("\"format\": 1", "\"format\": 1 "),
+        )
+        .unwrap();
+        assert!(matches!(RunDir::open(run, "resume"), Err(EvolveError::ManifestChanged { .. })));
+        std::fs::remove_file(&manifest).unwrap();
+        assert!(matches!(RunDir::open(run, "resume"), Err(EvolveError::ManifestMissing { .. })));
     }
 
     #[test]
     fn opening_a_folder_that_is_not_a_run_is_an_error() {
         let dir = tempfile::tempdir().unwrap();
-        assert!(matches!(RunDir::open(dir.path()), Err(EvolveError::NotARun(_))));
+        assert!(matches!(RunDir::open(dir.path(), "resume"), Err(EvolveError::NotARun(_))));
+    }
+
+    /// Issue 16, 8: a write that fails leaves no temp file behind.
+    #[test]
+    fn a_failed_atomic_write_leaves_no_temp_file() {
+        let dir = tempfile::tempdir().unwrap();
+        // A folder where the file should go: the rename fails after the temp file was written.
+        std::fs::create_dir(dir.path().join("summary.json")).unwrap();
+        assert!(write_atomic(&dir.path().join("summary.json"), b"{}").is_err());
+        let names: Vec<String> =
+            std::fs::read_dir(dir.path()).unwrap().flatten().map(|e| e.file_name().to_string_lossy().into()).collect();
+        assert_eq!(names, ["summary.json"]);
+    }
+
+    #[test]
+    fn a_candidate_id_names_the_call_that_wrote_it() {
+        assert_eq!(llm_key("g0-init3").as_deref(), Some("init/3"));
+        assert_eq!(llm_key("g2-x7").as_deref(), Some("g2/crossover/7"));
+        assert_eq!(llm_key("g12-m1").as_deref(), Some("g12/mutate/1"));
+        assert_eq!(llm_key("seed"), None);
     }
 }

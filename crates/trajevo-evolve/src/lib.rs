@@ -4,25 +4,34 @@
 //! [`RunDir`]. It asks the LLM through the prompt templates of `prompts/`, pulls code out of the
 //! answers ([`extract_code`]), evaluates each child as soon as it arrives, selects parents and draws
 //! CGES bases with its own seeded [`Rng`], journals every call and candidate ([`Event`]), and ends
-//! with a [`RunSummary`]. Resuming is replaying the journal ([`Replay`]); [`plan`] tells what a budget
+//! with a [`RunSummary`] computed from the whole journal. A run folder has one writer ([`FolderLock`]),
+//! a [`RunManifest`] that a resume checks, and a journal whose lines are hash-chained ([`Journal`]).
+//! Resuming is replaying the journal ([`Replay`]); [`plan`] tells what a budget
 //! implies, [`fitness_scenes`] builds the (optionally subsampled) fitness set. [`AnyLlm`] is the
 //! provider a config picks; [`OfflineClient`] is the LLM-free control.
 
 pub use any::AnyLlm;
 pub use data::fitness_scenes;
 pub use extract::{code_hash, extract_code};
-pub use journal::{CandidateRecord, Event, Origin, Replay, RunDir, read_journal};
+pub use journal::{
+    CandidateRecord, Entry, Event, ExistingRun, JOURNAL_FILE, Journal, MANIFEST_FILE, Origin, Replay, RunDir,
+    TestRecord, llm_key, read_journal,
+};
+pub use lock::{FolderLock, Holder, LOCK_FILE};
+pub use manifest::{Comparison, RunManifest};
 pub use offline::OfflineClient;
 pub use plan::{Plan, plan};
 pub use rng::Rng;
 pub use search::{Individual, Progress, Search};
 pub use select::{cges_probabilities, select_pairs};
-pub use summary::{EvolveError, RunSummary};
+pub use summary::{EvolveError, RunSummary, SummaryInput};
 
 mod any;
 mod data;
 mod extract;
 mod journal;
+mod lock;
+mod manifest;
 mod offline;
 mod plan;
 mod prompts;

@@ -11,6 +11,27 @@ const CROSSOVER: &str = include_str!("../prompts/crossover.md");
 const LONG_TERM: &str = include_str!("../prompts/long_term.md");
 const MUTATION: &str = include_str!("../prompts/mutation.md");
 
+/// Each template's version: the first 16 hex digits of its sha256 (a run's manifest records them; a
+/// changed template would ask a resumed run's calls differently).
+pub fn template_versions() -> std::collections::BTreeMap<String, String> {
+    use sha2::Digest;
+    [
+        ("system.md", SYSTEM),
+        ("task.md", TASK),
+        ("init.md", INIT),
+        ("reflection.md", REFLECTION),
+        ("crossover.md", CROSSOVER),
+        ("long_term.md", LONG_TERM),
+        ("mutation.md", MUTATION),
+    ]
+    .into_iter()
+    .map(|(name, text)| {
+        let digest = sha2::Sha256::digest(text.as_bytes());
+        (name.to_string(), digest[..8].iter().map(|b| format!("{b:02x}")).collect())
+    })
+    .collect()
+}
+
 fn fill(template: &str, values: &[(&str, &str)]) -> String {
     let mut out = template.to_string();
     for (key, value) in values {

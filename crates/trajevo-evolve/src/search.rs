@@ -24,6 +24,7 @@ use crate::journal::{CandidateRecord, Event, Origin, Replay, RunDir};
 use crate::prompts::{self, Parents};
 use crate::rng::Rng;
 use crate::select::{cges_probabilities, select_pairs};
+use crate::summary::SummaryInput;
 use crate::{EvolveError, RunSummary};
 
 /// An evaluated (or failed) individual.
@@ -84,7 +85,6 @@ pub struct Search<L, E> {
     state: Mutex<State>,
     /// Evaluations shared by identical code (the sha256 of the exact source).
     cache: Mutex<HashMap<String, Arc<OnceCell<Scored>>>>,
-    started: Instant,
 }
 
 #[derive(Default)]
@@ -114,7 +114,7 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
         seed_code: String,
         progress: ProgressFn,
     ) -> Result<Search<L, E>, EvolveError> {
-        let replay = run.replay()?;
+        let replay = run.replay();
         let early = config.evaluator.early_stop_scenes.filter(|&k| k < fitness.scenes.len()).map(|k| {
             let mut picked: Vec<usize> = (0..fitness.scenes.len()).collect();
             Rng::new(config.run.seed ^ 0xEA51).shuffle(&mut picked);
@@ -136,7 +136,6 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
             seed_code,
             state: Mutex::new(State::default()),
             cache: Mutex::new(HashMap::new()),
-            started: Instant::now(),
         })
     }
 
@@ -146,14 +145,6 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
 
     /// Runs (or resumes) the search to the end and writes `best.py` and `summary.json`.
     pub async fn run(&self) -> Result<RunSummary, EvolveError> {
-        let resumed = !self.replay.llm.is_empty() || !self.replay.candidates.is_empty();
-        if let Some(last) = self.replay.skipped_lines.last() {
-            (self.progress)(Progress::Notice(format!(
-                "warning: skipped {} unreadable journal line(s) (last: {last}); a crash tore the line being written",
-                self.replay.skipped_lines.len()
-            )));
-        }
-        self.run.append(&Event::RunStarted { time: now(), version: env!("CARGO_PKG_VERSION").into(), resumed })?;
         let mut rng = Rng::new(self.config.run.seed);
         let evo = &self.config.evolution;
 
@@ -236,8 +227,10 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
             if !short_term.is_empty() && self.state().stop.is_none() {
                 (self.progress)(Progress::Phase { title: format!("gen {g} long-term reflection"), candidates: 0 });
                 let messages = prompts::long_term(&long_term, &short_term, evo.long_term_max_words);
-                if let Ok(text) = self.ask(format!("g{g}/long_term"), Operator::Reflection, messages).await {
-                    long_term = text.content;
+                match self.ask(format!("g{g}/long_term"), Operator::Reflection, messages).await {
+                    Ok(text) => long_term = text.content,
+                    Err(AskError::Journal(e)) => return Err(e),
+                    Err(_) => {}
                 }
             }
 
@@ -254,7 +247,7 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
                         }
                     })
                     .collect();
-                self.run.append(&Event::Cges {
+                self.journal_walk(&Event::Cges {
                     generation: g,
                     archive: archive.iter().map(|a| a.as_ref().map(|i| i.record.id.clone())).collect(),
                     objectives,
@@ -284,34 +277,72 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
             self.generation_done(g, &elitist)?;
         }
 
-        let status = match &self.state().stop {
+        let mut status = match &self.state().stop {
             None => "completed",
             Some(LlmError::CostCap { .. }) => "cost_cap",
             Some(_) => "llm_error",
         };
         // The held-out test part, once, for the final best; not after a permanent LLM error (the run
-        // is to be fixed and resumed, and will be tested then).
-        let test = if status == "llm_error" { None } else { self.test_best(&elitist).await? };
-        let summary = self.summary(status, Some(&elitist.record), generation, test);
+        // is to be fixed and resumed, and will be tested then). A failed test is the run's failure,
+        // and a resume tries it again.
+        if status != "llm_error" && self.test_best(&elitist).await?.is_some() {
+            status = "test_failed";
+        }
         if let Some(code) = &elitist.code {
             self.run.write_file("best.py", code.as_bytes())?;
         }
-        self.run.write_file("summary.json", &serde_json::to_vec_pretty(&summary).expect("summary serialises"))?;
-        self.run.append(&Event::RunFinished { time: now(), status: status.into() })?;
+        self.finish(status, None, Some(&elitist.record.id))
+    }
+
+    /// For a run stopped from outside (a signal): journals the stop and writes `summary.json` with
+    /// status `interrupted` and the best so far. `trajevo-rs resume` continues the run.
+    pub fn write_interrupted(&self, signal: Option<&str>) -> Result<RunSummary, EvolveError> {
+        self.finish("interrupted", signal, None)
+    }
+
+    /// Journals the end of this invocation, then writes the summary of the whole journal.
+    fn finish(&self, status: &str, signal: Option<&str>, best_id: Option<&str>) -> Result<RunSummary, EvolveError> {
+        self.run.append(&Event::RunFinished {
+            time: now(),
+            status: status.into(),
+            seconds: Some(self.run.seconds()),
+            signal: signal.map(str::to_string),
+        })?;
+        let summary = RunSummary::from_entries(
+            &self.run.entries(),
+            &SummaryInput {
+                status,
+                stop_reason: self.state().stop.as_ref().map(|e| e.to_string()),
+                run_dir: &self.run.path,
+                config: &self.config,
+                fitness_scenes: self.fitness.scenes.len(),
+                best_id,
+            },
+        );
+        self.run.write_file("summary.json", &summary.to_json())?;
         Ok(summary)
     }
 
-    /// For a run stopped from outside (Ctrl-C): writes `summary.json` with status `interrupted` and
-    /// the best so far. `trajevo-rs resume` continues the run.
-    pub fn write_interrupted(&self) -> Result<RunSummary, EvolveError> {
-        let (best, generation) = {
-            let s = self.state();
-            (s.best.clone(), s.generation)
+    /// Journals an event of the walk itself (a CGES draw, a generation's end) unless a resumed walk
+    /// finds it journaled already. A walk that decides otherwise than the journal says is told (and
+    /// journaled): it means the journal's answers or evaluations no longer give the same decisions.
+    fn journal_walk(&self, event: &Event) -> Result<(), EvolveError> {
+        let journaled = match event {
+            Event::Cges { generation, .. } => self.replay.cges.get(generation),
+            Event::Generation { generation, .. } => self.replay.generations.get(generation),
+            _ => None,
         };
-        let summary = self.summary("interrupted", best.as_ref(), generation, None);
-        self.run.write_file("summary.json", &serde_json::to_vec_pretty(&summary).expect("summary serialises"))?;
-        self.run.append(&Event::RunFinished { time: now(), status: "interrupted".into() })?;
-        Ok(summary)
+        match journaled {
+            Some(before) if before == event => Ok(()),
+            Some(_) => {
+                (self.progress)(Progress::Notice(format!(
+                    "warning: the resumed search decides otherwise than the journal: {}",
+                    serde_json::to_string(event).expect("events serialise")
+                )));
+                self.run.append(event)
+            }
+            None => self.run.append(event),
+        }
     }
 
     /// Reflection then crossover for pair `p`; returns the reflection text (if any) and the child.
@@ -330,11 +361,14 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
             better_stats: &better_stats,
         };
         let words = self.config.evolution.reflection_max_words;
-        let reflection = self
+        let reflection = match self
             .ask(format!("g{g}/reflect/{p}"), Operator::Reflection, prompts::reflection(&parents, words))
             .await
-            .ok()
-            .map(|r| r.content);
+        {
+            Ok(r) => Some(r.content),
+            Err(AskError::Journal(e)) => return Err(e),
+            Err(_) => None,
+        };
         if self.state().stop.is_some() {
             return Ok((reflection, None));
         }
@@ -361,6 +395,7 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
                 message: format!("{why}; the answer began: {:.200}", response.content),
             }),
             Err(AskError::Stopped) => return Ok(None),
+            Err(AskError::Journal(e)) => return Err(e),
             Err(AskError::Failed(message)) => Err(Failure { kind: FailureKind::LlmFailed, message }),
         };
         self.evaluate(id, generation, origin, parents, code).await.map(Some)
@@ -376,7 +411,17 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
         code: Result<String, Failure>,
     ) -> Result<Individual, EvolveError> {
         let hash = code.as_ref().ok().map(|c| code_hash(c));
-        if let Some(record) = self.replay.candidates.get(&id).filter(|r| r.code_hash == hash) {
+        let scenes = self.fitness.fingerprint();
+        // A journaled evaluation of this code on these scenes (old journals did not name the scenes).
+        let journaled = self
+            .replay
+            .candidates
+            .get(&id)
+            .filter(|r| r.code_hash == hash && r.scenes.as_ref().is_none_or(|s| *s == scenes));
+        if let Some(record) = journaled {
+            if let Ok(code) = &code {
+                self.run.restore_candidate(&id, code)?;
+            }
             self.count(record);
             return Ok(Individual { record: record.clone(), code: code.ok() });
         }
@@ -424,6 +469,7 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
             failure,
             cached,
             seconds: started.elapsed().as_secs_f64(),
+            scenes: Some(scenes),
         };
         self.run.append(&Event::Candidate(record.clone()))?;
         self.count(&record);
@@ -474,26 +520,24 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
         let request =
             ChatRequest { key: key.clone(), operator, model: model.clone(), temperature, messages: messages.clone() };
         let result = self.llm.chat(request).await;
-        let event = |answer: Option<String>, error: Option<String>, r: Option<&ChatResponse>| Event::Llm {
+        let event = |answer: Option<String>, error: Option<String>, r: &ChatResponse| Event::Llm {
             key: key.clone(),
             operator,
             model: model.clone(),
             prompt: messages.clone(),
             answer,
             error,
-            prompt_tokens: r.map_or(0, |r| r.prompt_tokens),
-            completion_tokens: r.map_or(0, |r| r.completion_tokens),
-            cost_usd: r.map_or(0.0, |r| r.cost_usd),
-            attempts: r.map_or(0, |r| r.attempts),
-            faults: r.map(|r| r.faults.clone()).unwrap_or_default(),
-            latency_s: r.map_or(0.0, |r| r.latency_s),
+            prompt_tokens: r.prompt_tokens,
+            completion_tokens: r.completion_tokens,
+            cost_usd: r.cost_usd,
+            attempts: r.attempts,
+            faults: r.faults.clone(),
+            latency_s: r.latency_s,
         };
         match result {
             Ok(response) => {
                 // Journaled before use: a crash after this line never repeats the call.
-                if self.run.append(&event(Some(response.content.clone()), None, Some(&response))).is_err() {
-                    return Err(AskError::Failed("cannot write the journal".into()));
-                }
+                self.run.append(&event(Some(response.content.clone()), None, &response)).map_err(AskError::Journal)?;
                 Ok(response)
             }
             Err(err) if err.is_fatal() => {
@@ -507,7 +551,14 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
             }
             Err(err) => {
                 let message = err.to_string();
-                let _ = self.run.append(&event(None, Some(message.clone()), None));
+                // The attempts and faults of a call that gave up count in the run's figures too.
+                let spent = match &err {
+                    LlmError::Exhausted { attempts, faults, .. } => {
+                        ChatResponse { attempts: *attempts, faults: faults.clone(), ..ChatResponse::default() }
+                    }
+                    _ => ChatResponse::default(),
+                };
+                self.run.append(&event(None, Some(message.clone()), &spent)).map_err(AskError::Journal)?;
                 Err(AskError::Failed(message))
             }
         }
@@ -515,7 +566,7 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
 
     fn generation_done(&self, generation: u32, elitist: &Individual) -> Result<(), EvolveError> {
         let evaluations = self.state().evaluations;
-        self.run.append(&Event::Generation {
+        self.journal_walk(&Event::Generation {
             generation,
             best_id: Some(elitist.record.id.clone()),
             best_objective: Some(elitist.objective()),
@@ -523,10 +574,13 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
         })
     }
 
-    async fn test_best(&self, best: &Individual) -> Result<Option<Summary>, EvolveError> {
-        if let Some((id, summary, _)) = &self.replay.test {
-            if *id == best.record.id {
-                return Ok(summary.clone());
+    /// Scores the final best on the test part, unless the journal has it scored there (a failure
+    /// there is tried again); returns the failure, if it failed.
+    async fn test_best(&self, best: &Individual) -> Result<Option<Failure>, EvolveError> {
+        let scenes = self.test.fingerprint();
+        if let Some(t) = &self.replay.test {
+            if t.summary.is_some() && t.id == best.record.id && t.scenes.as_ref().is_none_or(|s| *s == scenes) {
+                return Ok(None);
             }
         }
         let Some(code) = &best.code else { return Ok(None) };
@@ -535,50 +589,10 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
         self.run.append(&Event::Test {
             id: best.record.id.clone(),
             summary: report.summary.clone(),
-            failure: report.failure,
+            failure: report.failure.clone(),
+            scenes: Some(scenes),
         })?;
-        Ok(report.summary)
-    }
-
-    fn summary(
-        &self,
-        status: &str,
-        best: Option<&CandidateRecord>,
-        generations: u32,
-        test: Option<Summary>,
-    ) -> RunSummary {
-        let s = self.state();
-        let llm = self.meter.totals();
-        let best_summary = best.and_then(|b| b.summary.clone());
-        RunSummary {
-            status: status.to_string(),
-            stop_reason: s.stop.as_ref().map(|e| e.to_string()),
-            run_dir: self.run.path.display().to_string(),
-            split: self.config.split(),
-            fitness_part: self.config.data.fitness_part,
-            fitness_scenes: self.fitness.scenes.len(),
-            metric: self.config.evaluator.metric,
-            seed_objective: s.seed_objective.unwrap_or(f64::INFINITY),
-            best_id: best.map(|b| b.id.clone()).unwrap_or_default(),
-            best_objective: best.map_or(f64::INFINITY, |b| b.objective()),
-            best_min_ade: best_summary.as_ref().map(|s| s.min_ade),
-            best_min_fde: best_summary.as_ref().map(|s| s.min_fde),
-            test_min_ade: test.as_ref().map(|t| t.min_ade),
-            test_min_fde: test.as_ref().map(|t| t.min_fde),
-            test_objective: test.as_ref().map(|t| t.objective),
-            evaluations: s.evaluations,
-            generations,
-            failures_by_kind: s.failures.iter().map(|(k, v)| (k.as_str().to_string(), *v)).collect(),
-            llm_calls: llm.calls,
-            llm_failed_calls: llm.failed_calls,
-            llm_calls_by_operator: llm.calls_by_operator.iter().map(|(k, v)| (k.as_str().to_string(), *v)).collect(),
-            retries: llm.retries,
-            faults_by_kind: llm.faults.iter().map(|(k, v)| (k.as_str().to_string(), *v)).collect(),
-            prompt_tokens: llm.prompt_tokens,
-            completion_tokens: llm.completion_tokens,
-            cost_usd: llm.cost_usd,
-            wall_seconds: self.started.elapsed().as_secs_f64(),
-        }
+        Ok(report.failure)
     }
 
     fn state(&self) -> std::sync::MutexGuard<'_, State> {
@@ -592,6 +606,8 @@ enum AskError {
     Stopped,
     /// The call failed after its retries (journaled).
     Failed(String),
+    /// The journal could not be written: the run cannot go on.
+    Journal(EvolveError),
 }
 
 fn best_of<'a>(individuals: impl IntoIterator<Item = &'a Individual>) -> Option<&'a Individual> {

@@ -1,14 +1,19 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use trajevo_config::Config;
 use trajevo_data::{Part, Split};
 use trajevo_metrics::MetricMode;
 use trajevo_python::Failure;
 
-/// `summary.json`: what a run achieved and what it cost.
+use crate::journal::{CandidateRecord, Entry, Event};
+
+/// `summary.json`: what a run achieved and what it cost, computed from its whole journal (every
+/// invocation), so a resumed run's summary is the one an uninterrupted run would have written.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RunSummary {
-    /// `completed`, `cost_cap` or `llm_error` (see `stop_reason`).
+    /// `completed`, `cost_cap`, `llm_error` (see `stop_reason`), `test_failed` (see
+    /// `test_failure`) or `interrupted`.
     pub status: String,
     pub stop_reason: Option<String>,
     pub run_dir: String,
@@ -16,14 +21,19 @@ pub struct RunSummary {
     pub fitness_part: Part,
     pub fitness_scenes: usize,
     pub metric: MetricMode,
-    pub seed_objective: f64,
+    /// `null` until the seed is scored.
+    pub seed_objective: Option<f64>,
     pub best_id: String,
-    pub best_objective: f64,
+    /// `null` until a candidate is scored.
+    pub best_objective: Option<f64>,
     pub best_min_ade: Option<f64>,
     pub best_min_fde: Option<f64>,
     pub test_min_ade: Option<f64>,
     pub test_min_fde: Option<f64>,
     pub test_objective: Option<f64>,
+    /// Why the best failed on the test part (status `test_failed`).
+    #[serde(default)]
+    pub test_failure: Option<Failure>,
     /// Individuals created (seed, failures and cached duplicates included).
     pub evaluations: u32,
     pub generations: u32,
@@ -36,26 +46,322 @@ pub struct RunSummary {
     pub prompt_tokens: u64,
     pub completion_tokens: u64,
     pub cost_usd: f64,
-    /// Wall time of the last (or only) session of the run.
+    /// Wall time of every invocation of the run (a killed one: up to its last journal line).
     pub wall_seconds: f64,
+    /// `run` and `resume` invocations that worked on the run.
+    #[serde(default)]
+    pub invocations: u32,
+}
+
+/// What the journal does not say, for [`RunSummary::from_entries`].
+pub struct SummaryInput<'a> {
+    pub status: &'a str,
+    pub stop_reason: Option<String>,
+    pub run_dir: &'a Path,
+    pub config: &'a Config,
+    pub fitness_scenes: usize,
+    /// The run's best, when the caller knows it; else the last generation's elitist, else the
+    /// candidate of lowest J.
+    pub best_id: Option<&'a str>,
+}
+
+impl RunSummary {
+    /// The summary of a journal (the last record of an LLM key or candidate id wins).
+    pub fn from_entries(entries: &[Entry], input: &SummaryInput<'_>) -> RunSummary {
+        let mut candidates: BTreeMap<&str, &CandidateRecord> = BTreeMap::new();
+        let mut order: Vec<&str> = Vec::new();
+        let mut llm = BTreeMap::new();
+        let mut last_elitist = None;
+        for e in entries {
+            match &e.event {
+                Event::Candidate(r) if candidates.insert(&r.id, r).is_none() => order.push(&r.id),
+                Event::Llm { key, .. } => {
+                    llm.insert(key.as_str(), &e.event);
+                }
+                Event::Generation { best_id: Some(id), .. } => last_elitist = Some(id.as_str()),
+                _ => {}
+            }
+        }
+        let best = input.best_id.or(last_elitist).and_then(|id| candidates.get(id).copied()).or_else(|| {
+            // Ties go to the earlier candidate, as in the search.
+            order.iter().map(|id| candidates[id]).filter(|r| r.summary.is_some()).fold(
+                None,
+                |best: Option<&CandidateRecord>, r| match best {
+                    Some(b) if b.objective() <= r.objective() => Some(b),
+                    _ => Some(r),
+                },
+            )
+        });
+        let test = best.and_then(|b| {
+            entries.iter().rev().find_map(|e| match &e.event {
+                Event::Test { id, summary, failure, .. } if *id == b.id => Some((summary, failure)),
+                _ => None,
+            })
+        });
+        let test_summary = test.and_then(|t| t.0.as_ref());
+        let mut failures_by_kind = BTreeMap::new();
+        for r in candidates.values() {
+            if let Some(f) = &r.failure {
+                *failures_by_kind.entry(f.kind.as_str().to_string()).or_default() += 1;
+            }
+        }
+        let (mut calls, mut failed, mut retries, mut prompt_tokens, mut completion_tokens, mut cost_usd) =
+            (0, 0, 0, 0, 0, 0.0);
+        let (mut by_operator, mut faults_by_kind) = (BTreeMap::new(), BTreeMap::new());
+        for event in llm.values() {
+            let Event::Llm {
+                operator,
+                error,
+                attempts,
+                faults,
+                prompt_tokens: p,
+                completion_tokens: c,
+                cost_usd: d,
+                ..
+            } = event
+            else {
+                continue;
+            };
+            calls += 1;
+            failed += u64::from(error.is_some());
+            // Every attempt but the first is a retry (a call that gave up retried all but its last fault).
+            retries += u64::from(attempts.saturating_sub(1));
+            prompt_tokens += p;
+            completion_tokens += c;
+            cost_usd += d;
+            *by_operator.entry(operator.as_str().to_string()).or_default() += 1;
+            for f in faults {
+                *faults_by_kind.entry(f.as_str().to_string()).or_default() += 1;
+            }
+        }
+        let best_summary = best.and_then(|b| b.summary.as_ref());
+        RunSummary {
+            status: input.status.to_string(),
+            stop_reason: input.stop_reason.clone(),
+            run_dir: input.run_dir.display().to_string(),
+            split: input.config.split(),
+            fitness_part: input.config.data.fitness_part,
+            fitness_scenes: input.fitness_scenes,
+            metric: input.config.evaluator.metric,
+            seed_objective: candidates.get("seed").and_then(|s| s.summary.as_ref()).map(|s| s.objective),
+            best_id: best.map(|b| b.id.clone()).unwrap_or_default(),
+            best_objective: best_summary.map(|s| s.objective),
+            best_min_ade: best_summary.map(|s| s.min_ade),
+            best_min_fde: best_summary.map(|s| s.min_fde),
+            test_min_ade: test_summary.map(|t| t.min_ade),
+            test_min_fde: test_summary.map(|t| t.min_fde),
+            test_objective: test_summary.map(|t| t.objective),
+            test_failure: test.and_then(|t| t.1.clone()),
+            evaluations: candidates.len() as u32,
+            generations: candidates.values().map(|r| r.generation).max().unwrap_or(0),
+            failures_by_kind,
+            llm_calls: calls,
+            llm_failed_calls: failed,
+            llm_calls_by_operator: by_operator,
+            retries,
+            faults_by_kind,
+            prompt_tokens,
+            completion_tokens,
+            cost_usd,
+            wall_seconds: wall_seconds(entries),
+            invocations: entries.iter().filter(|e| matches!(e.event, Event::RunStarted { .. })).count() as u32,
+        }
+    }
+
+    pub fn to_json(&self) -> Vec<u8> {
+        serde_json::to_vec_pretty(self).expect("a summary serialises")
+    }
+}
+
+/// The sum over invocations: the time each recorded at its end, or, for one that was killed, from
+/// its start to its last journal line.
+fn wall_seconds(entries: &[Entry]) -> f64 {
+    type Time = Option<chrono::DateTime<chrono::Utc>>;
+    let mut total = 0.0;
+    // The open invocation: the times of its first and last lines.
+    let mut open: Option<(Time, Time)> = None;
+    let span = |(start, last): (Time, Time)| match (start, last) {
+        (Some(s), Some(l)) => (l - s).num_milliseconds().max(0) as f64 / 1e3,
+        _ => 0.0,
+    };
+    for e in entries {
+        match &e.event {
+            Event::RunStarted { .. } => {
+                if let Some(o) = open.take() {
+                    total += span(o);
+                }
+                open = Some((e.at, e.at));
+            }
+            Event::RunFinished { seconds, .. } => {
+                let o = open.take();
+                total += seconds.unwrap_or_else(|| o.map_or(0.0, span));
+            }
+            _ => {
+                if let Some(o) = open.as_mut() {
+                    o.1 = e.at.or(o.1);
+                }
+            }
+        }
+    }
+    total + open.map_or(0.0, span)
+}
+
+#[cfg(test)]
+mod tests {
+    use trajevo_llm::{Fault, Operator};
+
+    use super::*;
+    use crate::Origin;
+
+    fn at(ms: i64) -> Option<chrono::DateTime<chrono::Utc>> {
+        chrono::DateTime::from_timestamp_millis(1_800_000_000_000 + ms)
+    }
+
+    fn entry(event: Event, ms: i64) -> Entry {
+        Entry { event, at: at(ms) }
+    }
+
+    fn started() -> Event {
+        Event::RunStarted {
+            time: "t".into(),
+            version: "v".into(),
+            resumed: false,
+            invocation: None,
+            command: None,
+            pid: None,
+            host: None,
+            manifest_sha256: None,
+        }
+    }
+
+    fn candidate(id: &str, j: Option<f64>) -> Event {
+        let summary = j.map(|j| {
+            serde_json::from_value(serde_json::json!({"mode": "joint", "scenes": 1, "agents": 2, "min_ade": j,
+                "min_fde": j, "objective": j, "best_index_counts": vec![0; 20]}))
+            .unwrap()
+        });
+        Event::Candidate(CandidateRecord {
+            id: id.into(),
+            generation: 0,
+            origin: if id == "seed" { Origin::Seed } else { Origin::Init },
+            parents: vec![],
+            code_hash: None,
+            summary,
+            failure: None,
+            cached: false,
+            seconds: 0.0,
+            scenes: None,
+        })
+    }
+
+    fn llm(key: &str, error: bool, attempts: u32, faults: Vec<Fault>) -> Event {
+        Event::Llm {
+            key: key.into(),
+            operator: Operator::Init,
+            model: "m".into(),
+            prompt: vec![],
+            answer: (!error).then(|| "a".into()),
+            error: error.then(|| "gave up".into()),
+            prompt_tokens: 10,
+            completion_tokens: 5,
+            cost_usd: 0.5,
+            attempts,
+            faults,
+            latency_s: 0.0,
+        }
+    }
+
+    /// Issue 16, 6: every invocation counts: the time of a killed one up to its last line, the
+    /// retries and faults of calls that gave up, each key and id once.
+    #[test]
+    fn the_summary_covers_every_invocation_of_the_journal() {
+        let finished =
+            Event::RunFinished { time: "t".into(), status: "interrupted".into(), seconds: Some(2.0), signal: None };
+        let entries = vec![
+            entry(started(), 0),
+            entry(llm("init/0", false, 3, vec![Fault::RateLimited, Fault::ServerError]), 500),
+            entry(candidate("seed", Some(0.8)), 1500),
+            // Killed here, 1.5 s in: then resumed.
+            entry(started(), 10_000),
+            entry(llm("init/1", true, 2, vec![Fault::Timeout, Fault::Timeout]), 10_100),
+            entry(candidate("g0-init0", Some(0.7)), 10_200),
+            entry(candidate("g0-init1", Some(0.7)), 10_300),
+            entry(finished, 12_000),
+        ];
+        let config = Config::parse("[run]\nsplit = \"zara1\"\n", Path::new("c")).unwrap();
+        let input = SummaryInput {
+            status: "interrupted",
+            stop_reason: None,
+            run_dir: Path::new("/r"),
+            config: &config,
+            fitness_scenes: 1,
+            best_id: None,
+        };
+        let s = RunSummary::from_entries(&entries, &input);
+        assert_eq!((s.wall_seconds, s.invocations), (1.5 + 2.0, 2));
+        assert_eq!((s.llm_calls, s.llm_failed_calls, s.retries), (2, 1, 3));
+        assert_eq!(s.faults_by_kind.values().sum::<u64>(), 4);
+        assert_eq!((s.prompt_tokens, s.cost_usd), (20, 1.0));
+        // The earlier of two equal bests, as in the search.
+        assert_eq!((s.best_id.as_str(), s.seed_objective, s.evaluations), ("g0-init0", Some(0.8), 3));
+        assert_eq!(s.test_failure, None);
+        let unscored = RunSummary::from_entries(&entries[..1], &input);
+        assert_eq!((unscored.seed_objective, unscored.best_objective), (None, None));
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
 pub enum EvolveError {
     #[error("the seed heuristic failed, so there is nothing to evolve from: {0}")]
     SeedFailed(Failure),
-    #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    /// An I/O error on a file of the run folder (a full disk, a read-only folder).
+    #[error("cannot write or read {path}: {error}")]
+    Io { path: PathBuf, error: std::io::Error },
     #[error("{0} is not a run directory (no config.toml); pass the folder a `trajevo-rs run` created")]
     NotARun(PathBuf),
+    #[error("{path} is in use: locked by {holder}; wait until it ends (or stop it), then try again")]
+    Busy { path: PathBuf, holder: String },
+    #[error(
+        "{path}:{line}: the line {reason}. The journal cannot be trusted from this line on: restore events.jsonl \
+         from a backup, or keep only the lines before it (`head -n {} events.jsonl > kept && mv kept events.jsonl`) \
+         to resume from there, losing what came after",
+        .line - 1
+    )]
+    JournalDamaged { path: PathBuf, line: usize, reason: String },
+    #[error(
+        "{path} is {}, but the run had started (it has a manifest, candidates or a summary): resuming would \
+         start it again from nothing. Restore events.jsonl from a backup, or start a new run with `trajevo-rs run`",
+        empty_or_missing(.exists)
+    )]
+    JournalMissing { path: PathBuf, exists: bool },
+    #[error(
+        "{path} is not the manifest the journal recorded (it was changed after it was written); restore it \
+         from a backup, or start a new run"
+    )]
+    ManifestChanged { path: PathBuf },
+    #[error("{path} is missing, though the journal recorded one; restore it from a backup, or start a new run")]
+    ManifestMissing { path: PathBuf },
+    #[error("{path} is not readable: {message}; restore it from a backup, or start a new run")]
+    ManifestUnreadable { path: PathBuf, message: String },
+    #[error(
+        "{} was started with another config or data:\n  {}\nrestore them (the folder's config.toml, the data \
+         folder), or go on with the change, journaled, and the evaluations it invalidates done again: \
+         trajevo-rs resume {} --allow-changed",
+        .path.display(), .changes.join("\n  "), .path.display()
+    )]
+    Changed { path: PathBuf, changes: Vec<String> },
     #[error(transparent)]
     Eval(#[from] trajevo_eval::EvalError),
     #[error(transparent)]
     Data(#[from] trajevo_data::DataError),
 }
 
+fn empty_or_missing(exists: &bool) -> &'static str {
+    if *exists { "empty" } else { "missing" }
+}
+
 impl EvolveError {
-    pub(crate) fn io(path: &Path, source: std::io::Error) -> EvolveError {
-        EvolveError::Io { path: path.to_path_buf(), source }
+    pub(crate) fn io(path: &Path, error: std::io::Error) -> EvolveError {
+        EvolveError::Io { path: path.to_path_buf(), error }
     }
 }

@@ -1,24 +1,55 @@
 //! `run`, `resume` and `mock-llm`.
 
-use std::path::Path;
+use std::io::Write;
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
+use tokio::signal::unix::{Signal, SignalKind, signal};
 use trajevo_config::{Config, Provider};
 use trajevo_data::Part;
 use trajevo_eval::{BASELINES, EvalTarget};
-use trajevo_evolve::{AnyLlm, EvolveError, OfflineClient, Progress, RunDir, RunSummary, Search, fitness_scenes, plan};
+use trajevo_evolve::{
+    AnyLlm, EvolveError, OfflineClient, Progress, RunDir, RunManifest, RunSummary, Search, fitness_scenes, plan,
+};
 use trajevo_llm::{CommandClient, CostMeter, MockServer, OpenAiClient};
 
 use crate::ExitCode;
 use crate::cli::{MockArgs, ResumeArgs, RunArgs};
-use crate::exit::usage;
+use crate::exit::{CANDIDATE_FAILED, internal, usage};
 use crate::render;
 
-const INTERRUPTED: u8 = 130;
+/// The signals that stop a run the way Ctrl-C does: the invocation ends with a summary and a resume
+/// hint, and the exit code is 128 + the signal's number, as a shell reports it.
+struct Stops {
+    int: Signal,
+    term: Signal,
+    hup: Signal,
+}
+
+impl Stops {
+    /// Listens from now on (a signal that comes before the search is met as soon as it starts).
+    fn listen() -> anyhow::Result<Stops> {
+        let on = |kind| signal(kind).context("cannot listen for signals");
+        Ok(Stops {
+            int: on(SignalKind::interrupt())?,
+            term: on(SignalKind::terminate())?,
+            hup: on(SignalKind::hangup())?,
+        })
+    }
+
+    async fn next(&mut self) -> (&'static str, i32) {
+        tokio::select! {
+            _ = self.int.recv() => ("SIGINT", libc::SIGINT),
+            _ = self.term.recv() => ("SIGTERM", libc::SIGTERM),
+            _ = self.hup.recv() => ("SIGHUP", libc::SIGHUP),
+        }
+    }
+}
 
 pub(crate) async fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
+    let stops = Stops::listen()?;
     let mut config = Config::load(&args.config).map_err(|e| usage(e.to_string()))?;
     if let Some(dir) = &args.output_dir {
         config.run.output_dir = dir.clone();
@@ -38,26 +69,63 @@ pub(crate) async fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         print!("{}", dry_run(&config));
         return Ok(ExitCode::SUCCESS);
     }
-    let seed_code = seed_code(&config)?;
-    let (fitness, test) = targets(&config)?;
     // Everything that can be checked is checked before the run folder exists.
-    let output_dir = config.run.output_dir.clone();
-    let (name, toml) = (config.run.name.clone(), config.to_toml());
-    execute(config, seed_code, fitness, test, move || {
-        let run_dir = RunDir::create(&output_dir, &name, &toml)?;
-        eprintln!("run folder: {}", run_dir.path.display());
-        Ok(run_dir)
-    })
-    .await
+    let seed_code = seed_code(&config)?;
+    let (root, fitness, test) = targets(&config)?;
+    let manifest = RunManifest::new(&config, &root, &fitness, &test, &seed_code)?;
+    let run_dir = RunDir::create(&config.run.output_dir, &config.run.name, &config.to_toml(), &manifest, "run")?;
+    eprintln!("run folder: {}", run_dir.path.display());
+    execute(config, seed_code, fitness, test, run_dir, stops).await
 }
 
 pub(crate) async fn resume(args: ResumeArgs) -> anyhow::Result<ExitCode> {
-    let config = Config::load(&args.run_dir.join("config.toml")).map_err(|e| usage(e.to_string()))?;
-    let run_dir = RunDir::open(&args.run_dir).map_err(|e| usage(e.to_string()))?;
+    let stops = Stops::listen()?;
+    // The lock first: nothing is read for a decision while another process may write it.
+    let existing = RunDir::open(&args.run_dir, "resume")?;
+    for notice in existing.notices() {
+        eprintln!("warning: {}", render::one_line(notice));
+    }
+    if existing.is_complete() {
+        let restored = existing.restore_files()?;
+        for path in &restored {
+            eprintln!("restored {} from the journal", path.display());
+        }
+        eprintln!(
+            "{} is already complete; nothing to do (its summary.json and journal are left as they are)",
+            existing.path.display()
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    let config = Config::load(&existing.path.join("config.toml")).map_err(|e| usage(e.to_string()))?;
     let seed_code = seed_code(&config)?;
-    let (fitness, test) = targets(&config)?;
+    let (root, fitness, test) = targets(&config)?;
+    let current = RunManifest::new(&config, &root, &fitness, &test, &seed_code)?;
+    let changes = match &existing.manifest {
+        Some(recorded) => {
+            let comparison = recorded.compare(&current);
+            for notice in &comparison.notices {
+                eprintln!("note: {notice}");
+            }
+            if !comparison.changes.is_empty() && !args.allow_changed {
+                return Err(EvolveError::Changed { path: existing.path.clone(), changes: comparison.changes }.into());
+            }
+            comparison.changes
+        }
+        None => {
+            eprintln!(
+                "note: {} was made by a version of trajevo-rs without run manifests: the config and data found now \
+                 are recorded as its manifest",
+                existing.path.display()
+            );
+            Vec::new()
+        }
+    };
+    for change in &changes {
+        eprintln!("going on with a change (journaled): {change}");
+    }
+    let run_dir = existing.continue_run(&current, &changes, "resume")?;
     eprintln!("resuming {}", run_dir.path.display());
-    execute(config, seed_code, fitness, test, move || Ok(run_dir)).await
+    execute(config, seed_code, fitness, test, run_dir, stops).await
 }
 
 pub(crate) async fn mock(args: MockArgs) -> anyhow::Result<ExitCode> {
@@ -99,6 +167,12 @@ pub(crate) fn mock_answer(seed: Option<u64>) -> anyhow::Result<ExitCode> {
 }
 
 fn seed_code(config: &Config) -> anyhow::Result<String> {
+    // The runner drops a byte-order mark too; dropping it here keeps it out of the prompts.
+    let text = seed_text(config)?;
+    Ok(text.strip_prefix('\u{feff}').map(str::to_string).unwrap_or(text))
+}
+
+fn seed_text(config: &Config) -> anyhow::Result<String> {
     match &config.evolution.seed_heuristic {
         Some(path) => std::fs::read_to_string(path)
             .map_err(|e| usage(format!("cannot read evolution.seed_heuristic {}: {e}", path.display()))),
@@ -106,12 +180,13 @@ fn seed_code(config: &Config) -> anyhow::Result<String> {
     }
 }
 
-fn targets(config: &Config) -> anyhow::Result<(EvalTarget, EvalTarget)> {
+/// The data folder, and the run's fitness and test scenes from it.
+fn targets(config: &Config) -> anyhow::Result<(PathBuf, EvalTarget, EvalTarget)> {
     let root = super::resolve_data_dir(config.data.dir.clone());
     let split = config.split();
     let fitness = EvalTarget::new(split, config.data.fitness_part, fitness_scenes(config, &root)?);
     let test = EvalTarget::new(split, Part::Test, trajevo_data::load_split(&root, split, Part::Test)?);
-    Ok((fitness, test))
+    Ok((root, fitness, test))
 }
 
 fn dry_run(config: &Config) -> String {
@@ -152,7 +227,8 @@ async fn execute(
     seed_code: String,
     fitness: EvalTarget,
     test: EvalTarget,
-    run_dir: impl FnOnce() -> Result<RunDir, EvolveError>,
+    run_dir: RunDir,
+    mut stops: Stops,
 ) -> anyhow::Result<ExitCode> {
     let llm_config = &config.llm;
     let meter = Arc::new(CostMeter::new(
@@ -198,37 +274,56 @@ async fn execute(
         evaluator = evaluator.with_cache(cache);
     }
     let progress = progress_display();
+    let dir = run_dir.path.clone();
     let search =
-        Search::new(config.clone(), client, meter, evaluator, fitness, test, run_dir()?, seed_code, progress.clone())?;
+        Search::new(config.clone(), client, meter, evaluator, fitness, test, run_dir, seed_code, progress.clone())?;
 
     let result = tokio::select! {
-        result = search.run() => Some(result),
-        _ = tokio::signal::ctrl_c() => None,
+        result = search.run() => Ok(result),
+        stop = stops.next() => Err(stop),
     };
     progress(Progress::Phase { title: String::new(), candidates: 0 });
-    let dir = search.run_dir().path.clone();
+    let resume_hint = format!("trajevo-rs resume {}", dir.display());
+    // The folder cannot be written (a full disk, a read-only folder): say so once, with what to do.
+    let unwritable = |e: EvolveError| {
+        internal(format!(
+            "{e}\nfree some space or fix the folder (its permissions, a missing part), then continue with: {resume_hint}"
+        ))
+    };
     match result {
-        None => {
-            let summary = search.write_interrupted()?;
-            print!("{}", render::escape_untrusted(&render_summary(&summary), render::Shape::Lines));
-            eprintln!("interrupted; continue with: trajevo-rs resume {}", dir.display());
-            Ok(ExitCode::from(INTERRUPTED))
+        Err((name, number)) => {
+            let summary = search.write_interrupted(Some(name)).map_err(unwritable)?;
+            // After SIGHUP the terminal may be gone: what cannot be shown is in summary.json.
+            let _ = write!(
+                std::io::stdout(),
+                "{}",
+                render::escape_untrusted(&render_summary(&summary), render::Shape::Lines)
+            );
+            let _ = writeln!(std::io::stderr(), "stopped by {name}; continue with: {resume_hint}");
+            Ok(ExitCode::from(128 + number as u8))
         }
-        Some(Err(EvolveError::SeedFailed(f))) => {
+        Ok(Err(EvolveError::SeedFailed(f))) => {
             Err(usage(format!("the seed heuristic failed ({}); fix evolution.seed_heuristic", render::one_line(f))))
         }
-        Some(Err(e)) => Err(e.into()),
-        Some(Ok(summary)) => {
+        Ok(Err(e @ EvolveError::Io { .. })) => Err(unwritable(e)),
+        Ok(Err(e)) => Err(e.into()),
+        Ok(Ok(summary)) => {
             print!("{}", render::escape_untrusted(&render_summary(&summary), render::Shape::Lines));
-            if summary.status == "llm_error" {
-                // The LLM endpoint's own words: on one line, under our hint.
-                let reason = render::one_line(summary.stop_reason.as_deref().unwrap_or_default());
-                return Err(usage(format!(
-                    "{reason}\nfix the [llm] section, then continue with: trajevo-rs resume {}",
-                    dir.display()
-                )));
+            match summary.status.as_str() {
+                "llm_error" => {
+                    // The LLM endpoint's own words: on one line, under our hint.
+                    let reason = render::one_line(summary.stop_reason.as_deref().unwrap_or_default());
+                    Err(usage(format!("{reason}\nfix the [llm] section, then continue with: {resume_hint}")))
+                }
+                "test_failed" => {
+                    eprintln!(
+                        "the best heuristic failed on the test part; `{resume_hint}` tries the test again (with \
+                         --allow-changed after a change of, e.g., evaluator.timeout_s)"
+                    );
+                    Ok(ExitCode::from(CANDIDATE_FAILED))
+                }
+                _ => Ok(ExitCode::SUCCESS),
             }
-            Ok(ExitCode::SUCCESS)
         }
     }
 }
@@ -291,12 +386,27 @@ fn render_summary(s: &RunSummary) -> String {
     } else {
         format!(" ({})", s.faults_by_kind.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", "))
     };
+    let best = match s.best_objective {
+        Some(j) => {
+            format!("{j:.4}  ({}; minADE {} / minFDE {})", s.best_id, opt(s.best_min_ade), opt(s.best_min_fde))
+        }
+        None => "-".into(),
+    };
+    let test = match &s.test_failure {
+        Some(f) => format!("failed: {}  ({} test; resume tries again)", render::one_line(f), s.split),
+        None => format!(
+            "minADE {} / minFDE {}  ({} test, scored once at the end)",
+            opt(s.test_min_ade),
+            opt(s.test_min_fde),
+            s.split
+        ),
+    };
     format!(
         "\nrun         {} ({})\n\
          split       {} held out; fitness on {} ({} scenes), metric {}\n\
-         seed J      {:.4}\n\
-         best J      {:.4}  ({}; minADE {} / minFDE {})\n\
-         test        minADE {} / minFDE {}  ({} test, scored once at the end)\n\
+         seed J      {}\n\
+         best J      {best}\n\
+         test        {test}\n\
          candidates  {} in {} generation(s); failures: {failures}\n\
          LLM         {} calls ({} failed), {} retries{faults}, {} tokens, ${:.4}\n\
          time        {:.1} s\n",
@@ -306,14 +416,7 @@ fn render_summary(s: &RunSummary) -> String {
         s.fitness_part,
         s.fitness_scenes,
         s.metric,
-        s.seed_objective,
-        s.best_objective,
-        s.best_id,
-        opt(s.best_min_ade),
-        opt(s.best_min_fde),
-        opt(s.test_min_ade),
-        opt(s.test_min_fde),
-        s.split,
+        opt(s.seed_objective),
         s.evaluations,
         s.generations,
         s.llm_calls,

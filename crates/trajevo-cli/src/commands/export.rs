@@ -32,9 +32,9 @@ pub(crate) fn export(run_dir: &Path, out: Option<PathBuf>) -> anyhow::Result<Exi
         "\"\"\"Trajectory-prediction heuristic evolved by trajevo-rs {version}.\n\n\
          Run:       {run} ({status}), candidate {id}\n\
          Held out:  {split} (never seen during the search)\n\
-         Fitness:   {split} {part}, {scenes} scenes, metric {metric}: J {j:.4}, minADE {ade}, minFDE {fde}\n\
+         Fitness:   {split} {part}, {scenes} scenes, metric {metric}: J {j}, minADE {ade}, minFDE {fde}\n\
          Test:      {split} test: minADE {tade}, minFDE {tfde} (scored once, at the end of the run)\n\
-         Seed J:    {seed_j:.4} (the heuristic the search started from)\n\
+         Seed J:    {seed_j} (the heuristic the search started from)\n\
          Protocol:  predict_trajectory(trajectory [N, 8, 2] float32, absolute positions in metres)\n\
          \x20          -> [20, N, 12, 2]: 20 futures of the whole scene; numpy's global RNG was reset with\n\
          \x20          np.random.seed({rng_seed}) before every scene; joint best-of-20, J = 0.6 minADE + 0.4 minFDE.\n\n\
@@ -47,12 +47,12 @@ pub(crate) fn export(run_dir: &Path, out: Option<PathBuf>) -> anyhow::Result<Exi
         part = summary.fitness_part,
         scenes = summary.fitness_scenes,
         metric = summary.metric,
-        j = summary.best_objective,
+        j = f(summary.best_objective),
         ade = f(summary.best_min_ade),
         fde = f(summary.best_min_fde),
         tade = f(summary.test_min_ade),
         tfde = f(summary.test_min_fde),
-        seed_j = summary.seed_objective,
+        seed_j = f(summary.seed_objective),
     );
     let name =
         run_dir.file_name().map(|n| n.to_string_lossy().replace(['-', '.'], "_")).unwrap_or_else(|| "run".into());

@@ -16,6 +16,11 @@ use crate::ExitCode;
 use crate::cli::DataDirArg;
 use crate::exit::usage;
 
+/// A J, or "-" when there is none yet.
+fn j(value: Option<f64>) -> String {
+    value.map_or("-".into(), |v| format!("{v:.4}"))
+}
+
 pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<ExitCode> {
     let read = |name: &str| {
         std::fs::read_to_string(run_dir.join(name)).map_err(|e| {
@@ -88,8 +93,8 @@ pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<Exit
                     split, summary.fitness_part, summary.fitness_scenes, summary.metric
                 ),
             ),
-            ("seed J".into(), format!("{:.4}", summary.seed_objective)),
-            ("best J".into(), format!("{:.4} ({})", summary.best_objective, summary.best_id)),
+            ("seed J".into(), j(summary.seed_objective)),
+            ("best J".into(), format!("{} ({})", j(summary.best_objective), summary.best_id)),
             ("candidates".into(), format!("{} in {} generation(s)", summary.evaluations, summary.generations)),
             (
                 "LLM".into(),

@@ -30,6 +30,8 @@ pub(crate) async fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
     let folder =
         args.output_dir.clone().unwrap_or_else(|| base.run.output_dir.join(format!("sweep-{}", base.run.name)));
     std::fs::create_dir_all(&folder).with_context(|| format!("cannot create {}", folder.display()))?;
+    // One sweep per folder at a time (each run also locks its own folder).
+    let _lock = trajevo_evolve::FolderLock::acquire(&folder, "sweep")?;
     let points: Vec<(Split, u64)> =
         args.splits.iter().flat_map(|&s| args.seeds.iter().map(move |&seed| (s, seed))).collect();
     let per_run_llm = (base.llm.max_concurrency / args.parallel).max(1);
@@ -46,7 +48,11 @@ pub(crate) async fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
         async move {
             let result = one_run(base, &folder, &config_dir, split, seed, per_run_llm, per_run_workers).await;
             match &result {
-                Ok(s) => eprintln!("  {split} seed {seed}: {} (best J {:.4})", s.status, s.best_objective),
+                Ok(s) => eprintln!(
+                    "  {split} seed {seed}: {} (best J {})",
+                    s.status,
+                    s.best_objective.map_or("-".into(), |j| format!("{j:.4}"))
+                ),
                 Err(e) => eprintln!("  {split} seed {seed}: failed: {}", render::one_line(format!("{e:#}"))),
             }
             ((split, seed), result)
@@ -127,10 +133,7 @@ async fn one_run(
 ) -> anyhow::Result<RunSummary> {
     let point = folder.join(format!("{split}-s{seed}"));
     std::fs::create_dir_all(&point)?;
-    let existing = std::fs::read_dir(&point)?
-        .flatten()
-        .map(|e| e.path())
-        .find(|p| p.join("config.toml").is_file() && !p.ends_with("cache"));
+    let existing = run_folder(&point)?;
     if let Some(run) = &existing {
         if let Some(s) = summary_of(run).filter(|s| s.status == "completed" || s.status == "cost_cap") {
             return Ok(s);
@@ -159,15 +162,18 @@ async fn one_run(
         }
     }
     let status = cmd.stdout(log.try_clone()?).stderr(log).kill_on_drop(true).status().await?;
-    let run = std::fs::read_dir(&point)?
-        .flatten()
-        .map(|e| e.path())
-        .find(|p| p.join("config.toml").is_file())
-        .context("no run folder")?;
+    let run = run_folder(&point)?.context("no run folder")?;
     match summary_of(&run) {
         Some(s) if status.success() => Ok(s),
         _ => anyhow::bail!("the run exited with {status}; see {}", point.join("log.txt").display()),
     }
+}
+
+/// The run folder of a sweep point (not the cache, nor a hidden folder a `run` was killed making).
+fn run_folder(point: &Path) -> std::io::Result<Option<std::path::PathBuf>> {
+    Ok(std::fs::read_dir(point)?.flatten().map(|e| e.path()).find(|p| {
+        p.join("config.toml").is_file() && !p.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.'))
+    }))
 }
 
 fn summary_of(run: &Path) -> Option<RunSummary> {

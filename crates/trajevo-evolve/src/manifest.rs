@@ -1,0 +1,274 @@
+//! `manifest.json`: what a run is made of, written when it starts: the resolved config, the seed
+//! heuristic, the versions of trajevo-rs, the evaluator and the prompt templates, the data folder and
+//! the sha256 of every data file the run reads, and the fingerprints of its fitness and test scenes.
+//! `resume` builds the same record from what it finds and refuses any difference, naming it (unless
+//! the user accepts it with `--allow-changed`, which is journaled): candidates scored on different
+//! scenes, or asked with different prompts, are never silently mixed.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use trajevo_config::Config;
+use trajevo_data::{Part, Split};
+use trajevo_eval::{EVALUATOR_VERSION, EvalTarget};
+
+use crate::EvolveError;
+use crate::extract::code_hash;
+
+/// The format of `manifest.json`.
+const FORMAT: u32 = 1;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunManifest {
+    pub format: u32,
+    /// When this manifest was written (not compared).
+    pub written: String,
+    pub trajevo_version: String,
+    pub evaluator_version: String,
+    pub config: Config,
+    pub seed_heuristic: SourceRecord,
+    /// Prompt template → the first 16 hex digits of its sha256.
+    pub prompts: BTreeMap<String, String>,
+    pub data: DataRecord,
+    pub fitness: ScenesRecord,
+    pub test: ScenesRecord,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SourceRecord {
+    pub sha256: String,
+    pub code: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DataRecord {
+    /// The folder the data was read from (not compared: the same files elsewhere are the same data).
+    pub dir: PathBuf,
+    /// Path (relative to `dir`) → sha256, for every file the run's scenes come from.
+    pub files: BTreeMap<String, String>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScenesRecord {
+    pub split: Split,
+    pub part: Part,
+    pub scenes: usize,
+    pub agents: usize,
+    /// [`EvalTarget::fingerprint`]: the scenes themselves.
+    pub fingerprint: String,
+}
+
+impl ScenesRecord {
+    fn of(target: &EvalTarget) -> ScenesRecord {
+        ScenesRecord {
+            split: target.split,
+            part: target.part,
+            scenes: target.scenes.len(),
+            agents: target.scenes.total_agents(),
+            fingerprint: target.fingerprint(),
+        }
+    }
+}
+
+/// What differs between a recorded manifest and the present state.
+#[derive(Debug, Default, PartialEq)]
+pub struct Comparison {
+    /// Differences that change what the run computes: refused unless accepted.
+    pub changes: Vec<String>,
+    /// Differences that do not (the data folder moved, with the same files).
+    pub notices: Vec<String>,
+}
+
+impl RunManifest {
+    /// The manifest of a run of `config` with these scenes (read from `data_dir`) and seed code.
+    pub fn new(
+        config: &Config,
+        data_dir: &Path,
+        fitness: &EvalTarget,
+        test: &EvalTarget,
+        seed_code: &str,
+    ) -> Result<RunManifest, EvolveError> {
+        let mut files = BTreeMap::new();
+        for path in fitness.scenes.files.iter().chain(&test.scenes.files) {
+            let name = path.strip_prefix(data_dir).unwrap_or(path).to_string_lossy().into_owned();
+            let sha = trajevo_data::sha256_file(path)?
+                .ok_or_else(|| EvolveError::io(path, std::io::ErrorKind::NotFound.into()))?;
+            files.insert(name, sha);
+        }
+        Ok(RunManifest {
+            format: FORMAT,
+            written: chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Secs, true),
+            trajevo_version: env!("CARGO_PKG_VERSION").into(),
+            evaluator_version: EVALUATOR_VERSION.into(),
+            config: config.clone(),
+            seed_heuristic: SourceRecord { sha256: code_hash(seed_code), code: seed_code.to_string() },
+            prompts: crate::prompts::template_versions(),
+            data: DataRecord { dir: std::fs::canonicalize(data_dir).unwrap_or_else(|_| data_dir.into()), files },
+            fitness: ScenesRecord::of(fitness),
+            test: ScenesRecord::of(test),
+        })
+    }
+
+    pub fn to_json(&self) -> Vec<u8> {
+        let mut bytes = serde_json::to_vec_pretty(self).expect("a manifest serialises");
+        bytes.push(b'\n');
+        bytes
+    }
+
+    /// What differs in `now` from this (recorded) manifest, each as `what: recorded → now`.
+    pub fn compare(&self, now: &RunManifest) -> Comparison {
+        let mut c = Comparison::default();
+        let mut change = |what: &str, was: &dyn std::fmt::Display, is: &dyn std::fmt::Display| {
+            c.changes.push(format!("{what}: {was} → {is}"))
+        };
+        let (was, is) = (flatten(&self.config), flatten(&now.config));
+        for key in was.keys().chain(is.keys().filter(|k| !was.contains_key(*k))) {
+            let (a, b) =
+                (was.get(key).map_or("(absent)", String::as_str), is.get(key).map_or("(absent)", String::as_str));
+            if a != b {
+                change(key, &a, &b);
+            }
+        }
+        if self.seed_heuristic.sha256 != now.seed_heuristic.sha256 {
+            change(
+                "the seed heuristic's code (sha256)",
+                &short(&self.seed_heuristic.sha256),
+                &short(&now.seed_heuristic.sha256),
+            );
+        }
+        for (what, a, b) in [
+            ("trajevo-rs version", &self.trajevo_version, &now.trajevo_version),
+            ("evaluator version", &self.evaluator_version, &now.evaluator_version),
+        ] {
+            if a != b {
+                change(what, a, b);
+            }
+        }
+        for name in self.prompts.keys().chain(now.prompts.keys().filter(|k| !self.prompts.contains_key(*k))) {
+            let (a, b) = (self.prompts.get(name), now.prompts.get(name));
+            if a != b {
+                change(&format!("prompt template {name} (version)"), &opt(a), &opt(b));
+            }
+        }
+        let (was, is) = (&self.data.files, &now.data.files);
+        for name in was.keys().chain(is.keys().filter(|k| !was.contains_key(*k))) {
+            match (was.get(name), is.get(name)) {
+                (Some(a), Some(b)) if a != b => change(&format!("data file {name} (sha256)"), &short(a), &short(b)),
+                (Some(_), None) => change(&format!("data file {name}"), &"read", &"not read (missing?)"),
+                (None, Some(_)) => change(&format!("data file {name}"), &"not read", &"read"),
+                _ => {}
+            }
+        }
+        for (what, a, b) in [("fitness scenes", &self.fitness, &now.fitness), ("test scenes", &self.test, &now.test)] {
+            if a != b {
+                let show = |s: &ScenesRecord| {
+                    format!(
+                        "{} {} ({} scenes, {} agents, {})",
+                        s.split,
+                        s.part,
+                        s.scenes,
+                        s.agents,
+                        short(&s.fingerprint)
+                    )
+                };
+                change(what, &show(a), &show(b));
+            }
+        }
+        if self.data.dir != now.data.dir && self.data.files == now.data.files {
+            c.notices.push(format!(
+                "the data is read from {} now ({} when the run started): the same files",
+                now.data.dir.display(),
+                self.data.dir.display()
+            ));
+        }
+        c
+    }
+}
+
+fn short(hash: &str) -> String {
+    hash.chars().take(12).collect()
+}
+
+fn opt(v: Option<&String>) -> String {
+    v.cloned().unwrap_or_else(|| "(absent)".into())
+}
+
+/// A config as `section.key` → its JSON value.
+fn flatten(config: &Config) -> BTreeMap<String, String> {
+    fn walk(prefix: &str, value: &serde_json::Value, out: &mut BTreeMap<String, String>) {
+        match value {
+            serde_json::Value::Object(map) if !map.is_empty() => {
+                for (k, v) in map {
+                    let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                    walk(&key, v, out);
+                }
+            }
+            other => {
+                out.insert(prefix.to_string(), other.to_string());
+            }
+        }
+    }
+    let mut out = BTreeMap::new();
+    walk("", &serde_json::to_value(config).expect("a config serialises"), &mut out);
+    out
+}
+
+#[cfg(test)]
+impl RunManifest {
+    /// A manifest of made-up scenes, for tests of the run folder.
+    pub(crate) fn sample() -> RunManifest {
+        tests::manifest("[run]\nsplit = \"zara1\"\n")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub(super) fn manifest(text: &str) -> RunManifest {
+        let config = Config::parse(text, Path::new("c.toml")).unwrap();
+        RunManifest {
+            format: FORMAT,
+            written: "t".into(),
+            trajevo_version: "1".into(),
+            evaluator_version: "e".into(),
+            config,
+            seed_heuristic: SourceRecord { sha256: code_hash("x"), code: "x".into() },
+            prompts: crate::prompts::template_versions(),
+            data: DataRecord { dir: "/d".into(), files: BTreeMap::from([("a.txt".into(), "aa".into())]) },
+            fitness: ScenesRecord {
+                split: Split::Zara1,
+                part: Part::Train,
+                scenes: 4,
+                agents: 9,
+                fingerprint: "f".into(),
+            },
+            test: ScenesRecord { split: Split::Zara1, part: Part::Test, scenes: 2, agents: 5, fingerprint: "t".into() },
+        }
+    }
+
+    #[test]
+    fn every_difference_is_named_and_a_moved_folder_is_only_noticed() {
+        let a = manifest("[run]\nsplit = \"zara1\"\n");
+        assert_eq!(a.compare(&a), Comparison::default());
+        let mut b = manifest("[run]\nsplit = \"eth\"\nseed = 3\n[data]\nmax_scenes_per_file = 30\n");
+        b.data.files.insert("a.txt".into(), "bb".into());
+        b.fitness.scenes = 3;
+        let c = a.compare(&b);
+        let text = c.changes.join("\n");
+        for what in [
+            "run.split: \"zara1\" → \"eth\"",
+            "run.seed: 0 → 3",
+            "data.max_scenes_per_file: null → 30",
+            "data file a.txt",
+            "fitness scenes",
+        ] {
+            assert!(text.contains(what), "{what} not in:\n{text}");
+        }
+        let mut moved = a.clone();
+        moved.data.dir = "/elsewhere".into();
+        let c = a.compare(&moved);
+        assert!(c.changes.is_empty() && c.notices.len() == 1, "{c:?}");
+    }
+}

@@ -1,0 +1,520 @@
+//! The run folder as users and operators meet it, through the `trajevo-rs` binary: one writer at a
+//! time (two real processes), a resume that refuses a changed config or data, a journal that verifies
+//! itself, a completed run that stays as it is, a failed final test that is not hidden, signals and a
+//! full disk that end with a summary or one clear message, and runs that are reproducible.
+
+mod common;
+
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+fn command(args: &[&str]) -> Command {
+    let mut c = Command::new(common::worker_program());
+    c.args(args).env("TRAJEVO_DATA", common::data_dir());
+    c
+}
+
+fn trajevo(args: &[&str]) -> Output {
+    command(args).output().unwrap()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// The quickstart config with each `(from, to)` substitution applied once, as `dir/run.toml`.
+fn config(dir: &Path, patches: &[(&str, &str)]) -> PathBuf {
+    let mut text = common::repo_file("configs/quickstart.toml");
+    for (from, to) in patches {
+        assert!(text.contains(from), "patch target {from:?} not in quickstart.toml");
+        text = text.replacen(from, to, 1);
+    }
+    let path = dir.join("run.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// A slow LLM (400 ms a call, two at a time): a run lasts long enough to be caught in the middle.
+const SLOW: &[(&str, &str)] =
+    &[("latency_ms = 50", "latency_ms = 400"), ("max_concurrency = 8", "max_concurrency = 2")];
+const FAST: &[(&str, &str)] = &[("latency_ms = 50", "latency_ms = 5")];
+
+/// The run folder in `output`, once it exists (the shared evaluation cache lives beside it).
+fn run_folder(output: &Path) -> Option<PathBuf> {
+    std::fs::read_dir(output)
+        .ok()?
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.join("config.toml").is_file() && !p.file_name().unwrap().to_string_lossy().starts_with('.'))
+}
+
+fn journal(run: &Path) -> Vec<Value> {
+    std::fs::read_to_string(run.join("events.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect()
+}
+
+fn of_kind<'a>(events: &'a [Value], kind: &str) -> Vec<&'a Value> {
+    events.iter().filter(|e| e["event"] == kind).collect()
+}
+
+fn summary(run: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap()
+}
+
+/// Waits (at most two minutes, against a hang) until `ready` holds.
+fn wait_for(what: &str, mut ready: impl FnMut() -> bool) {
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !ready() {
+        assert!(Instant::now() < deadline, "gave up waiting for {what}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn spawn(args: &[&str]) -> Child {
+    command(args).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap()
+}
+
+fn kill(mut child: Child) {
+    child.kill().unwrap();
+    child.wait().unwrap();
+}
+
+/// Starts `run` with the slow LLM and waits until `calls` LLM answers are journaled.
+fn started_run(tmp: &Path, calls: usize) -> (Child, PathBuf) {
+    let cfg = config(tmp, SLOW);
+    let out = tmp.join("runs");
+    let child = spawn(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]);
+    let mut dir = None;
+    wait_for("the run's first answers", || {
+        dir = run_folder(&out);
+        dir.as_ref().is_some_and(|d| of_kind(&journal(d), "llm").len() >= calls)
+    });
+    (child, dir.unwrap())
+}
+
+/// A run killed (SIGKILL) after some of its work is journaled.
+fn killed_run(tmp: &Path, calls: usize) -> PathBuf {
+    let (child, dir) = started_run(tmp, calls);
+    kill(child);
+    assert!(of_kind(&journal(&dir), "run_finished").is_empty(), "the run finished before it was killed");
+    dir
+}
+
+fn completed_run(tmp: &Path, patches: &[(&str, &str)]) -> PathBuf {
+    let cfg = config(tmp, patches);
+    let out = tmp.join("runs");
+    let o = trajevo(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    run_folder(&out).unwrap()
+}
+
+fn assert_nothing_repeated(events: &[Value]) {
+    let mut keys = HashSet::new();
+    for e in of_kind(events, "llm") {
+        assert!(keys.insert(e["key"].as_str().unwrap().to_string()), "LLM call {} journaled twice", e["key"]);
+    }
+    let mut ids = HashSet::new();
+    for e in of_kind(events, "candidate") {
+        assert!(ids.insert(e["id"].as_str().unwrap().to_string()), "candidate {} journaled twice", e["id"]);
+    }
+    assert!(of_kind(events, "test").len() <= 1, "the test part was scored twice");
+}
+
+/// Issue 16, 1: two writers of one folder.
+#[test]
+fn a_second_writer_is_refused_and_told_who_holds_the_folder() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (run, dir) = started_run(tmp.path(), 2);
+    let dir_arg = dir.to_str().unwrap().to_string();
+
+    // A resume while the run is going.
+    let o = trajevo(&["resume", &dir_arg]);
+    assert_eq!(o.status.code(), Some(4), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(err.contains("in use") && err.contains(&format!("pid {}", run.id())), "{err}");
+    kill(run);
+
+    // A resume while another resume is going.
+    let first = spawn(&["resume", &dir_arg]);
+    wait_for("the first resume to start", || of_kind(&journal(&dir), "run_started").len() >= 2);
+    let o = trajevo(&["resume", &dir_arg]);
+    assert_eq!(o.status.code(), Some(4), "{}", stderr(&o));
+    assert!(stderr(&o).contains(&format!("pid {}", first.id())), "{}", stderr(&o));
+    kill(first);
+
+    // The holder was killed: its lock went with it, and the next writer finishes the run.
+    assert!(dir.join("lock").is_file());
+    let o = trajevo(&["resume", &dir_arg]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let events = journal(&dir);
+    assert_nothing_repeated(&events);
+    assert_eq!(summary(&dir)["status"], "completed");
+}
+
+/// Issue 16, 2: a changed config or data is refused, with what changed; `--allow-changed` accepts
+/// it, journals it, and no candidate is compared with one scored on other scenes.
+#[test]
+fn resume_refuses_a_changed_config_or_data_and_allows_it_when_asked() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = killed_run(tmp.path(), 4);
+    let dir_arg = dir.to_str().unwrap().to_string();
+    let journal_before = std::fs::read(dir.join("events.jsonl")).unwrap();
+    let original = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+
+    for (from, to, key) in [
+        ("split = \"zara1\"", "split = \"eth\"", "run.split"),
+        ("max_scenes_per_file = 60", "max_scenes_per_file = 30", "data.max_scenes_per_file"),
+        ("seed = 0", "seed = 1", "run.seed"),
+    ] {
+        assert!(original.contains(from), "{from:?} not in the run's config.toml:\n{original}");
+        std::fs::write(dir.join("config.toml"), original.replacen(from, to, 1)).unwrap();
+        let o = trajevo(&["resume", &dir_arg]);
+        assert_eq!(o.status.code(), Some(2), "{key}: {}", stderr(&o));
+        let err = stderr(&o);
+        assert!(err.contains(key) && err.contains("--allow-changed"), "{key}: {err}");
+        assert_eq!(std::fs::read(dir.join("events.jsonl")).unwrap(), journal_before, "{key}: the journal changed");
+    }
+    std::fs::write(dir.join("config.toml"), &original).unwrap();
+
+    // The same benchmark files elsewhere, then with one training file missing, then one changed.
+    let data = tmp.path().join("data");
+    for part in ["train", "test"] {
+        let from = common::data_dir().join("eth_ucy/zara1").join(part);
+        let to = data.join("eth_ucy/zara1").join(part);
+        std::fs::create_dir_all(&to).unwrap();
+        for f in std::fs::read_dir(&from).unwrap().flatten() {
+            std::fs::copy(f.path(), to.join(f.file_name())).unwrap();
+        }
+    }
+    let file = data.join("eth_ucy/zara1/train/students001_train.txt");
+    let content = std::fs::read_to_string(&file).unwrap();
+    let resume_with = |data: &Path, extra: &[&str]| {
+        let mut args = vec!["resume", &dir_arg];
+        args.extend(extra);
+        command(&args).env("TRAJEVO_DATA", data).output().unwrap()
+    };
+    std::fs::remove_file(&file).unwrap();
+    let o = resume_with(&data, &[]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("students001_train.txt"), "{}", stderr(&o));
+    std::fs::write(&file, content.replacen('\n', "1\n", 1)).unwrap();
+    let o = resume_with(&data, &[]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("students001_train.txt") && stderr(&o).contains("--allow-changed"), "{}", stderr(&o));
+    assert_eq!(std::fs::read(dir.join("events.jsonl")).unwrap(), journal_before);
+    std::fs::write(&file, &content).unwrap();
+
+    // An intended change: fewer scenes per file, from the copy.
+    let fingerprints_before: HashSet<String> =
+        of_kind(&journal(&dir), "candidate").iter().filter_map(|c| c["scenes"].as_str().map(str::to_string)).collect();
+    std::fs::write(
+        dir.join("config.toml"),
+        original.replacen("max_scenes_per_file = 60", "max_scenes_per_file = 30", 1),
+    )
+    .unwrap();
+    let o = resume_with(&data, &["--allow-changed"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let events = journal(&dir);
+    let changes = of_kind(&events, "config_changed");
+    assert_eq!(changes.len(), 1, "the allowed change is journaled once");
+    assert!(changes[0]["changes"].to_string().contains("data.max_scenes_per_file"), "{}", changes[0]);
+    let s = summary(&dir);
+    assert_eq!(s["status"], "completed");
+    assert!(s["fitness_scenes"].as_u64().unwrap() < 400, "{s}");
+    // Every candidate the summary counts (the last record of each id) was scored on the new scenes.
+    let mut last = std::collections::BTreeMap::new();
+    for c in of_kind(&events, "candidate") {
+        last.insert(c["id"].as_str().unwrap().to_string(), c["scenes"].clone());
+    }
+    let now: HashSet<String> = last.values().map(|v| v.as_str().unwrap().to_string()).collect();
+    assert_eq!(now.len(), 1, "candidates of one summary were scored on different scene sets: {now:?}");
+    assert!(now.is_disjoint(&fingerprints_before));
+}
+
+/// Issue 16, 3: a lost journal is not a new run.
+#[test]
+fn a_missing_or_empty_journal_is_an_error_not_a_restart() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = completed_run(tmp.path(), FAST);
+    let dir_arg = dir.to_str().unwrap();
+    let summary_before = std::fs::read(dir.join("summary.json")).unwrap();
+    std::fs::rename(dir.join("events.jsonl"), tmp.path().join("events.jsonl")).unwrap();
+    let o = trajevo(&["resume", dir_arg]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("events.jsonl"), "{}", stderr(&o));
+    assert!(!dir.join("events.jsonl").exists(), "the refusal created a journal");
+    std::fs::write(dir.join("events.jsonl"), b"").unwrap();
+    let o = trajevo(&["resume", dir_arg]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("events.jsonl"), "{}", stderr(&o));
+    assert_eq!(std::fs::read(dir.join("summary.json")).unwrap(), summary_before);
+    assert_eq!(std::fs::read(dir.join("events.jsonl")).unwrap(), b"");
+}
+
+/// Issue 16, 4: damage inside the journal stops resume with its line; a torn last line (one that ends
+/// inside a UTF-8 character too) is skipped.
+#[test]
+fn damage_inside_the_journal_stops_resume_with_its_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = killed_run(tmp.path(), 6);
+    let dir_arg = dir.to_str().unwrap();
+    let path = dir.join("events.jsonl");
+    let intact = std::fs::read(&path).unwrap();
+    let lines: Vec<&[u8]> = intact.split(|&b| b == b'\n').filter(|l| !l.is_empty()).collect();
+    let has = |l: &[u8], what: &[u8]| l.windows(what.len()).any(|w| w == what);
+    let n = 1 + lines
+        .iter()
+        .position(|l| has(l, b"\"event\":\"candidate\"") && has(l, b"\"code_hash\":\""))
+        .expect("a candidate with code is journaled");
+    assert!(n < lines.len(), "the damaged line must not be the last");
+
+    let damaged = |f: &dyn Fn(&mut Vec<Vec<u8>>)| {
+        let mut l: Vec<Vec<u8>> = lines.iter().map(|l| l.to_vec()).collect();
+        f(&mut l);
+        let mut bytes = l.join(&b'\n');
+        bytes.push(b'\n');
+        std::fs::write(&path, bytes).unwrap();
+        trajevo(&["resume", dir_arg])
+    };
+    // One character of a code hash changed.
+    let at = |line: &[u8]| line.windows(13).position(|w| w == b"\"code_hash\":\"").unwrap() + 13;
+    let o = damaged(&|l| {
+        let i = at(&l[n - 1]);
+        l[n - 1][i] = if l[n - 1][i] == b'0' { b'1' } else { b'0' };
+    });
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains(&format!("events.jsonl:{n}")), "{}", stderr(&o));
+    // A byte that is not UTF-8.
+    let o = damaged(&|l| {
+        let i = at(&l[n - 1]);
+        l[n - 1][i] = 0xff;
+    });
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains(&format!("events.jsonl:{n}")), "{}", stderr(&o));
+    // A whole line gone.
+    let o = damaged(&|l| {
+        l.remove(n - 1);
+    });
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains(&format!("events.jsonl:{n}")), "{}", stderr(&o));
+    assert!(!of_kind(&journal(&dir), "run_started").iter().any(|e| e["resumed"] == true));
+
+    // A torn last line that ends inside a two-byte character: skipped, and the run finishes.
+    let mut torn = intact.clone();
+    torn.extend_from_slice("{\"event\":\"llm\",\"key\":\"torn\",\"prompt\":\"caf\u{e9}".as_bytes());
+    torn.pop();
+    std::fs::write(&path, &torn).unwrap();
+    let o = trajevo(&["resume", dir_arg]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert!(stderr(&o).contains("torn"), "{}", stderr(&o));
+    let events = journal(&dir);
+    assert_nothing_repeated(&events);
+    assert_eq!(summary(&dir)["status"], "completed");
+}
+
+/// CVM-S that raises after 450 scenes: it passes the fitness part (400 scenes) and fails the test
+/// part (602 scenes).
+fn fails_on_the_test_part() -> String {
+    let cvm_s = common::repo_file("python/baselines/cvm_s.py").replace("def predict_trajectory", "def _cvm_s");
+    format!(
+        "{cvm_s}\n\nCALLS = [0]\n\n\ndef predict_trajectory(trajectory):\n    CALLS[0] += 1\n    \
+         if CALLS[0] > 450:\n        raise RuntimeError(\"too many scenes\")\n    return _cvm_s(trajectory)\n"
+    )
+}
+
+/// Issue 16, 5: the final test is part of the run: its failure is recorded, shown, and retried.
+#[test]
+fn a_failed_final_test_is_recorded_and_retried() {
+    let tmp = tempfile::tempdir().unwrap();
+    let answer = tmp.path().join("answer.md");
+    std::fs::write(&answer, format!("```python\n{}```\n", fails_on_the_test_part())).unwrap();
+    let text = format!(
+        "[run]\nname = \"t\"\nsplit = \"zara1\"\nbudget = 10\n[data]\nmax_scenes_per_file = 60\n[evaluator]\ncache = false\n\
+         [llm]\nprovider = \"command\"\n[llm.command]\nargv = [\"sh\", \"-c\", \"cat > /dev/null; cat {}\"]\n",
+        answer.display()
+    );
+    let cfg = tmp.path().join("run.toml");
+    std::fs::write(&cfg, text).unwrap();
+    let out = tmp.path().join("runs");
+    let o = trajevo(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1), "{}{}", stdout(&o), stderr(&o));
+    assert!(stdout(&o).contains("test_failed") && stdout(&o).contains("python_error"), "{}", stdout(&o));
+    let dir = run_folder(&out).unwrap();
+    let s = summary(&dir);
+    assert_eq!(s["status"], "test_failed", "{s}");
+    assert_eq!(s["test_failure"]["kind"], "python_error", "{s}");
+    assert!(s["test_failure"]["message"].as_str().unwrap().contains("too many scenes"), "{s}");
+    assert_eq!(of_kind(&journal(&dir), "test").len(), 1);
+    // Resume tries the test again (and it fails again).
+    let o = trajevo(&["resume", dir.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert_eq!(of_kind(&journal(&dir), "test").len(), 2, "the failed test was not retried");
+    assert_eq!(summary(&dir)["status"], "test_failed");
+}
+
+/// Issue 16, 6: resuming a completed run says so and changes nothing; lost files come back.
+#[test]
+fn resuming_a_completed_run_changes_nothing_and_restores_lost_files() {
+    let tmp = tempfile::tempdir().unwrap();
+    let faults = "latency_ms = 5\nrate_429 = 0.2\nretry_after_s = 0\nrate_500 = 0.15\nrate_no_code = 0.05";
+    let dir = completed_run(
+        tmp.path(),
+        &[("latency_ms = 50", faults), ("max_concurrency = 8", "max_concurrency = 8\nmax_retries = 1")],
+    );
+    let s = summary(&dir);
+    assert!(s["retries"].as_u64().unwrap() > 0 && s["llm_failed_calls"].as_u64().unwrap() > 0, "{s}");
+    let counted: u64 = s["faults_by_kind"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).sum();
+    assert_eq!(counted, s["retries"].as_u64().unwrap() + s["llm_failed_calls"].as_u64().unwrap(), "{s}");
+
+    let journal_before = std::fs::read(dir.join("events.jsonl")).unwrap();
+    let summary_before = std::fs::read(dir.join("summary.json")).unwrap();
+    let best_id = s["best_id"].as_str().unwrap();
+    let lost = [format!("candidates/{best_id}.py"), "candidates/seed.py".into(), "best.py".into()];
+    let contents: Vec<Vec<u8>> = lost.iter().map(|f| std::fs::read(dir.join(f)).unwrap()).collect();
+    for f in &lost {
+        std::fs::remove_file(dir.join(f)).unwrap();
+    }
+    let o = trajevo(&["resume", dir.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert!(stderr(&o).contains("already complete"), "{}", stderr(&o));
+    assert_eq!(std::fs::read(dir.join("events.jsonl")).unwrap(), journal_before, "the journal changed");
+    assert_eq!(std::fs::read(dir.join("summary.json")).unwrap(), summary_before, "the summary changed");
+    for (f, c) in lost.iter().zip(&contents) {
+        assert_eq!(&std::fs::read(dir.join(f)).unwrap(), c, "{f} not restored");
+    }
+}
+
+/// `summary.json` without what differs between runs by nature: the folder and the times.
+fn comparable(run: &Path) -> String {
+    let text = std::fs::read_to_string(run.join("summary.json")).unwrap();
+    text.lines()
+        .filter(|l| !l.contains("\"run_dir\"") && !l.contains("\"wall_seconds\""))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// Issue 16, 7: three uninterrupted runs of one seed with the built-in mock give the same summary,
+/// byte for byte (but the times and folder), and the same code.
+#[test]
+fn three_runs_of_one_seed_give_identical_summaries() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut summaries = Vec::new();
+    let mut best = Vec::new();
+    for i in 0..3 {
+        let dir = tmp.path().join(format!("r{i}"));
+        std::fs::create_dir_all(&dir).unwrap();
+        let run = completed_run(&dir, FAST);
+        summaries.push(comparable(&run));
+        best.push(std::fs::read_to_string(run.join("best.py")).unwrap());
+    }
+    assert_eq!(summaries[0], summaries[1]);
+    assert_eq!(summaries[0], summaries[2]);
+    assert!(best.iter().all(|b| *b == best[0]));
+}
+
+/// A CVM seed that sleeps 10 ms a scene: its evaluation lasts seconds, so a signal lands before the
+/// seed is scored.
+fn slow_seed(dir: &Path) -> PathBuf {
+    let path = dir.join("slow_seed.py");
+    let cvm = common::repo_file("python/baselines/cvm.py").replace("def predict_trajectory", "def _cvm");
+    std::fs::write(
+        &path,
+        format!("import time\n{cvm}\n\ndef predict_trajectory(trajectory):\n    time.sleep(0.01)\n    return _cvm(trajectory)\n"),
+    )
+    .unwrap();
+    path
+}
+
+/// Issue 16, 8 and 9: SIGTERM and SIGHUP stop a run like Ctrl-C (summary, resume hint, exit 128 + the
+/// signal), and a stop before the seed is scored shows no seed J rather than "inf".
+#[test]
+fn sigterm_and_sighup_stop_the_run_like_ctrl_c() {
+    let tmp = tempfile::tempdir().unwrap();
+    let seed = slow_seed(tmp.path());
+    let mut stopped = Vec::new();
+    for (signal, code) in [(libc::SIGTERM, 143), (libc::SIGHUP, 129)] {
+        let dir = tmp.path().join(format!("s{signal}"));
+        std::fs::create_dir_all(&dir).unwrap();
+        let line = format!("cges_temperature = 1.0\nseed_heuristic = {:?}", seed.display().to_string());
+        let cfg = config(&dir, &[("cges_temperature = 1.0", &line)]);
+        let out = dir.join("runs");
+        let child = spawn(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]);
+        wait_for("the run to start", || {
+            run_folder(&out).is_some_and(|d| !of_kind(&journal(&d), "run_started").is_empty())
+        });
+        // SAFETY: signals our own child.
+        unsafe { libc::kill(child.id() as i32, signal) };
+        let o = child.wait_with_output().unwrap();
+        assert_eq!(o.status.code(), Some(code), "signal {signal}: {}", stderr(&o));
+        assert!(stderr(&o).contains("trajevo-rs resume"), "{}", stderr(&o));
+        let text = stdout(&o);
+        assert!(text.contains("(interrupted)") && !text.contains("inf"), "{text}");
+        assert!(text.lines().any(|l| l.starts_with("seed J") && l.trim_end().ends_with('-')), "{text}");
+        let dir = run_folder(&out).unwrap();
+        let s = summary(&dir);
+        assert_eq!(s["status"], "interrupted");
+        assert!(s["seed_objective"].is_null(), "{s}");
+        stopped.push(dir);
+    }
+    let o = trajevo(&["resume", stopped[0].to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert_eq!(summary(&stopped[0])["status"], "completed");
+}
+
+fn files_under(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).unwrap().flatten() {
+        if e.path().is_dir() {
+            out.extend(files_under(&e.path()));
+        } else {
+            out.push(e.path());
+        }
+    }
+    out
+}
+
+/// Issue 16, 8: a full disk (a 200 KiB tmpfs in a private mount namespace) ends the run with exit 3,
+/// the OS error once, what to do, and no temp file; on a disk with room, the run resumes.
+#[test]
+fn a_full_disk_ends_with_one_message_and_no_temp_files() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config(tmp.path(), &[("latency_ms = 50", "latency_ms = 5"), ("cache = true", "cache = false")]);
+    let (mnt, copy) = (tmp.path().join("mnt"), tmp.path().join("copy"));
+    std::fs::create_dir_all(&mnt).unwrap();
+    let script = format!(
+        "mount -t tmpfs -o size=200k tmpfs {m} || exit 99; {bin} run {cfg} --output-dir {m}/runs; code=$?; \
+         cp -a {m}/runs {copy}; exit $code",
+        m = mnt.display(),
+        bin = common::worker_program().display(),
+        cfg = cfg.display(),
+        copy = copy.display()
+    );
+    let o = Command::new("unshare")
+        .args(["-rm", "sh", "-c", &script])
+        .env("TRAJEVO_DATA", common::data_dir())
+        .output()
+        .expect("util-linux `unshare` runs this test");
+    assert_ne!(o.status.code(), Some(99), "cannot mount a tmpfs in a user namespace here: {}", stderr(&o));
+    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert_eq!(err.matches("No space left on device").count(), 1, "{err}");
+    assert!(err.contains("trajevo-rs resume"), "{err}");
+    let leftovers: Vec<PathBuf> =
+        files_under(&copy).into_iter().filter(|p| p.to_string_lossy().ends_with(".tmp")).collect();
+    assert!(leftovers.is_empty(), "temp files left behind: {leftovers:?}");
+    let dir = run_folder(&copy).unwrap();
+    let o = trajevo(&["resume", dir.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert_eq!(summary(&dir)["status"], "completed");
+}
