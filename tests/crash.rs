@@ -69,6 +69,19 @@ fn twenty_kills_and_resumes_lose_and_repeat_nothing() {
         .unwrap();
     assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
     let reference = run_folder(&reference);
+    let (reference_events, _) = journal(&reference);
+    let on_track = |events: &[Value]| -> Vec<String> {
+        let mut off = Vec::new();
+        for e in events.iter().filter(|e| e["event"] == "llm" || e["event"] == "candidate") {
+            let (field, fields) =
+                if e["event"] == "llm" { ("key", ["answer", "error"]) } else { ("id", ["code_hash", "summary"]) };
+            let twin = reference_events.iter().find(|r| r["event"] == e["event"] && r[field] == e[field]);
+            if twin.is_none_or(|r| fields.iter().any(|f| r[*f] != e[*f])) {
+                off.push(e[field].to_string());
+            }
+        }
+        off
+    };
 
     let mut run: Option<PathBuf> = None;
     let mut seen_llm: HashSet<String> = HashSet::new();
@@ -119,6 +132,9 @@ fn twenty_kills_and_resumes_lose_and_repeat_nothing() {
             (llm.into_iter().collect(), candidates.into_iter().collect());
         assert!(seen_llm.is_subset(&llm), "trial {trial}: a journaled LLM answer was lost");
         assert!(seen_candidates.is_subset(&candidates), "trial {trial}: a journaled evaluation was lost");
+        // Each kill and resume stays on the uninterrupted run's track: the same answers, code, scores.
+        let off = on_track(&events);
+        assert!(off.is_empty(), "trial {trial}: journaled otherwise than the uninterrupted run: {off:?}");
         seen_llm = llm;
         seen_candidates = candidates;
         if trial == KILLS / 2 {

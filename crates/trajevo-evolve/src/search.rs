@@ -8,7 +8,7 @@
 //! start, taking answers and evaluations from the journal where they exist, so nothing is repeated
 //! and, with the same answers, every decision comes out the same.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
@@ -87,13 +87,12 @@ pub struct Search<L, E> {
     cache: Mutex<HashMap<String, Arc<OnceCell<Scored>>>>,
 }
 
+/// What the search tracks as it goes (the summary is computed from the journal instead).
 #[derive(Default)]
 struct State {
     evaluations: u32,
-    generation: u32,
-    seed_objective: Option<f64>,
+    /// The best so far, for the progress display.
     best: Option<CandidateRecord>,
-    failures: BTreeMap<FailureKind, u64>,
     /// Why the search stops early (a permanent LLM error, the cost cap).
     stop: Option<LlmError>,
     /// Early stop: a candidate whose partial J exceeds this is stopped (set per generation).
@@ -179,7 +178,6 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
         let mut generation = 0u32;
         while self.state().evaluations < self.config.run.budget && self.state().stop.is_none() {
             generation += 1;
-            self.state().generation = generation;
             let g = generation;
             // Selection: from the valid individuals and the elitist.
             let mut pool: Vec<&Individual> = population.iter().filter(|i| i.record.summary.is_some()).collect();
@@ -481,12 +479,6 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
         let (evaluations, best) = {
             let mut s = self.state();
             s.evaluations += 1;
-            if let Some(f) = &record.failure {
-                *s.failures.entry(f.kind).or_default() += 1;
-            }
-            if record.origin == Origin::Seed {
-                s.seed_objective = Some(record.objective());
-            }
             if record.summary.is_some() && s.best.as_ref().is_none_or(|b| record.objective() < b.objective()) {
                 s.best = Some(record.clone());
             }
