@@ -326,11 +326,12 @@ impl Journal {
                     Ok(event) => {
                         journal.entries.push(Entry { event, at: None });
                         journal.legacy_lines += 1;
+                        journal.missing_newline = !complete;
                     }
                     Err(_) if !complete => journal.torn = Some((number, line.len())),
                     Err(_) => journal.skipped_lines.push(number),
                 }
-                if complete {
+                if complete || journal.missing_newline {
                     journal.good_len = next as u64;
                 }
                 pos = next;
@@ -352,7 +353,14 @@ impl Journal {
             }
             pos = next;
         }
-        journal.next_link = chain.unwrap_or_else(|| legacy_link(&bytes[..journal.good_len as usize]));
+        journal.next_link = chain.unwrap_or_else(|| {
+            // The legacy lines as they will stand: with the newline a continued run adds.
+            let mut prefix = bytes[..journal.good_len as usize].to_vec();
+            if journal.missing_newline {
+                prefix.push(b'\n');
+            }
+            legacy_link(&prefix)
+        });
         Ok(journal)
     }
 
@@ -709,17 +717,14 @@ impl ExistingRun {
             write_manifest(&self.path, manifest)?
         };
         let run = RunDir::with_writer(self.path, self.lock, events, journal);
+        // The invocation's start first: what it does to the journal belongs to its time.
+        run.append(&run.started_event(invocation, command, true, manifest_sha256.clone()))?;
         if let Some((line, bytes)) = torn {
             run.append(&Event::TornLineRemoved { time: now(), line, bytes })?;
         }
         if !changes.is_empty() {
-            run.append(&Event::ConfigChanged {
-                time: now(),
-                changes: changes.to_vec(),
-                manifest_sha256: manifest_sha256.clone(),
-            })?;
+            run.append(&Event::ConfigChanged { time: now(), changes: changes.to_vec(), manifest_sha256 })?;
         }
-        run.append(&run.started_event(invocation, command, true, manifest_sha256))?;
         Ok(run)
     }
 }
@@ -877,7 +882,7 @@ mod tests {
             assert_eq!(journal.torn, None);
             let kinds: Vec<bool> =
                 journal.entries.iter().map(|e| matches!(e.event, Event::TornLineRemoved { line: 5, .. })).collect();
-            assert_eq!(kinds, [false, false, false, false, true, false, false]);
+            assert_eq!(kinds, [false, false, false, false, false, true, false]);
         }
     }
 
@@ -890,7 +895,9 @@ mod tests {
         std::fs::create_dir_all(run.join("candidates")).unwrap();
         std::fs::write(run.join("config.toml"), "x = 1\n").unwrap();
         let legacy = |id: &str| serde_json::to_string(&record(id)).unwrap();
-        let text = format!("{}\n{{\"event\":\"candidate\",\"gen\n{}\n", legacy("a"), legacy("b"));
+        // The last line lacks its newline (an old crash right before it): it is read, and the next line
+        // does not glue onto it.
+        let text = format!("{}\n{{\"event\":\"candidate\",\"gen\n{}", legacy("a"), legacy("b"));
         std::fs::write(run.join(JOURNAL_FILE), &text).unwrap();
         let existing = RunDir::open(&run, "resume").unwrap();
         assert!(existing.manifest.is_none());

@@ -164,7 +164,8 @@ async fn one_run(
     let status = cmd.stdout(log.try_clone()?).stderr(log).kill_on_drop(true).status().await?;
     let run = run_folder(&point)?.context("no run folder")?;
     match summary_of(&run) {
-        Some(s) if status.success() => Ok(s),
+        // A best that failed its test part is a result too (without test figures); a rerun tries again.
+        Some(s) if status.success() || s.status == "test_failed" => Ok(s),
         _ => anyhow::bail!("the run exited with {status}; see {}", point.join("log.txt").display()),
     }
 }
