@@ -153,6 +153,24 @@ fn a_second_writer_is_refused_and_told_who_holds_the_folder() {
     assert!(stderr(&o).contains(&format!("pid {}", first.id())), "{}", stderr(&o));
     kill(first);
 
+    // A sweep folder locked by another program (util-linux `flock`, which writes no holder) is refused.
+    let sweep = tmp.path().join("sweep");
+    std::fs::create_dir_all(&sweep).unwrap();
+    let mut holder = Command::new("flock")
+        // One process holds it (no fork, exec), so killing it frees the lock and leaves nothing behind.
+        .args(["--no-fork", sweep.join("lock").to_str().unwrap(), "sh", "-c", "echo locked; exec sleep 60"])
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("util-linux `flock` runs this test");
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut std::io::BufReader::new(holder.stdout.take().unwrap()), &mut line).unwrap();
+    assert_eq!(line, "locked\n");
+    let cfg = config(tmp.path(), FAST);
+    let o = trajevo(&["sweep", cfg.to_str().unwrap(), "--splits", "eth", "--output-dir", sweep.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(4), "{}", stderr(&o));
+    assert!(stderr(&o).contains("in use"), "{}", stderr(&o));
+    kill(holder);
+
     // The holder was killed: its lock went with it, and the next writer finishes the run.
     assert!(dir.join("lock").is_file());
     let o = trajevo(&["resume", &dir_arg]);
@@ -437,13 +455,13 @@ fn slow_seed(dir: &Path) -> PathBuf {
 }
 
 /// Issue 16, 8 and 9: SIGTERM and SIGHUP stop a run like Ctrl-C (summary, resume hint, exit 128 + the
-/// signal), and a stop before the seed is scored shows no seed J rather than "inf".
+/// signal), and a stop before the seed is scored shows no seed J rather than "inf" (Ctrl-C too).
 #[test]
 fn sigterm_and_sighup_stop_the_run_like_ctrl_c() {
     let tmp = tempfile::tempdir().unwrap();
     let seed = slow_seed(tmp.path());
     let mut stopped = Vec::new();
-    for (signal, code) in [(libc::SIGTERM, 143), (libc::SIGHUP, 129)] {
+    for (signal, code) in [(libc::SIGTERM, 143), (libc::SIGHUP, 129), (libc::SIGINT, 130)] {
         let dir = tmp.path().join(format!("s{signal}"));
         std::fs::create_dir_all(&dir).unwrap();
         let line = format!("cges_temperature = 1.0\nseed_heuristic = {:?}", seed.display().to_string());
