@@ -342,7 +342,8 @@ fn damage_inside_the_journal_stops_resume_with_its_line() {
 }
 
 /// CVM-S that raises after 450 scenes: it passes the fitness part (400 scenes) and fails the test
-/// part (602 scenes).
+/// part (602 scenes). It counts its calls, so the run uses one worker (more would split the test part
+/// into shards of 301 scenes, each in its own process).
 fn fails_on_the_test_part() -> String {
     let cvm_s = common::repo_file("python/baselines/cvm_s.py").replace("def predict_trajectory", "def _cvm_s");
     format!(
@@ -358,7 +359,7 @@ fn a_failed_final_test_is_recorded_and_retried() {
     let answer = tmp.path().join("answer.md");
     std::fs::write(&answer, format!("```python\n{}```\n", fails_on_the_test_part())).unwrap();
     let text = format!(
-        "[run]\nname = \"t\"\nsplit = \"zara1\"\nbudget = 10\n[data]\nmax_scenes_per_file = 60\n[evaluator]\ncache = false\n\
+        "[run]\nname = \"t\"\nsplit = \"zara1\"\nbudget = 10\n[data]\nmax_scenes_per_file = 60\n[evaluator]\ncache = false\nworkers = 1\n\
          [llm]\nprovider = \"command\"\n[llm.command]\nargv = [\"sh\", \"-c\", \"cat > /dev/null; cat {}\"]\n",
         answer.display()
     );
