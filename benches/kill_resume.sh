@@ -12,7 +12,7 @@ bin=${TRAJEVO_BIN:-target/debug/trajevo-rs}
 [ -x "$bin" ] || cargo build --quiet --bin trajevo-rs
 rm -rf "$out" && mkdir -p "$out"
 sed 's/latency_ms = 50/latency_ms = 5/; s/cache = true/cache = false/' configs/quickstart.toml > "$out/run.toml"
-folder() { find "$1" -mindepth 1 -maxdepth 1 -type d -name 'quickstart-*' | head -n 1; }
+folder() { find "$1" -mindepth 1 -maxdepth 1 -type d -name 'quickstart-*' 2> /dev/null | head -n 1 || true; }
 comparable() {
   python3 -c 'import json,sys; s=json.load(open(sys.argv[1])); [s.pop(k) for k in ("run_dir","wall_seconds","invocations")]; print(json.dumps(s, sort_keys=True))' "$1/summary.json"
 }
