@@ -177,6 +177,7 @@ async fn check(fixture: Arc<Fixture>) -> Vec<String> {
     let config = llm_config(&fixture, &url);
     let meter = Arc::new(CostMeter::new(1.0, 1.0, None));
     let request = ChatRequest {
+        key: String::new(),
         operator: Operator::Mutation,
         model: "shape-model".into(),
         temperature: 0.8,

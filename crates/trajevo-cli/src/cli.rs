@@ -106,8 +106,12 @@ pub(crate) struct SweepArgs {
 
 #[derive(Debug, Args)]
 pub(crate) struct ResumeArgs {
-    /// A folder made by `trajevo-rs run` (it holds config.toml and events.jsonl).
+    /// A folder made by `trajevo-rs run` (it holds config.toml, manifest.json and events.jsonl).
     pub run_dir: PathBuf,
+    /// Go on although the config or data differ from the run's manifest (the change is journaled,
+    /// and evaluations on other scenes are done again); without it such a resume is refused.
+    #[arg(long)]
+    pub allow_changed: bool,
 }
 
 /// Every fault of the mock has a flag (`[llm.mock]` has the same names); rates are shares of requests
@@ -176,7 +180,7 @@ pub(crate) struct EvaluatorArgs {
     /// Address-space cap per candidate, MiB.
     #[arg(long, default_value_t = 4096, value_name = "MIB")]
     pub memory_mb: u64,
-    /// Candidates evaluated at once (default: one per core).
+    /// Workers (default: one per core; `eval` splits its candidate's scenes across them).
     #[arg(long)]
     pub workers: Option<usize>,
     #[command(flatten)]

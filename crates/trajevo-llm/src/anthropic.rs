@@ -299,6 +299,7 @@ mod tests {
         };
         let client = AnthropicClient::new(&config, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap();
         let request = ChatRequest {
+            key: String::new(),
             operator: Operator::Init,
             model: "claude-x".into(),
             temperature: 0.7,

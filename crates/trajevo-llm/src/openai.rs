@@ -29,6 +29,9 @@ pub struct OpenAiClient {
     policy: RetryPolicy,
     stream: bool,
     max_tokens: Option<u32>,
+    /// Send the call's key and attempt as `X-Trajevo-Call` / `X-Trajevo-Attempt` (for the mock, whose
+    /// answers depend on them; not sent to real providers).
+    call_headers: bool,
 }
 
 impl OpenAiClient {
@@ -44,7 +47,14 @@ impl OpenAiClient {
             policy: RetryPolicy::new(config.max_retries),
             stream: config.stream,
             max_tokens: config.max_tokens,
+            call_headers: false,
         })
+    }
+
+    /// Sends the call's key and attempt number along (see [`MockServer`](crate::MockServer)).
+    pub fn with_call_headers(mut self) -> OpenAiClient {
+        self.call_headers = true;
+        self
     }
 
     pub fn with_policy(mut self, policy: RetryPolicy) -> OpenAiClient {
@@ -68,7 +78,7 @@ impl OpenAiClient {
         self.layers.meter()
     }
 
-    async fn attempt(&self, request: &ChatRequest) -> Result<Reply, AttemptError> {
+    async fn attempt(&self, request: &ChatRequest, attempt: u32) -> Result<Reply, AttemptError> {
         let url = format!("{}/chat/completions", self.base_url);
         let mut body = serde_json::json!({
             "model": request.model,
@@ -86,6 +96,9 @@ impl OpenAiClient {
         let mut builder = self.http.client.post(&url).json(&body);
         if let Some(key) = &self.key {
             builder = builder.bearer_auth(&key.0);
+        }
+        if self.call_headers {
+            builder = builder.header(CALL_HEADER, &request.key).header(ATTEMPT_HEADER, attempt);
         }
         let started = Instant::now();
         let mut response = self.http.send(builder, &url).await?;
@@ -236,9 +249,13 @@ impl Stream {
 
 impl LlmClient for OpenAiClient {
     async fn chat(&self, request: ChatRequest) -> Result<ChatResponse, LlmError> {
-        self.layers.call(&self.policy, &request, |_| self.attempt(&request)).await
+        self.layers.call(&self.policy, &request, |n| self.attempt(&request, n)).await
     }
 }
+
+/// Headers of [`OpenAiClient::with_call_headers`].
+pub(crate) const CALL_HEADER: &str = "x-trajevo-call";
+pub(crate) const ATTEMPT_HEADER: &str = "x-trajevo-attempt";
 
 /// The OpenAI vocabulary of finish reasons: `length` (vLLM and Ollama say it too) is the output limit,
 /// `content_filter` a declined answer.
@@ -377,6 +394,7 @@ mod tests {
 
     fn request() -> ChatRequest {
         ChatRequest {
+            key: String::new(),
             operator: Operator::Mutation,
             model: "m".into(),
             temperature: 1.0,

@@ -125,6 +125,7 @@ fn meter() -> Arc<CostMeter> {
 
 fn request(text: &str) -> ChatRequest {
     ChatRequest {
+        key: String::new(),
         operator: Operator::Mutation,
         model: "m".into(),
         temperature: 1.0,
