@@ -12,7 +12,8 @@ use crate::journal::{CandidateRecord, Entry, Event};
 /// invocation), so a resumed run's summary is the one an uninterrupted run would have written.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RunSummary {
-    /// `completed`, `cost_cap`, `llm_error` (see `stop_reason`), `test_failed` (see
+    /// `completed`, `cost_cap`, `llm_error` (a permanent error: fix the config), `llm_unavailable`
+    /// (the provider kept failing: resume later; see `stop_reason` for both), `test_failed` (see
     /// `test_failure`) or `interrupted`.
     pub status: String,
     pub stop_reason: Option<String>,
