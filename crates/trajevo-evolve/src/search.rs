@@ -606,6 +606,7 @@ impl<L: LlmClient, E: CandidateExecutor> Search<L, E> {
             faults_by_kind: llm.faults.iter().map(|(k, v)| (k.as_str().to_string(), *v)).collect(),
             prompt_tokens: llm.prompt_tokens,
             completion_tokens: llm.completion_tokens,
+            llm_calls_tokens_estimated: llm.estimated_calls,
             cost_usd: llm.cost_usd,
             wall_seconds: self.started.elapsed().as_secs_f64(),
         }

@@ -8,7 +8,8 @@ use trajevo_python::Failure;
 /// `summary.json`: what a run achieved and what it cost.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RunSummary {
-    /// `completed`, `cost_cap` or `llm_error` (see `stop_reason`).
+    /// `completed`, `cost_cap`, `llm_error` (a permanent error: fix the config) or `llm_unavailable`
+    /// (the provider kept failing: resume later); see `stop_reason`.
     pub status: String,
     pub stop_reason: Option<String>,
     pub run_dir: String,
@@ -35,6 +36,9 @@ pub struct RunSummary {
     pub faults_by_kind: BTreeMap<String, u64>,
     pub prompt_tokens: u64,
     pub completion_tokens: u64,
+    /// Calls whose tokens are estimates (the provider reported no usage): the cost is then an estimate.
+    #[serde(default)]
+    pub llm_calls_tokens_estimated: u64,
     pub cost_usd: f64,
     /// Wall time of the last (or only) session of the run.
     pub wall_seconds: f64,

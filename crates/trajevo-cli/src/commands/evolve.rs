@@ -325,6 +325,10 @@ fn render_summary(s: &RunSummary) -> String {
     } else {
         format!(" ({})", s.faults_by_kind.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", "))
     };
+    let estimated = match s.llm_calls_tokens_estimated {
+        0 => String::new(),
+        n => format!(" (estimated for {n} call(s): no usage reported)"),
+    };
     format!(
         "\nrun         {} ({})\n\
          split       {} held out; fitness on {} ({} scenes), metric {}\n\
@@ -332,7 +336,7 @@ fn render_summary(s: &RunSummary) -> String {
          best J      {:.4}  ({}; minADE {} / minFDE {})\n\
          test        minADE {} / minFDE {}  ({} test, scored once at the end)\n\
          candidates  {} in {} generation(s); failures: {failures}\n\
-         LLM         {} calls ({} failed), {} retries{faults}, {} tokens, ${:.4}\n\
+         LLM         {} calls ({} failed), {} retries{faults}, {} tokens{estimated}, ${:.4}\n\
          time        {:.1} s\n",
         s.run_dir,
         s.status,

@@ -1,5 +1,5 @@
 //! Issue 11, through the `trajevo-rs` binary: how a whole run meets each LLM failure (a local server on
-//! port 0 plays the provider), what it journals, and how it ends.
+//! port 0 plays the provider), what it journals, and how it ends; and a streamed run.
 
 mod common;
 
@@ -190,6 +190,8 @@ fn without_usage_the_cost_cap_still_ends_the_run() {
     assert_eq!(o.status.code(), Some(0), "{}", text(&o));
     let s = summary(&run);
     assert_eq!(s["status"], "cost_cap", "{s}");
+    assert_eq!(s["llm_calls_tokens_estimated"], s["llm_calls"], "{s}");
+    assert!(text(&o).contains("estimated for"), "{}", text(&o));
     let llm = llm_events(&run);
     assert!(
         llm.iter().all(|e| e["tokens_estimated"] == true && e["prompt_tokens"].as_u64().unwrap() > 100),
@@ -362,4 +364,47 @@ fn a_timed_out_command_leaves_no_process_behind() {
         .filter(|c| c.trim() == format!("{marker}7"))
         .collect();
     assert!(left.is_empty(), "left running: {left:?}");
+}
+
+/// `llm.stream = true` against the mock: the run completes on streamed answers, with measured tokens.
+#[test]
+fn a_streamed_run_against_the_mock_completes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (o, run) = run(
+        tmp.path(),
+        "[llm]\nprovider = \"mock\"\nstream = true\nmax_concurrency = 4\n[llm.mock]\nlatency_ms = 0\n",
+        &[],
+    );
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let s = summary(&run);
+    assert_eq!(
+        (s["status"].as_str(), s["llm_calls"].as_u64(), s["llm_failed_calls"].as_u64()),
+        (Some("completed"), Some(30), Some(0)),
+        "{s}"
+    );
+    let llm = llm_events(&run);
+    assert!(
+        llm.iter().all(|e| e["finish_reason"] == "stop" && e["tokens_estimated"] == false && e["outcome"] == "answer"),
+        "{:?}",
+        llm[0]
+    );
+}
+
+/// Every example config is valid, and `--dry-run` names the provider that will answer.
+#[test]
+fn every_example_config_dry_runs() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+    let mut seen = 0;
+    for entry in std::fs::read_dir(&dir).unwrap().flatten() {
+        let path = entry.path();
+        let o = trajevo(&["run", path.to_str().unwrap(), "--dry-run"], &[]);
+        assert_eq!(o.status.code(), Some(0), "{}: {}", path.display(), text(&o));
+        let out = text(&o);
+        assert!(out.contains("# provider: "), "{out}");
+        if path.ends_with("anthropic.toml") {
+            assert!(out.contains("Anthropic Messages API") && out.contains("$ANTHROPIC_API_KEY"), "{out}");
+        }
+        seen += 1;
+    }
+    assert!(seen >= 9, "{seen} configs");
 }

@@ -1,0 +1,99 @@
+//! `llm.stream = true`: the client reads server-sent events and accumulates the deltas; the mock
+//! serves them when asked. Time-dependent cases run on tokio's paused clock.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use trajevo_config::{LlmConfig, MockConfig};
+use trajevo_llm::{
+    ChatRequest, CostMeter, Fault, LlmClient, LlmError, Message, MockServer, OpenAiClient, Operator, RetryPolicy,
+};
+
+fn request(text: &str) -> ChatRequest {
+    ChatRequest {
+        operator: Operator::Mutation,
+        model: "m".into(),
+        temperature: 1.0,
+        messages: vec![Message::user(text)],
+    }
+}
+
+fn client(url: &str, request_timeout_s: f64) -> OpenAiClient {
+    let config = LlmConfig { api_key_env: String::new(), stream: true, request_timeout_s, ..LlmConfig::default() };
+    OpenAiClient::new(&config, url, Arc::new(CostMeter::new(1.0, 1.0, None))).unwrap().with_policy(RetryPolicy::new(0))
+}
+
+#[tokio::test]
+async fn the_mock_streams_and_the_client_accumulates_the_deltas() {
+    let server = MockServer::start(MockConfig { latency_ms: 0, ..MockConfig::default() }, 0).await.unwrap();
+    let answer = client(&server.base_url(), 30.0).chat(request("Write a heuristic.")).await.unwrap();
+    assert!(
+        answer.content.contains("```python\nimport numpy as np") && answer.content.contains("def predict_trajectory")
+    );
+    assert_eq!(answer.finish_reason.as_deref(), Some("stop"));
+    // The usage chunk (stream_options.include_usage) was read: measured, not estimated.
+    assert!(!answer.tokens_estimated && answer.completion_tokens == (answer.content.len() / 4) as u64, "{answer:?}");
+}
+
+#[tokio::test]
+async fn the_mocks_faults_reach_a_streaming_client_as_faults() {
+    for (config, fault) in [
+        (MockConfig { rate_reset: 1.0, ..MockConfig::default() }, Fault::Connection),
+        (MockConfig { rate_malformed: 1.0, ..MockConfig::default() }, Fault::MalformedJson),
+        (MockConfig { rate_empty_choices: 1.0, ..MockConfig::default() }, Fault::EmptyChoices),
+        (MockConfig { rate_500: 1.0, ..MockConfig::default() }, Fault::ServerError),
+    ] {
+        let server = MockServer::start(MockConfig { latency_ms: 0, ..config }, 0).await.unwrap();
+        let err = client(&server.base_url(), 30.0).chat(request("Write a heuristic.")).await.unwrap_err();
+        match &err {
+            LlmError::Exhausted { spent, .. } => assert_eq!(spent.faults, [fault], "{err}"),
+            other => panic!("{fault:?}: {other:?}"),
+        }
+    }
+}
+
+/// Serves one streamed answer: a chunk every `gap` (virtual time), `pieces` of them, then `[DONE]`,
+/// or nothing after the first when `stall`.
+async fn trickling(gap: Duration, pieces: usize, stall: bool) -> String {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let url = format!("http://{}/v1", listener.local_addr().unwrap());
+    tokio::spawn(async move {
+        let (mut socket, _) = listener.accept().await.unwrap();
+        let mut buf = [0u8; 8192];
+        let _ = socket.read(&mut buf).await;
+        let head = "HTTP/1.1 200 OK\r\ncontent-type: text/event-stream\r\nconnection: close\r\n\r\n";
+        socket.write_all(head.as_bytes()).await.unwrap();
+        for i in 0..pieces {
+            let chunk = serde_json::json!({"choices": [{"index": 0, "delta": {"content": format!("part {i}. ")}, "finish_reason": null}]});
+            socket.write_all(format!("data: {chunk}\n\n").as_bytes()).await.unwrap();
+            if stall {
+                tokio::time::sleep(Duration::from_secs(100_000)).await;
+            }
+            tokio::time::sleep(gap).await;
+        }
+        let end = serde_json::json!({"choices": [{"index": 0, "delta": {}, "finish_reason": "stop"}]});
+        let _ = socket.write_all(format!("data: {end}\n\ndata: [DONE]\n\n").as_bytes()).await;
+    });
+    url
+}
+
+/// The request timeout bounds the silence between two events, not the whole answer: a long answer
+/// that keeps coming is read to its end (here 5 × 50 s against a 60 s timeout), one that goes quiet
+/// is a timeout.
+#[tokio::test(start_paused = true)]
+async fn a_stream_that_keeps_coming_is_read_and_one_that_goes_quiet_times_out() {
+    let started = tokio::time::Instant::now();
+    let url = trickling(Duration::from_secs(50), 5, false).await;
+    let answer = client(&url, 60.0).chat(request("x")).await.unwrap();
+    assert_eq!(answer.content, "part 0. part 1. part 2. part 3. part 4. ");
+    assert!(answer.tokens_estimated, "no usage was sent");
+    assert!(started.elapsed() >= Duration::from_secs(250), "{:?}", started.elapsed());
+
+    let url = trickling(Duration::ZERO, 3, true).await;
+    let err = client(&url, 60.0).chat(request("x")).await.unwrap_err();
+    match &err {
+        LlmError::Exhausted { spent, .. } => assert_eq!(spent.faults, [Fault::Timeout], "{err}"),
+        other => panic!("{other:?}"),
+    }
+}
