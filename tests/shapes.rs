@@ -176,12 +176,12 @@ async fn check(fixture: Arc<Fixture>) -> Vec<String> {
     let (url, requests) = serve(fixture.clone());
     let config = llm_config(&fixture, &url);
     let meter = Arc::new(CostMeter::new(1.0, 1.0, None));
-    let request = ChatRequest {
-        operator: Operator::Mutation,
-        model: "shape-model".into(),
-        temperature: 0.8,
-        messages: vec![Message::system("You write Python heuristics."), Message::user("Improve this heuristic.")],
-    };
+    let request = ChatRequest::new(
+        Operator::Mutation,
+        "shape-model",
+        0.8,
+        vec![Message::system("You write Python heuristics."), Message::user("Improve this heuristic.")],
+    );
     let policy = RetryPolicy::new(0);
     let result = if fixture.anthropic() {
         AnthropicClient::new(&config, meter).unwrap().with_policy(policy).with_api_key(KEY).chat(request).await

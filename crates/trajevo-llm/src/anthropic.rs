@@ -298,12 +298,12 @@ mod tests {
             ..LlmConfig::default()
         };
         let client = AnthropicClient::new(&config, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap();
-        let request = ChatRequest {
-            operator: Operator::Init,
-            model: "claude-x".into(),
-            temperature: 0.7,
-            messages: vec![Message::system("be brief"), Message::user("hello")],
-        };
+        let request = ChatRequest::new(
+            Operator::Init,
+            "claude-x",
+            0.7,
+            vec![Message::system("be brief"), Message::user("hello")],
+        );
         let body = client.body(&request);
         assert_eq!(body["system"], "be brief");
         assert_eq!(body["messages"], serde_json::json!([{"role": "user", "content": "hello"}]));

@@ -55,6 +55,13 @@ pub struct ChatRequest {
     pub messages: Vec<Message>,
 }
 
+impl ChatRequest {
+    /// A request outside a search (tests, tools): the fields a provider needs.
+    pub fn new(operator: Operator, model: impl Into<String>, temperature: f64, messages: Vec<Message>) -> ChatRequest {
+        ChatRequest { operator, model: model.into(), temperature, messages }
+    }
+}
+
 /// How a billed answer came out, classified once, by the provider's module, from the answer itself
 /// (its text, its refusal field, its finish or stop reason). Whether an answer holds code is the
 /// caller's to judge.

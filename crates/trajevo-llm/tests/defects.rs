@@ -124,12 +124,7 @@ fn meter() -> Arc<CostMeter> {
 }
 
 fn request(text: &str) -> ChatRequest {
-    ChatRequest {
-        operator: Operator::Mutation,
-        model: "m".into(),
-        temperature: 1.0,
-        messages: vec![Message::user(text)],
-    }
+    ChatRequest::new(Operator::Mutation, "m", 1.0, vec![Message::user(text)])
 }
 
 const CODE: &str = "```python\\nimport numpy as np\\n\\ndef predict_trajectory(t):\\n    return t\\n```";

@@ -11,12 +11,7 @@ use trajevo_llm::{
 };
 
 fn request(text: &str) -> ChatRequest {
-    ChatRequest {
-        operator: Operator::Mutation,
-        model: "m".into(),
-        temperature: 1.0,
-        messages: vec![Message::user(text)],
-    }
+    ChatRequest::new(Operator::Mutation, "m", 1.0, vec![Message::user(text)])
 }
 
 fn client(url: &str, request_timeout_s: f64) -> OpenAiClient {
