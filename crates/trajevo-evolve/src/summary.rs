@@ -46,6 +46,9 @@ pub struct RunSummary {
     pub faults_by_kind: BTreeMap<String, u64>,
     pub prompt_tokens: u64,
     pub completion_tokens: u64,
+    /// Calls whose tokens are estimates (the provider reported no usage): the cost is then an estimate.
+    #[serde(default)]
+    pub llm_calls_tokens_estimated: u64,
     pub cost_usd: f64,
     /// Wall time of every invocation of the run (a killed one: up to its last journal line).
     pub wall_seconds: f64,
@@ -108,6 +111,7 @@ impl RunSummary {
         }
         let (mut calls, mut failed, mut retries, mut prompt_tokens, mut completion_tokens, mut cost_usd) =
             (0, 0, 0, 0, 0, 0.0);
+        let mut estimated = 0;
         let (mut by_operator, mut faults_by_kind) = (BTreeMap::new(), BTreeMap::new());
         for event in llm.values() {
             let Event::Llm {
@@ -118,12 +122,14 @@ impl RunSummary {
                 prompt_tokens: p,
                 completion_tokens: c,
                 cost_usd: d,
+                tokens_estimated,
                 ..
             } = event
             else {
                 continue;
             };
             calls += 1;
+            estimated += u64::from(*tokens_estimated);
             failed += u64::from(error.is_some());
             // Every attempt but the first is a retry (a call that gave up retried all but its last fault).
             retries += u64::from(attempts.saturating_sub(1));
@@ -163,6 +169,7 @@ impl RunSummary {
             faults_by_kind,
             prompt_tokens,
             completion_tokens,
+            llm_calls_tokens_estimated: estimated,
             cost_usd,
             wall_seconds: wall_seconds(entries),
             invocations: entries.iter().filter(|e| matches!(e.event, Event::RunStarted { .. })).count() as u32,

@@ -433,6 +433,10 @@ fn render_summary(s: &RunSummary) -> String {
             s.split
         ),
     };
+    let estimated = match s.llm_calls_tokens_estimated {
+        0 => String::new(),
+        n => format!(" (estimated for {n} call(s): no usage reported)"),
+    };
     format!(
         "\nrun         {} ({})\n\
          split       {} held out; fitness on {} ({} scenes), metric {}\n\
@@ -440,7 +444,7 @@ fn render_summary(s: &RunSummary) -> String {
          best J      {best}\n\
          test        {test}\n\
          candidates  {} in {} generation(s); failures: {failures}\n\
-         LLM         {} calls ({} failed), {} retries{faults}, {} tokens, ${:.4}\n\
+         LLM         {} calls ({} failed), {} retries{faults}, {} tokens{estimated}, ${:.4}\n\
          time        {:.1} s\n",
         s.run_dir,
         s.status,
