@@ -214,11 +214,7 @@ unsafe fn supervise_candidate(pid: libc::pid_t) -> ! {
                 libc::_exit(STEP_FORK);
             }
         }
-        let mut report = [0u8; 13];
-        report[0] = b'X';
-        report[1..5].copy_from_slice(&status.to_le_bytes());
-        report[5..13].copy_from_slice(&(usage.ru_maxrss as u64).to_le_bytes());
-        write_all(CTL_FD, &report);
+        write_all(CTL_FD, &sys::exit_report(status, usage.ru_maxrss as u64));
         libc::_exit(0)
     }
 }

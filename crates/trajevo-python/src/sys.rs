@@ -87,6 +87,24 @@ pub(crate) enum ExitStatus {
     Signaled(i32),
 }
 
+/// Bytes of an exit report: `X`, the wait status (i32) and the peak RSS in KiB (u64), little-endian.
+/// The candidate's supervisor sends one to the worker, the zygote one per child it reaps.
+pub(crate) const EXIT_REPORT_LEN: usize = 13;
+
+pub(crate) fn exit_report(status: i32, max_rss_kb: u64) -> [u8; EXIT_REPORT_LEN] {
+    let mut report = [0u8; EXIT_REPORT_LEN];
+    report[0] = b'X';
+    report[1..5].copy_from_slice(&status.to_le_bytes());
+    report[5..13].copy_from_slice(&max_rss_kb.to_le_bytes());
+    report
+}
+
+/// The (wait status, peak RSS) of an exit report at the start of `bytes`, if one is there whole.
+pub(crate) fn parse_exit_report(bytes: &[u8]) -> Option<(i32, u64)> {
+    let b = bytes.get(..EXIT_REPORT_LEN).filter(|b| b[0] == b'X')?;
+    Some((i32::from_le_bytes(b[1..5].try_into().ok()?), u64::from_le_bytes(b[5..13].try_into().ok()?)))
+}
+
 /// Blocks until `pid` ends: its raw wait status and peak RSS (KiB).
 pub(crate) fn wait_raw(pid: libc::pid_t) -> io::Result<(i32, u64)> {
     let mut status = 0;
@@ -120,4 +138,17 @@ pub(crate) fn signal_name(sig: i32) -> String {
         _ => return format!("signal {sig}"),
     };
     format!("{name} (signal {sig})")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exit_reports_round_trip_and_need_all_their_bytes() {
+        let report = exit_report(-9, 1 << 40);
+        assert_eq!(parse_exit_report(&report), Some((-9, 1 << 40)));
+        assert_eq!(parse_exit_report(&report[..12]), None);
+        assert_eq!(parse_exit_report(b"U"), None);
+    }
 }

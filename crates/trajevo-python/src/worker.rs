@@ -613,7 +613,6 @@ struct Progress {
     ready: bool,
     /// The round delivered and not yet committed, with when it was delivered.
     in_flight: Option<(usize, Instant)>,
-    committed_rounds: usize,
     committed_scenes: usize,
     round_seconds: Vec<f64>,
     /// Every round committed and checked.
@@ -698,13 +697,13 @@ impl Supervisor<'_, '_> {
                             }
                         }
                     }
-                    b'X' if ctl.kept.len() >= ctl_seen + 13 => {
-                        let b = &ctl.kept[ctl_seen..ctl_seen + 13];
-                        let status = i32::from_le_bytes(b[1..5].try_into().expect("4 bytes"));
-                        let rss = u64::from_le_bytes(b[5..13].try_into().expect("8 bytes"));
-                        p.reported_exit = Some((status, rss));
-                        ctl_seen += 13;
-                    }
+                    b'X' => match sys::parse_exit_report(&ctl.kept[ctl_seen..]) {
+                        Some(exit) => {
+                            p.reported_exit = Some(exit);
+                            ctl_seen += sys::EXIT_REPORT_LEN;
+                        }
+                        None => break,
+                    },
                     _ => break,
                 }
             }
@@ -730,12 +729,8 @@ impl Supervisor<'_, '_> {
                 capture.drain();
                 done.drain();
                 ctl.drain();
-                if ctl.kept.len() >= ctl_seen + 13 && ctl.kept[ctl_seen] == b'X' {
-                    let b = &ctl.kept[ctl_seen..ctl_seen + 13];
-                    p.reported_exit = Some((
-                        i32::from_le_bytes(b[1..5].try_into().expect("4 bytes")),
-                        u64::from_le_bytes(b[5..13].try_into().expect("8 bytes")),
-                    ));
+                if let Some(exit) = ctl.kept.get(ctl_seen..).and_then(sys::parse_exit_report) {
+                    p.reported_exit = Some(exit);
                 }
                 inbox.append(&mut done.kept);
                 if p.failure.is_none() && !p.finished && p.result.is_none() {
@@ -866,7 +861,6 @@ impl Supervisor<'_, '_> {
                         p.failure = Some(failure);
                         return Ok(());
                     }
-                    p.committed_rounds += 1;
                     p.committed_scenes += plan.rounds[r].len();
                     if r + 1 == plan.rounds.len() {
                         p.finished = true;

@@ -54,10 +54,10 @@ pub(crate) fn parse_answer(buf: &[u8]) -> io::Result<Answer> {
     let bad = || io::Error::new(io::ErrorKind::InvalidData, "malformed answer from the zygote");
     match buf.first() {
         Some(b'P') if buf.len() == 5 => Ok(Answer::Forked(i32::from_le_bytes(buf[1..5].try_into().expect("4")))),
-        Some(b'X') if buf.len() == 13 => Ok(Answer::Reaped {
-            status: i32::from_le_bytes(buf[1..5].try_into().expect("4")),
-            max_rss_kb: u64::from_le_bytes(buf[5..13].try_into().expect("8")),
-        }),
+        Some(b'X') if buf.len() == sys::EXIT_REPORT_LEN => {
+            let (status, max_rss_kb) = sys::parse_exit_report(buf).ok_or_else(bad)?;
+            Ok(Answer::Reaped { status, max_rss_kb })
+        }
         Some(b'E') => Ok(Answer::Failed(String::from_utf8_lossy(&buf[1..]).into_owned())),
         _ => Err(bad()),
     }
@@ -232,9 +232,6 @@ pub(crate) unsafe fn serve(py: Python<'_>, runner: &Bound<'_, PyModule>, base: &
         }
         let (status, rss) = sys::wait_raw(pid).unwrap_or((0, 0));
         let _ = std::fs::remove_dir_all(&order.dir);
-        let mut answer = vec![b'X'];
-        answer.extend_from_slice(&status.to_le_bytes());
-        answer.extend_from_slice(&rss.to_le_bytes());
-        let _ = send(&sock, &answer, &[]);
+        let _ = send(&sock, &sys::exit_report(status, rss), &[]);
     }
 }
