@@ -7,9 +7,8 @@
 //! weighs the same) and counts which sample index won (the statistics fed back to the LLM).
 
 pub use kernel::{FUT_LEN, MetricsError, SceneScore, score_batch, score_scene};
-pub use mode::MetricMode;
 pub use summary::{ADE_WEIGHT, FDE_WEIGHT, Summary, objective};
+pub use trajevo_types::MetricMode;
 
 mod kernel;
-mod mode;
 mod summary;
