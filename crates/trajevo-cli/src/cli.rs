@@ -168,7 +168,8 @@ pub(crate) struct DataDirArg {
 
 #[derive(Debug, Args)]
 pub(crate) struct EvaluatorArgs {
-    /// Selection among the 20 samples: joint (the reference protocol), single, per-agent.
+    /// Selection among the 20 samples: joint (the reference protocol; JADE/JFDE), single, mse (the
+    /// published code's objective), per-agent (pooled over agents), per-agent-scene (scene-weighted).
     #[arg(long, default_value = "joint", value_parser = parse_metric)]
     pub metric: MetricMode,
     /// numpy's global RNG is reset to this before every scene (the reference uses 3).

@@ -6,7 +6,7 @@ use std::fmt::Write;
 use serde_json::json;
 use trajevo_data::{Part, Split};
 use trajevo_eval::EvalReport;
-use trajevo_metrics::MetricMode;
+use trajevo_metrics::{MetricMode, Summary};
 
 /// How an untrusted text is laid out where it is printed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -70,7 +70,10 @@ pub(crate) fn eval_report(heuristic: &str, r: &EvalReport) -> String {
             if let Some(scale) = r.split.pixel_scale() {
                 let _ = writeln!(out, "in pixels   {:.2} / {:.2}", s.min_ade * scale, s.min_fde * scale);
             }
-            let _ = writeln!(out, "J           {:.4}  (0.6·minADE + 0.4·minFDE)", s.objective);
+            let how =
+                if r.metric == MetricMode::Mse { "mean per-scene minimum MSE" } else { "0.6·minADE + 0.4·minFDE" };
+            let _ = writeln!(out, "J           {:.4}  ({how})", s.objective);
+            out.push_str(&side_figures(s, unit));
             let per_scene =
                 r.ms_per_scene.map(|m| format!(", {m:.3} ms per scene in the candidate")).unwrap_or_default();
             let _ = writeln!(out, "time        {:.2} s{per_scene}", r.seconds);
@@ -95,10 +98,59 @@ pub(crate) fn eval_report(heuristic: &str, r: &EvalReport) -> String {
     out
 }
 
+/// The figures reported beside the objective (`docs/protocol.md`), one line each; those a record
+/// made before they existed lacks are left out.
+pub(crate) fn side_figures(s: &Summary, unit: &str) -> String {
+    let mut out = String::new();
+    if let (Some(a), Some(f)) = (s.jade, s.jfde) {
+        let _ = writeln!(
+            out,
+            "JADE/JFDE   {a:.4} / {f:.4}{unit}  (scene-joint: each minimised over the samples on its own)"
+        );
+    }
+    if let Some(mse) = s.min_mse {
+        let _ = writeln!(out, "min MSE     {mse:.6}  (mean over scenes of the lowest per-sample MSE)");
+    }
+    if let Some(all) = s.collision_rate {
+        let selected = match s.collision_rate_selected {
+            Some(x) => format!("; {:.2}% of pairs at the selected sample", 100.0 * x),
+            None => String::new(),
+        };
+        let limit = trajevo_metrics::COLLISION_DISTANCE;
+        let _ =
+            writeln!(out, "collisions  {:.2}% of (sample, pair)s{selected}  (closer than {limit}{unit})", 100.0 * all);
+    }
+    out
+}
+
+/// The side figures of a summary as JSON fields (`null` when absent).
+pub(crate) fn side_figures_json(s: Option<&Summary>) -> serde_json::Value {
+    json!({
+        "jade": s.and_then(|s| s.jade),
+        "jfde": s.and_then(|s| s.jfde),
+        "min_mse": s.and_then(|s| s.min_mse),
+        "collision_rate": s.and_then(|s| s.collision_rate),
+        "collision_rate_selected": s.and_then(|s| s.collision_rate_selected),
+    })
+}
+
+/// `object` with the fields of `more` added.
+pub(crate) fn merged(mut object: serde_json::Value, more: serde_json::Value) -> serde_json::Value {
+    if let (Some(o), serde_json::Value::Object(m)) = (object.as_object_mut(), more) {
+        o.extend(m);
+    }
+    object
+}
+
 pub(crate) fn report_json(r: &EvalReport) -> serde_json::Value {
     let s = r.summary.as_ref();
+    merged(report_json_base(r, s), side_figures_json(s))
+}
+
+fn report_json_base(r: &EvalReport, s: Option<&Summary>) -> serde_json::Value {
     json!({
         "split": r.split.name(),
+        "metric": r.metric.name(),
         "scenes": r.scenes,
         "agents": r.agents,
         "min_ade": s.map(|s| s.min_ade),

@@ -46,8 +46,10 @@ fn messages(user: String) -> Vec<Message> {
 
 /// The statistics block of an evaluated heuristic, as the LLM sees it.
 pub fn stats_block(summary: &Summary) -> String {
+    // The histogram counts the MSE winner in `mse` mode (`Summary::best_index_counts`).
+    let winner = if summary.mode == trajevo_metrics::MetricMode::Mse { "MSE" } else { "ADE" };
     format!(
-        "minADE {:.4}, minFDE {:.4}, J {:.4}; how often each of the 20 prediction indices gave the lowest ADE: {}",
+        "minADE {:.4}, minFDE {:.4}, J {:.4}; how often each of the 20 prediction indices gave the lowest {winner}: {}",
         summary.min_ade,
         summary.min_fde,
         summary.objective,
@@ -121,9 +123,17 @@ mod tests {
             min_fde: 1.0,
             objective: 0.7,
             best_index_counts: vec![3, 0],
+            jade: None,
+            jfde: None,
+            min_mse: None,
+            collision_rate: None,
+            collision_rate_selected: None,
         };
         let stats = stats_block(&summary);
         assert!(stats.contains("{0: 3, 1: 0}") && stats.contains("J 0.7000"), "{stats}");
+        assert!(stats.contains("gave the lowest ADE"), "{stats}");
+        let mse = stats_block(&Summary { mode: MetricMode::Mse, ..summary.clone() });
+        assert!(mse.contains("gave the lowest MSE"), "{mse}");
         let parents = Parents { worse_code: "W", worse_stats: "ws", better_code: "B", better_stats: "bs" };
         let all = [
             init("SEED"),

@@ -32,6 +32,19 @@ pub struct RunSummary {
     pub test_min_ade: Option<f64>,
     pub test_min_fde: Option<f64>,
     pub test_objective: Option<f64>,
+    /// Figures beside the objective on the test part (`docs/protocol.md`, Metrics): JADE/JFDE, the
+    /// minimum MSE, the collision rates over all samples and at the selected one. Absent in runs
+    /// scored before evaluator protocol 6.
+    #[serde(default)]
+    pub test_jade: Option<f64>,
+    #[serde(default)]
+    pub test_jfde: Option<f64>,
+    #[serde(default)]
+    pub test_min_mse: Option<f64>,
+    #[serde(default)]
+    pub test_collision_rate: Option<f64>,
+    #[serde(default)]
+    pub test_collision_rate_selected: Option<f64>,
     /// Why the best failed on the test part (status `test_failed`).
     #[serde(default)]
     pub test_failure: Option<Failure>,
@@ -158,6 +171,11 @@ impl RunSummary {
             test_min_ade: test_summary.map(|t| t.min_ade),
             test_min_fde: test_summary.map(|t| t.min_fde),
             test_objective: test_summary.map(|t| t.objective),
+            test_jade: test_summary.and_then(|t| t.jade),
+            test_jfde: test_summary.and_then(|t| t.jfde),
+            test_min_mse: test_summary.and_then(|t| t.min_mse),
+            test_collision_rate: test_summary.and_then(|t| t.collision_rate),
+            test_collision_rate_selected: test_summary.and_then(|t| t.collision_rate_selected),
             test_failure: test.and_then(|t| t.1.clone()),
             evaluations: candidates.len() as u32,
             generations: candidates.values().map(|r| r.generation).max().unwrap_or(0),

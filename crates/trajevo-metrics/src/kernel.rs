@@ -7,13 +7,34 @@ pub const FUT_LEN: usize = 12;
 /// Floats per agent track (`[12, 2]`).
 const TRACK: usize = FUT_LEN * 2;
 
+/// Two predicted agents closer than this (in the data's units: metres on ETH-UCY) at some step of
+/// one sample collide in that sample (`docs/protocol.md`, Collisions).
+pub const COLLISION_DISTANCE: f64 = 0.1;
+
 /// One scene's figures under a [`MetricMode`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SceneScore {
     pub min_ade: f64,
     pub min_fde: f64,
-    /// The sample with the lowest joint ADE (ties go to the lowest index), whatever the mode.
+    /// The sample the best-index histogram counts (ties go to the lowest index): the lowest joint
+    /// ADE, except in `mse` mode, where it is the lowest MSE (that mode's k*).
     pub best_index: u32,
+    /// Agents of the scene: its weight in the pooled `per-agent` mode.
+    pub agents: u32,
+    /// min_k ADE_k and min_k FDE_k, each minimised on its own, whatever the mode: the scene's
+    /// JADE/JFDE (equal to `min_ade`/`min_fde` in `joint` mode).
+    pub jade: f64,
+    pub jfde: f64,
+    /// min_k MSE_k, MSE_k the mean of (P − G)² over agents, steps and both coordinates.
+    pub min_mse: f64,
+    /// Agent pairs of the scene, N(N − 1)/2.
+    pub pairs: u32,
+    /// (sample, pair) combinations, over all K samples, whose two predicted agents come closer than
+    /// [`COLLISION_DISTANCE`] at some step.
+    pub collisions: u32,
+    /// Colliding pairs in the one sample the mode reports its figures at (the ADE winner in `joint`,
+    /// k* in `single` and `mse`); `None` in the per-agent modes, which mix samples.
+    pub selected_collisions: Option<u32>,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -88,11 +109,29 @@ struct SceneKernel {
     /// `[K, N]`: ADE and FDE of each sample for each agent.
     ade: Vec<f64>,
     fde: Vec<f64>,
+    /// `[K]`: MSE of each sample.
+    mse: Vec<f64>,
+    /// One step of one sample, structure of arrays: x and y of every agent.
+    xs: Vec<f64>,
+    ys: Vec<f64>,
+    /// `[N(N − 1)/2]`: whether each pair has come too close yet in the current sample.
+    hit: Vec<u8>,
+    /// `[K]`: colliding pairs per sample.
+    collisions: Vec<u32>,
 }
 
 impl SceneKernel {
     fn new(k: usize) -> SceneKernel {
-        SceneKernel { k, ade: Vec::new(), fde: Vec::new() }
+        SceneKernel {
+            k,
+            ade: Vec::new(),
+            fde: Vec::new(),
+            mse: Vec::new(),
+            xs: Vec::new(),
+            ys: Vec::new(),
+            hit: Vec::new(),
+            collisions: Vec::new(),
+        }
     }
 
     fn score(&mut self, pred: &[f32], gt: &[f32], n: usize, mode: MetricMode) -> Result<SceneScore, MetricsError> {
@@ -102,14 +141,18 @@ impl SceneKernel {
         }
         self.ade.clear();
         self.fde.clear();
+        self.mse.clear();
         for (sample, p) in pred.chunks_exact(n * TRACK).enumerate() {
+            let mut squares = 0.0f64;
             for (agent, (pa, ga)) in p.chunks_exact(TRACK).zip(gt.chunks_exact(TRACK)).enumerate() {
                 let mut sum = 0.0f64;
                 let mut last = 0.0f64;
                 for (pt, gt) in pa.chunks_exact(2).zip(ga.chunks_exact(2)) {
                     let dx = pt[0] as f64 - gt[0] as f64;
                     let dy = pt[1] as f64 - gt[1] as f64;
-                    last = (dx * dx + dy * dy).sqrt();
+                    let square = dx * dx + dy * dy;
+                    squares += square;
+                    last = square.sqrt();
                     sum += last;
                 }
                 if !sum.is_finite() {
@@ -120,26 +163,75 @@ impl SceneKernel {
                 self.ade.push(sum / FUT_LEN as f64);
                 self.fde.push(last);
             }
+            self.mse.push(squares / (n * TRACK) as f64);
         }
         let mean = |v: &[f64]| v.iter().sum::<f64>() / n as f64;
         let ade_k: Vec<f64> = self.ade.chunks_exact(n).map(mean).collect();
         let fde_k: Vec<f64> = self.fde.chunks_exact(n).map(mean).collect();
-        let best_index = argmin(&ade_k);
-        let (min_ade, min_fde) = match mode {
-            MetricMode::Joint => (ade_k[best_index], fde_k[argmin(&fde_k)]),
+        let (ade_star, fde_star, mse_star) = (argmin(&ade_k), argmin(&fde_k), argmin(&self.mse));
+        let (min_ade, min_fde, selected) = match mode {
+            MetricMode::Joint => (ade_k[ade_star], fde_k[fde_star], Some(ade_star)),
             MetricMode::Single => {
                 let j: Vec<f64> = ade_k.iter().zip(&fde_k).map(|(&a, &f)| objective(a, f)).collect();
                 let star = argmin(&j);
-                (ade_k[star], fde_k[star])
+                (ade_k[star], fde_k[star], Some(star))
             }
-            MetricMode::PerAgent => {
+            MetricMode::Mse => (ade_k[mse_star], fde_k[mse_star], Some(mse_star)),
+            // The scene's mean of the per-agent minima; the two modes differ in how the split
+            // weighs scenes (`Summary::from_scores`).
+            MetricMode::PerAgent | MetricMode::PerAgentScene => {
                 let best_per_agent = |v: &[f64]| {
                     (0..n).map(|i| (0..k).map(|s| v[s * n + i]).fold(f64::INFINITY, f64::min)).sum::<f64>() / n as f64
                 };
-                (best_per_agent(&self.ade), best_per_agent(&self.fde))
+                (best_per_agent(&self.ade), best_per_agent(&self.fde), None)
             }
         };
-        Ok(SceneScore { min_ade, min_fde, best_index: best_index as u32 })
+        let best_index = if mode == MetricMode::Mse { mse_star } else { ade_star };
+        self.count_collisions(pred, n);
+        Ok(SceneScore {
+            min_ade,
+            min_fde,
+            best_index: best_index as u32,
+            agents: n as u32,
+            jade: ade_k[ade_star],
+            jfde: fde_k[fde_star],
+            min_mse: self.mse[mse_star],
+            pairs: (n * n.saturating_sub(1) / 2) as u32,
+            collisions: self.collisions.iter().sum(),
+            selected_collisions: selected.map(|s| self.collisions[s]),
+        })
+    }
+
+    /// Fills `collisions[k]`: the pairs of sample k whose predicted agents come closer than
+    /// [`COLLISION_DISTANCE`] at some step. Per step the positions are laid out as two arrays, so
+    /// that the inner loop (agent i against every later agent) is a plain, vectorisable pass.
+    fn count_collisions(&mut self, pred: &[f32], n: usize) {
+        let pairs = n * n.saturating_sub(1) / 2;
+        let limit = COLLISION_DISTANCE * COLLISION_DISTANCE;
+        self.collisions.clear();
+        for p in pred.chunks_exact(n * TRACK) {
+            self.hit.clear();
+            self.hit.resize(pairs, 0);
+            for t in 0..FUT_LEN {
+                self.xs.clear();
+                self.ys.clear();
+                for track in p.chunks_exact(TRACK) {
+                    self.xs.push(track[2 * t] as f64);
+                    self.ys.push(track[2 * t + 1] as f64);
+                }
+                let mut row = 0;
+                for i in 0..n {
+                    let (xi, yi) = (self.xs[i], self.ys[i]);
+                    let hits = &mut self.hit[row..row + n - 1 - i];
+                    for ((h, &xj), &yj) in hits.iter_mut().zip(&self.xs[i + 1..]).zip(&self.ys[i + 1..]) {
+                        let (dx, dy) = (xj - xi, yj - yi);
+                        *h |= (dx * dx + dy * dy < limit) as u8;
+                    }
+                    row += n - 1 - i;
+                }
+            }
+            self.collisions.push(self.hit.iter().map(|&h| h as u32).sum());
+        }
     }
 }
 
@@ -214,6 +306,93 @@ mod tests {
         assert_eq!((joint.min_ade, joint.min_fde, joint.best_index), (2.0, 2.0, 0));
         let per_agent = score(&pred, &gt, MetricMode::PerAgent);
         assert_eq!((per_agent.min_ade, per_agent.min_fde), (0.0, 0.0));
+    }
+
+    #[test]
+    fn mse_mode_reports_both_figures_at_the_lowest_mse() {
+        // Two agents, errors along y. Sample 0: both off by 1 → ADE 1, MSE 1/2 (one coordinate of two).
+        // Sample 1: agent 0 exact, agent 1 off by 1.5 → ADE 0.75, MSE 2.25/4 = 0.5625.
+        // The ADE winner is sample 1; the MSE winner sample 0.
+        let gt = still_gt(2);
+        let pred = shifted(2, &gt, |s, i, _| match (s, i) {
+            (0, _) => 1.0,
+            (1, 0) => 0.0,
+            _ => 1.5,
+        });
+        let mse = score(&pred, &gt, MetricMode::Mse);
+        assert_eq!((mse.min_ade, mse.min_fde, mse.best_index, mse.min_mse), (1.0, 1.0, 0, 0.5));
+        let joint = score(&pred, &gt, MetricMode::Joint);
+        assert_eq!((joint.min_ade, joint.min_fde, joint.best_index, joint.min_mse), (0.75, 0.75, 1, 0.5));
+        assert_eq!((mse.jade, mse.jfde), (0.75, 0.75));
+        // Equal MSE at samples 2 and 5 of 8: the lowest index wins.
+        let pred = shifted(8, &gt, |s, _, _| if s == 2 || s == 5 { 0.5 } else { 2.0 });
+        assert_eq!(score(&pred, &gt, MetricMode::Mse).best_index, 2);
+    }
+
+    /// Three agents, two samples, positions given directly:
+    /// - sample 0: agent 0 at (0, 0), agent 1 at (1, 0) but (0.06, 0.07) at step 3 (0.092 from agent 0),
+    ///   agent 2 at (0, 0.3) but (0, 0.11) at step 7 (0.11 from agent 0: no collision) → 1 pair;
+    /// - sample 1: agent 0 at (0, 0) but (0.92, 0) at step 0 (0.08 from agent 1, 0.058 from agent 2),
+    ///   agent 1 at (1, 0), agent 2 at (0.95, 0.05) throughout (0.071 from agent 1 at every step,
+    ///   counted once) → all 3 pairs.
+    fn three_agents() -> Array4<f32> {
+        Array4::from_shape_fn((2, 3, FUT_LEN, 2), |(s, i, t, c)| {
+            let (x, y) = match (s, i, t) {
+                (0, 0, _) => (0.0, 0.0),
+                (0, 1, 3) => (0.06, 0.07),
+                (0, 1, _) => (1.0, 0.0),
+                (0, 2, 7) => (0.0, 0.11),
+                (0, 2, _) => (0.0, 0.3),
+                (1, 0, 0) => (0.92, 0.0),
+                (1, 0, _) => (0.0, 0.0),
+                (1, 1, _) => (1.0, 0.0),
+                _ => (0.95, 0.05),
+            };
+            if c == 0 { x } else { y }
+        })
+    }
+
+    #[test]
+    fn collisions_hand_computed() {
+        let pred = three_agents();
+        // The truth is sample 0: the ADE and MSE winner, and the single-J winner.
+        let gt = pred.index_axis(ndarray::Axis(0), 0).to_owned();
+        for mode in [MetricMode::Joint, MetricMode::Single, MetricMode::Mse] {
+            let s = score(&pred, &gt, mode);
+            assert_eq!((s.pairs, s.collisions, s.selected_collisions, s.best_index), (3, 4, Some(1), 0), "{mode}");
+        }
+        let s = score(&pred, &gt, MetricMode::PerAgent);
+        assert_eq!((s.pairs, s.collisions, s.selected_collisions), (3, 4, None));
+        // With the truth at sample 1, joint selects sample 1: its 3 pairs.
+        let gt = pred.index_axis(ndarray::Axis(0), 1).to_owned();
+        assert_eq!(score(&pred, &gt, MetricMode::Joint).selected_collisions, Some(3));
+    }
+
+    #[test]
+    fn collisions_match_a_plain_double_loop() {
+        // 40 agents scattered over a few metres, so that some pairs come close and most do not.
+        let (k, n) = (3, 40);
+        let pred = Array4::from_shape_fn((k, n, FUT_LEN, 2), |(s, i, t, c)| {
+            let h = (s * 7919 + i * 104_729 + t * 1299 + c * 31) as f32;
+            (h * 0.618_034).fract() * 3.0 + 0.05 * t as f32
+        });
+        let gt = Array3::<f32>::zeros((n, FUT_LEN, 2));
+        let mut want = 0;
+        for s in 0..k {
+            for i in 0..n {
+                for j in i + 1..n {
+                    let close = (0..FUT_LEN).any(|t| {
+                        let dx = pred[[s, i, t, 0]] as f64 - pred[[s, j, t, 0]] as f64;
+                        let dy = pred[[s, i, t, 1]] as f64 - pred[[s, j, t, 1]] as f64;
+                        (dx * dx + dy * dy).sqrt() < COLLISION_DISTANCE
+                    });
+                    want += close as u32;
+                }
+            }
+        }
+        let got = score(&pred, &gt, MetricMode::Joint);
+        assert!(want > 0 && want < (k * n * (n - 1) / 2) as u32, "the case should have some collisions: {want}");
+        assert_eq!((got.collisions, got.pairs), (want, (n * (n - 1) / 2) as u32));
     }
 
     #[test]

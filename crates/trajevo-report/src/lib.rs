@@ -35,6 +35,11 @@ pub struct Figure {
     pub name: String,
     pub min_ade: f64,
     pub min_fde: f64,
+    /// Figures beside the objective (`docs/protocol.md`, Metrics), when the record has them.
+    pub jade_jfde: Option<(f64, f64)>,
+    /// Colliding (sample, pair)s over all of them, and colliding pairs at the selected sample.
+    pub collision_rate: Option<f64>,
+    pub collision_rate_selected: Option<f64>,
 }
 
 #[derive(Debug, Clone)]
@@ -321,9 +326,19 @@ pre{{background:#f6f6f6;padding:12px;overflow:auto;font-size:12px}}.grid{{displa
     for (k, v) in &r.facts {
         let _ = write!(s, "<tr><th>{}</th><td>{}</td></tr>", escape(k), escape(v));
     }
-    s.push_str("</table>\n<h2>Held-out test split: the best heuristic and the baselines</h2><table><tr><th>heuristic</th><th>minADE</th><th>minFDE</th></tr>");
+    s.push_str("</table>\n<h2>Held-out test split: the best heuristic and the baselines</h2><table><tr><th>heuristic</th><th>minADE</th><th>minFDE</th><th>JADE/JFDE</th><th>collisions, all samples</th><th>collisions, selected sample</th></tr>");
+    let pct = |v: Option<f64>| v.map_or_else(|| "-".to_string(), |v| format!("{:.2}%", 100.0 * v));
     for f in &r.figures {
-        let _ = write!(s, "<tr><td>{}</td><td>{:.4}</td><td>{:.4}</td></tr>", escape(&f.name), f.min_ade, f.min_fde);
+        let joint = f.jade_jfde.map_or_else(|| "-".to_string(), |(a, b)| format!("{a:.4}/{b:.4}"));
+        let _ = write!(
+            s,
+            "<tr><td>{}</td><td>{:.4}</td><td>{:.4}</td><td>{joint}</td><td>{}</td><td>{}</td></tr>",
+            escape(&f.name),
+            f.min_ade,
+            f.min_fde,
+            pct(f.collision_rate),
+            pct(f.collision_rate_selected)
+        );
     }
     s.push_str("</table>\n<h2>Convergence</h2>");
     s.push_str(&convergence_svg(&r.points));

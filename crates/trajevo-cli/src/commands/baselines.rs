@@ -55,7 +55,7 @@ pub(crate) async fn run(args: BaselinesArgs) -> anyhow::Result<ExitCode> {
                     baseline.name,
                     r.split,
                     r.part,
-                    r.metric,
+                    r.metric.name(),
                     f(s.map(|s| s.min_ade)),
                     f(s.map(|s| s.min_fde)),
                     f(s.map(|s| s.objective)),

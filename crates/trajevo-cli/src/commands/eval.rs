@@ -24,6 +24,7 @@ pub(crate) async fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
             "split": report.split.name(),
             "part": report.part.name(),
             "metric": report.metric.name(),
+            "metric_averaging": report.metric.averaging(),
             "seed": report.seed,
             "scenes": report.scenes,
             "agents": report.agents,
@@ -41,7 +42,7 @@ pub(crate) async fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
             "output_bytes": report.output_bytes,
             "max_rss_kb": report.max_rss_kb,
         });
-        println!("{object}");
+        println!("{}", render::merged(object, render::side_figures_json(summary)));
     } else {
         print!("{}", render::eval_report(&args.heuristic.display().to_string(), &report));
     }

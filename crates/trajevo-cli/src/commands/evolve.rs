@@ -433,6 +433,14 @@ fn render_summary(s: &RunSummary) -> String {
             s.split
         ),
     };
+    let mut test_more = String::new();
+    if let (Some(a), Some(f)) = (s.test_jade, s.test_jfde) {
+        test_more.push_str(&format!("\n            JADE/JFDE {a:.4} / {f:.4}"));
+    }
+    if let Some(c) = s.test_collision_rate {
+        let at = s.test_collision_rate_selected.map(|x| format!(", {:.2}% at the selected sample", 100.0 * x));
+        test_more.push_str(&format!("; collisions {:.2}% of (sample, pair)s{}", 100.0 * c, at.unwrap_or_default()));
+    }
     let estimated = match s.llm_calls_tokens_estimated {
         0 => String::new(),
         n => format!(" (estimated for {n} call(s): no usage reported)"),
@@ -442,7 +450,7 @@ fn render_summary(s: &RunSummary) -> String {
          split       {} held out; fitness on {} ({} scenes), metric {}\n\
          seed J      {}\n\
          best J      {best}\n\
-         test        {test}\n\
+         test        {test}{test_more}\n\
          candidates  {} in {} generation(s); failures: {failures}\n\
          LLM         {} calls ({} failed), {} retries{faults}, {} tokens{estimated}, ${:.4}\n\
          time        {:.1} s\n",

@@ -62,16 +62,32 @@ pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<Exit
     let root = super::resolve_data_dir(data.data_dir.or(config.data.dir.clone()));
     let split = summary.split;
     let test = trajevo_data::load_split(&root, split, Part::Test)?;
-    let evaluator = super::build_evaluator(super::cores(), 120.0, 4096, config.evaluator.rng_seed, MetricMode::Joint)?;
+    // The baselines under the run's own metric, so that the rows of the table compare.
+    let evaluator =
+        super::build_evaluator(super::cores(), 120.0, 4096, config.evaluator.rng_seed, config.evaluator.metric)?;
     let target = EvalTarget::new(split, Part::Test, test.clone());
     let mut figures = vec![];
     if let (Some(a), Some(f)) = (summary.test_min_ade, summary.test_min_fde) {
-        figures.push(Figure { name: format!("best ({})", summary.best_id), min_ade: a, min_fde: f });
+        figures.push(Figure {
+            name: format!("best ({})", summary.best_id),
+            min_ade: a,
+            min_fde: f,
+            jade_jfde: summary.test_jade.zip(summary.test_jfde),
+            collision_rate: summary.test_collision_rate,
+            collision_rate_selected: summary.test_collision_rate_selected,
+        });
     }
     for name in ["CVM", "CVM-S", "LinReg"] {
         let baseline = BASELINES.iter().find(|b| b.name == name).expect("shipped");
         if let Some(s) = evaluator.evaluate(baseline.source, &target).await?.summary {
-            figures.push(Figure { name: name.into(), min_ade: s.min_ade, min_fde: s.min_fde });
+            figures.push(Figure {
+                name: name.into(),
+                min_ade: s.min_ade,
+                min_fde: s.min_fde,
+                jade_jfde: s.jade.zip(s.jfde),
+                collision_rate: s.collision_rate,
+                collision_rate_selected: s.collision_rate_selected,
+            });
         }
     }
     let chosen = example_scenes(&test);
