@@ -271,4 +271,18 @@ mod tests {
         let c = a.compare(&moved);
         assert!(c.changes.is_empty() && c.notices.len() == 1, "{c:?}");
     }
+
+    #[test]
+    fn a_per_agent_run_of_evaluator_protocol_5_does_not_resume_silently() {
+        // `per-agent` was scene-weighted in protocol 5 and is pooled since: the same config text, so
+        // only the recorded evaluator version tells the two apart.
+        let text = "[run]\nsplit = \"zara1\"\n[evaluator]\nmetric = \"per-agent\"\n";
+        let mut old = manifest(text);
+        old.evaluator_version = format!("trajevo-eval {} protocol 5", env!("CARGO_PKG_VERSION"));
+        let mut now = manifest(text);
+        now.evaluator_version = EVALUATOR_VERSION.into();
+        assert_eq!(now.config.evaluator.metric, trajevo_metrics::MetricMode::PerAgent);
+        let changes = old.compare(&now).changes.join("\n");
+        assert!(changes.contains("evaluator version: trajevo-eval") && changes.contains("protocol 5 →"), "{changes}");
+    }
 }
