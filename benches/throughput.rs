@@ -119,7 +119,7 @@ async fn bench() {
                 let started = Instant::now();
                 let report = one.evaluate(&source, &target).await.unwrap();
                 ours.push(started.elapsed().as_secs_f64());
-                assert!(report.failure.is_none(), "{name}: {:?}", report.failure);
+                assert!(report.failure().is_none(), "{name}: {:?}", report.failure());
                 rss = rss.max(report.max_rss_kb);
             }
             let ours = best(ours);

@@ -30,7 +30,7 @@ async fn identical_code_is_scored_once_across_evaluators() {
     let second = evaluator(dir.path(), 3);
     let hit = second.evaluate(cvm_s, &target).await.unwrap();
     assert!(hit.from_cache);
-    assert_eq!(hit.summary, first.summary);
+    assert_eq!(hit.summary(), first.summary());
     // The key is the exact source: even a comment added is another program to the cache.
     let commented = format!("# an LLM's comment\n{cvm_s}");
     assert!(!second.evaluate(&commented, &target).await.unwrap().from_cache);
@@ -43,11 +43,11 @@ async fn identical_code_is_scored_once_across_evaluators() {
     let raising = "def predict_trajectory(t):\n    raise ValueError('no')\n";
     second.evaluate(raising, &target).await.unwrap();
     let again = second.evaluate(raising, &target).await.unwrap();
-    assert!(again.from_cache && again.failure.unwrap().kind == FailureKind::PythonError);
+    assert!(again.from_cache && again.failure().unwrap().kind == FailureKind::PythonError);
     let looping = "def predict_trajectory(t):\n    while True: pass\n";
     second.evaluate(looping, &target).await.unwrap();
     let again = second.evaluate(looping, &target).await.unwrap();
-    assert!(!again.from_cache && again.failure.unwrap().kind == FailureKind::Timeout);
+    assert!(!again.from_cache && again.failure().unwrap().kind == FailureKind::Timeout);
 }
 
 /// A CVM whose speed is read from a string: two programs that differ only in a line of that string
@@ -69,7 +69,7 @@ async fn programs_differing_inside_a_string_are_scored_apart() {
     let slow = evaluator.evaluate(&scaled_cvm("# 1.0"), &target).await.unwrap();
     let fast = evaluator.evaluate(&scaled_cvm("# 9.0"), &target).await.unwrap();
     assert!(!fast.from_cache, "a different program was credited with another's score");
-    assert_ne!(slow.summary.unwrap().objective, fast.summary.unwrap().objective);
+    assert_ne!(slow.summary().unwrap().objective, fast.summary().unwrap().objective);
 }
 
 #[tokio::test]
@@ -111,10 +111,10 @@ async fn an_entry_under_another_entrys_name_is_ignored() {
     let cvm_entry = new_entry(dir.path(), &[]);
     let cvm_s_report = evaluator.evaluate(cvm_s, &target).await.unwrap();
     let cvm_s_entry = new_entry(dir.path(), std::slice::from_ref(&cvm_entry));
-    assert_ne!(cvm_report.summary, cvm_s_report.summary);
+    assert_ne!(cvm_report.summary(), cvm_s_report.summary());
     // CVM's result under CVM-S's name: not trusted, CVM-S is scored again.
     std::fs::copy(&cvm_entry, &cvm_s_entry).unwrap();
     let again = evaluator.evaluate(cvm_s, &target).await.unwrap();
     assert!(!again.from_cache, "a copied entry was trusted");
-    assert_eq!(again.summary, cvm_s_report.summary);
+    assert_eq!(again.summary(), cvm_s_report.summary());
 }

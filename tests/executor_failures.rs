@@ -25,14 +25,14 @@ async fn failure_messages_say_what_was_expected_and_what_came_back() {
     let target = EvalTarget::new(Split::Eth, Part::Test, load_split(&root, Split::Eth, Part::Test).unwrap());
     let evaluator = common::evaluator(1, TIMEOUT);
     let wrong_shape = "import numpy as np\ndef predict_trajectory(t):\n    return np.zeros((20, len(t), 8, 2))\n";
-    let f = evaluator.evaluate(wrong_shape, &target).await.unwrap().failure.unwrap();
+    let f = evaluator.evaluate(wrong_shape, &target).await.unwrap().outcome.into_failure().unwrap();
     assert!(f.message.contains("expected an array of shape (20, ") && f.message.contains(", 8, 2)"), "{}", f.message);
     assert!(f.message.starts_with("scene 0:"), "{}", f.message);
     let raising = "def predict_trajectory(t):\n    if len(t) > 3:\n        raise ValueError('too many agents')\n    import numpy as np\n    return np.zeros((20, len(t), 12, 2))\n";
-    let f = evaluator.evaluate(raising, &target).await.unwrap().failure.unwrap();
+    let f = evaluator.evaluate(raising, &target).await.unwrap().outcome.into_failure().unwrap();
     assert!(f.message.contains("ValueError: too many agents") && f.message.contains("line 3"), "{}", f.message);
     let timeout = "def predict_trajectory(t):\n    while True: pass\n";
-    let f = evaluator.evaluate(timeout, &target).await.unwrap().failure.unwrap();
+    let f = evaluator.evaluate(timeout, &target).await.unwrap().outcome.into_failure().unwrap();
     assert!(f.message.contains("1.5 s timeout"), "{}", f.message);
 }
 
@@ -57,7 +57,7 @@ def predict_trajectory(t):
     return np.zeros((20, len(t), 12, 2))
 "#;
     let report = evaluator.evaluate(probe, &target).await.unwrap();
-    assert_eq!(report.status, Status::Ok, "{:?}", report.failure);
+    assert_eq!(report.status(), Status::Ok, "{:?}", report.failure());
 }
 
 #[tokio::test]
@@ -68,7 +68,7 @@ async fn output_is_captured_and_reseeding_makes_random_candidates_deterministic(
     let noisy = "import numpy as np\ndef predict_trajectory(t):\n    print('hello from the candidate')\n    return t[:, -1][None, :, None, :] + np.random.randn(20, len(t), 12, 2)\n";
     let a = evaluator.evaluate(noisy, &target).await.unwrap();
     let b = evaluator.evaluate(noisy, &target).await.unwrap();
-    assert_eq!(a.summary.as_ref().unwrap().objective, b.summary.as_ref().unwrap().objective);
+    assert_eq!(a.summary().unwrap().objective, b.summary().unwrap().objective);
     assert!(a.output.starts_with("hello from the candidate\n"), "{:?}", a.output);
     assert_eq!(a.output_bytes, 25 * target.scenes.len() as u64);
 }

@@ -313,7 +313,7 @@ fn leftover_candidate_dirs() -> Vec<std::path::PathBuf> {
 async fn cvm_objective(evaluator: &Evaluator<ForkServer>, target: &EvalTarget) -> f64 {
     let cvm = BASELINES.iter().find(|b| b.name == "CVM").unwrap().source;
     let report = evaluator.evaluate(cvm, target).await.unwrap();
-    report.summary.unwrap_or_else(|| panic!("CVM failed: {:?}", report.failure)).objective
+    report.summary().unwrap_or_else(|| panic!("CVM failed: {:?}", report.failure())).objective
 }
 
 #[tokio::test]
@@ -337,11 +337,11 @@ async fn misbehaving_candidates_fail_with_their_own_kind() {
         let (name, expected) = (*name, *expected);
         let report =
             evaluator.evaluate(source, &target).await.unwrap_or_else(|e| panic!("{name}: evaluator error {e}"));
-        let got = report.failure.as_ref().map(|f| f.kind);
+        let got = report.failure().map(|f| f.kind);
         if got != expected {
             problems.push(format!(
                 "{name} (stopped by {layer}): expected {expected:?}, got {got:?} ({:?})",
-                report.failure
+                report.failure()
             ));
         }
         if std::path::Path::new(MARKER).exists() {
@@ -356,10 +356,10 @@ async fn misbehaving_candidates_fail_with_their_own_kind() {
         if !dirs.is_empty() {
             problems.push(format!("{name}: candidate folders left behind: {dirs:?}"));
         }
-        if expected.is_none() && report.status != Status::Ok {
+        if expected.is_none() && report.status() != Status::Ok {
             problems.push(format!("{name}: should have scored"));
         }
-        if let Some(f) = &report.failure {
+        if let Some(f) = report.failure() {
             if f.message.is_empty() {
                 problems.push(format!("{name}: failure without a message"));
             }

@@ -749,8 +749,7 @@ fn tail_case(fx: &Fixtures, root: &Path, problems: &mut Vec<String>) -> Row {
     if !left.is_empty() {
         problems.push(format!("tail-read: processes left behind: {left:?}"));
     }
-    let kind =
-        |r: &trajevo_eval::EvalReport| r.failure.as_ref().map(|f| f.kind.to_string()).unwrap_or_else(|| "ok".into());
+    let kind = |r: &trajevo_eval::EvalReport| r.failure().map(|f| f.kind.to_string()).unwrap_or_else(|| "ok".into());
     Row {
         name: "tail-read",
         line: line(&reader),

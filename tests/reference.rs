@@ -58,8 +58,8 @@ async fn cvm_and_cvm_s_reproduce_the_published_figures() {
         let target = EvalTarget::new(split, Part::Test, load_split(&root, split, Part::Test).unwrap());
         for (name, source, want_ade, want_fde) in [("CVM", cvm, ade, fde), ("CVM-S", cvm_s, ade_s, fde_s)] {
             let report = evaluator.evaluate(source, &target).await.unwrap();
-            assert_eq!(report.status, Status::Ok, "{name} on {split}: {:?}", report.failure);
-            let s = report.summary.unwrap();
+            assert_eq!(report.status(), Status::Ok, "{name} on {split}: {:?}", report.failure());
+            let s = report.summary().unwrap();
             if (s.min_ade - want_ade).abs() > 0.005 || (s.min_fde - want_fde).abs() > 0.005 {
                 wrong
                     .push(format!("{name} {split}: {:.4}/{:.4}, expected {want_ade}/{want_fde}", s.min_ade, s.min_fde));
@@ -79,7 +79,7 @@ async fn linreg_matches_the_published_table() {
     let linreg = BASELINES.iter().find(|b| b.name == "LinReg").unwrap().source;
     for (split, ade, fde) in [(Split::Eth, 1.04, 2.20), (Split::Hotel, 0.26, 0.47)] {
         let target = EvalTarget::new(split, Part::Test, load_split(&root, split, Part::Test).unwrap());
-        let s = evaluator.evaluate(linreg, &target).await.unwrap().summary.unwrap();
+        let s = evaluator.evaluate(linreg, &target).await.unwrap().outcome.into_summary().unwrap();
         assert!((s.min_ade - ade).abs() < 0.006 && (s.min_fde - fde).abs() < 0.006, "{split}: {s:?}");
     }
 }

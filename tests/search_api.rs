@@ -10,8 +10,8 @@ use std::time::Duration;
 use trajevo_config::Config;
 use trajevo_data::{Part, Split, load_split};
 use trajevo_eval::{BASELINES, EvalTarget};
-use trajevo_evolve::{Event, RunDir, RunManifest, Search, read_journal};
-use trajevo_llm::{ChatRequest, ChatResponse, CostMeter, LlmClient, LlmError, Operator};
+use trajevo_evolve::{Event, LlmVariation, RunDir, RunManifest, Search, SearchSetup, read_journal};
+use trajevo_llm::{ChatRequest, ChatResponse, CostMeter, LlmClient, LlmError};
 
 /// Answers by a script: `code` for code prompts (`late_code`, when set, for crossover and mutation),
 /// hints for reflections; fails permanently from call `fail_from` on.
@@ -28,11 +28,11 @@ impl LlmClient for Scripted {
         if n >= self.fail_from {
             return Err(LlmError::Permanent { status: 401, message: "bad key".into(), hint: "fix it".into() });
         }
-        let content = match request.operator {
-            Operator::Reflection => "Keep it simple.".to_string(),
+        let content = match request.label.as_str() {
+            "reflection" => "Keep it simple.".to_string(),
             // Every other init answer has no code.
-            Operator::Init if n % 2 == 1 => "No code today, sorry.".to_string(),
-            Operator::Init => format!("```python\n{}```", self.code),
+            "init" if n % 2 == 1 => "No code today, sorry.".to_string(),
+            "init" => format!("```python\n{}```", self.code),
             _ => format!("```python\n{}```", self.late_code.as_ref().unwrap_or(&self.code)),
         };
         Ok(ChatResponse { content, prompt_tokens: 10, completion_tokens: 10, attempts: 1, ..ChatResponse::default() })
@@ -63,7 +63,19 @@ async fn search_with(
     let seed = BASELINES.iter().find(|b| b.name == "CVM").unwrap().source.to_string();
     let manifest = RunManifest::new(&config, &root, &fitness, &test, &seed).unwrap();
     let run = RunDir::create(dir, "t", &config.to_toml(), &manifest, "run").unwrap();
-    let search = Search::new(config, llm, meter, evaluator, fitness, test, run, seed, Arc::new(|_| {})).unwrap();
+    let variation = LlmVariation::new(llm, &config);
+    let search = Search::new(SearchSetup {
+        config,
+        variation,
+        meter,
+        evaluator,
+        fitness,
+        test,
+        run,
+        seed_code: seed,
+        progress: Arc::new(|_| {}),
+    })
+    .unwrap();
     search.run().await.unwrap()
 }
 
@@ -95,7 +107,7 @@ async fn identical_code_is_evaluated_once_and_answers_without_code_fail() {
     // Every LLM-written candidate is the same CVM-S: one evaluation, the rest cached.
     assert!(with_code.len() > 5);
     assert_eq!(with_code.iter().filter(|r| !r.cached).count(), 1, "{with_code:#?}");
-    assert!(with_code.iter().all(|r| r.summary == with_code[0].summary));
+    assert!(with_code.iter().all(|r| r.summary() == with_code[0].summary()));
     // Init answers without code are failed individuals that count.
     assert_eq!(summary.failures_by_kind.get("no_code"), Some(&4));
     assert_eq!(summary.evaluations as usize, records.len());
@@ -129,7 +141,7 @@ async fn hopeless_candidates_are_stopped_early_and_never_become_elites() {
     assert!(early > 0, "{summary:?}");
     let records = candidates(dir.path());
     let stopped: Vec<_> =
-        records.iter().filter(|r| r.failure.as_ref().is_some_and(|f| f.kind.as_str() == "early_stopped")).collect();
-    assert!(stopped.iter().all(|r| r.summary.is_none() && r.failure.as_ref().unwrap().message.contains("partial J")));
+        records.iter().filter(|r| r.failure().is_some_and(|f| f.kind.as_str() == "early_stopped")).collect();
+    assert!(stopped.iter().all(|r| r.summary().is_none() && r.failure().unwrap().message.contains("partial J")));
     assert!(!stopped.iter().any(|r| r.id == summary.best_id));
 }

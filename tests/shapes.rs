@@ -24,7 +24,7 @@ use std::sync::{Arc, Mutex};
 use serde_json::Value;
 use trajevo_config::{LlmConfig, Provider};
 use trajevo_llm::{
-    AnthropicClient, ChatRequest, CostMeter, LlmClient, LlmError, Message, OpenAiClient, Operator, Outcome, RetryPolicy,
+    AnthropicClient, ChatRequest, CostMeter, LlmClient, LlmError, Message, OpenAiClient, Outcome, RetryPolicy,
 };
 
 const KEY: &str = "sk-shapes-7d1e0b9c44f2-SECRET";
@@ -178,7 +178,7 @@ async fn check(fixture: Arc<Fixture>) -> Vec<String> {
     let meter = Arc::new(CostMeter::new(1.0, 1.0, None));
     let request = ChatRequest {
         key: String::new(),
-        operator: Operator::Mutation,
+        label: "mutation".into(),
         model: "shape-model".into(),
         temperature: 0.8,
         messages: vec![Message::system("You write Python heuristics."), Message::user("Improve this heuristic.")],

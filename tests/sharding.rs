@@ -18,15 +18,15 @@ async fn a_sharded_candidate_scores_exactly_as_on_one_worker() {
     let two = common::evaluator(2, Duration::from_secs(60));
     let a = one.evaluate(&cvm_s, &target).await.unwrap();
     let b = two.evaluate(&cvm_s, &target).await.unwrap();
-    let (sa, sb) = (a.summary.expect("scored"), b.summary.expect("scored"));
+    let (sa, sb) = (a.summary().expect("scored"), b.summary().expect("scored"));
     assert_eq!(sa, sb, "sharded figures differ from one worker's");
     // Two shards had to run, each in its own rounds.
     assert!(b.rounds > a.rounds, "not sharded: {} rounds vs {}", b.rounds, a.rounds);
 
     // A failure in the second half is reported with the scene number one worker gives.
     let failing = "import numpy as np\ndef predict_trajectory(t):\n    if len(t) == 9:\n        raise ValueError('nine agents')\n    return np.zeros((20, len(t), 12, 2))\n";
-    let fa = one.evaluate(failing, &target).await.unwrap().failure.expect("fails");
-    let fb = two.evaluate(failing, &target).await.unwrap().failure.expect("fails");
+    let fa = one.evaluate(failing, &target).await.unwrap().outcome.into_failure().expect("fails");
+    let fb = two.evaluate(failing, &target).await.unwrap().outcome.into_failure().expect("fails");
     assert_eq!(fa, fb);
     // The first nine-agent scene of ZARA1 test is in the second shard: its number had to be mapped back.
     let scene: usize = fa.message.strip_prefix("scene ").and_then(|r| r.split(':').next()).unwrap().parse().unwrap();

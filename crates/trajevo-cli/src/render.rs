@@ -62,7 +62,7 @@ pub(crate) fn eval_report(heuristic: &str, r: &EvalReport) -> String {
     let _ = writeln!(out, "heuristic   {}", one_line(heuristic));
     let _ = writeln!(out, "split       {} / {} ({} scenes, {} agents)", r.split, r.part, r.scenes, r.agents);
     let _ = writeln!(out, "protocol    metric {}, K = 20, seed {} before every scene", r.metric, r.seed);
-    match (&r.summary, &r.failure) {
+    match (r.summary(), r.failure()) {
         (Some(s), _) => {
             let unit = if r.split.pixel_scale().is_some() { " (pixels/100)" } else { " m" };
             let _ = writeln!(out, "minADE      {:.4}{unit}", s.min_ade);
@@ -96,7 +96,7 @@ pub(crate) fn eval_report(heuristic: &str, r: &EvalReport) -> String {
 }
 
 pub(crate) fn report_json(r: &EvalReport) -> serde_json::Value {
-    let s = r.summary.as_ref();
+    let s = r.summary();
     json!({
         "split": r.split.name(),
         "scenes": r.scenes,
@@ -105,8 +105,8 @@ pub(crate) fn report_json(r: &EvalReport) -> serde_json::Value {
         "min_fde": s.map(|s| s.min_fde),
         "objective": s.map(|s| s.objective),
         "pixel_scale": r.split.pixel_scale(),
-        "status": r.status,
-        "failure": r.failure,
+        "status": r.status(),
+        "failure": r.failure(),
         "seconds": r.seconds,
     })
 }
@@ -116,7 +116,7 @@ pub(crate) fn eth_ucy_average(row: &[EvalReport]) -> Option<(f64, f64)> {
     let scored: Vec<_> = row
         .iter()
         .filter(|r| Split::ETH_UCY.contains(&r.split))
-        .map(|r| r.summary.as_ref().map(|s| (s.min_ade, s.min_fde)))
+        .map(|r| r.summary().map(|s| (s.min_ade, s.min_fde)))
         .collect::<Option<Vec<_>>>()?;
     (scored.len() == 5).then(|| {
         let n = scored.len() as f64;
@@ -148,16 +148,16 @@ pub(crate) fn baselines_table(
         let _ = write!(out, " {:>13}", "sdd (px)");
     }
     out.push('\n');
-    let cell = |r: &EvalReport, scale: f64, decimals: usize| match &r.summary {
+    let cell = |r: &EvalReport, scale: f64, decimals: usize| match r.summary() {
         Some(s) => format!("{:.d$}/{:.d$}", s.min_ade * scale, s.min_fde * scale, d = decimals),
-        None => format!("FAIL:{}", r.failure.as_ref().map(|f| f.kind.as_str()).unwrap_or("?")),
+        None => format!("FAIL:{}", r.failure().map(|f| f.kind.as_str()).unwrap_or("?")),
     };
     let mut failures = Vec::new();
     for (name, row) in names.iter().zip(table) {
         let _ = write!(out, "{name:<12}");
         for r in row {
             let _ = write!(out, " {:>13}", cell(r, 1.0, 4));
-            if let Some(f) = &r.failure {
+            if let Some(f) = r.failure() {
                 failures.push(format!("{name} on {}: {}", r.split, one_line(f)));
             }
         }
@@ -215,9 +215,7 @@ mod tests {
             seed: 3,
             scenes: 1,
             agents: 2,
-            status: trajevo_eval::Status::Failed,
-            summary: None,
-            failure: Some(trajevo_python::Failure {
+            outcome: trajevo_types::Outcome::Failed(trajevo_python::Failure {
                 kind: trajevo_python::FailureKind::PythonError,
                 message: message.into(),
             }),

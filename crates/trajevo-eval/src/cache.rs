@@ -7,7 +7,7 @@ use std::time::Duration;
 use sha2::{Digest, Sha256};
 use trajevo_data::{Part, Split};
 use trajevo_metrics::MetricMode;
-use trajevo_python::{FailureKind, Limits};
+use trajevo_python::Limits;
 
 use crate::{EvalReport, EvalTarget};
 
@@ -216,21 +216,10 @@ impl EvalCache {
         }
     }
 
-    /// Stores deterministic outcomes only: a timeout, a memory or CPU limit, a crash or a lost worker
-    /// may come out differently next time.
+    /// Stores deterministic outcomes only ([`trajevo_python::FailureKind::is_deterministic`]): a timeout, a memory or
+    /// CPU limit, a crash or a lost worker may come out differently next time.
     pub fn store(&self, key: &CacheKey, report: &EvalReport) {
-        let deterministic = match &report.failure {
-            None => true,
-            Some(f) => matches!(
-                f.kind,
-                FailureKind::SyntaxError
-                    | FailureKind::NoFunction
-                    | FailureKind::ImportError
-                    | FailureKind::PythonError
-                    | FailureKind::BadOutput
-                    | FailureKind::NonFinite
-            ),
-        };
+        let deterministic = report.failure().is_none_or(|f| f.kind.is_deterministic());
         if !deterministic {
             return;
         }
@@ -280,6 +269,8 @@ pub(crate) fn fingerprint(cell: &OnceLock<String>, obs: &[f32], fut: &[f32], age
 mod tests {
     use super::*;
     use trajevo_data::SceneSet;
+    use trajevo_python::FailureKind;
+    use trajevo_types::Outcome;
 
     fn target() -> EvalTarget {
         EvalTarget::new(Split::Eth, Part::Test, SceneSet::default())
@@ -341,9 +332,7 @@ mod tests {
             seed: 3,
             scenes: 0,
             agents: 0,
-            status: crate::Status::Failed,
-            summary: None,
-            failure: Some(trajevo_python::Failure { kind: FailureKind::PythonError, message: "no".into() }),
+            outcome: Outcome::Failed(trajevo_python::Failure { kind: FailureKind::PythonError, message: "no".into() }),
             seconds: 0.1,
             ms_per_scene: None,
             output: String::new(),
@@ -363,7 +352,7 @@ mod tests {
         let b = CacheKey::new("x = 1\n", &target(), MetricMode::Joint, &Limits::default());
         assert!(cache.lookup(&a).unwrap().is_none());
         cache.store(&a, &report());
-        assert_eq!(cache.lookup(&a).unwrap().unwrap().failure.unwrap().message, "no");
+        assert_eq!(cache.lookup(&a).unwrap().unwrap().failure().unwrap().message, "no");
         std::fs::copy(cache.path(&a), cache.path(&b)).unwrap();
         match cache.lookup(&b) {
             Err(CacheEntryError::WrongKey { fields, .. }) => assert_eq!(fields, ["code_sha256"]),
@@ -381,7 +370,8 @@ mod tests {
         let cache = EvalCache::new(dir.path(), &Limits::default()).unwrap();
         let key = CacheKey::new(CODE, &target(), MetricMode::Joint, &Limits::default());
         let mut timed_out = report();
-        timed_out.failure = Some(trajevo_python::Failure { kind: FailureKind::Timeout, message: "slow".into() });
+        timed_out.outcome =
+            Outcome::Failed(trajevo_python::Failure { kind: FailureKind::Timeout, message: "slow".into() });
         cache.store(&key, &timed_out);
         assert!(cache.lookup(&key).unwrap().is_none());
     }

@@ -6,6 +6,7 @@ use std::time::Instant;
 use trajevo_data::{Part, SceneSet, Split};
 use trajevo_metrics::{MetricMode, MetricsError, SceneScore, Summary, score_batch};
 use trajevo_python::{CandidateExecutor, ExecutorError, Failure, FailureKind, Limits, ObsBatch, RunOutcome, SAMPLES};
+use trajevo_types::Outcome;
 
 use crate::EvalCache;
 
@@ -74,6 +75,8 @@ impl EvalTarget {
     }
 }
 
+/// Whether a report's candidate was scored, as its JSON says it (`"status"`, beside the summary and
+/// the failure).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Status {
@@ -90,10 +93,9 @@ pub struct EvalReport {
     pub seed: u32,
     pub scenes: usize,
     pub agents: usize,
-    pub status: Status,
-    /// Present when `status` is ok.
-    pub summary: Option<Summary>,
-    pub failure: Option<Failure>,
+    /// The summary, or why the candidate failed; written as `status`, `summary` and `failure`.
+    #[serde(flatten, serialize_with = "outcome_with_status")]
+    pub outcome: Outcome<Summary>,
     /// Wall time of the whole evaluation (fork to scored).
     pub seconds: f64,
     /// Candidate time per scene (its calls, the reseeding and output checks), when it completed.
@@ -111,6 +113,33 @@ pub struct EvalReport {
     /// Rounds the scenes were delivered in (overlapping scenes of one file wait for each other's commit).
     #[serde(default)]
     pub rounds: usize,
+}
+
+impl EvalReport {
+    pub fn status(&self) -> Status {
+        if self.outcome.is_scored() { Status::Ok } else { Status::Failed }
+    }
+
+    pub fn summary(&self) -> Option<&Summary> {
+        self.outcome.summary()
+    }
+
+    pub fn failure(&self) -> Option<&Failure> {
+        self.outcome.failure()
+    }
+}
+
+/// A report's outcome with the `status` that readers of the JSON (the `eval` command's output, the
+/// evaluation cache) find beside it. Reading ignores `status`: the outcome says it.
+fn outcome_with_status<Z: serde::Serializer>(outcome: &Outcome<Summary>, serializer: Z) -> Result<Z::Ok, Z::Error> {
+    #[derive(serde::Serialize)]
+    struct Fields<'a> {
+        status: Status,
+        summary: Option<&'a Summary>,
+        failure: Option<&'a Failure>,
+    }
+    let status = if outcome.is_scored() { Status::Ok } else { Status::Failed };
+    serde::Serialize::serialize(&Fields { status, summary: outcome.summary(), failure: outcome.failure() }, serializer)
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -175,7 +204,7 @@ impl<E: CandidateExecutor> Evaluator<E> {
         let pending = self.pending.fetch_add(1, Ordering::SeqCst) + 1;
         let result = self.run_shards(source, target, pending).await;
         self.pending.fetch_sub(1, Ordering::SeqCst);
-        let (outcome, failure, summary) = result?;
+        let (outcome, result) = result?;
         let scenes = target.scenes.len();
         Ok(EvalReport {
             split: target.split,
@@ -184,9 +213,7 @@ impl<E: CandidateExecutor> Evaluator<E> {
             seed: self.limits.seed,
             scenes,
             agents: target.scenes.total_agents(),
-            status: if failure.is_none() { Status::Ok } else { Status::Failed },
-            summary: if failure.is_none() { summary } else { None },
-            failure,
+            outcome: result,
             seconds: started.elapsed().as_secs_f64(),
             ms_per_scene: outcome.call_seconds.map(|s| s * 1000.0 / scenes.max(1) as f64),
             output: outcome.output,
@@ -212,7 +239,7 @@ impl<E: CandidateExecutor> Evaluator<E> {
         source: &str,
         target: &EvalTarget,
         pending: usize,
-    ) -> Result<(RunOutcome, Option<Failure>, Option<Summary>), EvalError> {
+    ) -> Result<(RunOutcome, Outcome<Summary>), EvalError> {
         let n = self.shard_count(target.scenes.len(), pending);
         let (shards, whole);
         let parts: Vec<(usize, &Arc<ObsBatch>, &Arc<SceneSet>)> = if n == 1 {
@@ -232,7 +259,7 @@ impl<E: CandidateExecutor> Evaluator<E> {
             // which hands the worker back.
             let scored = tokio::task::spawn_blocking(move || {
                 let agents = scenes.agent_counts();
-                let result = score_batch(predictions.as_slice(), &scenes.fut, &agents, SAMPLES, mode);
+                let result = score_batch(predictions.as_ref(), &scenes.fut, &agents, SAMPLES, mode);
                 drop(predictions);
                 result
             })
@@ -277,9 +304,18 @@ impl<E: CandidateExecutor> Evaluator<E> {
             }
         }
         merged.call_seconds = if failure.is_none() { call_seconds } else { None };
-        let summary = (complete && failure.is_none())
-            .then(|| Summary::from_scores(&scores, self.mode, SAMPLES, target.scenes.total_agents()));
-        Ok((merged, failure, summary))
+        let result = match failure {
+            Some(failure) => Outcome::Failed(failure),
+            None if complete => {
+                Outcome::Scored(Summary::from_scores(&scores, self.mode, SAMPLES, target.scenes.total_agents()))
+            }
+            // A shard without predictions always says why; this is a broken executor.
+            None => Outcome::Failed(Failure {
+                kind: FailureKind::WorkerLost,
+                message: "the executor returned neither predictions nor a failure".into(),
+            }),
+        };
+        Ok((merged, result))
     }
 }
 

@@ -24,6 +24,22 @@ pub fn extract_code(answer: &str) -> Result<String, String> {
             code
         }
     };
+    Ok(tidy(&code))
+}
+
+/// Source made without an LLM (the offline control), tidied as the code of an answer is: the same
+/// source as a replay reads from its journaled answer (the source as one python block).
+pub(crate) fn tidy_code(source: &str) -> Result<String, String> {
+    let source = source.replace("\r\n", "\n").replace('\u{feff}', "");
+    if !defines_function(&source) {
+        return Err("the source contains no Python function".into());
+    }
+    Ok(tidy(&source))
+}
+
+/// Trailing spaces and blank edge lines dropped, one final newline, and the entry point aliased to the
+/// last top-level function when no function has its name. `code` defines a function.
+fn tidy(code: &str) -> String {
     let mut code: String =
         code.lines().map(str::trim_end).collect::<Vec<_>>().join("\n").trim_matches('\n').to_string();
     code.push('\n');
@@ -32,7 +48,7 @@ pub fn extract_code(answer: &str) -> Result<String, String> {
         let last = functions.last().expect("defines_function checked");
         code.push_str(&format!("\n\n{ENTRY} = {last}\n"));
     }
-    Ok(code)
+    code
 }
 
 /// Contents of ```python (or ```py, or bare ```) fences; other languages are skipped. An unclosed last
@@ -72,11 +88,6 @@ fn fenced_blocks(text: &str) -> Vec<String> {
         blocks.push(lines.join("\n"));
     }
     blocks
-}
-
-/// The contents of every ```python (or bare) block, in order.
-pub(crate) fn python_blocks(text: &str) -> Vec<String> {
-    fenced_blocks(&text.replace("\r\n", "\n"))
 }
 
 fn defines_function(code: &str) -> bool {

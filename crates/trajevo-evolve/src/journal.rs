@@ -17,13 +17,15 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
-use trajevo_llm::{ChatResponse, Fault, Message, Operator, Outcome, Spent};
+use trajevo_llm::{ChatResponse, Fault, Message, Outcome, Spent};
 use trajevo_metrics::Summary;
-use trajevo_python::Failure;
 
 use crate::extract::{code_hash, extract_code};
+use crate::failure::CandidateFailure;
 use crate::lock::FolderLock;
 use crate::manifest::RunManifest;
+use crate::status::RunStatus;
+use crate::variation::Operator;
 use crate::{EvolveError, RunSummary};
 
 pub const JOURNAL_FILE: &str = "events.jsonl";
@@ -121,8 +123,9 @@ pub enum Event {
     /// The final best on the held-out test part: a success, or a failure that `resume` tries again.
     Test {
         id: String,
-        summary: Option<Summary>,
-        failure: Option<Failure>,
+        /// Written as `summary` and `failure`.
+        #[serde(flatten)]
+        outcome: trajevo_types::Outcome<Summary>,
         /// The fingerprint of the test scenes.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         scenes: Option<String>,
@@ -130,7 +133,7 @@ pub enum Event {
     /// An invocation ends (`completed`, `cost_cap`, `llm_error`, `test_failed`, `interrupted`).
     RunFinished {
         time: String,
-        status: String,
+        status: RunStatus,
         /// Wall time of this invocation.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         seconds: Option<f64>,
@@ -148,8 +151,9 @@ pub struct CandidateRecord {
     pub parents: Vec<String>,
     /// `None` when the answer held no usable code.
     pub code_hash: Option<String>,
-    pub summary: Option<Summary>,
-    pub failure: Option<Failure>,
+    /// The summary on the fitness scenes, or why there is none; written as `summary` and `failure`.
+    #[serde(flatten)]
+    pub outcome: trajevo_types::Outcome<Summary, CandidateFailure>,
     /// The result was taken from an earlier individual with the same code, in this run or (through the
     /// evaluation cache) another one: no evaluation ran.
     pub cached: bool,
@@ -162,7 +166,15 @@ pub struct CandidateRecord {
 impl CandidateRecord {
     /// J, or +inf for a failed individual.
     pub fn objective(&self) -> f64 {
-        self.summary.as_ref().map(|s| s.objective).unwrap_or(f64::INFINITY)
+        self.summary().map(|s| s.objective).unwrap_or(f64::INFINITY)
+    }
+
+    pub fn summary(&self) -> Option<&Summary> {
+        self.outcome.summary()
+    }
+
+    pub fn failure(&self) -> Option<&CandidateFailure> {
+        self.outcome.failure()
     }
 }
 
@@ -184,8 +196,7 @@ pub struct Entry {
 #[derive(Debug, Clone, PartialEq)]
 pub struct TestRecord {
     pub id: String,
-    pub summary: Option<Summary>,
-    pub failure: Option<Failure>,
+    pub outcome: trajevo_types::Outcome<Summary>,
     pub scenes: Option<String>,
 }
 
@@ -255,13 +266,8 @@ impl Replay {
                 Event::Candidate(record) => {
                     replay.candidates.insert(record.id.clone(), record.clone());
                 }
-                Event::Test { id, summary, failure, scenes } => {
-                    replay.test = Some(TestRecord {
-                        id: id.clone(),
-                        summary: summary.clone(),
-                        failure: failure.clone(),
-                        scenes: scenes.clone(),
-                    })
+                Event::Test { id, outcome, scenes } => {
+                    replay.test = Some(TestRecord { id: id.clone(), outcome: outcome.clone(), scenes: scenes.clone() })
                 }
                 e @ Event::Cges { generation, .. } => {
                     replay.cges.insert(*generation, e.clone());
@@ -409,10 +415,10 @@ impl Journal {
     }
 
     /// The status the last invocation ended with, if it ended.
-    pub fn last_status(&self) -> Option<&str> {
+    pub fn last_status(&self) -> Option<RunStatus> {
         self.entries.iter().rev().find_map(|e| match &e.event {
             Event::RunStarted { .. } => Some(None),
-            Event::RunFinished { status, .. } => Some(Some(status.as_str())),
+            Event::RunFinished { status, .. } => Some(Some(*status)),
             _ => None,
         })?
     }
@@ -630,7 +636,7 @@ impl RunDir {
 impl ExistingRun {
     /// Whether the run is over: its last invocation completed it. `resume` leaves it as it is.
     pub fn is_complete(&self) -> bool {
-        self.journal.last_status() == Some("completed")
+        self.journal.last_status() == Some(RunStatus::Completed)
     }
 
     /// What the reader of the journal should be told (once each).
@@ -831,8 +837,7 @@ mod tests {
             origin: Origin::Init,
             parents: vec![],
             code_hash: Some("h".into()),
-            summary: None,
-            failure: None,
+            outcome: trajevo_types::Outcome::Failed(CandidateFailure::new(crate::CandidateFailureKind::NoCode, "none")),
             cached: false,
             seconds: 0.1,
             scenes: None,

@@ -1,41 +1,49 @@
 //! The evolutionary search of trajevo-rs (TrajEvo, `docs/method.md`) for one held-out split.
 //!
-//! A [`Search`] owns the LLM client, the evaluator, the split's fitness and test scenes and the
-//! [`RunDir`]. It asks the LLM through the prompt templates of `prompts/`, pulls code out of the
-//! answers ([`extract_code`]), evaluates each child as soon as it arrives, selects parents and draws
-//! CGES bases with its own seeded [`Rng`], journals every call and candidate ([`Event`]), and ends
-//! with a [`RunSummary`] computed from the whole journal. A run folder has one writer ([`FolderLock`]),
+//! A [`Search`] is made of a [`SearchSetup`]: a [`Variation`] (where children come from), the
+//! evaluator, the split's fitness and test scenes and the [`RunDir`]. It asks the variation in typed
+//! calls ([`LlmVariation`]: the prompt templates of `prompts/` and an LLM; [`OfflineVariation`]: the
+//! LLM-free control), pulls code out of the answers ([`extract_code`]), evaluates each child as soon
+//! as it arrives, selects parents and draws CGES bases with its own seeded [`Rng`], journals every
+//! call and candidate ([`Event`]), and ends with a [`RunSummary`] computed from the whole journal. A
+//! candidate that has no score has a [`CandidateFailure`]: the executor's kinds and the search's own;
+//! a run ends with a [`RunStatus`]. A run folder has one writer ([`FolderLock`]),
 //! a [`RunManifest`] that a resume checks, and a journal whose lines are hash-chained ([`Journal`]).
 //! Resuming is replaying the journal ([`Replay`]); [`plan`] tells what a budget
-//! implies, [`fitness_scenes`] builds the (optionally subsampled) fitness set. [`AnyLlm`] is the
-//! provider a config picks; [`OfflineClient`] is the LLM-free control.
+//! implies, [`fitness_scenes`] builds the (optionally subsampled) fitness set. [`AnyVariation`] is the
+//! variation a config picks.
 
-pub use any::AnyLlm;
 pub use data::fitness_scenes;
 pub use extract::{code_hash, extract_code};
+pub use failure::{CandidateFailure, CandidateFailureKind};
 pub use journal::{
     CandidateRecord, Entry, Event, ExistingRun, FailedCall, JOURNAL_FILE, Journal, MANIFEST_FILE, Origin, Replay,
     RunDir, TestRecord, llm_key, read_journal,
 };
 pub use lock::{FolderLock, Holder, LOCK_FILE};
 pub use manifest::{Comparison, RunManifest};
-pub use offline::OfflineClient;
 pub use plan::{Plan, plan};
 pub use rng::Rng;
-pub use search::{Individual, Progress, Search};
+pub use search::{Individual, Progress, ProgressFn, Search, SearchSetup};
 pub use select::{cges_probabilities, select_pairs};
+pub use status::RunStatus;
 pub use summary::{EvolveError, RunSummary, SummaryInput};
+pub use variation::{
+    AnyLlm, AnyVariation, Asked, LlmVariation, OfflineVariation, Operator, Pair, Parent, Reply, Variation,
+};
 
-mod any;
 mod data;
 mod extract;
+mod failure;
 mod journal;
 mod lock;
 mod manifest;
-mod offline;
+mod once_map;
 mod plan;
 mod prompts;
 mod rng;
 mod search;
 mod select;
+mod status;
 mod summary;
+mod variation;

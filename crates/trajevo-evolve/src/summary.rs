@@ -6,6 +6,9 @@ use trajevo_data::{Part, Split};
 use trajevo_metrics::MetricMode;
 use trajevo_python::Failure;
 
+use crate::failure::CandidateFailure;
+use crate::status::RunStatus;
+
 use crate::journal::{CandidateRecord, Entry, Event};
 
 /// `summary.json`: what a run achieved and what it cost, computed from its whole journal (every
@@ -15,7 +18,7 @@ pub struct RunSummary {
     /// `completed`, `cost_cap`, `llm_error` (a permanent error: fix the config), `llm_unavailable`
     /// (the provider kept failing: resume later; see `stop_reason` for both), `test_failed` (see
     /// `test_failure`) or `interrupted`.
-    pub status: String,
+    pub status: RunStatus,
     pub stop_reason: Option<String>,
     pub run_dir: String,
     pub split: Split,
@@ -59,7 +62,7 @@ pub struct RunSummary {
 
 /// What the journal does not say, for [`RunSummary::from_entries`].
 pub struct SummaryInput<'a> {
-    pub status: &'a str,
+    pub status: RunStatus,
     pub stop_reason: Option<String>,
     pub run_dir: &'a Path,
     pub config: &'a Config,
@@ -88,7 +91,7 @@ impl RunSummary {
         }
         let best = input.best_id.or(last_elitist).and_then(|id| candidates.get(id).copied()).or_else(|| {
             // Ties go to the earlier candidate, as in the search.
-            order.iter().map(|id| candidates[id]).filter(|r| r.summary.is_some()).fold(
+            order.iter().map(|id| candidates[id]).filter(|r| r.summary().is_some()).fold(
                 None,
                 |best: Option<&CandidateRecord>, r| match best {
                     Some(b) if b.objective() <= r.objective() => Some(b),
@@ -98,14 +101,14 @@ impl RunSummary {
         });
         let test = best.and_then(|b| {
             entries.iter().rev().find_map(|e| match &e.event {
-                Event::Test { id, summary, failure, .. } if *id == b.id => Some((summary, failure)),
+                Event::Test { id, outcome, .. } if *id == b.id => Some(outcome),
                 _ => None,
             })
         });
-        let test_summary = test.and_then(|t| t.0.as_ref());
+        let test_summary = test.and_then(|t| t.summary());
         let mut failures_by_kind = BTreeMap::new();
         for r in candidates.values() {
-            if let Some(f) = &r.failure {
+            if let Some(f) = r.failure() {
                 *failures_by_kind.entry(f.kind.as_str().to_string()).or_default() += 1;
             }
         }
@@ -141,16 +144,16 @@ impl RunSummary {
                 *faults_by_kind.entry(f.as_str().to_string()).or_default() += 1;
             }
         }
-        let best_summary = best.and_then(|b| b.summary.as_ref());
+        let best_summary = best.and_then(|b| b.summary());
         RunSummary {
-            status: input.status.to_string(),
+            status: input.status,
             stop_reason: input.stop_reason.clone(),
             run_dir: input.run_dir.display().to_string(),
             split: input.config.split(),
             fitness_part: input.config.data.fitness_part,
             fitness_scenes: input.fitness_scenes,
             metric: input.config.evaluator.metric,
-            seed_objective: candidates.get("seed").and_then(|s| s.summary.as_ref()).map(|s| s.objective),
+            seed_objective: candidates.get("seed").and_then(|s| s.summary()).map(|s| s.objective),
             best_id: best.map(|b| b.id.clone()).unwrap_or_default(),
             best_objective: best_summary.map(|s| s.objective),
             best_min_ade: best_summary.map(|s| s.min_ade),
@@ -158,7 +161,7 @@ impl RunSummary {
             test_min_ade: test_summary.map(|t| t.min_ade),
             test_min_fde: test_summary.map(|t| t.min_fde),
             test_objective: test_summary.map(|t| t.objective),
-            test_failure: test.and_then(|t| t.1.clone()),
+            test_failure: test.and_then(|t| t.failure().cloned()),
             evaluations: candidates.len() as u32,
             generations: candidates.values().map(|r| r.generation).max().unwrap_or(0),
             failures_by_kind,
@@ -216,10 +219,10 @@ fn wall_seconds(entries: &[Entry]) -> f64 {
 
 #[cfg(test)]
 mod tests {
-    use trajevo_llm::{Fault, Operator};
+    use trajevo_llm::Fault;
 
     use super::*;
-    use crate::Origin;
+    use crate::{Operator, Origin};
 
     fn at(ms: i64) -> Option<chrono::DateTime<chrono::Utc>> {
         chrono::DateTime::from_timestamp_millis(1_800_000_000_000 + ms)
@@ -254,8 +257,13 @@ mod tests {
             origin: if id == "seed" { Origin::Seed } else { Origin::Init },
             parents: vec![],
             code_hash: None,
-            summary,
-            failure: None,
+            outcome: match summary {
+                Some(s) => trajevo_types::Outcome::Scored(s),
+                None => trajevo_types::Outcome::Failed(CandidateFailure::new(
+                    crate::CandidateFailureKind::Run(trajevo_python::FailureKind::PythonError),
+                    "failed",
+                )),
+            },
             cached: false,
             seconds: 0.0,
             scenes: None,
@@ -288,7 +296,7 @@ mod tests {
     #[test]
     fn the_summary_covers_every_invocation_of_the_journal() {
         let finished =
-            Event::RunFinished { time: "t".into(), status: "interrupted".into(), seconds: Some(2.0), signal: None };
+            Event::RunFinished { time: "t".into(), status: RunStatus::Interrupted, seconds: Some(2.0), signal: None };
         let entries = vec![
             entry(started(), 0),
             entry(llm("init/0", false, 3, vec![Fault::RateLimited, Fault::ServerError]), 500),
@@ -302,7 +310,7 @@ mod tests {
         ];
         let config = Config::parse("[run]\nsplit = \"zara1\"\n", Path::new("c")).unwrap();
         let input = SummaryInput {
-            status: "interrupted",
+            status: RunStatus::Interrupted,
             stop_reason: None,
             run_dir: Path::new("/r"),
             config: &config,
@@ -325,7 +333,7 @@ mod tests {
 #[derive(Debug, thiserror::Error)]
 pub enum EvolveError {
     #[error("the seed heuristic failed, so there is nothing to evolve from: {0}")]
-    SeedFailed(Failure),
+    SeedFailed(CandidateFailure),
     /// An I/O error on a file of the run folder (a full disk, a read-only folder).
     #[error("cannot write or read {path}: {error}")]
     Io { path: PathBuf, error: std::io::Error },

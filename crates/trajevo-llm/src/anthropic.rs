@@ -287,7 +287,7 @@ fn error_info(value: &Value) -> Option<ErrorInfo> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{Message, Operator};
+    use crate::Message;
 
     #[test]
     fn the_body_has_a_top_level_system_and_never_top_p() {
@@ -300,7 +300,7 @@ mod tests {
         let client = AnthropicClient::new(&config, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap();
         let request = ChatRequest {
             key: String::new(),
-            operator: Operator::Init,
+            label: "init".into(),
             model: "claude-x".into(),
             temperature: 0.7,
             messages: vec![Message::system("be brief"), Message::user("hello")],

@@ -26,34 +26,16 @@ impl Message {
     }
 }
 
-/// Which step of the search asks.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Operator {
-    Init,
-    Reflection,
-    Crossover,
-    Mutation,
-}
-
-impl Operator {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Operator::Init => "init",
-            Operator::Reflection => "reflection",
-            Operator::Crossover => "crossover",
-            Operator::Mutation => "mutation",
-        }
-    }
-}
-
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ChatRequest {
     /// The call's place in the search (`init/3`, `g2/crossover/7`): calls with the same prompt (the
     /// initial population's) are still different calls. Empty outside a search.
     #[serde(default)]
     pub key: String,
-    pub operator: Operator,
+    /// What the caller asks for, in its own words (the search's operator: `init`, `reflection`, ...):
+    /// opaque here. The cost meter counts calls per label, and the mock answers a `reflection` with
+    /// hints instead of code.
+    pub label: String,
     pub model: String,
     pub temperature: f64,
     pub messages: Vec<Message>,
@@ -61,8 +43,13 @@ pub struct ChatRequest {
 
 impl ChatRequest {
     /// A request outside a search (tests, tools): the fields a provider needs.
-    pub fn new(operator: Operator, model: impl Into<String>, temperature: f64, messages: Vec<Message>) -> ChatRequest {
-        ChatRequest { key: String::new(), operator, model: model.into(), temperature, messages }
+    pub fn new(
+        label: impl Into<String>,
+        model: impl Into<String>,
+        temperature: f64,
+        messages: Vec<Message>,
+    ) -> ChatRequest {
+        ChatRequest { key: String::new(), label: label.into(), model: model.into(), temperature, messages }
     }
 }
 

@@ -69,7 +69,7 @@ impl CommandClient {
             "messages": request.messages,
             "model": request.model,
             "temperature": request.temperature,
-            "operator": request.operator,
+            "operator": request.label,
         });
         let mut stdin = child.stdin.take().expect("piped");
         let input = serde_json::to_vec(&body).expect("request serialises");
@@ -192,7 +192,7 @@ mod tests {
     use std::time::Instant;
 
     use super::*;
-    use crate::{Message, Operator};
+    use crate::Message;
 
     fn client(script: &str, max_response_bytes: usize) -> CommandClient {
         client_with_timeout(script, max_response_bytes, 60.0)
@@ -215,7 +215,7 @@ mod tests {
     fn request() -> ChatRequest {
         ChatRequest {
             key: String::new(),
-            operator: Operator::Mutation,
+            label: "mutation".into(),
             model: "m".into(),
             temperature: 1.0,
             messages: vec![Message::user("x")],

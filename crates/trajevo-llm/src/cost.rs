@@ -1,7 +1,7 @@
 use std::collections::BTreeMap;
 use std::sync::Mutex;
 
-use crate::{Fault, LlmError, Operator, Spent};
+use crate::{Fault, LlmError, Spent};
 
 /// Running totals of a run's LLM use.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -13,7 +13,8 @@ pub struct Totals {
     pub cost_usd: f64,
     pub retries: u64,
     pub faults: BTreeMap<Fault, u64>,
-    pub calls_by_operator: BTreeMap<Operator, u64>,
+    /// Calls per [`crate::ChatRequest::label`].
+    pub calls_by_label: BTreeMap<String, u64>,
     /// Calls whose tokens are estimates (the provider reported no usage).
     #[serde(default)]
     pub estimated_calls: u64,
@@ -51,7 +52,7 @@ impl CostMeter {
     #[allow(clippy::too_many_arguments)]
     pub fn record(
         &self,
-        operator: Operator,
+        label: &str,
         prompt: u64,
         completion: u64,
         faults: &[Fault],
@@ -71,22 +72,22 @@ impl CostMeter {
         for f in faults {
             *t.faults.entry(*f).or_default() += 1;
         }
-        *t.calls_by_operator.entry(operator).or_default() += 1;
+        *t.calls_by_label.entry(label.to_string()).or_default() += 1;
         cost
     }
 
     /// Books a call answered from the journal (a resumed run), so totals cover the whole run.
-    pub fn replay(&self, operator: Operator, response: &crate::ChatResponse) {
-        self.replay_spent(operator, &response.spent(), true);
+    pub fn replay(&self, label: &str, response: &crate::ChatResponse) {
+        self.replay_spent(label, &response.spent(), true);
     }
 
     /// Books a failed call taken from the journal (a resumed run), with the attempts, faults and
     /// tokens it had.
-    pub fn replay_failure(&self, operator: Operator, spent: &Spent) {
-        self.replay_spent(operator, spent, false);
+    pub fn replay_failure(&self, label: &str, spent: &Spent) {
+        self.replay_spent(label, spent, false);
     }
 
-    fn replay_spent(&self, operator: Operator, spent: &Spent, ok: bool) {
+    fn replay_spent(&self, label: &str, spent: &Spent, ok: bool) {
         let mut t = self.totals.lock().expect("meter lock");
         t.calls += 1;
         t.failed_calls += u64::from(!ok);
@@ -100,7 +101,7 @@ impl CostMeter {
         for f in &spent.faults {
             *t.faults.entry(*f).or_default() += 1;
         }
-        *t.calls_by_operator.entry(operator).or_default() += 1;
+        *t.calls_by_label.entry(label.to_string()).or_default() += 1;
     }
 
     pub fn totals(&self) -> Totals {
@@ -117,13 +118,13 @@ mod tests {
         let meter = CostMeter::new(1.0, 2.0, Some(0.003));
         assert!(meter.admit().is_ok());
         // 1000 prompt tokens at $1/M + 500 completion at $2/M = $0.002.
-        assert!((meter.record(Operator::Init, 1000, 500, &[], 0, true, false) - 0.002).abs() < 1e-12);
+        assert!((meter.record("init", 1000, 500, &[], 0, true, false) - 0.002).abs() < 1e-12);
         assert!(meter.admit().is_ok());
-        meter.record(Operator::Mutation, 1000, 500, &[Fault::RateLimited], 1, true, true);
+        meter.record("mutation", 1000, 500, &[Fault::RateLimited], 1, true, true);
         let err = meter.admit().unwrap_err();
         assert!(matches!(err, LlmError::CostCap { .. }), "{err:?}");
         let failed = Spent { attempts: 2, faults: vec![Fault::ServerError, Fault::ServerError], ..Spent::default() };
-        meter.replay_failure(Operator::Crossover, &failed);
+        meter.replay_failure("crossover", &failed);
         let t = meter.totals();
         assert_eq!((t.calls, t.failed_calls, t.retries, t.prompt_tokens, t.estimated_calls), (3, 1, 2, 2000, 1));
         assert_eq!((t.faults[&Fault::RateLimited], t.faults[&Fault::ServerError]), (1, 2));

@@ -195,7 +195,7 @@ impl Layers {
                 };
                 let usage = usage.add(tried.billed);
                 let cost_usd = self.meter.record(
-                    request.operator,
+                    &request.label,
                     usage.prompt,
                     usage.completion,
                     &tried.faults,
@@ -219,7 +219,7 @@ impl Layers {
             }
             Err(Stop::Exhausted(last)) => {
                 let cost_usd = self.meter.record(
-                    request.operator,
+                    &request.label,
                     tried.billed.prompt,
                     tried.billed.completion,
                     &tried.faults,
@@ -253,7 +253,7 @@ impl Layers {
             Err(Stop::Fatal(err)) => {
                 let err = self.scrub.clean_error(err);
                 self.meter.record(
-                    request.operator,
+                    &request.label,
                     tried.billed.prompt,
                     tried.billed.completion,
                     &tried.faults,

@@ -3,8 +3,8 @@
 //! llama.cpp, LiteLLM), the [`AnthropicClient`] for Anthropic's Messages API, a [`CommandClient`] for
 //! any local program, and the [`MockServer`] used by the quickstart and the tests.
 //!
-//! A [`ChatRequest`] carries the [`Operator`] that asks (init, reflection, crossover, mutation) so
-//! usage can be told apart. Every provider's call goes through the same layers (`layers.rs`): a
+//! A [`ChatRequest`] carries an opaque label from the caller (the search's operator: init,
+//! reflection, crossover, mutation) so that usage can be told apart. Every provider's call goes through the same layers (`layers.rs`): a
 //! concurrency permit, the halt after a permanent error, the cost cap of the shared [`CostMeter`],
 //! retries of transient faults with [`RetryPolicy`] (exponential backoff, jitter, `Retry-After`,
 //! `retry-after-ms`), and settlement: the answer classified once ([`Outcome`]: answer, refusal,
@@ -12,7 +12,7 @@
 //! from whatever leaves. Errors ([`LlmError`]) say what happened and what to do.
 
 pub use anthropic::AnthropicClient;
-pub use client::{ChatRequest, ChatResponse, LlmClient, Message, Operator, Outcome, Role};
+pub use client::{ChatRequest, ChatResponse, LlmClient, Message, Outcome, Role};
 pub use command::CommandClient;
 pub use cost::{CostMeter, Totals};
 pub use error::{Fault, LlmError, Spent};

@@ -30,7 +30,7 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use trajevo_config::MockConfig;
 
-use crate::openai::{ATTEMPT_HEADER, CALL_HEADER};
+use crate::openai::{ATTEMPT_HEADER, CALL_HEADER, LABEL_HEADER};
 
 /// A running mock server; stopped when dropped.
 pub struct MockServer {
@@ -222,10 +222,11 @@ async fn chat(State(state): State<Arc<MockState>>, headers: HeaderMap, body: Str
         .unwrap_or_default();
     // The answer: the same at every attempt of this request.
     let mut rng = Rng::new(c.seed ^ id, 0);
-    let content = if rng.unit() < c.rate_no_code && !prompt.contains("without code") {
+    let hints_wanted = wants_hints(&prompt, header(LABEL_HEADER));
+    let content = if rng.unit() < c.rate_no_code && !hints_wanted {
         "I would improve the heuristic by considering the social context of each pedestrian.".to_string()
     } else {
-        answer(&prompt, &mut rng)
+        answer(hints_wanted, &mut rng)
     };
     let prompt_tokens = (prompt.len() / 4) as u64;
     shape.answer(content, prompt_tokens)
@@ -415,9 +416,20 @@ async fn not_found(uri: axum::http::Uri) -> Response {
     )
 }
 
-/// Hints for reflection prompts (those that ask for an answer without code), else a heuristic.
-fn answer(prompt: &str, rng: &mut Rng) -> String {
-    if prompt.contains("without code") {
+/// Whether a call wants hints (a reflection) rather than code: its label says so (`X-Trajevo-Label:
+/// reflection`, which trajevo-rs's own client sends); a request without one (the official `openai`
+/// client of the conformance suite, the command provider's example script) is judged by its prompt,
+/// which asks for an answer without code.
+fn wants_hints(prompt: &str, label: Option<&str>) -> bool {
+    match label {
+        Some(label) => label == "reflection",
+        None => prompt.contains("without code"),
+    }
+}
+
+/// Hints for a reflection, else a heuristic.
+fn answer(hints_wanted: bool, rng: &mut Rng) -> String {
+    if hints_wanted {
         hints(rng)
     } else {
         format!("Here is an improved heuristic.\n\n```python\n{}```\n", heuristic(rng))
@@ -427,7 +439,7 @@ fn answer(prompt: &str, rng: &mut Rng) -> String {
 /// The mock's answer to a prompt of the call `key`, without the server (for `trajevo-rs mock-answer`
 /// and the command provider's example script): a function of its arguments.
 pub fn mock_answer(prompt: &str, key: &str, seed: u64) -> String {
-    answer(prompt, &mut Rng::new(seed ^ fnv(&[key.as_bytes(), prompt.as_bytes()]), 0))
+    answer(wants_hints(prompt, None), &mut Rng::new(seed ^ fnv(&[key.as_bytes(), prompt.as_bytes()]), 0))
 }
 
 const HINTS: &[&str] = &[
@@ -531,7 +543,7 @@ mod tests {
     use trajevo_config::LlmConfig;
 
     use super::*;
-    use crate::{ChatRequest, CostMeter, LlmClient, LlmError, Message, OpenAiClient, Operator, RetryPolicy};
+    use crate::{ChatRequest, CostMeter, LlmClient, LlmError, Message, OpenAiClient, RetryPolicy};
 
     fn client(server: &MockServer, retries: u32) -> OpenAiClient {
         let config = LlmConfig { api_key_env: String::new(), ..LlmConfig::default() };
@@ -544,7 +556,7 @@ mod tests {
     fn request(text: &str) -> ChatRequest {
         ChatRequest {
             key: String::new(),
-            operator: Operator::Mutation,
+            label: "mutation".into(),
             model: "m".into(),
             temperature: 1.0,
             messages: vec![Message::user(text)],
@@ -560,8 +572,20 @@ mod tests {
             code.content.contains("```python\nimport numpy as np") && code.content.contains("def predict_trajectory")
         );
         assert!(code.prompt_tokens > 0 && code.completion_tokens > 0 && code.cost_usd > 0.0);
-        let hints = c.chat(request("Compare them. Answer in plain text, without code.")).await.unwrap();
+        // A reflection is told by its label, whatever its prompt says.
+        let reflection = ChatRequest { label: "reflection".into(), ..request("Compare them.") };
+        let hints = c.chat(reflection).await.unwrap();
         assert!(hints.content.starts_with("1. ") && !hints.content.contains("```"), "{}", hints.content);
+        let mutation = c.chat(request("Compare them. Answer in plain text, without code.")).await.unwrap();
+        assert!(mutation.content.contains("def predict_trajectory"), "{}", mutation.content);
+    }
+
+    /// A request without a label (a real client's) is judged by its prompt.
+    #[test]
+    fn without_a_label_the_prompt_tells_a_reflection() {
+        assert!(wants_hints("Answer in plain text, without code.", None));
+        assert!(!wants_hints("Write a heuristic.", None));
+        assert!(!wants_hints("Answer in plain text, without code.", Some("mutation")));
     }
 
     /// Issue 16, 7: an answer depends on the request (and the seed), not on when it arrives.

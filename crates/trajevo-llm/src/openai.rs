@@ -29,8 +29,8 @@ pub struct OpenAiClient {
     policy: RetryPolicy,
     stream: bool,
     max_tokens: Option<u32>,
-    /// Send the call's key and attempt as `X-Trajevo-Call` / `X-Trajevo-Attempt` (for the mock, whose
-    /// answers depend on them; not sent to real providers).
+    /// Send the call's key, attempt and label as `X-Trajevo-Call` / `X-Trajevo-Attempt` /
+    /// `X-Trajevo-Label` (for the mock, whose answers depend on them; not sent to real providers).
     call_headers: bool,
 }
 
@@ -98,7 +98,10 @@ impl OpenAiClient {
             builder = builder.bearer_auth(&key.0);
         }
         if self.call_headers {
-            builder = builder.header(CALL_HEADER, &request.key).header(ATTEMPT_HEADER, attempt);
+            builder = builder
+                .header(CALL_HEADER, &request.key)
+                .header(ATTEMPT_HEADER, attempt)
+                .header(LABEL_HEADER, &request.label);
         }
         let started = Instant::now();
         let mut response = self.http.send(builder, &url).await?;
@@ -256,6 +259,7 @@ impl LlmClient for OpenAiClient {
 /// Headers of [`OpenAiClient::with_call_headers`].
 pub(crate) const CALL_HEADER: &str = "x-trajevo-call";
 pub(crate) const ATTEMPT_HEADER: &str = "x-trajevo-attempt";
+pub(crate) const LABEL_HEADER: &str = "x-trajevo-label";
 
 /// The OpenAI vocabulary of finish reasons: `length` (vLLM and Ollama say it too) is the output limit,
 /// `content_filter` a declined answer.
@@ -354,7 +358,7 @@ mod tests {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
     use super::*;
-    use crate::{Message, Operator};
+    use crate::Message;
 
     /// Serves one endless 200 answer (no Content-Length) and counts the body bytes it got to send.
     async fn flooding_server(sent: Arc<AtomicU64>, head: &'static str) -> String {
@@ -395,7 +399,7 @@ mod tests {
     fn request() -> ChatRequest {
         ChatRequest {
             key: String::new(),
-            operator: Operator::Mutation,
+            label: "mutation".into(),
             model: "m".into(),
             temperature: 1.0,
             messages: vec![Message::user("x")],

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use trajevo_config::LlmConfig;
-use trajevo_llm::{ChatRequest, CostMeter, LlmClient, LlmError, Message, OpenAiClient, Operator, Outcome, RetryPolicy};
+use trajevo_llm::{ChatRequest, CostMeter, LlmClient, LlmError, Message, OpenAiClient, Outcome, RetryPolicy};
 
 /// What the server does with one request.
 #[derive(Clone)]
@@ -126,7 +126,7 @@ fn meter() -> Arc<CostMeter> {
 fn request(text: &str) -> ChatRequest {
     ChatRequest {
         key: String::new(),
-        operator: Operator::Mutation,
+        label: "mutation".into(),
         model: "m".into(),
         temperature: 1.0,
         messages: vec![Message::user(text)],

@@ -6,12 +6,10 @@ use std::time::Duration;
 
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use trajevo_config::{LlmConfig, MockConfig};
-use trajevo_llm::{
-    ChatRequest, CostMeter, Fault, LlmClient, LlmError, Message, MockServer, OpenAiClient, Operator, RetryPolicy,
-};
+use trajevo_llm::{ChatRequest, CostMeter, Fault, LlmClient, LlmError, Message, MockServer, OpenAiClient, RetryPolicy};
 
 fn request(text: &str) -> ChatRequest {
-    ChatRequest::new(Operator::Mutation, "m", 1.0, vec![Message::user(text)])
+    ChatRequest::new("mutation", "m", 1.0, vec![Message::user(text)])
 }
 
 fn client(url: &str, request_timeout_s: f64) -> OpenAiClient {

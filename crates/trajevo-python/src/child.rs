@@ -21,6 +21,7 @@ use pyo3::types::PyModule;
 use crate::isolate::{self, WORKDIR};
 use crate::protocol::{Job, RunRequest, SandboxReport};
 use crate::sandbox;
+use crate::setup::SetupStep;
 use crate::sys;
 use crate::worker::Confinement;
 
@@ -39,13 +40,6 @@ const MAX_FILE_BYTES: u64 = 64 << 20;
 const MAX_OPEN_FILES: u64 = 256;
 /// Tasks (threads) a candidate may have, counted in its own user namespace.
 pub(crate) const MAX_TASKS: u64 = 64;
-
-/// Set-up steps that failed, as the child's exit code (an evaluator problem, not the candidate's).
-pub(crate) const STEP_PARENT: i32 = 111;
-pub(crate) const STEP_FDS: i32 = 113;
-pub(crate) const STEP_RLIMITS: i32 = 114;
-pub(crate) const STEP_SANDBOX: i32 = 115;
-pub(crate) const STEP_FORK: i32 = 120;
 
 /// The pipes a child uses (the worker's ends are closed in the child by `close_from`).
 pub(crate) struct Fds<'a> {
@@ -66,22 +60,26 @@ pub(crate) struct Scratch {
     pub pred_at: usize,
 }
 
+/// What a forked child is to do, and with what: the zygote's order, unpacked.
+pub(crate) struct Child<'a> {
+    pub confinement: &'a Confinement,
+    pub request: &'a RunRequest,
+    /// The round buffer, mapped (a candidate job's).
+    pub scratch: Option<Scratch>,
+    pub fds: Fds<'a>,
+    /// The candidate's own temp folder on the host.
+    pub dir: &'a Path,
+    /// The zygote's pid: the child's parent, as long as it lives.
+    pub zygote: libc::pid_t,
+}
+
 /// Runs in the child right after `fork`: never returns.
 ///
 /// # Safety
 /// Must be called only in a freshly forked child of the single-threaded zygote, after
 /// `PyOS_AfterFork_Child`, with the GIL held (as inherited).
-#[allow(clippy::too_many_arguments)]
-pub(crate) unsafe fn main(
-    py: Python<'_>,
-    runner: &Bound<'_, PyModule>,
-    confinement: &Confinement,
-    request: &RunRequest,
-    scratch: Option<Scratch>,
-    fds: Fds<'_>,
-    dir: &Path,
-    zygote: libc::pid_t,
-) -> ! {
+pub(crate) unsafe fn main(py: Python<'_>, runner: &Bound<'_, PyModule>, child: Child<'_>) -> ! {
+    let Child { confinement, request, scratch, fds, dir, zygote } = child;
     let offer = &confinement.offer;
     let ns = offer.namespaces;
     // SAFETY (whole block): the process is single-threaded; only libc calls on memory and fds this
@@ -91,7 +89,7 @@ pub(crate) unsafe fn main(
         // Die with the zygote; if it is already gone, do not run at all.
         libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong);
         if libc::getppid() != zygote {
-            libc::_exit(STEP_PARENT);
+            SetupStep::Parent.exit();
         }
         // Move every fd we keep above the target numbers first, so the dup2s cannot clobber each other.
         let high = |fd: &OwnedFd| libc::fcntl(fd.as_raw_fd(), libc::F_DUPFD_CLOEXEC, 100);
@@ -99,13 +97,13 @@ pub(crate) unsafe fn main(
             (high(fds.go), high(fds.done), high(fds.ctl), high(fds.map), high(fds.capture));
         let null = libc::open(c"/dev/null".as_ptr(), libc::O_RDWR);
         if [go, done, ctl, map, capture, null].iter().any(|&fd| fd < 0) {
-            libc::_exit(STEP_FDS);
+            SetupStep::Fds.exit();
         }
         for (from, to) in
             [(null, 0), (capture, 1), (capture, 2), (go, GO_FD), (done, DONE_FD), (ctl, CTL_FD), (map, MAP_FD)]
         {
             if libc::dup2(from, to) < 0 {
-                libc::_exit(STEP_FDS);
+                SetupStep::Fds.exit();
             }
         }
         for fd in [GO_FD, DONE_FD, CTL_FD, MAP_FD] {
@@ -113,11 +111,11 @@ pub(crate) unsafe fn main(
         }
         sys::close_from(MAP_FD + 1);
         if sys::set_rlimit(libc::RLIMIT_CORE, 0, 0).is_err() {
-            libc::_exit(STEP_RLIMITS);
+            SetupStep::Rlimits.exit();
         }
 
         if ns.flags() != 0 && libc::unshare(ns.flags()) != 0 {
-            libc::_exit(isolate::STEP_UNSHARE);
+            SetupStep::Unshare.exit();
         }
         if ns.user {
             // The worker writes our id maps (only a process outside the namespace may map `nobody`).
@@ -126,13 +124,13 @@ pub(crate) unsafe fn main(
                 || libc::read(MAP_FD, answer.as_mut_ptr().cast(), 1) != 1
                 || answer[0] != b'M'
             {
-                libc::_exit(isolate::STEP_MAP);
+                SetupStep::Map.exit();
             }
         }
         libc::close(MAP_FD);
         let workdir: &[u8] = if ns.mount {
             if let Err(step) = isolate::enter_view(&confinement.view) {
-                libc::_exit(step);
+                step.exit();
             }
             WORKDIR.as_bytes()
         } else {
@@ -144,20 +142,20 @@ pub(crate) unsafe fn main(
         let workdir = String::from_utf8_lossy(workdir).into_owned();
         if offer.unprivileged {
             if let Err(step) = isolate::drop_privileges(&confinement.ids) {
-                libc::_exit(step);
+                step.exit();
             }
         }
         // A change of credentials clears the parent-death signal: set it again, and look again.
         libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong);
         if libc::getppid() != zygote {
-            libc::_exit(STEP_PARENT);
+            SetupStep::Parent.exit();
         }
 
         if ns.pid {
             pyo3::ffi::PyOS_BeforeFork();
             let pid = libc::fork();
             if pid < 0 {
-                libc::_exit(STEP_FORK);
+                SetupStep::Fork.exit();
             }
             if pid > 0 {
                 supervise_candidate(pid);
@@ -181,13 +179,13 @@ pub(crate) unsafe fn main(
         }
         for (resource, soft, hard) in limits {
             if sys::set_rlimit(resource, soft, hard).is_err() {
-                libc::_exit(STEP_RLIMITS);
+                SetupStep::Rlimits.exit();
             }
         }
         // Landlock and seccomp last (the filter forbids changing rlimits). Whatever the worker
         // offered must take effect, or the candidate does not run.
         if !sandbox::apply(&confinement.policy, Path::new(&workdir), offer) {
-            libc::_exit(STEP_SANDBOX);
+            SetupStep::Sandbox.exit();
         }
         run(py, runner, request, scratch, &workdir);
         libc::_exit(0)
@@ -211,7 +209,7 @@ unsafe fn supervise_candidate(pid: libc::pid_t) -> ! {
                 break;
             }
             if r < 0 && std::io::Error::last_os_error().kind() != std::io::ErrorKind::Interrupted {
-                libc::_exit(STEP_FORK);
+                SetupStep::Fork.exit();
             }
         }
         write_all(CTL_FD, &sys::exit_report(status, usage.ru_maxrss as u64));
@@ -241,7 +239,10 @@ fn run(py: Python<'_>, runner: &Bound<'_, PyModule>, request: &RunRequest, scrat
             ))?;
             Ok(())
         })(),
-        Job::Transform { request } => runner.getattr("transform").and_then(|f| f.call1((request, DONE_FD))).map(|_| ()),
+        Job::Transform(request) => {
+            let json = serde_json::to_string(request).expect("a transform request serialises");
+            runner.getattr("transform").and_then(|f| f.call1((json, DONE_FD))).map(|_| ())
+        }
         Job::Probe { paths } => {
             let report = serde_json::to_vec(&SandboxReport::measure(workdir, paths)).expect("serialises");
             let mut frame = vec![b'T'];

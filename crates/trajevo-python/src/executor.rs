@@ -14,7 +14,7 @@ use std::time::Duration;
 use tokio::process::{Child, ChildStdin, ChildStdout};
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 
-use crate::protocol::{self, Job, RunOutcome, RunRequest, WorkerInfo};
+use crate::protocol::{self, Job, RunOutcome, RunRequest, TransformRequest, WorkerInfo};
 use crate::sys::{self, OUTPUT_FD};
 use crate::worker::MAX_DATASETS;
 use crate::{Failure, FailureKind};
@@ -145,10 +145,11 @@ impl ObsBatch {
     }
 }
 
-/// A candidate's run: what happened and, when it succeeded, its predictions.
-pub struct Execution {
+/// A candidate's run: what happened and, when it succeeded (`outcome.failure` is `None`), its
+/// predictions (`P`: the executor's own type, [`Predictions`] for the fork-server).
+pub struct Execution<P = Predictions> {
     pub outcome: RunOutcome,
-    pub predictions: Option<Predictions>,
+    pub predictions: Option<P>,
 }
 
 /// A finished candidate's predictions, read in place from the worker's shared buffer. Holding it
@@ -171,6 +172,12 @@ impl Predictions {
     }
 }
 
+impl AsRef<[f32]> for Predictions {
+    fn as_ref(&self) -> &[f32] {
+        self.as_slice()
+    }
+}
+
 impl Drop for Predictions {
     fn drop(&mut self) {
         // The buffer is not cleared: a candidate is scored only when the worker copied every one of
@@ -183,8 +190,14 @@ impl Drop for Predictions {
 }
 
 /// Runs candidate sources over a split's observations. The fork-server is the backend today; an
-/// own-GIL subinterpreter backend can implement this trait once numpy and pyo3 support it.
+/// own-GIL subinterpreter backend can implement this trait once numpy and pyo3 support it, and tests
+/// implement it in memory (scores from a table, no Python).
 pub trait CandidateExecutor: Send + Sync {
+    /// A completed run's predictions, scene after scene, each `[20, agents, 12, 2]` float32
+    /// ([`ObsBatch::prediction_len`] floats in all). Moved to a blocking thread to be scored, then
+    /// dropped there (the fork-server's lease gives its worker back on drop).
+    type Predictions: AsRef<[f32]> + Send + 'static;
+
     /// Candidates this executor runs at once (an evaluator splits one candidate across them when
     /// it is alone).
     fn workers(&self) -> usize {
@@ -196,7 +209,7 @@ pub trait CandidateExecutor: Send + Sync {
         source: &str,
         batch: &Arc<ObsBatch>,
         limits: &Limits,
-    ) -> impl Future<Output = Result<Execution, ExecutorError>> + Send;
+    ) -> impl Future<Output = Result<Execution<Self::Predictions>, ExecutorError>> + Send;
 }
 
 /// A pool of warm embedded interpreters that fork one child per candidate.
@@ -248,6 +261,8 @@ impl ForkServer {
 }
 
 impl CandidateExecutor for ForkServer {
+    type Predictions = Predictions;
+
     fn workers(&self) -> usize {
         ForkServer::workers(self)
     }
@@ -278,7 +293,7 @@ impl CandidateExecutor for ForkServer {
             max_capture_bytes: limits.max_capture_bytes,
             max_output_bytes: limits.max_output_bytes,
         };
-        let reply = tokio::time::timeout(limits.timeout + REPLY_GRACE, worker.run_request(batch, &request)).await;
+        let reply = tokio::time::timeout(limits.timeout + REPLY_GRACE, worker.run_request(Some(batch), &request)).await;
         match reply {
             Ok(Ok(outcome)) if outcome.failure.is_none() => Ok(Execution {
                 outcome,
@@ -314,20 +329,19 @@ impl ForkServer {
         Ok((permit, worker))
     }
 
-    /// Runs `trajevo_offline.transform(request_json)` in a sandboxed child (the source is tokenized,
+    /// Runs `trajevo_offline.transform` on `request` in a sandboxed child (the sources are tokenized,
     /// never executed) and returns the new source.
-    pub async fn transform(&self, request_json: String, timeout: Duration) -> Result<String, ExecutorError> {
+    pub async fn transform(&self, request: &TransformRequest, timeout: Duration) -> Result<String, ExecutorError> {
         let (_permit, mut worker) = self.checkout().await?;
         let limits = Limits::default();
         let request = RunRequest {
-            job: Job::Transform { request: request_json },
+            job: Job::Transform(request.clone()),
             timeout_ms: timeout.as_millis() as u64,
             memory_bytes: limits.memory_bytes,
             max_capture_bytes: limits.max_capture_bytes,
             max_output_bytes: limits.max_output_bytes,
         };
-        let empty = ObsBatch { id: 0, agents: Vec::new(), obs: Vec::new(), origins: None };
-        match tokio::time::timeout(timeout + REPLY_GRACE, worker.run_request(&empty, &request)).await {
+        match tokio::time::timeout(timeout + REPLY_GRACE, worker.run_request(None, &request)).await {
             Ok(Ok(outcome)) => {
                 self.pool.put(worker);
                 match (outcome.source, outcome.failure) {
@@ -434,11 +448,11 @@ impl Worker {
         Ok(Worker { child, stdin, stdout, _memfd: memfd, output, loaded: VecDeque::new(), info, _tmp: tmp })
     }
 
-    /// Sends `request`, loading `batch` first unless it is loaded (a transform needs no batch: id 0).
-    async fn run_request(&mut self, batch: &ObsBatch, request: &RunRequest) -> Result<RunOutcome, WorkerFault> {
+    /// Sends `request`, loading `batch` first unless it is loaded (a transform needs none).
+    async fn run_request(&mut self, batch: Option<&ObsBatch>, request: &RunRequest) -> Result<RunOutcome, WorkerFault> {
         let lost =
             |what: &str, e: std::io::Error| WorkerFault::Lost(format!("the evaluator worker died ({what}: {e})"));
-        if batch.id != 0 && !self.loaded.contains(&batch.id) {
+        if let Some(batch) = batch.filter(|b| !self.loaded.contains(&b.id)) {
             let header = protocol::encode_load_header(batch.id, &batch.agents, batch.origins.as_deref());
             protocol::write_frame_async(&mut self.stdin, protocol::LOAD, &[&header, protocol::f32_bytes(&batch.obs)])
                 .await

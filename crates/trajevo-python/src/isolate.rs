@@ -18,6 +18,8 @@
 use std::ffi::CString;
 use std::io;
 use std::os::unix::ffi::OsStrExt;
+
+use crate::setup::SetupStep;
 use std::path::{Path, PathBuf};
 
 /// The uid and gid a candidate runs as inside its user namespace (outside: `nobody`, or the user who
@@ -191,11 +193,7 @@ impl View {
 
 /// A failed step of the child's set-up, reported as its exit code (an evaluator problem, not the
 /// candidate's).
-pub(crate) type Step = i32;
-pub(crate) const STEP_UNSHARE: Step = 116;
-pub(crate) const STEP_MAP: Step = 117;
-pub(crate) const STEP_VIEW: Step = 118;
-pub(crate) const STEP_PRIVILEGES: Step = 119;
+type Step = SetupStep;
 
 fn ok(ret: libc::c_int, step: Step) -> Result<(), Step> {
     if ret < 0 { Err(step) } else { Ok(()) }
@@ -225,18 +223,21 @@ pub(crate) unsafe fn enter_view(view: &View) -> Result<(), Step> {
     // SAFETY (whole block): mount-family syscalls on NUL-terminated paths prepared by the worker;
     // they change only this process's private mount namespace.
     unsafe {
-        ok(libc::mount(none, c"/".as_ptr(), none, libc::MS_REC | libc::MS_PRIVATE, std::ptr::null()), STEP_VIEW)?;
-        ok(libc::mount(view.root.as_ptr(), view.root.as_ptr(), none, libc::MS_BIND, std::ptr::null()), STEP_VIEW)?;
+        ok(libc::mount(none, c"/".as_ptr(), none, libc::MS_REC | libc::MS_PRIVATE, std::ptr::null()), SetupStep::View)?;
+        ok(
+            libc::mount(view.root.as_ptr(), view.root.as_ptr(), none, libc::MS_BIND, std::ptr::null()),
+            SetupStep::View,
+        )?;
         for (src, dst) in &view.binds {
             ok(
                 libc::mount(src.as_ptr(), dst.as_ptr(), none, libc::MS_BIND | libc::MS_REC, std::ptr::null()),
-                STEP_VIEW,
+                SetupStep::View,
             )?;
         }
-        ok(libc::chdir(view.root.as_ptr()), STEP_VIEW)?;
-        ok(libc::syscall(libc::SYS_pivot_root, c".".as_ptr(), c"oldroot".as_ptr()) as libc::c_int, STEP_VIEW)?;
-        ok(libc::chdir(c"/".as_ptr()), STEP_VIEW)?;
-        ok(libc::umount2(c"/oldroot".as_ptr(), libc::MNT_DETACH), STEP_VIEW)?;
+        ok(libc::chdir(view.root.as_ptr()), SetupStep::View)?;
+        ok(libc::syscall(libc::SYS_pivot_root, c".".as_ptr(), c"oldroot".as_ptr()) as libc::c_int, SetupStep::View)?;
+        ok(libc::chdir(c"/".as_ptr()), SetupStep::View)?;
+        ok(libc::umount2(c"/oldroot".as_ptr(), libc::MNT_DETACH), SetupStep::View)?;
         // Everything read-only, no set-uid, no devices (adding flags is allowed on locked mounts).
         let attr = MountAttr {
             attr_set: MOUNT_ATTR_RDONLY | MOUNT_ATTR_NOSUID | MOUNT_ATTR_NODEV,
@@ -253,7 +254,7 @@ pub(crate) unsafe fn enter_view(view: &View) -> Result<(), Step> {
                 &attr as *const MountAttr,
                 std::mem::size_of::<MountAttr>(),
             ) as libc::c_int,
-            STEP_VIEW,
+            SetupStep::View,
         )?;
         // The bound /dev nodes need devices allowed on their own mounts: clear NODEV on those three.
         for dev in [c"/dev/null", c"/dev/zero", c"/dev/urandom"] {
@@ -275,9 +276,9 @@ pub(crate) unsafe fn enter_view(view: &View) -> Result<(), Step> {
                 libc::MS_NOSUID | libc::MS_NODEV | libc::MS_NOEXEC,
                 view.tmpfs_options.as_ptr().cast(),
             ),
-            STEP_VIEW,
+            SetupStep::View,
         )?;
-        ok(libc::chdir(c"/tmp".as_ptr()), STEP_VIEW)?;
+        ok(libc::chdir(c"/tmp".as_ptr()), SetupStep::View)?;
     }
     Ok(())
 }
@@ -357,7 +358,7 @@ pub(crate) unsafe fn drop_privileges(ids: &Ids) -> Result<(), Step> {
         // Fails (EPERM) where setgroups is denied or we hold no CAP_SETGID: then the groups are the
         // user's own, which is fine; root's must go.
         if libc::setgroups(0, std::ptr::null()) != 0 && ids.drop_groups {
-            return Err(STEP_PRIVILEGES);
+            return Err(SetupStep::Privileges);
         }
         // Bounding set and securebits need CAP_SETPCAP: do them while we still have it (an
         // unprivileged process without it has nothing to drop and ignores the errors).
@@ -365,19 +366,19 @@ pub(crate) unsafe fn drop_privileges(ids: &Ids) -> Result<(), Step> {
             libc::prctl(libc::PR_CAPBSET_DROP, cap);
         }
         libc::prctl(libc::PR_SET_SECUREBITS, SECUREBITS);
-        ok(libc::setresgid(ids.gid, ids.gid, ids.gid), STEP_PRIVILEGES)?;
-        ok(libc::setresuid(ids.uid, ids.uid, ids.uid), STEP_PRIVILEGES)?;
+        ok(libc::setresgid(ids.gid, ids.gid, ids.gid), SetupStep::Privileges)?;
+        ok(libc::setresuid(ids.uid, ids.uid, ids.uid), SetupStep::Privileges)?;
         libc::prctl(libc::PR_CAP_AMBIENT, libc::PR_CAP_AMBIENT_CLEAR_ALL, 0, 0, 0);
         let mut header = CapHeader { version: CAPABILITY_VERSION_3, pid: 0 };
         let data = [CapData::default(); 2];
         ok(
             libc::syscall(libc::SYS_capset, &mut header as *mut CapHeader, data.as_ptr()) as libc::c_int,
-            STEP_PRIVILEGES,
+            SetupStep::Privileges,
         )?;
-        ok(libc::prctl(libc::PR_SET_NO_NEW_PRIVS, 1, 0, 0, 0), STEP_PRIVILEGES)?;
+        ok(libc::prctl(libc::PR_SET_NO_NEW_PRIVS, 1, 0, 0, 0), SetupStep::Privileges)?;
         // Check rather than trust.
         if libc::getuid() == 0 || libc::geteuid() == 0 || libc::getgid() != ids.gid || capabilities() != (0, 0, 0) {
-            return Err(STEP_PRIVILEGES);
+            return Err(SetupStep::Privileges);
         }
     }
     Ok(())

@@ -17,7 +17,7 @@ pub use executor::{
 };
 pub use failure::{Failure, FailureKind};
 pub use isolate::Namespaces;
-pub use protocol::{RunOutcome, SandboxReport, WorkerInfo};
+pub use protocol::{RunOutcome, SandboxReport, TransformOp, TransformRequest, WorkerInfo};
 pub use sandbox::{Protections, probe};
 pub use worker::worker_main;
 
@@ -28,6 +28,7 @@ mod isolate;
 mod protocol;
 mod sandbox;
 mod schedule;
+mod setup;
 mod sys;
 mod worker;
 mod zygote;

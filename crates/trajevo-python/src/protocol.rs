@@ -30,11 +30,31 @@ pub(crate) enum Job {
         /// One scene per round, each timed on its own (for `trajevo-rs time`).
         one_scene_per_round: bool,
     },
-    /// Run an offline-control operator (`trajevo_offline.transform`) on this JSON.
-    Transform { request: String },
+    /// Run an offline-control operator (`trajevo_offline.transform`): no scenes, no dataset.
+    Transform(TransformRequest),
     /// Report what the confined process is (uid, capabilities, namespaces) and which of `paths` it
     /// can open for reading: for `doctor`.
     Probe { paths: Vec<String> },
+}
+
+/// What the offline control asks of `python/trajevo_offline.py`: a new source made from `sources`
+/// (tokenized, never executed), seeded. Handed to Python as this JSON (`{"op", "sources", "seed"}`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TransformRequest {
+    pub op: TransformOp,
+    /// One source for a mutation; the worse then the better parent for a crossover.
+    pub sources: Vec<String>,
+    pub seed: u64,
+}
+
+/// The offline control's operators.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TransformOp {
+    /// Perturb a random subset of the source's numeric constants.
+    Mutate,
+    /// Mix the constants of two sources of the same token skeleton (else mutate the better one).
+    Crossover,
 }
 
 /// One job with the limits it runs under.

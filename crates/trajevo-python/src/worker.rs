@@ -23,6 +23,7 @@ use crate::isolate::{self, Ids, Namespaces, View};
 use crate::protocol::{self, Job, RunOutcome, RunRequest, SandboxReport, WorkerInfo};
 use crate::sandbox::{self, Policy, Protections};
 use crate::schedule;
+use crate::setup::{SETUP_CODES, SetupStep};
 use crate::sys::{self, ExitStatus, OUTPUT_FD};
 use crate::zygote::{self, ScratchLayout};
 use crate::{Failure, FailureKind};
@@ -200,7 +201,7 @@ fn start_zygote(py: Python<'_>, runner: &Bound<'_, PyModule>, confinement: &Conf
             // Dies with the worker; keeps only its socket (as fd 3) and the standard fds.
             libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong);
             if libc::dup2(theirs.as_raw_fd(), 3) < 0 {
-                libc::_exit(child::STEP_FDS);
+                SetupStep::Fds.exit();
             }
             sys::close_from(4);
             let sock = OwnedFd::from_raw_fd(3);
@@ -574,7 +575,9 @@ fn parse_message(buf: &mut Vec<u8>) -> Result<Option<Message>, String> {
 /// The failure report the runner writes (python/trajevo_runner.py).
 #[derive(serde::Deserialize)]
 struct Reported {
-    kind: Option<FailureKind>,
+    /// A string, not a [`FailureKind`]: a kind the executor does not know is still a report (of a
+    /// Python error), not a broken protocol.
+    kind: Option<String>,
     #[serde(default)]
     message: String,
     scene: Option<usize>,
@@ -882,11 +885,13 @@ impl Supervisor<'_, '_> {
                         Some(s) => format!("scene {s}: {}", reported.message),
                         None => reported.message,
                     };
-                    let kind = reported.kind.unwrap_or(FailureKind::PythonError);
-                    p.failure = Some(if reportable(kind) {
-                        Failure { kind, message }
-                    } else {
-                        Failure { kind: FailureKind::PythonError, message: format!("(reported as {kind}) {message}") }
+                    let claimed = reported.kind.unwrap_or_else(|| FailureKind::PythonError.as_str().into());
+                    p.failure = Some(match FailureKind::parse(&claimed).filter(|&k| reportable(k)) {
+                        Some(kind) => Failure { kind, message },
+                        None => Failure {
+                            kind: FailureKind::PythonError,
+                            message: format!("(reported as {claimed}) {message}"),
+                        },
                     });
                     return Ok(());
                 }
@@ -958,15 +963,15 @@ fn exit_failure(exit: ExitStatus, done: usize, scenes: usize) -> Failure {
             kind: FailureKind::Crashed,
             message: format!("the candidate's process was killed by {}{progress}", sys::signal_name(sig)),
         },
-        ExitStatus::Exited(child::STEP_SANDBOX) => Failure {
+        ExitStatus::Exited(code) if code == SetupStep::Sandbox.code() => Failure {
             kind: FailureKind::WorkerLost,
             message: "the sandbox (Landlock or seccomp) could not be applied; the candidate was not run".into(),
         },
-        ExitStatus::Exited(code @ 111..=120) => Failure {
+        ExitStatus::Exited(code) if SETUP_CODES.contains(&code) => Failure {
             kind: FailureKind::WorkerLost,
             message: format!(
                 "the candidate's process could not be set up (step {code}: {}); this is an evaluator problem",
-                step_name(code)
+                SetupStep::from_code(code).map_or("set-up", SetupStep::describe)
             ),
         },
         ExitStatus::Exited(code) => Failure {
@@ -975,20 +980,6 @@ fn exit_failure(exit: ExitStatus, done: usize, scenes: usize) -> Failure {
                 "the candidate's process exited with status {code}{progress} before reporting a result (os._exit?)"
             ),
         },
-    }
-}
-
-fn step_name(code: i32) -> &'static str {
-    match code {
-        child::STEP_PARENT => "its worker was gone",
-        child::STEP_FDS => "file descriptors",
-        child::STEP_RLIMITS => "resource limits",
-        isolate::STEP_UNSHARE => "creating namespaces",
-        isolate::STEP_MAP => "mapping its user namespace ids",
-        isolate::STEP_VIEW => "building its filesystem view",
-        isolate::STEP_PRIVILEGES => "dropping privileges",
-        child::STEP_FORK => "starting the candidate in its PID namespace",
-        _ => "set-up",
     }
 }
 

@@ -16,6 +16,7 @@ use pyo3::types::PyModule;
 
 use crate::child::{self, Scratch};
 use crate::protocol::RunRequest;
+use crate::setup::SetupStep;
 use crate::sys;
 use crate::worker::Confinement;
 
@@ -206,12 +207,20 @@ pub(crate) unsafe fn serve(py: Python<'_>, runner: &Bound<'_, PyModule>, base: &
                         0,
                     );
                     if ptr == libc::MAP_FAILED {
-                        libc::_exit(child::STEP_FDS);
+                        SetupStep::Fds.exit();
                     }
                     Scratch { ptr: ptr.cast(), len: layout.len, obs_at: layout.obs_at, pred_at: layout.pred_at }
                 });
                 let io = child::Fds { go: &fds[0], done: &fds[1], ctl: &fds[2], map: &fds[3], capture: &fds[4] };
-                child::main(py, runner, &confinement, &order.request, scratch, io, &order.dir, zygote);
+                let order = child::Child {
+                    confinement: &confinement,
+                    request: &order.request,
+                    scratch,
+                    fds: io,
+                    dir: &order.dir,
+                    zygote,
+                };
+                child::main(py, runner, order);
             }
             pyo3::ffi::PyOS_AfterFork_Parent();
             pid

@@ -1,2 +1,6 @@
 //! The vocabulary at the bottom of the crate graph: the words that more than one trajevo-rs crate
 //! uses, defined once. Nothing here does work; it names things.
+
+pub use failure::{Failure, FailureKind, Outcome};
+
+mod failure;

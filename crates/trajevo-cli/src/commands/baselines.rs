@@ -43,12 +43,12 @@ pub(crate) async fn run(args: BaselinesArgs) -> anyhow::Result<ExitCode> {
     progress.finish_and_clear();
     let table: Vec<Vec<EvalReport>> =
         table.into_iter().map(|row| row.into_iter().map(|r| r.expect("all done")).collect()).collect();
-    let any_failed = table.iter().flatten().any(|r| r.failure.is_some());
+    let any_failed = table.iter().flatten().any(|r| r.failure().is_some());
     if let Some(path) = &args.csv {
         let mut text = String::from("method,split,part,metric,min_ade,min_fde,objective,status\n");
         for (baseline, row) in BASELINES.iter().zip(&table) {
             for r in row {
-                let s = r.summary.as_ref();
+                let s = r.summary();
                 let f = |v: Option<f64>| v.map(|v| format!("{v:.6}")).unwrap_or_default();
                 text.push_str(&format!(
                     "{},{},{},{},{},{},{},{}\n",
@@ -59,7 +59,7 @@ pub(crate) async fn run(args: BaselinesArgs) -> anyhow::Result<ExitCode> {
                     f(s.map(|s| s.min_ade)),
                     f(s.map(|s| s.min_fde)),
                     f(s.map(|s| s.objective)),
-                    if r.failure.is_some() { "failed" } else { "ok" }
+                    if r.failure().is_some() { "failed" } else { "ok" }
                 ));
             }
         }

@@ -18,7 +18,7 @@ pub(crate) async fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
     let report = evaluator.evaluate(&source, &target).await.context("evaluation failed")?;
 
     if args.json {
-        let summary = report.summary.as_ref();
+        let summary = report.summary();
         let object = json!({
             "heuristic": args.heuristic.display().to_string(),
             "split": report.split.name(),
@@ -32,8 +32,8 @@ pub(crate) async fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
             "objective": summary.map(|s| s.objective),
             "best_index_counts": summary.map(|s| s.best_index_counts.clone()),
             "pixel_scale": report.split.pixel_scale(),
-            "status": report.status,
-            "failure": report.failure,
+            "status": report.status(),
+            "failure": report.failure(),
             "seconds": report.seconds,
             "ms_per_scene": report.ms_per_scene,
             "rounds": report.rounds,
@@ -45,7 +45,7 @@ pub(crate) async fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
     } else {
         print!("{}", render::eval_report(&args.heuristic.display().to_string(), &report));
     }
-    Ok(match report.status {
+    Ok(match report.status() {
         Status::Ok => ExitCode::SUCCESS,
         Status::Failed => ExitCode::from(CANDIDATE_FAILED),
     })

@@ -11,7 +11,8 @@ use trajevo_config::{Config, Provider};
 use trajevo_data::Part;
 use trajevo_eval::{BASELINES, EvalTarget};
 use trajevo_evolve::{
-    AnyLlm, EvolveError, OfflineClient, Progress, RunDir, RunManifest, RunSummary, Search, fitness_scenes, plan,
+    AnyLlm, AnyVariation, EvolveError, LlmVariation, OfflineVariation, Progress, RunDir, RunManifest, RunSummary,
+    Search, SearchSetup, fitness_scenes, plan,
 };
 use trajevo_llm::{AnthropicClient, CommandClient, CostMeter, MockServer, OpenAiClient};
 
@@ -257,7 +258,8 @@ async fn execute(
         llm_config.max_cost_usd,
     ));
     // The mock runs in-process, over real HTTP, and needs no key.
-    let (_mock, client) = match llm_config.provider {
+    let llm = |client: AnyLlm| AnyVariation::Llm(LlmVariation::new(client, &config));
+    let (_mock, variation) = match llm_config.provider {
         Provider::Mock => {
             let server = MockServer::start(llm_config.mock.clone(), 0).await.context("cannot start the mock LLM")?;
             eprintln!(
@@ -265,27 +267,28 @@ async fn execute(
             );
             let keyless = trajevo_config::LlmConfig { api_key_env: String::new(), ..llm_config.clone() };
             let client = OpenAiClient::new(&keyless, &server.base_url(), meter.clone())?.with_call_headers();
-            (Some(server), AnyLlm::Http(client))
+            (Some(server), llm(AnyLlm::Http(client)))
         }
         Provider::Openai => {
             let client =
                 OpenAiClient::new(llm_config, &llm_config.base_url, meter.clone()).map_err(|e| usage(e.to_string()))?;
-            (None, AnyLlm::Http(client))
+            (None, llm(AnyLlm::Http(client)))
         }
         Provider::Anthropic => {
             let client = AnthropicClient::new(llm_config, meter.clone()).map_err(|e| usage(e.to_string()))?;
-            (None, AnyLlm::Anthropic(client))
+            (None, llm(AnyLlm::Anthropic(client)))
         }
         Provider::Command => {
             let client = CommandClient::new(llm_config, meter.clone()).map_err(|e| usage(e.to_string()))?;
-            (None, AnyLlm::Command(client))
+            (None, llm(AnyLlm::Command(client)))
         }
         Provider::Offline => {
             eprintln!("offline control: no LLM; the parents' constants are perturbed and mixed");
             let mut transforms = trajevo_python::ExecutorConfig::new(std::env::current_exe()?);
             transforms.workers = 1;
-            let client = OfflineClient::new(trajevo_python::ForkServer::new(transforms), config.run.seed);
-            (None, AnyLlm::Offline(client))
+            let offline =
+                OfflineVariation::new(trajevo_python::ForkServer::new(transforms), config.run.seed, &llm_config.model);
+            (None, AnyVariation::Offline(offline))
         }
     };
     let ev = &config.evaluator;
@@ -299,8 +302,17 @@ async fn execute(
     }
     let progress = progress_display();
     let dir = run_dir.path.clone();
-    let search =
-        Search::new(config.clone(), client, meter, evaluator, fitness, test, run_dir, seed_code, progress.clone())?;
+    let search = Search::new(SearchSetup {
+        config: config.clone(),
+        variation,
+        meter,
+        evaluator,
+        fitness,
+        test,
+        run: run_dir,
+        seed_code,
+        progress: progress.clone(),
+    })?;
 
     let result = tokio::select! {
         result = search.run() => Ok(result),
@@ -383,7 +395,7 @@ fn progress_display() -> Arc<dyn Fn(Progress) + Send + Sync> {
             }
             Progress::Candidate { record, evaluations, budget, best, llm } => {
                 let mut f = failures.lock().expect("failures lock");
-                *f += u64::from(record.failure.is_some());
+                *f += u64::from(record.failure().is_some());
                 if let Some(b) = bar.as_ref() {
                     b.inc(1);
                     b.set_message(format!(

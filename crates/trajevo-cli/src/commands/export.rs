@@ -77,7 +77,7 @@ pub(crate) async fn time(
     let limits = Limits { time_scenes: true, timeout: std::time::Duration::from_secs(600), ..Limits::default() };
     let evaluator = Evaluator::new(ForkServer::new(config), limits, Default::default());
     let report = evaluator.evaluate(&source, &target).await.context("timing failed")?;
-    if let Some(f) = &report.failure {
+    if let Some(f) = report.failure() {
         eprintln!("error: the heuristic failed: {}", render::one_line(f));
         return Ok(ExitCode::from(CANDIDATE_FAILED));
     }

@@ -70,7 +70,7 @@ pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<Exit
     }
     for name in ["CVM", "CVM-S", "LinReg"] {
         let baseline = BASELINES.iter().find(|b| b.name == name).expect("shipped");
-        if let Some(s) = evaluator.evaluate(baseline.source, &target).await?.summary {
+        if let Some(s) = evaluator.evaluate(baseline.source, &target).await?.outcome.into_summary() {
             figures.push(Figure { name: name.into(), min_ade: s.min_ade, min_fde: s.min_fde });
         }
     }
@@ -85,7 +85,7 @@ pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<Exit
             run_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
         ),
         facts: vec![
-            ("status".into(), summary.status.clone()),
+            ("status".into(), summary.status.to_string()),
             (
                 "held-out split".into(),
                 format!(

@@ -76,10 +76,10 @@ pub(crate) async fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
         let mut cells = Vec::new();
         for &split in &args.splits {
             let target = EvalTarget::new(split, Part::Test, trajevo_data::load_split(&root, split, Part::Test)?);
-            let s = evaluator.evaluate(source, &target).await?.summary.context("a baseline failed")?;
+            let s = evaluator.evaluate(source, &target).await?.outcome.into_summary().context("a baseline failed")?;
             cells.push((split, vec![(s.min_ade, s.min_fde)]));
         }
-        let s = evaluator.evaluate(source, &sdd).await?.summary.context("a baseline failed on SDD")?;
+        let s = evaluator.evaluate(source, &sdd).await?.outcome.into_summary().context("a baseline failed on SDD")?;
         baseline_rows.push((name.to_string(), cells, vec![(s.min_ade, s.min_fde)]));
     }
     let mut evolved = Vec::new();
@@ -91,7 +91,7 @@ pub(crate) async fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
                 figures.push((a, f));
             }
             let code = std::fs::read_to_string(Path::new(&summary.run_dir).join("best.py"))?;
-            if let Some(x) = evaluator.evaluate(&code, &sdd).await?.summary {
+            if let Some(x) = evaluator.evaluate(&code, &sdd).await?.outcome.into_summary() {
                 evolved_sdd.push((x.min_ade, x.min_fde));
             }
         }

@@ -1,0 +1,462 @@
+//! The TrajEvo loop (`docs/method.md`): seed, initial population, then generations of selection, short-term
+//! reflection, crossover, long-term reflection and CGES mutation; the held-out test part is scored
+//! once, at the end, for the final best.
+//!
+//! Resumability is by replay: every variation call and every candidate has a key fixed by its place in
+//! the search (`g2/crossover/7`, `g2-x7`), every random decision comes from the seeded [`Rng`] in a fixed
+//! order, and decisions depend only on journaled values. A resumed run re-walks the search from the
+//! start, taking answers and evaluations from the journal where they exist, so nothing is repeated
+//! and, with the same answers, every decision comes out the same.
+//!
+//! This file is the loop. `population.rs` keeps the population, the archive and the elitist; `ask.rs`
+//! makes the journaled, replayable calls of the [`Variation`] and holds the stop flag; `score.rs` takes
+//! a child from the journal or evaluates it once per distinct source, staged by the early-stop bar it
+//! is given.
+
+use std::sync::{Arc, Mutex};
+
+use trajevo_config::Config;
+use trajevo_eval::{EvalTarget, Evaluator};
+use trajevo_llm::{CostMeter, LlmError, Totals};
+use trajevo_python::{CandidateExecutor, Failure};
+
+use crate::failure::{CandidateFailure, CandidateFailureKind};
+use crate::journal::{CandidateRecord, Event, Origin, Replay, RunDir};
+use crate::rng::Rng;
+use crate::select::select_pairs;
+use crate::status::RunStatus;
+use crate::summary::SummaryInput;
+use crate::variation::{Operator, Pair, Variation};
+use crate::{EvolveError, RunSummary};
+
+pub use population::Individual;
+
+use ask::{Answer, AskError, Asker};
+use population::{Population, early_stop_bar};
+use score::{Birth, Scorer};
+
+mod ask;
+mod population;
+mod score;
+#[cfg(test)]
+mod tests;
+
+/// What the search reports as it goes (for a progress display).
+#[derive(Debug, Clone)]
+pub enum Progress {
+    /// A new phase, e.g. "gen 2 CGES mutation", with the number of candidates it makes (an empty
+    /// title: the search is over).
+    Phase {
+        title: String,
+        candidates: usize,
+    },
+    Candidate {
+        record: Box<CandidateRecord>,
+        evaluations: u32,
+        budget: u32,
+        best: Option<f64>,
+        llm: Box<Totals>,
+    },
+    /// Something the user should know (a torn journal line, a stop).
+    Notice(String),
+}
+
+pub type ProgressFn = Arc<dyn Fn(Progress) + Send + Sync>;
+
+/// Everything a search is made of.
+pub struct SearchSetup<V, E> {
+    pub config: Config,
+    /// Where children come from.
+    pub variation: V,
+    /// The LLM figures of the run (shared with the clients).
+    pub meter: Arc<CostMeter>,
+    pub evaluator: Evaluator<E>,
+    /// The held-out split's fitness part.
+    pub fitness: EvalTarget,
+    /// The held-out split's test part.
+    pub test: EvalTarget,
+    pub run: RunDir,
+    pub seed_code: String,
+    pub progress: ProgressFn,
+}
+
+/// A search over one held-out split.
+pub struct Search<V, E> {
+    config: Config,
+    meter: Arc<CostMeter>,
+    asker: Asker<V>,
+    scorer: Scorer<E>,
+    test: EvalTarget,
+    run: RunDir,
+    replay: Replay,
+    progress: ProgressFn,
+    seed_code: String,
+    tally: Mutex<Tally>,
+}
+
+/// What the search counts as it goes (the summary is computed from the journal instead).
+#[derive(Default)]
+struct Tally {
+    evaluations: u32,
+    /// The best so far, for the progress display.
+    best: Option<CandidateRecord>,
+}
+
+impl<V: Variation, E: CandidateExecutor> Search<V, E> {
+    pub fn new(setup: SearchSetup<V, E>) -> Result<Search<V, E>, EvolveError> {
+        let SearchSetup { config, variation, meter, evaluator, fitness, test, run, seed_code, progress } = setup;
+        let mut replay = run.replay();
+        let journaled = std::mem::take(&mut replay.llm);
+        let ev = &config.evaluator;
+        let scorer = Scorer::new(evaluator, fitness, ev.early_stop_scenes, ev.early_stop_factor, config.run.seed);
+        Ok(Search {
+            asker: Asker::new(variation, meter.clone(), journaled, progress.clone()),
+            scorer,
+            config,
+            meter,
+            test,
+            run,
+            replay,
+            progress,
+            seed_code,
+            tally: Mutex::new(Tally::default()),
+        })
+    }
+
+    pub fn run_dir(&self) -> &RunDir {
+        &self.run
+    }
+
+    fn stopping(&self) -> bool {
+        self.asker.stop.is_raised()
+    }
+
+    /// Runs (or resumes) the search to the end and writes `best.py` and `summary.json`.
+    pub async fn run(&self) -> Result<RunSummary, EvolveError> {
+        let mut rng = Rng::new(self.config.run.seed);
+        let evo = &self.config.evolution;
+
+        // Seed: a failure here is fatal.
+        (self.progress)(Progress::Phase { title: "gen 0 seed".into(), candidates: 1 });
+        let seed_birth = Birth { id: "seed".into(), generation: 0, origin: Origin::Seed, parents: vec![] };
+        let seed = self.evaluate(seed_birth, Ok(self.seed_code.clone()), None).await?;
+        if let Some(failure) = seed.record.failure() {
+            return Err(EvolveError::SeedFailed(failure.clone()));
+        }
+
+        // Initial population, all asked at once; each evaluated as its code arrives.
+        (self.progress)(Progress::Phase { title: "gen 0 initial population".into(), candidates: evo.init_pop_size });
+        let init = futures_util::future::join_all((0..evo.init_pop_size).map(|i| {
+            let seed = seed.as_parent();
+            async move {
+                let key = format!("init/{i}");
+                let answer =
+                    self.asker.ask(&self.run, &key, Operator::Init, self.asker.variation.initial(&key, &seed)).await;
+                let birth = Birth {
+                    id: format!("g0-init{i}"),
+                    generation: 0,
+                    origin: Origin::Init,
+                    parents: vec!["seed".into()],
+                };
+                self.child(birth, answer, None).await
+            }
+        }))
+        .await;
+        let init: Vec<Individual> = init.into_iter().collect::<Result<Vec<_>, _>>()?.into_iter().flatten().collect();
+        let mut population = Population::start(&seed, &init);
+        let mut long_term = String::new();
+        self.generation_done(0, population.elitist())?;
+
+        let mut generation = 0u32;
+        while self.tally().evaluations < self.config.run.budget && !self.stopping() {
+            generation += 1;
+            let g = generation;
+            // Selection: from the valid individuals and the elitist.
+            let pool: Vec<Individual> = population.pool().into_iter().cloned().collect();
+            let pool_refs: Vec<&Individual> = pool.iter().collect();
+            // The early-stop bar of this generation: fixed now, so it does not depend on which child
+            // finishes first.
+            let bar = if self.scorer.stops_early() {
+                early_stop_bar(&pool_refs, self.config.evaluator.early_stop_factor)
+            } else {
+                None
+            };
+            let ranked: Vec<(usize, f64)> = pool.iter().enumerate().map(|(k, i)| (k, i.objective())).collect();
+            let pairs = select_pairs(&ranked, evo.pop_size, evo.random_selection_prob, &mut rng);
+
+            let mut short_term = Vec::new();
+            let mut children = Vec::new();
+            if let Some(pairs) = pairs {
+                (self.progress)(Progress::Phase {
+                    title: format!("gen {g} reflection + crossover"),
+                    candidates: pairs.len(),
+                });
+                let results = futures_util::future::join_all(
+                    pairs.iter().enumerate().map(|(p, &(w, b))| self.crossover(g, p, &pool[w], &pool[b], bar)),
+                )
+                .await;
+                for result in results {
+                    let (reflection, child) = result?;
+                    short_term.extend(reflection);
+                    children.extend(child);
+                }
+            } else {
+                (self.progress)(Progress::Notice(format!(
+                    "generation {g}: fewer than two distinct valid objectives, so no crossover; mutation only"
+                )));
+            }
+            population.crossed(g, children);
+
+            // Long-term reflection over this generation's short-term ones.
+            if !short_term.is_empty() && !self.stopping() {
+                (self.progress)(Progress::Phase { title: format!("gen {g} long-term reflection"), candidates: 0 });
+                let key = format!("g{g}/long_term");
+                let call = self.asker.variation.long_term(&key, &long_term, &short_term);
+                match self.asker.ask(&self.run, &key, Operator::Reflection, call).await {
+                    Ok(answer) => long_term = answer.into_text(),
+                    Err(AskError::Journal(e)) => return Err(e),
+                    Err(_) => {}
+                }
+            }
+
+            // Elitist mutation, bases drawn by CGES from every generation's best.
+            if !self.stopping() {
+                let draw = population.draw_bases(self.config.mutants(), evo.cges_temperature, &mut rng);
+                self.journal_walk(&Event::Cges {
+                    generation: g,
+                    archive: population.archive().iter().map(|a| a.as_ref().map(|i| i.record.id.clone())).collect(),
+                    objectives: draw.objectives,
+                    probabilities: draw.probabilities,
+                    picks: draw.bases.iter().map(|b| b.record.id.clone()).collect(),
+                })?;
+                (self.progress)(Progress::Phase {
+                    title: format!("gen {g} CGES mutation"),
+                    candidates: draw.bases.len(),
+                });
+                let long_term = &long_term;
+                let mutants =
+                    futures_util::future::join_all(draw.bases.iter().enumerate().map(|(m, base)| async move {
+                        let key = format!("g{g}/mutate/{m}");
+                        let base_parent = base.as_parent();
+                        let call = self.asker.variation.mutate(&key, long_term, &base_parent);
+                        let answer = self.asker.ask(&self.run, &key, Operator::Mutation, call).await;
+                        let birth = Birth {
+                            id: format!("g{g}-m{m}"),
+                            generation: g,
+                            origin: Origin::Mutation,
+                            parents: vec![base.record.id.clone()],
+                        };
+                        self.child(birth, answer, bar).await
+                    }))
+                    .await;
+                let mut made = Vec::new();
+                for mutant in mutants {
+                    made.extend(mutant?);
+                }
+                population.add_mutants(made);
+            }
+            population.close(g);
+            self.generation_done(g, population.elitist())?;
+        }
+        let elitist = population.elitist().clone();
+
+        // A run whose every LLM call failed did not evolve anything: it does not end "completed".
+        let llm = self.meter.totals();
+        if llm.calls > 0 && llm.failed_calls == llm.calls {
+            let last = self.asker.stop.last_llm_error().unwrap_or_default();
+            self.asker.stop.raise(LlmError::Unavailable {
+                message: format!("every LLM call of the run failed ({} calls); the last: {last}", llm.calls),
+                hint:
+                    "Nothing was evolved: check the provider (or the command), then resume the run or start a new one"
+                        .into(),
+            });
+        }
+        let mut status = self.asker.stop.with_reason(|stop| match stop {
+            None => RunStatus::Completed,
+            Some(LlmError::CostCap { .. }) => RunStatus::CostCap,
+            Some(LlmError::Unavailable { .. }) => RunStatus::LlmUnavailable,
+            Some(_) => RunStatus::LlmError,
+        });
+        // The held-out test part, once, for the final best; not after an LLM error (the run is to be
+        // fixed, or waited for, and resumed, and will be tested then). A failed test is the run's
+        // failure, and a resume tries it again.
+        if !status.is_llm_stop() && self.test_best(&elitist).await?.is_some() {
+            status = RunStatus::TestFailed;
+        }
+        if let Some(code) = &elitist.code {
+            self.run.write_file("best.py", code.as_bytes())?;
+        }
+        self.finish(status, None, Some(&elitist.record.id))
+    }
+
+    /// For a run stopped from outside (a signal): journals the stop and writes `summary.json` with
+    /// status `interrupted` and the best so far. `trajevo-rs resume` continues the run.
+    pub fn write_interrupted(&self, signal: Option<&str>) -> Result<RunSummary, EvolveError> {
+        self.finish(RunStatus::Interrupted, signal, None)
+    }
+
+    /// Journals the end of this invocation, then writes the summary of the whole journal.
+    fn finish(
+        &self,
+        status: RunStatus,
+        signal: Option<&str>,
+        best_id: Option<&str>,
+    ) -> Result<RunSummary, EvolveError> {
+        self.run.append(&Event::RunFinished {
+            time: now(),
+            status,
+            seconds: Some(self.run.seconds()),
+            signal: signal.map(str::to_string),
+        })?;
+        let summary = RunSummary::from_entries(
+            &self.run.entries(),
+            &SummaryInput {
+                status,
+                stop_reason: self.asker.stop.reason(),
+                run_dir: &self.run.path,
+                config: &self.config,
+                fitness_scenes: self.scorer.fitness().scenes.len(),
+                best_id,
+            },
+        );
+        self.run.write_file("summary.json", &summary.to_json())?;
+        Ok(summary)
+    }
+
+    /// Journals an event of the walk itself (a CGES draw, a generation's end) unless a resumed walk
+    /// finds it journaled already. A walk that decides otherwise than the journal says is told (and
+    /// journaled): it means the journal's answers or evaluations no longer give the same decisions.
+    fn journal_walk(&self, event: &Event) -> Result<(), EvolveError> {
+        let journaled = match event {
+            Event::Cges { generation, .. } => self.replay.cges.get(generation),
+            Event::Generation { generation, .. } => self.replay.generations.get(generation),
+            _ => None,
+        };
+        match journaled {
+            Some(before) if before == event => Ok(()),
+            Some(_) => {
+                (self.progress)(Progress::Notice(format!(
+                    "warning: the resumed search decides otherwise than the journal: {}",
+                    serde_json::to_string(event).expect("events serialise")
+                )));
+                self.run.append(event)
+            }
+            None => self.run.append(event),
+        }
+    }
+
+    /// Reflection then crossover for pair `p`; returns the reflection text (if any) and the child.
+    async fn crossover(
+        &self,
+        g: u32,
+        p: usize,
+        worse: &Individual,
+        better: &Individual,
+        bar: Option<f64>,
+    ) -> Result<(Option<String>, Option<Individual>), EvolveError> {
+        let pair = Pair { worse: worse.as_parent(), better: better.as_parent() };
+        let key = format!("g{g}/reflect/{p}");
+        let call = self.asker.variation.reflect(&key, &pair);
+        let reflection = match self.asker.ask(&self.run, &key, Operator::Reflection, call).await {
+            Ok(answer) => Some(answer.into_text()),
+            Err(AskError::Journal(e)) => return Err(e),
+            Err(_) => None,
+        };
+        if self.stopping() {
+            return Ok((reflection, None));
+        }
+        let key = format!("g{g}/crossover/{p}");
+        let call = self.asker.variation.crossover(&key, &pair, reflection.as_deref());
+        let answer = self.asker.ask(&self.run, &key, Operator::Crossover, call).await;
+        let parents = vec![worse.record.id.clone(), better.record.id.clone()];
+        let birth = Birth { id: format!("g{g}-x{p}"), generation: g, origin: Origin::Crossover, parents };
+        let child = self.child(birth, answer, bar).await?;
+        Ok((reflection, child))
+    }
+
+    /// Turns a call's answer into an evaluated individual. `None` when the call never happened (the
+    /// run is stopping); a failed call or an answer without code is a failed individual.
+    async fn child(
+        &self,
+        birth: Birth,
+        answer: Result<Answer, AskError>,
+        bar: Option<f64>,
+    ) -> Result<Option<Individual>, EvolveError> {
+        let code = match answer {
+            Ok(answer) => answer.code(),
+            Err(AskError::Stopped) => return Ok(None),
+            Err(AskError::Journal(e)) => return Err(e),
+            Err(AskError::Failed(message)) => Err(CandidateFailure::new(CandidateFailureKind::LlmFailed, message)),
+        };
+        self.evaluate(birth, code, bar).await.map(Some)
+    }
+
+    /// Scores `code` on the fitness scenes (or takes the journaled result), journals it and counts it.
+    async fn evaluate(
+        &self,
+        birth: Birth,
+        code: Result<String, CandidateFailure>,
+        bar: Option<f64>,
+    ) -> Result<Individual, EvolveError> {
+        let record = self.scorer.score(&self.run, &self.replay, birth, &code, bar).await?;
+        self.count(&record);
+        Ok(Individual { record, code: code.ok() })
+    }
+
+    /// Books an individual in the counters and reports it.
+    fn count(&self, record: &CandidateRecord) {
+        let (evaluations, best) = {
+            let mut t = self.tally();
+            t.evaluations += 1;
+            if record.summary().is_some() && t.best.as_ref().is_none_or(|b| record.objective() < b.objective()) {
+                t.best = Some(record.clone());
+            }
+            (t.evaluations, t.best.as_ref().map(|b| b.objective()))
+        };
+        (self.progress)(Progress::Candidate {
+            record: Box::new(record.clone()),
+            evaluations,
+            budget: self.config.run.budget,
+            best,
+            llm: Box::new(self.meter.totals()),
+        });
+    }
+
+    fn generation_done(&self, generation: u32, elitist: &Individual) -> Result<(), EvolveError> {
+        let evaluations = self.tally().evaluations;
+        self.journal_walk(&Event::Generation {
+            generation,
+            best_id: Some(elitist.record.id.clone()),
+            best_objective: Some(elitist.objective()),
+            evaluations,
+        })
+    }
+
+    /// Scores the final best on the test part, unless the journal has it scored there (a failure
+    /// there is tried again); returns the failure, if it failed.
+    async fn test_best(&self, best: &Individual) -> Result<Option<Failure>, EvolveError> {
+        let scenes = self.test.fingerprint();
+        if let Some(t) = &self.replay.test {
+            if t.outcome.is_scored() && t.id == best.record.id && t.scenes.as_ref().is_none_or(|s| *s == scenes) {
+                return Ok(None);
+            }
+        }
+        let Some(code) = &best.code else { return Ok(None) };
+        (self.progress)(Progress::Phase { title: "final: held-out test (once)".into(), candidates: 1 });
+        let report = self.scorer.evaluator().evaluate(code, &self.test).await?;
+        self.run.append(&Event::Test {
+            id: best.record.id.clone(),
+            outcome: report.outcome.clone(),
+            scenes: Some(scenes),
+        })?;
+        Ok(report.outcome.into_failure())
+    }
+
+    fn tally(&self) -> std::sync::MutexGuard<'_, Tally> {
+        self.tally.lock().expect("tally lock")
+    }
+}
+
+fn now() -> String {
+    chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Secs, true)
+}

@@ -1,0 +1,146 @@
+//! Scoring a child: the journal's result when it has one (a resumed run), else one evaluation per
+//! distinct source (the run-once map: identical code shares it), staged when early stop is on (a
+//! seeded subset first, stopped when hopeless, then every fitness scene).
+
+use std::time::Instant;
+
+use trajevo_eval::{EvalTarget, Evaluator};
+use trajevo_metrics::Summary;
+use trajevo_python::CandidateExecutor;
+use trajevo_types::Outcome;
+
+use crate::EvolveError;
+use crate::extract::code_hash;
+use crate::failure::{CandidateFailure, CandidateFailureKind};
+use crate::journal::{CandidateRecord, Event, Origin, Replay, RunDir};
+use crate::once_map::OnceMap;
+use crate::rng::Rng;
+
+/// A child's outcome on the fitness scenes.
+pub type Verdict = Outcome<Summary, CandidateFailure>;
+
+/// Who a child is, for its record.
+pub struct Birth {
+    pub id: String,
+    pub generation: u32,
+    pub origin: Origin,
+    pub parents: Vec<String>,
+}
+
+pub struct Scorer<E> {
+    evaluator: Evaluator<E>,
+    fitness: EvalTarget,
+    /// The fixed, seeded subset scored first when early stop is on.
+    early: Option<EvalTarget>,
+    early_stop_factor: f64,
+    /// Evaluations shared by identical code (the sha256 of the exact source): the outcome, and
+    /// whether it came from the evaluation cache.
+    once: OnceMap<String, (Verdict, bool)>,
+}
+
+impl<E: CandidateExecutor> Scorer<E> {
+    /// `early_stop_scenes`: the size of the seeded subset scored first (`None`, or not fewer than
+    /// the fitness scenes: no early stop).
+    pub fn new(
+        evaluator: Evaluator<E>,
+        fitness: EvalTarget,
+        early_stop_scenes: Option<usize>,
+        early_stop_factor: f64,
+        seed: u64,
+    ) -> Scorer<E> {
+        let early = early_stop_scenes.filter(|&k| k < fitness.scenes.len()).map(|k| {
+            let mut picked: Vec<usize> = (0..fitness.scenes.len()).collect();
+            Rng::new(seed ^ 0xEA51).shuffle(&mut picked);
+            picked.truncate(k);
+            picked.sort_unstable();
+            EvalTarget::new(fitness.split, fitness.part, fitness.scenes.select(&picked))
+        });
+        Scorer { evaluator, fitness, early, early_stop_factor, once: OnceMap::default() }
+    }
+
+    pub fn evaluator(&self) -> &Evaluator<E> {
+        &self.evaluator
+    }
+
+    pub fn fitness(&self) -> &EvalTarget {
+        &self.fitness
+    }
+
+    /// Whether a generation needs an early-stop bar.
+    pub fn stops_early(&self) -> bool {
+        self.early.is_some()
+    }
+
+    /// Scores `code` (or records why there is none) and journals the record, unless the journal has
+    /// this child scored on these scenes already. `bar`: stop the child early when its partial J on
+    /// the subset exceeds it.
+    pub async fn score(
+        &self,
+        run: &RunDir,
+        replay: &Replay,
+        birth: Birth,
+        code: &Result<String, CandidateFailure>,
+        bar: Option<f64>,
+    ) -> Result<CandidateRecord, EvolveError> {
+        let hash = code.as_ref().ok().map(|c| code_hash(c));
+        let scenes = self.fitness.fingerprint();
+        // A journaled evaluation of this code on these scenes (old journals did not name the scenes).
+        let journaled = replay
+            .candidates
+            .get(&birth.id)
+            .filter(|r| r.code_hash == hash && r.scenes.as_ref().is_none_or(|s| *s == scenes));
+        if let Some(record) = journaled {
+            if let Ok(code) = code {
+                run.restore_candidate(&birth.id, code)?;
+            }
+            return Ok(record.clone());
+        }
+        let started = Instant::now();
+        let (outcome, cached) = match code {
+            Err(failure) => (Outcome::Failed(failure.clone()), false),
+            Ok(code) => {
+                run.write_candidate(&birth.id, code)?;
+                let hash = hash.clone().expect("code has a hash");
+                let ((outcome, from_cache), here) =
+                    self.once.get_or_try_init(hash, || self.evaluate(code, bar)).await?;
+                (outcome, !here || from_cache)
+            }
+        };
+        let record = CandidateRecord {
+            id: birth.id,
+            generation: birth.generation,
+            origin: birth.origin,
+            parents: birth.parents,
+            code_hash: hash,
+            outcome,
+            cached,
+            seconds: started.elapsed().as_secs_f64(),
+            scenes: Some(scenes),
+        };
+        run.append(&Event::Candidate(record.clone()))?;
+        Ok(record)
+    }
+
+    /// The staged evaluation: the subset first when there is a bar, then the fitness scenes.
+    async fn evaluate(&self, code: &str, bar: Option<f64>) -> Result<(Verdict, bool), EvolveError> {
+        if let (Some(bar), Some(early)) = (bar, &self.early) {
+            let partial = self.evaluator.evaluate(code, early).await?;
+            if let Some(j) = partial.summary().map(|s| s.objective).filter(|&j| j > bar) {
+                let message = format!(
+                    "partial J {j:.4} on {} scenes exceeds {bar:.4} ({} × the population's worst J); stopped early",
+                    early.scenes.len(),
+                    self.early_stop_factor
+                );
+                return Ok((
+                    Outcome::Failed(CandidateFailure::new(CandidateFailureKind::EarlyStopped, message)),
+                    false,
+                ));
+            }
+            if !partial.outcome.is_scored() {
+                return Ok((partial.outcome.map_failure(CandidateFailure::from), partial.from_cache));
+            }
+        }
+        let report = self.evaluator.evaluate(code, &self.fitness).await?;
+        Ok((report.outcome.map_failure(CandidateFailure::from), report.from_cache))
+    }
+}

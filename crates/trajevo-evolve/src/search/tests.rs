@@ -1,0 +1,389 @@
+//! The search on an in-memory executor and a scripted variation: no Python, no data, no LLM. A
+//! candidate's source says how it fares (`# value 0.5`: every prediction is 0.5, on scenes whose
+//! pedestrians stand at the origin, so its J grows with the value; `# fail timeout`: it fails so;
+//! `# sleep 5`: it takes 5 s of tokio time first).
+
+use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use trajevo_config::Config;
+use trajevo_data::{Part, Row, SceneSet, Split, build_scenes};
+use trajevo_eval::{EvalTarget, Evaluator};
+use trajevo_llm::{ChatResponse, CostMeter, LlmError, Message};
+use trajevo_metrics::MetricMode;
+use trajevo_python::{CandidateExecutor, Execution, ExecutorError, Failure, FailureKind, Limits, ObsBatch, RunOutcome};
+
+use super::*;
+use crate::manifest::RunManifest;
+use crate::variation::{Asked, Pair, Parent, Reply};
+
+/// Scenes of `agents` pedestrians standing at the origin for `frames` frames (`frames - 19` scenes).
+fn scenes(frames: usize, agents: usize) -> SceneSet {
+    let rows: Vec<Row> = (0..frames)
+        .flat_map(|f| (0..agents).map(move |a| Row { frame: f as f64 * 10.0, ped: a as f64, x: 0.0, y: 0.0, line: 0 }))
+        .collect();
+    build_scenes(&rows, Path::new("made-up.txt")).unwrap()
+}
+
+/// How a source fares, by its marker lines.
+#[derive(Debug, Default)]
+struct Fake {
+    /// Every execution: the source and how many scenes it was given.
+    runs: Mutex<Vec<(String, usize)>>,
+}
+
+impl Fake {
+    fn runs_of(&self, marker: &str) -> Vec<usize> {
+        self.runs.lock().unwrap().iter().filter(|(s, _)| s.contains(marker)).map(|r| r.1).collect()
+    }
+
+    fn total(&self) -> usize {
+        self.runs.lock().unwrap().len()
+    }
+}
+
+fn marker<'a>(source: &'a str, name: &str) -> Option<&'a str> {
+    source.lines().find_map(|l| l.trim().strip_prefix(&format!("# {name} ")))
+}
+
+/// The executor the evaluator owns, sharing its record with the test.
+struct Shared(Arc<Fake>);
+
+impl CandidateExecutor for Shared {
+    type Predictions = Vec<f32>;
+
+    async fn execute(
+        &self,
+        source: &str,
+        batch: &Arc<ObsBatch>,
+        _limits: &Limits,
+    ) -> Result<Execution<Vec<f32>>, ExecutorError> {
+        self.0.runs.lock().unwrap().push((source.to_string(), batch.agents.len()));
+        if let Some(seconds) = marker(source, "sleep") {
+            tokio::time::sleep(Duration::from_secs(seconds.parse().unwrap())).await;
+        }
+        if let Some(kind) = marker(source, "fail") {
+            let kind = FailureKind::parse(kind).unwrap();
+            let failure = Failure { kind, message: format!("made to fail ({kind})") };
+            return Ok(Execution {
+                outcome: RunOutcome { failure: Some(failure), ..Default::default() },
+                predictions: None,
+            });
+        }
+        let value: f32 = marker(source, "value").map_or(1.0, |v| v.parse().unwrap());
+        let outcome = RunOutcome { scenes_done: batch.agents.len(), call_seconds: Some(0.0), ..Default::default() };
+        Ok(Execution { outcome, predictions: Some(vec![value; batch.prediction_len()]) })
+    }
+}
+
+/// A candidate's source with its markers.
+fn source(markers: &str) -> String {
+    format!("{markers}\ndef predict_trajectory(t):\n    return t\n")
+}
+
+type Script = dyn Fn(&str) -> Result<Option<String>, LlmError> + Send + Sync;
+
+/// Answers each code call by `script(key)` (`None`: an answer without code), each reflection with a
+/// hint; counts its calls.
+struct Scripted {
+    script: Box<Script>,
+    calls: AtomicUsize,
+}
+
+impl Scripted {
+    fn new(script: impl Fn(&str) -> Result<Option<String>, LlmError> + Send + Sync + 'static) -> Scripted {
+        Scripted { script: Box::new(script), calls: AtomicUsize::new(0) }
+    }
+
+    fn answer(&self, key: &str, code: bool) -> Asked {
+        self.calls.fetch_add(1, Ordering::SeqCst);
+        let reply = if code {
+            (self.script)(key).map(|code| {
+                let content = match code {
+                    Some(code) => format!("Here it is.\n```python\n{code}```\n"),
+                    None => "No code today.".into(),
+                };
+                Reply::Answer(ChatResponse { content, attempts: 1, prompt_tokens: 5, ..ChatResponse::default() })
+            })
+        } else {
+            Ok(Reply::Answer(ChatResponse { content: "Keep it simple.".into(), attempts: 1, ..Default::default() }))
+        };
+        Asked { model: "scripted".into(), prompt: vec![Message::user(key)], reply }
+    }
+}
+
+impl Variation for Scripted {
+    async fn initial(&self, key: &str, _seed: &Parent<'_>) -> Asked {
+        self.answer(key, true)
+    }
+    async fn reflect(&self, key: &str, _pair: &Pair<'_>) -> Asked {
+        self.answer(key, false)
+    }
+    async fn crossover(&self, key: &str, _pair: &Pair<'_>, _hints: Option<&str>) -> Asked {
+        self.answer(key, true)
+    }
+    async fn long_term(&self, key: &str, _previous: &str, _short_term: &[String]) -> Asked {
+        self.answer(key, false)
+    }
+    async fn mutate(&self, key: &str, _long_term: &str, _base: &Parent<'_>) -> Asked {
+        self.answer(key, true)
+    }
+}
+
+/// A variation that must not be asked (every answer is in the journal).
+struct Unreachable;
+
+impl Variation for Unreachable {
+    async fn initial(&self, key: &str, _seed: &Parent<'_>) -> Asked {
+        panic!("asked {key}")
+    }
+    async fn reflect(&self, key: &str, _pair: &Pair<'_>) -> Asked {
+        panic!("asked {key}")
+    }
+    async fn crossover(&self, key: &str, _pair: &Pair<'_>, _hints: Option<&str>) -> Asked {
+        panic!("asked {key}")
+    }
+    async fn long_term(&self, key: &str, _previous: &str, _short_term: &[String]) -> Asked {
+        panic!("asked {key}")
+    }
+    async fn mutate(&self, key: &str, _long_term: &str, _base: &Parent<'_>) -> Asked {
+        panic!("asked {key}")
+    }
+}
+
+const CONFIG: &str = "[run]\nsplit = \"eth\"\nbudget = 14\nseed = 4\n[evolution]\npop_size = 4\ninit_pop_size = 4\n";
+
+fn config(extra: &str) -> Config {
+    Config::parse(&format!("{CONFIG}{extra}"), Path::new("t.toml")).unwrap()
+}
+
+struct Harness {
+    fake: Arc<Fake>,
+    notices: Arc<Mutex<Vec<String>>>,
+}
+
+impl Harness {
+    fn new() -> Harness {
+        Harness { fake: Arc::new(Fake::default()), notices: Arc::default() }
+    }
+
+    fn search<V: Variation>(&self, config: &Config, variation: V, run: RunDir) -> Search<V, Shared> {
+        let notices = self.notices.clone();
+        let progress: ProgressFn = Arc::new(move |p| {
+            if let Progress::Notice(n) = p {
+                notices.lock().unwrap().push(n);
+            }
+        });
+        Search::new(SearchSetup {
+            config: config.clone(),
+            variation,
+            meter: Arc::new(CostMeter::new(0.0, 0.0, None)),
+            evaluator: Evaluator::new(Shared(self.fake.clone()), Limits::default(), MetricMode::Joint),
+            fitness: EvalTarget::new(Split::Eth, Part::Train, scenes(30, 3)),
+            test: EvalTarget::new(Split::Eth, Part::Test, scenes(24, 2)),
+            run,
+            seed_code: source("# value 2.0"),
+            progress,
+        })
+        .unwrap()
+    }
+}
+
+fn new_run(dir: &Path, config: &Config) -> RunDir {
+    RunDir::create(dir, "t", &config.to_toml(), &RunManifest::sample(), "run").unwrap()
+}
+
+fn events(run: &RunDir) -> Vec<Event> {
+    run.entries().into_iter().map(|e| e.event).collect()
+}
+
+fn candidates(run: &RunDir) -> Vec<CandidateRecord> {
+    events(run)
+        .into_iter()
+        .filter_map(|e| match e {
+            Event::Candidate(r) => Some(r),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Children get better by their place: a mutant of generation g is `0.1 * m`-ish below 1.
+fn improving(key: &str) -> Result<Option<String>, LlmError> {
+    let n: f64 = key.rsplit('/').next().unwrap().parse().unwrap();
+    let g: f64 = key.strip_prefix('g').and_then(|k| k.split('/').next()).map_or(0.0, |g| g.parse().unwrap());
+    Ok(Some(source(&format!("# value {}", 1.0 / (1.0 + g + 0.1 * n)))))
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_search_selects_draws_cges_and_keeps_the_elitist() {
+    let dir = tempfile::tempdir().unwrap();
+    let h = Harness::new();
+    let config = config("");
+    let search = h.search(&config, Scripted::new(improving), new_run(dir.path(), &config));
+    let summary = search.run().await.unwrap();
+    assert_eq!(summary.status, RunStatus::Completed);
+    let run = search.run_dir();
+    let records = candidates(run);
+    assert_eq!(summary.evaluations as usize, records.len());
+    assert!(summary.evaluations >= config.run.budget, "{summary:?}");
+    // The best is the candidate of lowest J, and beats the seed.
+    let best = records.iter().filter(|r| r.summary().is_some()).min_by(|a, b| a.objective().total_cmp(&b.objective()));
+    assert_eq!(summary.best_id, best.unwrap().id);
+    assert!(summary.best_objective.unwrap() < summary.seed_objective.unwrap());
+    // Every generation drew its mutation bases from the archive of bests, with probabilities that sum
+    // to 1, and only from generations that had a best.
+    let draws: Vec<_> = events(run)
+        .into_iter()
+        .filter_map(|e| match e {
+            Event::Cges { generation, archive, probabilities, picks, .. } => {
+                Some((generation, archive, probabilities, picks))
+            }
+            _ => None,
+        })
+        .collect();
+    assert!(!draws.is_empty());
+    for (generation, archive, probabilities, picks) in &draws {
+        assert_eq!(archive.len(), *generation as usize + 1);
+        assert!((probabilities.iter().sum::<f64>() - 1.0).abs() < 1e-9, "{probabilities:?}");
+        assert_eq!(picks.len(), config.mutants());
+        assert!(picks.iter().all(|p| archive.iter().flatten().any(|a| a == p)));
+    }
+    // Crossover children name two parents; mutants one.
+    for r in &records {
+        let parents = match r.origin {
+            Origin::Seed => 0,
+            Origin::Init | Origin::Mutation => 1,
+            Origin::Crossover => 2,
+        };
+        assert_eq!(r.parents.len(), parents, "{r:?}");
+    }
+    // The test part was scored once, for the best.
+    let tests: Vec<_> = events(run).into_iter().filter(|e| matches!(e, Event::Test { .. })).collect();
+    assert_eq!(tests.len(), 1);
+    assert!(summary.test_objective.is_some());
+}
+
+#[tokio::test(start_paused = true)]
+async fn identical_code_runs_once_and_failures_become_failed_individuals() {
+    let dir = tempfile::tempdir().unwrap();
+    let h = Harness::new();
+    let config = config("");
+    let script = |key: &str| match key {
+        "init/0" => Ok(None),
+        "init/1" => Err(LlmError::Exhausted { last: "503 again".into(), spent: Default::default() }),
+        "init/2" => Ok(Some(source("# fail syntax_error"))),
+        // Every other child is one and the same source.
+        _ => Ok(Some(source("# value 0.5\n# sleep 3"))),
+    };
+    let search = h.search(&config, Scripted::new(script), new_run(dir.path(), &config));
+    let summary = search.run().await.unwrap();
+    assert_eq!(summary.status, RunStatus::Completed);
+    for kind in ["no_code", "llm_failed", "syntax_error"] {
+        assert_eq!(summary.failures_by_kind.get(kind), Some(&1), "{kind}: {summary:?}");
+    }
+    // The shared source ran once (plus its test), though many children have it; the others are
+    // marked cached and carry the same figures.
+    let same: Vec<_> = candidates(search.run_dir()).into_iter().filter(|r| r.code_hash.is_some()).collect();
+    let shared: Vec<_> = same.iter().filter(|r| r.summary().is_some_and(|s| s.objective < 1.0)).collect();
+    assert!(shared.len() > 3, "{same:#?}");
+    assert_eq!(shared.iter().filter(|r| !r.cached).count(), 1);
+    assert!(shared.iter().all(|r| r.summary() == shared[0].summary()));
+    assert_eq!(h.fake.runs_of("# value 0.5"), [11, 5], "fitness once, test once");
+}
+
+#[tokio::test(start_paused = true)]
+async fn hopeless_children_are_stopped_on_the_subset_and_never_become_elites() {
+    let dir = tempfile::tempdir().unwrap();
+    let h = Harness::new();
+    let config = config("[evaluator]\nearly_stop_scenes = 4\nearly_stop_factor = 1.5\n");
+    // The initial population is good; every later child is far worse (J 14 against at most 1.4).
+    let script = |key: &str| {
+        Ok(Some(if key.starts_with("init/") {
+            source(&format!("# value 0.{}", key.len() + 1))
+        } else {
+            source("# value 10")
+        }))
+    };
+    let search = h.search(&config, Scripted::new(script), new_run(dir.path(), &config));
+    let summary = search.run().await.unwrap();
+    let records = candidates(search.run_dir());
+    let stopped: Vec<_> =
+        records.iter().filter(|r| r.failure().is_some_and(|f| f.kind == CandidateFailureKind::EarlyStopped)).collect();
+    assert!(!stopped.is_empty());
+    assert!(stopped.iter().all(|r| r.generation > 0 && r.failure().unwrap().message.contains("partial J")));
+    assert!(!stopped.iter().any(|r| r.id == summary.best_id));
+    // The hopeless source ran on the 4-scene subset only; the initial population (no bar yet) on all 11.
+    assert_eq!(h.fake.runs_of("# value 10"), [4]);
+    assert!(h.fake.runs_of("# value 0.").iter().all(|&n| n == 11 || n == 5));
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_resumed_search_takes_every_answer_and_evaluation_from_the_journal() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = config("");
+    let first = Harness::new();
+    let search = first.search(&config, Scripted::new(improving), new_run(dir.path(), &config));
+    let before = search.run().await.unwrap();
+    let path = search.run_dir().path.clone();
+    drop(search);
+    let ran = first.fake.total();
+
+    // Resumed: nothing is asked and nothing runs again but the test (a completed test is kept).
+    let again = Harness::new();
+    let run = RunDir::open(&path, "resume").unwrap().continue_run(&RunManifest::sample(), &[], "resume").unwrap();
+    let search = again.search(&config, Unreachable, run);
+    let after = search.run().await.unwrap();
+    assert_eq!(again.fake.total(), 0, "ran again: {:?}", again.fake.runs.lock().unwrap());
+    assert!(ran > 0);
+    assert!(again.notices.lock().unwrap().iter().all(|n| !n.contains("decides otherwise")));
+    assert_eq!(
+        (after.best_id.as_str(), after.best_objective, after.evaluations, after.test_objective),
+        (before.best_id.as_str(), before.best_objective, before.evaluations, before.test_objective)
+    );
+    assert_eq!(after.invocations, 2);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_permanent_llm_error_raises_the_stop_flag_and_skips_the_test() {
+    let dir = tempfile::tempdir().unwrap();
+    let h = Harness::new();
+    let config = config("");
+    let calls = Arc::new(AtomicUsize::new(0));
+    let counted = calls.clone();
+    let script = move |key: &str| {
+        if key.starts_with("g1/") && counted.fetch_add(1, Ordering::SeqCst) >= 1 {
+            return Err(LlmError::Permanent { status: 401, message: "bad key".into(), hint: "fix it".into() });
+        }
+        improving(key)
+    };
+    let search = h.search(&config, Scripted::new(script), new_run(dir.path(), &config));
+    let summary = search.run().await.unwrap();
+    assert_eq!(summary.status, RunStatus::LlmError);
+    assert!(summary.stop_reason.as_deref().unwrap().contains("bad key"));
+    assert!(h.notices.lock().unwrap().iter().any(|n| n.starts_with("stopping:")));
+    let events = events(search.run_dir());
+    assert!(!events.iter().any(|e| matches!(e, Event::Test { .. })));
+    // No generation after the stop.
+    assert!(!events.iter().any(|e| matches!(e, Event::Generation { generation: 2, .. })));
+    // The failing call is not journaled (a resumed run makes it again), nor any after it.
+    let code_calls =
+        |e: &&Event| matches!(e, Event::Llm { key, .. } if key.starts_with("g1/") && !key.contains("reflect"));
+    assert_eq!(events.iter().filter(code_calls).count(), 1);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_failing_seed_ends_the_search_before_any_call() {
+    let dir = tempfile::tempdir().unwrap();
+    let h = Harness::new();
+    let config = config("");
+    // The variation panics when asked: the seed is scored before any call.
+    let mut search = h.search(&config, Unreachable, new_run(dir.path(), &config));
+    search.seed_code = source("# fail timeout");
+    match search.run().await {
+        Err(EvolveError::SeedFailed(f)) => assert_eq!(f.kind, CandidateFailureKind::Run(FailureKind::Timeout)),
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(h.fake.total(), 1);
+}

@@ -1,0 +1,92 @@
+//! The TrajEvo variation: the prompt templates of `prompts/` filled in, asked of an LLM.
+
+use trajevo_config::Config;
+use trajevo_llm::{ChatRequest, LlmClient, Message};
+
+use super::{Asked, Operator, Pair, Parent, Reply, Variation};
+use crate::prompts::{self, Parents};
+
+/// Prompts + an LLM client. Reflections may go to another model (`[llm.reflector]`).
+pub struct LlmVariation<L> {
+    client: L,
+    model: String,
+    temperature: f64,
+    reflector_model: Option<String>,
+    reflector_temperature: Option<f64>,
+    reflection_max_words: usize,
+    long_term_max_words: usize,
+}
+
+impl<L: LlmClient> LlmVariation<L> {
+    /// The models, temperatures and word limits come from `config`.
+    pub fn new(client: L, config: &Config) -> LlmVariation<L> {
+        let llm = &config.llm;
+        LlmVariation {
+            client,
+            model: llm.model.clone(),
+            temperature: llm.temperature,
+            reflector_model: llm.reflector.as_ref().and_then(|r| r.model.clone()),
+            reflector_temperature: llm.reflector.as_ref().and_then(|r| r.temperature),
+            reflection_max_words: config.evolution.reflection_max_words,
+            long_term_max_words: config.evolution.long_term_max_words,
+        }
+    }
+
+    async fn ask(&self, key: &str, operator: Operator, messages: Vec<Message>) -> Asked {
+        let reflection = operator == Operator::Reflection;
+        let model = self.reflector_model.clone().filter(|_| reflection).unwrap_or_else(|| self.model.clone());
+        let temperature = self.reflector_temperature.filter(|_| reflection).unwrap_or(self.temperature);
+        let request = ChatRequest {
+            key: key.to_string(),
+            label: operator.as_str().to_string(),
+            model: model.clone(),
+            temperature,
+            messages: messages.clone(),
+        };
+        let reply = self.client.chat(request).await.map(Reply::Answer);
+        Asked { model, prompt: messages, reply }
+    }
+}
+
+/// A parent's figures as the prompts show them.
+fn stats(parent: &Parent<'_>) -> String {
+    parent.summary.map(prompts::stats_block).unwrap_or_else(|| "failed".into())
+}
+
+impl<L: LlmClient> Variation for LlmVariation<L> {
+    async fn initial(&self, key: &str, seed: &Parent<'_>) -> Asked {
+        self.ask(key, Operator::Init, prompts::init(seed.code)).await
+    }
+
+    async fn reflect(&self, key: &str, pair: &Pair<'_>) -> Asked {
+        let (worse_stats, better_stats) = (stats(&pair.worse), stats(&pair.better));
+        let parents = Parents {
+            worse_code: pair.worse.code,
+            worse_stats: &worse_stats,
+            better_code: pair.better.code,
+            better_stats: &better_stats,
+        };
+        self.ask(key, Operator::Reflection, prompts::reflection(&parents, self.reflection_max_words)).await
+    }
+
+    async fn crossover(&self, key: &str, pair: &Pair<'_>, hints: Option<&str>) -> Asked {
+        let (worse_stats, better_stats) = (stats(&pair.worse), stats(&pair.better));
+        let parents = Parents {
+            worse_code: pair.worse.code,
+            worse_stats: &worse_stats,
+            better_code: pair.better.code,
+            better_stats: &better_stats,
+        };
+        let messages = prompts::crossover(&parents, hints.unwrap_or("(no hints available)"));
+        self.ask(key, Operator::Crossover, messages).await
+    }
+
+    async fn long_term(&self, key: &str, previous: &str, short_term: &[String]) -> Asked {
+        let messages = prompts::long_term(previous, short_term, self.long_term_max_words);
+        self.ask(key, Operator::Reflection, messages).await
+    }
+
+    async fn mutate(&self, key: &str, long_term: &str, base: &Parent<'_>) -> Asked {
+        self.ask(key, Operator::Mutation, prompts::mutation(long_term, base.code, &stats(base))).await
+    }
+}

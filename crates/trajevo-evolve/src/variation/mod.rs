@@ -1,0 +1,93 @@
+//! Where children come from. The search asks a [`Variation`] in typed calls (an initial individual,
+//! a reflection on a pair, a crossover, a long-term reflection, a mutation) and journals what each
+//! call took ([`Asked`]); it never reads or writes a prompt itself. [`LlmVariation`] renders the
+//! prompts of `prompts/` and asks an [`trajevo_llm::LlmClient`]; [`OfflineVariation`] is the
+//! LLM-free control, which edits the parents' constants in a sandboxed worker. [`AnyVariation`] is
+//! the one a config picks.
+
+use std::future::Future;
+
+use trajevo_llm::{ChatResponse, LlmError, Message};
+use trajevo_metrics::Summary;
+
+pub use any::{AnyLlm, AnyVariation};
+pub use llm::LlmVariation;
+pub use offline::OfflineVariation;
+
+mod any;
+mod llm;
+mod offline;
+
+/// Which step of the search asks (journaled as each `llm` event's `operator`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Operator {
+    Init,
+    Reflection,
+    Crossover,
+    Mutation,
+}
+
+impl Operator {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Operator::Init => "init",
+            Operator::Reflection => "reflection",
+            Operator::Crossover => "crossover",
+            Operator::Mutation => "mutation",
+        }
+    }
+}
+
+/// An individual as a variation sees it: its code and how it scored (`None`: it failed).
+#[derive(Debug, Clone, Copy)]
+pub struct Parent<'a> {
+    pub id: &'a str,
+    pub code: &'a str,
+    pub summary: Option<&'a Summary>,
+}
+
+/// Two parents of a crossover, the worse one first.
+#[derive(Debug, Clone, Copy)]
+pub struct Pair<'a> {
+    pub worse: Parent<'a>,
+    pub better: Parent<'a>,
+}
+
+/// What a variation made.
+#[derive(Debug, Clone)]
+pub enum Reply {
+    /// A model's answer, as it came: its code is still to be found in it.
+    Answer(ChatResponse),
+    /// What a variation without a model made: the source itself (or, for a reflection, the text),
+    /// and the time it took.
+    Made { text: String, latency_s: f64 },
+}
+
+/// One call of a variation: what was asked (journaled) and what came of it.
+#[derive(Debug)]
+pub struct Asked {
+    pub model: String,
+    pub prompt: Vec<Message>,
+    pub reply: Result<Reply, LlmError>,
+}
+
+/// A source of children for the search. `key` is the call's place in the search (`init/3`,
+/// `g2/crossover/7`): a variation that draws at random seeds itself from it, so that a run is the
+/// same whatever order its calls are made in.
+pub trait Variation: Send + Sync {
+    /// A member of the initial population, given the seed heuristic.
+    fn initial(&self, key: &str, seed: &Parent<'_>) -> impl Future<Output = Asked> + Send;
+
+    /// A short-term reflection: why the better parent of `pair` is better (text).
+    fn reflect(&self, key: &str, pair: &Pair<'_>) -> impl Future<Output = Asked> + Send;
+
+    /// A child of `pair`, guided by the reflection on it (`None` when it failed).
+    fn crossover(&self, key: &str, pair: &Pair<'_>, hints: Option<&str>) -> impl Future<Output = Asked> + Send;
+
+    /// The long-term reflection: `previous` updated with this generation's short-term ones (text).
+    fn long_term(&self, key: &str, previous: &str, short_term: &[String]) -> impl Future<Output = Asked> + Send;
+
+    /// A mutant of `base`, guided by the long-term reflection.
+    fn mutate(&self, key: &str, long_term: &str, base: &Parent<'_>) -> impl Future<Output = Asked> + Send;
+}
