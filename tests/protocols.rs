@@ -22,9 +22,9 @@ async fn score(mode: MetricMode, source: &str, split: Split) -> Summary {
     let root = common::data_dir();
     let target = EvalTarget::new(split, Part::Test, load_split(&root, split, Part::Test).unwrap());
     let report = evaluator(mode).evaluate(source, &target).await.unwrap();
-    assert_eq!(report.status, Status::Ok, "{mode} on {split}: {:?}", report.failure);
+    assert_eq!(report.status(), Status::Ok, "{mode} on {split}: {:?}", report.failure());
     assert_eq!(report.metric, mode);
-    report.summary.unwrap()
+    report.outcome.into_summary().unwrap()
 }
 
 fn baseline(name: &str) -> &'static str {

@@ -1,6 +1,8 @@
 //! The vocabulary at the bottom of the crate graph: the words that more than one trajevo-rs crate
 //! uses, defined once. Nothing here does work; it names things.
 
+pub use failure::{Failure, FailureKind, Outcome};
 pub use metric::MetricMode;
 
+mod failure;
 mod metric;
