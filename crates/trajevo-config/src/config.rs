@@ -6,9 +6,25 @@ use trajevo_metrics::MetricMode;
 
 use crate::ConfigError;
 
-/// A whole run. Every section and key is optional except `run.split`; defaults are below.
+/// A config file as the user wrote it (the wire form): every section and key is optional, relative
+/// paths are as written. [`ConfigFile::parse`] validates it; [`Config::resolve`] turns it into the
+/// [`Config`] a run uses. Defaults are below.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
+pub struct ConfigFile {
+    pub run: RunOptions,
+    pub data: DataConfig,
+    pub evolution: EvolutionConfig,
+    pub evaluator: EvaluatorConfig,
+    pub llm: LlmConfig,
+}
+
+/// A resolved run config: validated, `run.split` set, and every path absolute (the input paths
+/// `data.dir`, `evolution.seed_heuristic` and `evaluator.cache_dir` were relative to the config's
+/// folder, `run.output_dir` to the working directory). A path still `None` takes its documented
+/// default where it is used. This is what a run folder's `config.toml` and `manifest.json` record.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "ConfigFile")]
 pub struct Config {
     pub run: RunConfig,
     pub data: DataConfig,
@@ -17,8 +33,20 @@ pub struct Config {
     pub llm: LlmConfig,
 }
 
+/// `[run]` as written: `split` is the one key without a default.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
+pub struct RunOptions {
+    pub name: String,
+    pub output_dir: PathBuf,
+    pub seed: u64,
+    pub budget: u32,
+    pub split: Option<Split>,
+}
+
+/// `[run]`, resolved.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct RunConfig {
     /// Prefix of the run folder `<output_dir>/<name>-<timestamp>`.
     pub name: String,
@@ -29,7 +57,7 @@ pub struct RunConfig {
     pub budget: u32,
     /// The held-out ETH-UCY split: fitness comes from its train (or val) part, its test part is scored
     /// once at the end.
-    pub split: Option<Split>,
+    pub split: Split,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -186,9 +214,9 @@ pub struct MockConfig {
     pub rate_no_code: f64,
 }
 
-impl Default for RunConfig {
+impl Default for RunOptions {
     fn default() -> Self {
-        RunConfig { name: "trajevo".into(), output_dir: "runs".into(), seed: 0, budget: 50, split: None }
+        RunOptions { name: "trajevo".into(), output_dir: "runs".into(), seed: 0, budget: 50, split: None }
     }
 }
 
@@ -275,29 +303,11 @@ impl Default for MockConfig {
     }
 }
 
-impl Config {
-    /// Reads, parses and validates a config file.
-    pub fn load(path: &Path) -> Result<Config, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.into(), source })?;
-        Config::parse(&text, path)
-    }
-
-    /// Parses and validates TOML text; `path` is for messages.
-    pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
-        let config: Config =
-            toml::from_str(text).map_err(|e| ConfigError::Parse { path: path.into(), message: e.to_string() })?;
-        config.validate().map_err(|(key, message)| ConfigError::Invalid {
-            path: path.into(),
-            line: line_of(text, &key),
-            key,
-            message,
-        })?;
-        Ok(config)
-    }
-
-    /// The resolved config, as TOML (what a run directory records).
-    pub fn to_toml(&self) -> String {
-        toml::to_string_pretty(self).expect("config serialises")
+impl ConfigFile {
+    /// Parses TOML text (unknown keys and wrong types are errors, with their line); `path` is for
+    /// messages. Nothing is validated yet: [`Config::resolve`] does.
+    pub fn from_toml(text: &str, path: &Path) -> Result<ConfigFile, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::Parse { path: path.into(), message: e.to_string() })
     }
 
     /// Every rule a config must satisfy: `Err((key, what is wrong))`.
@@ -466,14 +476,94 @@ impl Config {
         }
         Ok(())
     }
+}
+
+impl Config {
+    /// Reads, parses, validates and resolves a config file; its relative input paths are relative to
+    /// its folder.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        Config::load_relative_to(path, path.parent().unwrap_or(Path::new("")))
+    }
+
+    /// [`Config::load`] with relative input paths taken from `config_dir` (a run folder's recorded
+    /// `config.toml` has absolute paths; one written before configs were resolved has paths relative
+    /// to the working directory, which `Path::new("")` keeps).
+    pub fn load_relative_to(path: &Path, config_dir: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.into(), source })?;
+        Config::parse_relative_to(&text, path, config_dir)
+    }
+
+    /// Parses, validates and resolves TOML text, relative to `path`'s folder; `path` is for messages.
+    pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
+        Config::parse_relative_to(text, path, path.parent().unwrap_or(Path::new("")))
+    }
+
+    /// [`Config::parse`] relative to `config_dir`.
+    pub fn parse_relative_to(text: &str, path: &Path, config_dir: &Path) -> Result<Config, ConfigError> {
+        let file = ConfigFile::from_toml(text, path)?;
+        Config::resolve(file, config_dir).map_err(|(key, message)| ConfigError::Invalid {
+            path: path.into(),
+            line: line_of(text, &key),
+            key,
+            message,
+        })
+    }
+
+    /// The one way from what the user wrote to what a run uses: validates `file` (`Err((key, what is
+    /// wrong))`), then makes `run.split` required and every path absolute: `data.dir`,
+    /// `evolution.seed_heuristic` and `evaluator.cache_dir` relative to `config_dir`, `run.output_dir`
+    /// relative to the working directory (where a `--output-dir` would be). Resolving a resolved config
+    /// again changes nothing, so a config written by [`Config::to_toml`] (a sweep point's `run.toml`, a
+    /// run folder's `config.toml`) means the same wherever it is read from.
+    pub fn resolve(file: ConfigFile, config_dir: &Path) -> Result<Config, (String, String)> {
+        file.validate()?;
+        let config = Config::try_from(file).map_err(|message| ("run.split".to_string(), message))?;
+        Ok(config.relative_to(config_dir))
+    }
+
+    /// Every relative path made absolute: input paths against `config_dir`, `run.output_dir` against
+    /// the working directory. Absolute paths are left as they are.
+    pub fn relative_to(mut self, config_dir: &Path) -> Config {
+        fn absolute(path: &Path) -> PathBuf {
+            // Fails only for an empty path (or no working directory): then it stays as written.
+            std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf())
+        }
+        for input in [&mut self.data.dir, &mut self.evolution.seed_heuristic, &mut self.evaluator.cache_dir]
+            .into_iter()
+            .flatten()
+        {
+            *input = absolute(&config_dir.join(&*input));
+        }
+        self.run.output_dir = absolute(&self.run.output_dir);
+        self
+    }
+
+    /// The resolved config, as TOML (what a run directory records).
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("config serialises")
+    }
 
     pub fn split(&self) -> Split {
-        self.run.split.expect("validated")
+        self.run.split
     }
 
     /// Mutants per generation.
     pub fn mutants(&self) -> usize {
         (self.evolution.mutation_rate * self.evolution.pop_size as f64).round() as usize
+    }
+}
+
+/// A recorded config as it was written (a manifest's, a run folder's): only `run.split` is required;
+/// paths are taken as recorded. [`Config::resolve`] is the way from a user's file.
+impl TryFrom<ConfigFile> for Config {
+    type Error = String;
+
+    fn try_from(file: ConfigFile) -> Result<Config, String> {
+        let ConfigFile { run, data, evolution, evaluator, llm } = file;
+        let split =
+            run.split.ok_or("is required: the held-out split (eth, hotel, univ, zara1 or zara2)".to_string())?;
+        let run = RunConfig { name: run.name, output_dir: run.output_dir, seed: run.seed, budget: run.budget, split };
+        Ok(Config { run, data, evolution, evaluator, llm })
     }
 }
 
@@ -572,6 +662,31 @@ mod tests {
             .unwrap();
         let again = parse(&c.to_toml()).unwrap();
         assert_eq!(c, again);
+    }
+
+    #[test]
+    fn relative_paths_are_resolved_once_against_the_config_folder() {
+        let text = "[run]\nsplit = \"eth\"\noutput_dir = \"out\"\n[data]\ndir = \"../data\"\n\
+                    [evolution]\nseed_heuristic = \"seed.py\"\n[evaluator]\ncache_dir = \"/abs/cache\"\n";
+        let c = Config::parse(text, Path::new("/configs/c.toml")).unwrap();
+        assert_eq!(c.data.dir.as_deref(), Some(Path::new("/configs/../data")));
+        assert_eq!(c.evolution.seed_heuristic.as_deref(), Some(Path::new("/configs/seed.py")));
+        assert_eq!(c.evaluator.cache_dir.as_deref(), Some(Path::new("/abs/cache")));
+        // The output folder is where the command was given, like --output-dir.
+        assert_eq!(c.run.output_dir, std::env::current_dir().unwrap().join("out"));
+        // What a run (or a sweep point) records means the same read from anywhere.
+        let again = Config::parse(&c.to_toml(), Path::new("/elsewhere/run.toml")).unwrap();
+        assert_eq!(again, c);
+    }
+
+    #[test]
+    fn a_recorded_config_needs_its_split() {
+        let file = ConfigFile::from_toml("[run]\nbudget = 20\n", Path::new("c.toml")).unwrap();
+        assert!(Config::try_from(file.clone()).is_err());
+        let err = Config::resolve(file, Path::new("")).unwrap_err();
+        assert_eq!(err.0, "run.split");
+        let recorded: Config = toml::from_str("[run]\nsplit = \"univ\"\noutput_dir = \"runs\"\n").unwrap();
+        assert_eq!((recorded.split(), recorded.run.output_dir.as_path()), (Split::Univ, Path::new("runs")));
     }
 
     #[test]

@@ -1,13 +1,15 @@
 //! The configuration of a run: one TOML file, sections `[run]`, `[data]`, `[evolution]`,
 //! `[evaluator]`, `[llm]` (with `[llm.reflector]` and `[llm.mock]`).
 //!
-//! [`Config`] is the serde struct (unknown keys are errors); every default lives in the `Default`
-//! impls of `config.rs`. [`Config::load`] reads, parses and [`Config::validate`]s a file once at
-//! start-up; a [`ConfigError`] names the file, the key and its line.
+//! Two forms, like options and settings: [`ConfigFile`] is what the user writes (serde, unknown keys
+//! are errors, every key optional, paths as written); [`Config`] is what a run uses, made by the one
+//! [`Config::resolve`]: validated, `run.split` required, every path absolute. Every default lives in
+//! the `Default` impls of `config.rs`. [`Config::load`] reads, parses, validates and resolves a file
+//! once at start-up; a [`ConfigError`] names the file, the key and its line.
 
 pub use config::{
-    CommandConfig, Config, DataConfig, EvaluatorConfig, EvolutionConfig, LlmConfig, MockConfig, Provider,
-    ReflectorConfig, RunConfig,
+    CommandConfig, Config, ConfigFile, DataConfig, EvaluatorConfig, EvolutionConfig, LlmConfig, MockConfig, Provider,
+    ReflectorConfig, RunConfig, RunOptions,
 };
 pub use error::ConfigError;
 

@@ -5,7 +5,8 @@
 //! answers ([`extract_code`]), evaluates each child as soon as it arrives, selects parents and draws
 //! CGES bases with its own seeded [`Rng`], journals every call and candidate ([`Event`]), and ends
 //! with a [`RunSummary`] computed from the whole journal. A run folder has one writer ([`FolderLock`]),
-//! a [`RunManifest`] that a resume checks, and a journal whose lines are hash-chained ([`Journal`]).
+//! a [`RunManifest`] that a resume checks, and a journal whose lines are hash-chained ([`Journal`]);
+//! [`RunRecord`] reads a whole folder back, typed.
 //! Resuming is replaying the journal ([`Replay`]); [`plan`] tells what a budget
 //! implies, [`fitness_scenes`] builds the (optionally subsampled) fitness set. [`AnyLlm`] is the
 //! provider a config picks; [`OfflineClient`] is the LLM-free control.
@@ -21,6 +22,7 @@ pub use lock::{FolderLock, Holder, LOCK_FILE};
 pub use manifest::{Comparison, RunManifest};
 pub use offline::OfflineClient;
 pub use plan::{Plan, plan};
+pub use record::{BEST_FILE, CONFIG_FILE, RunRecord, SUMMARY_FILE};
 pub use rng::Rng;
 pub use search::{Individual, Progress, Search};
 pub use select::{cges_probabilities, select_pairs};
@@ -35,6 +37,7 @@ mod manifest;
 mod offline;
 mod plan;
 mod prompts;
+mod record;
 mod rng;
 mod search;
 mod select;

@@ -122,7 +122,11 @@ impl RunManifest {
         let mut change = |what: &str, was: &dyn std::fmt::Display, is: &dyn std::fmt::Display| {
             c.changes.push(format!("{what}: {was} → {is}"))
         };
-        let (was, is) = (flatten(&self.config), flatten(&now.config));
+        // A manifest written before configs were resolved records paths as written, relative to the
+        // working directory: read so, an old run still compares equal to itself (resolved paths are left
+        // as they are).
+        let resolved = |c: &Config| c.clone().relative_to(Path::new(""));
+        let (was, is) = (flatten(&resolved(&self.config)), flatten(&resolved(&now.config)));
         for key in was.keys().chain(is.keys().filter(|k| !was.contains_key(*k))) {
             let (a, b) =
                 (was.get(key).map_or("(absent)", String::as_str), is.get(key).map_or("(absent)", String::as_str));
@@ -266,6 +270,14 @@ mod tests {
         ] {
             assert!(text.contains(what), "{what} not in:\n{text}");
         }
+        // A manifest of a run made before configs were resolved: its paths are as written.
+        let mut old = a.clone();
+        old.config.run.output_dir = "runs".into();
+        let mut now = a.clone();
+        now.config.run.output_dir = std::env::current_dir().unwrap().join("runs");
+        assert_eq!(old.compare(&now), Comparison::default());
+        now.config.run.output_dir = "/elsewhere/runs".into();
+        assert_eq!(old.compare(&now).changes.len(), 1);
         let mut moved = a.clone();
         moved.data.dir = "/elsewhere".into();
         let c = a.compare(&moved);

@@ -362,6 +362,11 @@ pub enum EvolveError {
         .path.display(), .changes.join("\n  "), .path.display()
     )]
     Changed { path: PathBuf, changes: Vec<String> },
+    /// A file of the run folder is there but does not read as what it should be.
+    #[error("{path} is not readable: {message}")]
+    Unreadable { path: PathBuf, message: String },
+    #[error(transparent)]
+    Config(#[from] trajevo_config::ConfigError),
     #[error(transparent)]
     Eval(#[from] trajevo_eval::EvalError),
     #[error(transparent)]

@@ -50,20 +50,10 @@ impl Stops {
 
 pub(crate) async fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let stops = Stops::listen()?;
+    // Relative paths in a config are relative to the config file (`Config::resolve`).
     let mut config = Config::load(&args.config).map_err(|e| usage(e.to_string()))?;
     if let Some(dir) = &args.output_dir {
-        config.run.output_dir = dir.clone();
-    }
-    // Relative paths in a config are relative to the config file.
-    let base = args.config.parent().map(Path::to_path_buf).unwrap_or_default();
-    if let Some(seed) = &config.evolution.seed_heuristic {
-        config.evolution.seed_heuristic = Some(base.join(seed));
-    }
-    if let Some(dir) = &config.data.dir {
-        config.data.dir = Some(base.join(dir));
-    }
-    if let Some(dir) = &config.evaluator.cache_dir {
-        config.evaluator.cache_dir = Some(base.join(dir));
+        config.run.output_dir = std::path::absolute(dir).unwrap_or_else(|_| dir.clone());
     }
     if args.dry_run {
         print!("{}", dry_run(&config));
@@ -96,7 +86,10 @@ pub(crate) async fn resume(args: ResumeArgs) -> anyhow::Result<ExitCode> {
         );
         return Ok(ExitCode::SUCCESS);
     }
-    let config = Config::load(&existing.path.join("config.toml")).map_err(|e| usage(e.to_string()))?;
+    // A recorded config is resolved; one recorded before configs were has paths relative to the working
+    // directory, as they were read then.
+    let config = Config::load_relative_to(&existing.path.join("config.toml"), Path::new(""))
+        .map_err(|e| usage(e.to_string()))?;
     let seed_code = seed_code(&config)?;
     let (root, fitness, test) = targets(&config)?;
     let current = RunManifest::new(&config, &root, &fitness, &test, &seed_code)?;

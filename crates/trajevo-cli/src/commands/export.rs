@@ -6,7 +6,6 @@ use anyhow::Context;
 use serde_json::json;
 use trajevo_data::{Part, Split};
 use trajevo_eval::{EvalTarget, Evaluator};
-use trajevo_evolve::RunSummary;
 use trajevo_python::{ExecutorConfig, ForkServer, Limits};
 
 use crate::ExitCode;
@@ -14,19 +13,10 @@ use crate::exit::{CANDIDATE_FAILED, usage};
 use crate::render;
 
 pub(crate) fn export(run_dir: &Path, out: Option<PathBuf>) -> anyhow::Result<ExitCode> {
-    let read = |name: &str| {
-        std::fs::read_to_string(run_dir.join(name)).map_err(|e| {
-            usage(format!("{}: {e} (is this a finished `trajevo-rs run` folder?)", run_dir.join(name).display()))
-        })
-    };
-    let summary: RunSummary = serde_json::from_str(&read("summary.json")?).context("summary.json is not readable")?;
-    let config = read("config.toml")?;
-    let code = read("best.py")?;
-    let rng_seed = config
-        .lines()
-        .skip_while(|l| l.trim() != "[evaluator]")
-        .find_map(|l| l.trim().strip_prefix("rng_seed = ").map(str::to_string))
-        .unwrap_or_else(|| "3".into());
+    let record = super::run_record(run_dir)?;
+    let summary = super::finished_summary(&record)?;
+    let code = super::best_code(&record)?;
+    let rng_seed = record.config.evaluator.rng_seed;
     let f = |v: Option<f64>| v.map(|v| format!("{v:.4}")).unwrap_or_else(|| "not measured".into());
     let header = format!(
         "\"\"\"Trajectory-prediction heuristic evolved by trajevo-rs {version}.\n\n\

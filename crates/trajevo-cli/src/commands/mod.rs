@@ -3,6 +3,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use trajevo_eval::Evaluator;
+use trajevo_evolve::{RunRecord, RunSummary};
 use trajevo_python::{ExecutorConfig, ForkServer, Limits};
 
 use crate::ExitCode;
@@ -35,6 +36,24 @@ pub(crate) async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             export::time(&file, split, part, &data_dir(&data), json).await
         }
     }
+}
+
+/// A run folder for `report` and `export`, read through [`RunRecord`].
+pub(crate) fn run_record(dir: &std::path::Path) -> anyhow::Result<RunRecord> {
+    Ok(RunRecord::load(dir)?)
+}
+
+/// The summary of a run folder that has one.
+pub(crate) fn finished_summary(record: &RunRecord) -> anyhow::Result<&RunSummary> {
+    record.summary.as_ref().ok_or_else(|| {
+        let path = record.path.join(trajevo_evolve::SUMMARY_FILE);
+        usage(format!("{}: not there yet (is this a finished `trajevo-rs run` folder?)", path.display()))
+    })
+}
+
+/// The final best's code of a run folder that has one.
+pub(crate) fn best_code(record: &RunRecord) -> anyhow::Result<String> {
+    record.best_code().map_err(|e| usage(format!("{e} (is this a finished `trajevo-rs run` folder?)")))
 }
 
 /// `--data-dir`, else `$TRAJEVO_DATA`, else the `data/` folder of the checkout this binary was built in.

@@ -1,20 +1,23 @@
 //! `report RUN_DIR`: gathers what the report shows and writes `report.html`.
 
-use std::collections::HashSet;
 use std::path::Path;
 use std::sync::Arc;
 
 use anyhow::Context;
 use trajevo_data::{Part, SceneSet};
 use trajevo_eval::{BASELINES, EvalTarget};
-use trajevo_evolve::RunSummary;
+use trajevo_evolve::{CandidateRecord, Origin};
 use trajevo_metrics::{MetricMode, score_batch};
 use trajevo_python::{CandidateExecutor, Limits, ObsBatch, SAMPLES};
 use trajevo_report::{Figure, Point, Report, SceneView, render};
 
 use crate::ExitCode;
 use crate::cli::DataDirArg;
-use crate::exit::usage;
+
+/// An origin as the journal spells it.
+fn origin_name(origin: Origin) -> String {
+    serde_json::to_value(origin).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default()
+}
 
 /// A J, or "-" when there is none yet.
 fn j(value: Option<f64>) -> String {
@@ -22,39 +25,26 @@ fn j(value: Option<f64>) -> String {
 }
 
 pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<ExitCode> {
-    let read = |name: &str| {
-        std::fs::read_to_string(run_dir.join(name)).map_err(|e| {
-            usage(format!("{}: {e} (is this a finished `trajevo-rs run` folder?)", run_dir.join(name).display()))
-        })
-    };
-    let summary: RunSummary = serde_json::from_str(&read("summary.json")?).context("summary.json is not readable")?;
-    let config = trajevo_config::Config::load(&run_dir.join("config.toml")).map_err(|e| usage(e.to_string()))?;
-    let best_code = read("best.py")?;
-    let events: Vec<serde_json::Value> =
-        read("events.jsonl")?.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
-
-    let picks: HashSet<String> = events
-        .iter()
-        .filter(|e| e["event"] == "cges")
-        .flat_map(|e| e["picks"].as_array().cloned().unwrap_or_default())
-        .filter_map(|p| p.as_str().map(str::to_string))
-        .collect();
-    let candidates: Vec<&serde_json::Value> = events.iter().filter(|e| e["event"] == "candidate").collect();
+    let record = super::run_record(run_dir)?;
+    let (config, summary) = (&record.config, super::finished_summary(&record)?);
+    let best_code = super::best_code(&record)?;
+    let picks = record.cges_picks();
+    let candidates: Vec<&CandidateRecord> = record.candidates().collect();
     let points = candidates
         .iter()
         .map(|c| Point {
-            id: c["id"].as_str().unwrap_or("").to_string(),
-            origin: c["origin"].as_str().unwrap_or("").to_string(),
-            objective: c["summary"]["objective"].as_f64(),
-            cges_pick: picks.contains(c["id"].as_str().unwrap_or("")),
+            id: c.id.clone(),
+            origin: origin_name(c.origin),
+            objective: c.summary.as_ref().map(|s| s.objective),
+            cges_pick: picks.contains(c.id.as_str()),
         })
         .collect();
     let counts = |id: &str| -> Vec<u64> {
         candidates
             .iter()
-            .find(|c| c["id"] == id)
-            .and_then(|c| c["summary"]["best_index_counts"].as_array().cloned())
-            .map(|a| a.iter().filter_map(|v| v.as_u64()).collect())
+            .find(|c| c.id == id)
+            .and_then(|c| c.summary.as_ref())
+            .map(|s| s.best_index_counts.clone())
             .unwrap_or_default()
     };
 

@@ -8,7 +8,7 @@ use serde_json::json;
 use trajevo_config::Config;
 use trajevo_data::{Part, Split};
 use trajevo_eval::{BASELINES, EvalTarget};
-use trajevo_evolve::RunSummary;
+use trajevo_evolve::{RunRecord, RunSummary};
 use trajevo_metrics::MetricMode;
 
 use crate::ExitCode;
@@ -19,6 +19,8 @@ use crate::render;
 const TABLE_BASELINES: [&str; 3] = ["CVM", "CVM-S", "LinReg"];
 
 pub(crate) async fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
+    // Resolved once: every path in it is absolute, so the run.toml written for each point means the same
+    // in the point's folder.
     let base = Config::load(&args.config).map_err(|e| usage(e.to_string()))?;
     if args.splits.contains(&Split::Sdd) {
         return Err(usage("--splits: sdd is never trained on (every sweep tests on it)"));
@@ -26,7 +28,6 @@ pub(crate) async fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
     if args.seeds.is_empty() || args.parallel == 0 {
         return Err(usage("--seeds needs at least one seed and --parallel at least 1"));
     }
-    let config_dir = args.config.parent().map(Path::to_path_buf).unwrap_or_default();
     let folder =
         args.output_dir.clone().unwrap_or_else(|| base.run.output_dir.join(format!("sweep-{}", base.run.name)));
     std::fs::create_dir_all(&folder).with_context(|| format!("cannot create {}", folder.display()))?;
@@ -44,9 +45,9 @@ pub(crate) async fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
     );
 
     let jobs = points.iter().map(|&(split, seed)| {
-        let (base, folder, config_dir) = (base.clone(), folder.clone(), config_dir.clone());
+        let (base, folder) = (base.clone(), folder.clone());
         async move {
-            let result = one_run(base, &folder, &config_dir, split, seed, per_run_llm, per_run_workers).await;
+            let result = one_run(base, &folder, split, seed, per_run_llm, per_run_workers).await;
             match &result {
                 Ok(s) => eprintln!(
                     "  {split} seed {seed}: {} (best J {})",
@@ -67,7 +68,7 @@ pub(crate) async fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
     }
 
     // Baselines and every best on SDD, which no run ever saw.
-    let root = super::resolve_data_dir(base.data.dir.clone().map(|d| config_dir.join(d)));
+    let root = super::resolve_data_dir(base.data.dir.clone());
     let evaluator = super::build_evaluator(super::cores(), 120.0, 4096, base.evaluator.rng_seed, MetricMode::Joint)?;
     let sdd = EvalTarget::new(Split::Sdd, Part::Test, trajevo_data::load_split(&root, Split::Sdd, Part::Test)?);
     let mut baseline_rows = Vec::new();
@@ -90,7 +91,7 @@ pub(crate) async fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
             if let (Some(a), Some(f)) = (summary.test_min_ade, summary.test_min_fde) {
                 figures.push((a, f));
             }
-            let code = std::fs::read_to_string(Path::new(&summary.run_dir).join("best.py"))?;
+            let code = RunRecord::load(Path::new(&summary.run_dir))?.best_code()?;
             if let Some(x) = evaluator.evaluate(&code, &sdd).await?.summary {
                 evolved_sdd.push((x.min_ade, x.min_fde));
             }
@@ -125,7 +126,6 @@ pub(crate) async fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
 async fn one_run(
     mut config: Config,
     folder: &Path,
-    config_dir: &Path,
     split: Split,
     seed: u64,
     llm: usize,
@@ -134,9 +134,9 @@ async fn one_run(
     let point = folder.join(format!("{split}-s{seed}"));
     std::fs::create_dir_all(&point)?;
     let existing = run_folder(&point)?;
-    if let Some(run) = &existing {
-        if let Some(s) = summary_of(run).filter(|s| s.status == "completed" || s.status == "cost_cap") {
-            return Ok(s);
+    if let Some(record) = existing.as_deref().and_then(|run| RunRecord::load(run).ok()) {
+        if record.is_finished() {
+            return Ok(record.summary.expect("a finished run has a summary"));
         }
     }
     let exe = std::env::current_exe()?;
@@ -147,15 +147,12 @@ async fn one_run(
             cmd.arg("resume").arg(run);
         }
         None => {
-            config.run.split = Some(split);
+            config.run.split = split;
             config.run.seed = seed;
             config.llm.mock.seed = seed;
             config.run.name = format!("{split}-s{seed}");
             config.llm.max_concurrency = llm;
             config.evaluator.workers = Some(workers);
-            if let Some(s) = &config.evolution.seed_heuristic {
-                config.evolution.seed_heuristic = Some(config_dir.join(s));
-            }
             let cfg = point.join("run.toml");
             std::fs::write(&cfg, config.to_toml())?;
             cmd.arg("run").arg(&cfg).arg("--output-dir").arg(&point);
@@ -163,9 +160,10 @@ async fn one_run(
     }
     let status = cmd.stdout(log.try_clone()?).stderr(log).kill_on_drop(true).status().await?;
     let run = run_folder(&point)?.context("no run folder")?;
-    match summary_of(&run) {
-        // A best that failed its test part is a result too (without test figures); a rerun tries again.
-        Some(s) if status.success() || s.status == "test_failed" => Ok(s),
+    // A best that failed its test part is a result too (without test figures); a rerun tries again.
+    let record = RunRecord::load(&run).ok().filter(|r| status.success() || r.test_failed());
+    match record.and_then(|r| r.summary) {
+        Some(summary) => Ok(summary),
         _ => anyhow::bail!("the run exited with {status}; see {}", point.join("log.txt").display()),
     }
 }
@@ -175,10 +173,6 @@ fn run_folder(point: &Path) -> std::io::Result<Option<std::path::PathBuf>> {
     Ok(std::fs::read_dir(point)?.flatten().map(|e| e.path()).find(|p| {
         p.join("config.toml").is_file() && !p.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.'))
     }))
-}
-
-fn summary_of(run: &Path) -> Option<RunSummary> {
-    serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).ok()?).ok()
 }
 
 type Row = (String, Vec<(Split, Vec<(f64, f64)>)>, Vec<(f64, f64)>);
