@@ -15,8 +15,10 @@ b"F" / b"T" + 4-byte little-endian length + JSON for a failure or a transform re
 Messages from the worker (on `go_fd`): a 4-byte little-endian round number; 0xFFFFFFFF ends the run.
 
 Buffer layout (`io`, float32 view): [0] scenes in the round n, [1..1+n] agents per scene (as uint32),
-then, from `obs_at` (in floats), the round's observations [sum(agents), 8, 2], and from `pred_at` the
-round's predictions, scene after scene, each [k, agents, 12, 2].
+then, from `obs_at` (in floats), the round's observations [sum(agents), obs_len, coords], and from
+`pred_at` the round's predictions, scene after scene, each [k, agents, fut_len, coords]. The shape
+(obs_len, fut_len, coords) and k come with the call to `run`, from the Rust side (trajevo-types), so
+this file has no copy of them.
 """
 
 import builtins
@@ -31,8 +33,6 @@ import numpy as np
 from numpy import asarray, copyto, frombuffer
 from numpy.random import seed as _seed
 
-OBS_LEN = 8
-FUT_LEN = 12
 ENTRY = "predict_trajectory"
 _MAX_MESSAGE = 4000
 _END = 0xFFFFFFFF
@@ -85,9 +85,9 @@ def load(source, entry=ENTRY):
     raise _Failure("no_function", f"the code defines no function {entry}(trajectory); top-level functions: {found}")
 
 
-def _store(result, out, n, k):
-    """Checks the candidate's result and writes it, as float32, into `out` ([k, n, 12, 2])."""
-    expected = f"an array of shape ({k}, {n}, {FUT_LEN}, 2) for {n} agents"
+def _store(result, out, n, k, fut_len, coords):
+    """Checks the candidate's result and writes it, as float32, into `out` ([k, n, fut_len, coords])."""
+    expected = f"an array of shape ({k}, {n}, {fut_len}, {coords}) for {n} agents"
     if result is None:
         raise _Failure("bad_output", f"expected {expected}, got None")
     try:
@@ -96,7 +96,7 @@ def _store(result, out, n, k):
         raise _Failure("bad_output", f"expected {expected}, got {_describe(result)} ({err})") from None
     if array.dtype.kind not in "fiu":
         raise _Failure("bad_output", f"expected {expected} of floats, got {_describe(array)}")
-    if array.shape != (k, n, FUT_LEN, 2):
+    if array.shape != (k, n, fut_len, coords):
         raise _Failure("bad_output", f"expected {expected}, got {_describe(array)}")
     # Finiteness is the worker's to check (in Rust, on what was committed), with the position.
     copyto(out, array, casting="unsafe")
@@ -122,8 +122,10 @@ def _recv(fd, n):
     return data
 
 
-def run(source, entry, rng_seed, k, io, obs_at, pred_at, go_fd, done_fd, workdir):
+def run(source, entry, rng_seed, k, shape, io, obs_at, pred_at, go_fd, done_fd, workdir):
     """Runs the candidate over the rounds the worker sends; returns when the worker ends the run.
+
+    `k` futures per scene, each of `shape` = (observed frames, predicted frames, coordinates).
 
     The RNG is reset with `rng_seed` before every scene's call, as the reference does; `scene` in
     messages is the position in the round's delivery order (the worker adds the split's scene index).
@@ -131,6 +133,8 @@ def run(source, entry, rng_seed, k, io, obs_at, pred_at, go_fd, done_fd, workdir
     os.environ["HOME"] = workdir
     os.environ["TMPDIR"] = workdir
     scene = None
+    obs_len, fut_len, coords = shape
+    obs_floats, fut_floats = obs_len * coords, fut_len * coords
     try:
         fn = load(source, entry)
         _send(done_fd, b"R")
@@ -146,13 +150,13 @@ def run(source, entry, rng_seed, k, io, obs_at, pred_at, go_fd, done_fd, workdir
             pred_off = pred_at
             for i, a in enumerate(agents):
                 scene = i
-                trajectory = buf[obs_off : obs_off + a * OBS_LEN * 2].reshape(a, OBS_LEN, 2).copy()
-                target = buf[pred_off : pred_off + k * a * FUT_LEN * 2].reshape(k, a, FUT_LEN, 2)
+                trajectory = buf[obs_off : obs_off + a * obs_floats].reshape(a, obs_len, coords).copy()
+                target = buf[pred_off : pred_off + k * a * fut_floats].reshape(k, a, fut_len, coords)
                 _seed(rng_seed)
                 result = fn(trajectory)
-                _store(result, target, a, k)
-                obs_off += a * OBS_LEN * 2
-                pred_off += k * a * FUT_LEN * 2
+                _store(result, target, a, k, fut_len, coords)
+                obs_off += a * obs_floats
+                pred_off += k * a * fut_floats
             scene = None
             _send(done_fd, b"C")
     except _Failure as failure:

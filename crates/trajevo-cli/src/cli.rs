@@ -3,6 +3,7 @@ use std::path::PathBuf;
 use clap::{Args, Parser, Subcommand};
 use trajevo_data::{Part, Split};
 use trajevo_metrics::MetricMode;
+use trajevo_types::defaults;
 
 #[derive(Debug, Parser)]
 #[command(name = "trajevo-rs", version, about = "Discover trajectory-prediction heuristics with LLM-driven evolution")]
@@ -114,6 +115,11 @@ pub(crate) struct ResumeArgs {
     pub allow_changed: bool,
 }
 
+/// The mock's defaults, which its flags share with `[llm.mock]`.
+fn mock() -> trajevo_config::MockConfig {
+    trajevo_config::MockConfig::default()
+}
+
 /// Every fault of the mock has a flag (`[llm.mock]` has the same names); rates are shares of requests
 /// (0 to 1), drawn independently per request from the seed.
 #[derive(Debug, Args)]
@@ -122,40 +128,40 @@ pub(crate) struct MockArgs {
     #[arg(long, default_value_t = 8000)]
     pub port: u16,
     /// Seed of the answers and of the fault draws.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = mock().seed)]
     pub seed: u64,
     /// Delay before every answer, milliseconds.
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, default_value_t = mock().latency_ms)]
     pub latency_ms: u64,
     /// Share answered 429; half of those carry `Retry-After: <--retry-after-s>`, half none.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = mock().rate_429)]
     pub rate_429: f64,
     /// `Retry-After` seconds on half of the 429s; negative: never sent.
-    #[arg(long, default_value_t = 1, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = mock().retry_after_s, allow_negative_numbers = true)]
     pub retry_after_s: i64,
     /// Share answered 500, 502 and 503 (in turn).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = mock().rate_500)]
     pub rate_500: f64,
     /// Share delayed by --slow-ms (a timeout when that exceeds the client's limit).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = mock().rate_slow)]
     pub rate_slow: f64,
     /// Delay of the slow answers, milliseconds.
-    #[arg(long, default_value_t = 2000)]
+    #[arg(long, default_value_t = mock().slow_ms)]
     pub slow_ms: u64,
     /// Share of truncated (malformed) JSON bodies.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = mock().rate_malformed)]
     pub rate_malformed: f64,
     /// Share whose connection drops in the middle of the body.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = mock().rate_reset)]
     pub rate_reset: f64,
     /// Share answered with `"choices": []`.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = mock().rate_empty_choices)]
     pub rate_empty_choices: f64,
     /// Share answered with a 2 MiB body.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = mock().rate_oversize)]
     pub rate_oversize: f64,
     /// Share of code prompts answered without code.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = mock().rate_no_code)]
     pub rate_no_code: f64,
 }
 
@@ -172,13 +178,13 @@ pub(crate) struct EvaluatorArgs {
     #[arg(long, default_value = "joint", value_parser = parse_metric)]
     pub metric: MetricMode,
     /// numpy's global RNG is reset to this before every scene (the reference uses 3).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = defaults::RNG_SEED)]
     pub seed: u32,
     /// Wall-clock limit per candidate and split, seconds [default: 20 for eval, 120 for baselines].
     #[arg(long, value_name = "SECONDS")]
     pub timeout_s: Option<f64>,
     /// Address-space cap per candidate, MiB.
-    #[arg(long, default_value_t = 4096, value_name = "MIB")]
+    #[arg(long, default_value_t = defaults::MEMORY_MB, value_name = "MIB")]
     pub memory_mb: u64,
     /// Workers (default: one per core; `eval` splits its candidate's scenes across them).
     #[arg(long)]
@@ -237,13 +243,62 @@ pub(crate) enum DataCommand {
 }
 
 fn parse_split(s: &str) -> Result<Split, String> {
-    s.parse().map_err(|e: trajevo_data::DataError| e.to_string())
+    s.parse().map_err(|e: trajevo_data::UnknownName| e.to_string())
 }
 
 fn parse_part(s: &str) -> Result<Part, String> {
-    s.parse().map_err(|e: trajevo_data::DataError| e.to_string())
+    s.parse().map_err(|e: trajevo_data::UnknownName| e.to_string())
 }
 
 fn parse_metric(s: &str) -> Result<MetricMode, String> {
     s.parse()
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+    use trajevo_config::EvaluatorConfig;
+
+    use super::*;
+
+    /// A flag's default is the config's (both come from one place; this catches a literal).
+    #[test]
+    fn flag_defaults_are_the_config_defaults() {
+        let config = EvaluatorConfig::default();
+        let Command::Eval(eval) =
+            Cli::parse_from(["trajevo-rs", "eval", "--heuristic", "h.py", "--split", "eth"]).command
+        else {
+            panic!("not eval")
+        };
+        assert_eq!((eval.evaluator.seed, eval.evaluator.memory_mb), (config.rng_seed, config.memory_mb));
+        assert_eq!(eval.evaluator.metric, config.metric);
+        let Command::MockLlm(m) = Cli::parse_from(["trajevo-rs", "mock-llm"]).command else { panic!("not mock-llm") };
+        let d = mock();
+        assert_eq!(
+            (m.seed, m.latency_ms, m.retry_after_s, m.slow_ms),
+            (d.seed, d.latency_ms, d.retry_after_s, d.slow_ms)
+        );
+        assert_eq!(
+            [
+                m.rate_429,
+                m.rate_500,
+                m.rate_slow,
+                m.rate_malformed,
+                m.rate_reset,
+                m.rate_empty_choices,
+                m.rate_oversize,
+                m.rate_no_code
+            ],
+            [
+                d.rate_429,
+                d.rate_500,
+                d.rate_slow,
+                d.rate_malformed,
+                d.rate_reset,
+                d.rate_empty_choices,
+                d.rate_oversize,
+                d.rate_no_code
+            ]
+        );
+    }
 }

@@ -7,6 +7,7 @@ use serde_json::json;
 use trajevo_data::{Part, Split};
 use trajevo_eval::EvalReport;
 use trajevo_metrics::MetricMode;
+use trajevo_types::SAMPLES;
 
 /// How an untrusted text is laid out where it is printed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -61,7 +62,7 @@ pub(crate) fn eval_report(heuristic: &str, r: &EvalReport) -> String {
     let mut out = String::new();
     let _ = writeln!(out, "heuristic   {}", one_line(heuristic));
     let _ = writeln!(out, "split       {} / {} ({} scenes, {} agents)", r.split, r.part, r.scenes, r.agents);
-    let _ = writeln!(out, "protocol    metric {}, K = 20, seed {} before every scene", r.metric, r.seed);
+    let _ = writeln!(out, "protocol    metric {}, K = {SAMPLES}, seed {} before every scene", r.metric, r.seed);
     match (&r.summary, &r.failure) {
         (Some(s), _) => {
             let unit = if r.split.pixel_scale().is_some() { " (pixels/100)" } else { " m" };
@@ -132,8 +133,10 @@ pub(crate) fn baselines_table(
     seed: u32,
 ) -> String {
     let mut out = String::new();
-    let _ =
-        writeln!(out, "minADE/minFDE on the {part} splits; metric {metric}, K = 20, seed {seed} before every scene");
+    let _ = writeln!(
+        out,
+        "minADE/minFDE on the {part} splits; metric {metric}, K = {SAMPLES}, seed {seed} before every scene"
+    );
     let _ = writeln!(out, "ETH-UCY in metres; SDD in pixels/100 and in pixels");
     let splits: Vec<Split> = table.first().map(|row| row.iter().map(|r| r.split).collect()).unwrap_or_default();
     let _ = write!(out, "{:<12}", "method");

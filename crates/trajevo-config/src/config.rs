@@ -3,6 +3,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use trajevo_data::{Part, Split};
 use trajevo_metrics::MetricMode;
+use trajevo_types::defaults;
 
 use crate::ConfigError;
 
@@ -246,9 +247,9 @@ impl Default for EvaluatorConfig {
     fn default() -> Self {
         EvaluatorConfig {
             workers: None,
-            timeout_s: 20.0,
-            memory_mb: 4096,
-            rng_seed: 3,
+            timeout_s: defaults::TIMEOUT_S,
+            memory_mb: defaults::MEMORY_MB,
+            rng_seed: defaults::RNG_SEED,
             metric: MetricMode::Joint,
             cache: true,
             cache_dir: None,

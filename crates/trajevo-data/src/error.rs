@@ -35,10 +35,8 @@ pub enum DataError {
     MissingDir { path: PathBuf },
     #[error("data folder {path} has no .txt files; run `trajevo-rs data check` to see what is missing")]
     EmptyDir { path: PathBuf },
-    #[error("unknown split {0:?}; expected one of eth, hotel, univ, zara1, zara2, sdd")]
-    UnknownSplit(String),
-    #[error("unknown part {0:?}; expected one of train, val, test")]
-    UnknownPart(String),
+    #[error(transparent)]
+    UnknownName(#[from] trajevo_types::UnknownName),
     #[error("split sdd has only a test part (it is never trained on), not {0}")]
     SddPart(String),
     #[error("{path}:{line}: bad manifest line (expected `<sha256>  <relative path>`)")]

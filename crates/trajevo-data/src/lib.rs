@@ -11,12 +11,12 @@ pub use error::DataError;
 pub use fetch::{FetchEvent, FetchReport, fetch};
 pub use manifest::{FileStatus, Manifest, ManifestEntry, sha256_file};
 pub use parse::{Row, parse_file, parse_str};
-pub use scenes::{FUT_LEN, OBS_LEN, SEQ_LEN, SceneMeta, SceneSet, build_scenes, load_split, split_dir};
-pub use split::{Part, Split};
+pub use scenes::{SceneMeta, SceneSet, build_scenes, load_split, split_dir};
+// The vocabulary lives in trajevo-types; these paths keep working.
+pub use trajevo_types::{FUT_LEN, OBS_LEN, Part, SEQ_LEN, Split, UnknownName};
 
 mod error;
 mod fetch;
 mod manifest;
 mod parse;
 mod scenes;
-mod split;

@@ -1,14 +1,10 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
+use trajevo_types::{FUT_FLOATS, OBS_FLOATS, OBS_LEN, SEQ_LEN};
+
 use crate::{DataError, Manifest, Part, Row, Split, parse_file};
 
-/// Observed frames per scene (3.2 s at 2.5 fps).
-pub const OBS_LEN: usize = 8;
-/// Future frames per scene (4.8 s).
-pub const FUT_LEN: usize = 12;
-/// Frames per window.
-pub const SEQ_LEN: usize = OBS_LEN + FUT_LEN;
 /// Fewest agents a window needs to be kept (Social-GAN's `num_peds > min_ped` with `min_ped = 1`).
 const MIN_AGENTS: usize = 2;
 
@@ -58,15 +54,15 @@ impl SceneSet {
     /// Observations of scene `s`, `[agents, 8, 2]` row-major.
     pub fn obs(&self, s: usize) -> &[f32] {
         let m = self.scenes[s];
-        let start = m.agent_offset as usize * OBS_LEN * 2;
-        &self.obs[start..start + m.agents as usize * OBS_LEN * 2]
+        let start = m.agent_offset as usize * OBS_FLOATS;
+        &self.obs[start..start + m.agents as usize * OBS_FLOATS]
     }
 
     /// Ground-truth future of scene `s`, `[agents, 12, 2]` row-major.
     pub fn fut(&self, s: usize) -> &[f32] {
         let m = self.scenes[s];
-        let start = m.agent_offset as usize * FUT_LEN * 2;
-        &self.fut[start..start + m.agents as usize * FUT_LEN * 2]
+        let start = m.agent_offset as usize * FUT_FLOATS;
+        &self.fut[start..start + m.agents as usize * FUT_FLOATS]
     }
 
     pub fn agent_counts(&self) -> Vec<u32> {

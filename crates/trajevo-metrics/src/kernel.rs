@@ -2,10 +2,9 @@ use ndarray::{ArrayView3, ArrayView4};
 
 use crate::{MetricMode, objective};
 
-/// Predicted steps per agent.
-pub const FUT_LEN: usize = 12;
-/// Floats per agent track (`[12, 2]`).
-const TRACK: usize = FUT_LEN * 2;
+/// Predicted steps per agent (re-exported: the crate's own name for it).
+pub use trajevo_types::FUT_LEN;
+use trajevo_types::{COORDS, FUT_FLOATS as TRACK};
 
 /// One scene's figures under a [`MetricMode`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -29,11 +28,11 @@ pub enum MetricsError {
 /// Scores one scene: `pred` `[K, N, 12, 2]` against `gt` `[N, 12, 2]`.
 pub fn score_scene(pred: ArrayView4<f32>, gt: ArrayView3<f32>, mode: MetricMode) -> Result<SceneScore, MetricsError> {
     let (k, n) = (pred.shape()[0], gt.shape()[0]);
-    if gt.shape() != [n, FUT_LEN, 2] {
-        return Err(MetricsError::Shape { expected: vec![n, FUT_LEN, 2], found: gt.shape().to_vec() });
+    if gt.shape() != [n, FUT_LEN, COORDS] {
+        return Err(MetricsError::Shape { expected: vec![n, FUT_LEN, COORDS], found: gt.shape().to_vec() });
     }
-    if pred.shape() != [k, n, FUT_LEN, 2] {
-        return Err(MetricsError::Shape { expected: vec![k, n, FUT_LEN, 2], found: pred.shape().to_vec() });
+    if pred.shape() != [k, n, FUT_LEN, COORDS] {
+        return Err(MetricsError::Shape { expected: vec![k, n, FUT_LEN, COORDS], found: pred.shape().to_vec() });
     }
     let pred = pred.as_standard_layout();
     let gt = gt.as_standard_layout();
@@ -52,10 +51,10 @@ pub fn score_batch(
 ) -> Result<Vec<SceneScore>, MetricsError> {
     let total: usize = agents.iter().map(|&a| a as usize).sum();
     if gt.len() != total * TRACK {
-        return Err(MetricsError::Shape { expected: vec![total, FUT_LEN, 2], found: vec![gt.len()] });
+        return Err(MetricsError::Shape { expected: vec![total, FUT_LEN, COORDS], found: vec![gt.len()] });
     }
     if pred.len() != k * total * TRACK {
-        return Err(MetricsError::Shape { expected: vec![k, total, FUT_LEN, 2], found: vec![pred.len()] });
+        return Err(MetricsError::Shape { expected: vec![k, total, FUT_LEN, COORDS], found: vec![pred.len()] });
     }
     let mut kernel = SceneKernel::new(k);
     let (mut p, mut g) = (0, 0);
@@ -106,15 +105,16 @@ impl SceneKernel {
             for (agent, (pa, ga)) in p.chunks_exact(TRACK).zip(gt.chunks_exact(TRACK)).enumerate() {
                 let mut sum = 0.0f64;
                 let mut last = 0.0f64;
-                for (pt, gt) in pa.chunks_exact(2).zip(ga.chunks_exact(2)) {
+                for (pt, gt) in pa.chunks_exact(COORDS).zip(ga.chunks_exact(COORDS)) {
                     let dx = pt[0] as f64 - gt[0] as f64;
                     let dy = pt[1] as f64 - gt[1] as f64;
                     last = (dx * dx + dy * dy).sqrt();
                     sum += last;
                 }
                 if !sum.is_finite() {
-                    let step = pa.chunks_exact(2).position(|pt| !(pt[0].is_finite() && pt[1].is_finite())).unwrap_or(0);
-                    let value = if pa[2 * step].is_finite() { pa[2 * step + 1] } else { pa[2 * step] };
+                    let step =
+                        pa.chunks_exact(COORDS).position(|pt| !(pt[0].is_finite() && pt[1].is_finite())).unwrap_or(0);
+                    let value = if pa[COORDS * step].is_finite() { pa[COORDS * step + 1] } else { pa[COORDS * step] };
                     return Err(MetricsError::NonFinite { scene: 0, sample, agent, step, value });
                 }
                 self.ade.push(sum / FUT_LEN as f64);
@@ -162,13 +162,13 @@ mod tests {
 
     /// A truth where agent i stands still at (i, 0).
     fn still_gt(n: usize) -> Array3<f32> {
-        Array3::from_shape_fn((n, FUT_LEN, 2), |(i, _, c)| if c == 0 { i as f32 } else { 0.0 })
+        Array3::from_shape_fn((n, FUT_LEN, COORDS), |(i, _, c)| if c == 0 { i as f32 } else { 0.0 })
     }
 
     /// Prediction = truth shifted by `offset(k, i, t)` along y.
     fn shifted(k: usize, gt: &Array3<f32>, offset: impl Fn(usize, usize, usize) -> f32) -> Array4<f32> {
         let n = gt.shape()[0];
-        Array4::from_shape_fn((k, n, FUT_LEN, 2), |(s, i, t, c)| {
+        Array4::from_shape_fn((k, n, FUT_LEN, COORDS), |(s, i, t, c)| {
             gt[[i, t, c]] + if c == 1 { offset(s, i, t) } else { 0.0 }
         })
     }
@@ -239,7 +239,7 @@ mod tests {
     fn euclidean_distance_uses_both_coordinates() {
         // Offset (3, 4) at every step → d = 5.
         let gt = still_gt(1);
-        let pred = Array4::from_shape_fn((1, 1, FUT_LEN, 2), |(_, i, t, c)| gt[[i, t, c]] + [3.0, 4.0][c]);
+        let pred = Array4::from_shape_fn((1, 1, FUT_LEN, COORDS), |(_, i, t, c)| gt[[i, t, c]] + [3.0, 4.0][c]);
         let s = score(&pred, &gt, MetricMode::Joint);
         assert_eq!((s.min_ade, s.min_fde), (5.0, 5.0));
     }
@@ -287,7 +287,7 @@ mod tests {
     #[test]
     fn shape_mismatches_are_errors() {
         let gt = still_gt(2);
-        let pred = Array4::<f32>::zeros((20, 3, FUT_LEN, 2));
+        let pred = Array4::<f32>::zeros((20, 3, FUT_LEN, COORDS));
         assert!(matches!(score_scene(pred.view(), gt.view(), MetricMode::Joint), Err(MetricsError::Shape { .. })));
         assert!(matches!(
             score_batch(&[0.0; 10], &[0.0; 48], &[2], 20, MetricMode::Joint),

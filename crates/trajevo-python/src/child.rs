@@ -34,11 +34,11 @@ const CTL_FD: libc::c_int = 5;
 const MAP_FD: libc::c_int = 6;
 
 /// Output file size cap (a candidate writing files fills its temp dir at most this far per file).
-const MAX_FILE_BYTES: u64 = 64 << 20;
+pub const MAX_FILE_BYTES: u64 = 64 << 20;
 /// Open-file cap.
-const MAX_OPEN_FILES: u64 = 256;
+pub const MAX_OPEN_FILES: u64 = 256;
 /// Tasks (threads) a candidate may have, counted in its own user namespace.
-pub(crate) const MAX_TASKS: u64 = 64;
+pub const MAX_TASKS: u64 = 64;
 
 /// Set-up steps that failed, as the child's exit code (an evaluator problem, not the candidate's).
 pub(crate) const STEP_PARENT: i32 = 111;
@@ -232,6 +232,8 @@ fn run(py: Python<'_>, runner: &Bound<'_, PyModule>, request: &RunRequest, scrat
                 entry,
                 *seed,
                 *samples,
+                // The scene shape, from the one place it is written (the runner has no copy).
+                (trajevo_types::OBS_LEN, trajevo_types::FUT_LEN, trajevo_types::COORDS),
                 io,
                 scratch.obs_at,
                 scratch.pred_at,

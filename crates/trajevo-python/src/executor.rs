@@ -18,11 +18,12 @@ use crate::protocol::{self, Job, RunOutcome, RunRequest, WorkerInfo};
 use crate::sys::{self, OUTPUT_FD};
 use crate::worker::MAX_DATASETS;
 use crate::{Failure, FailureKind};
+use trajevo_types::defaults;
 
-/// Samples per prediction (K).
-pub const SAMPLES: usize = 20;
-/// Floats per agent in a prediction of one sample (`[12, 2]`).
-const TRACK: usize = 24;
+/// Samples per prediction (K), re-exported from the shape in trajevo-types.
+pub use trajevo_types::SAMPLES;
+/// Floats per agent in a prediction of one sample (`[FUT_LEN, COORDS]`).
+use trajevo_types::{FUT_FLOATS as TRACK, OBS_FLOATS};
 /// Time a worker gets beyond the candidate timeout to report before it is presumed hung.
 const REPLY_GRACE: Duration = Duration::from_secs(10);
 const STARTUP_TIMEOUT: Duration = Duration::from_secs(60);
@@ -96,12 +97,12 @@ pub struct Limits {
 impl Default for Limits {
     fn default() -> Limits {
         Limits {
-            timeout: Duration::from_secs(20),
-            memory_bytes: 4 << 30,
-            max_capture_bytes: 64 << 10,
-            max_output_bytes: 8 << 20,
-            seed: 3,
-            entry: "predict_trajectory".into(),
+            timeout: Duration::from_secs_f64(defaults::TIMEOUT_S),
+            memory_bytes: defaults::MEMORY_MB << 20,
+            max_capture_bytes: defaults::MAX_CAPTURE_BYTES,
+            max_output_bytes: defaults::MAX_OUTPUT_BYTES,
+            seed: defaults::RNG_SEED,
+            entry: defaults::ENTRY.into(),
             time_scenes: false,
         }
     }
@@ -125,7 +126,7 @@ static NEXT_BATCH: AtomicU64 = AtomicU64::new(1);
 impl ObsBatch {
     pub fn new(agents: Vec<u32>, obs: Vec<f32>) -> ObsBatch {
         let total: usize = agents.iter().map(|&a| a as usize).sum();
-        assert_eq!(obs.len(), total * 16, "observations must be [agents, 8, 2]");
+        assert_eq!(obs.len(), total * OBS_FLOATS, "observations must be [agents, OBS_LEN, COORDS]");
         ObsBatch { id: NEXT_BATCH.fetch_add(1, Ordering::Relaxed), agents, obs, origins: None }
     }
 

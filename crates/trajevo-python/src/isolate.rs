@@ -26,8 +26,8 @@ pub(crate) const INNER_ID: u32 = 1000;
 /// `nobody` / `nogroup`: what a candidate is outside when trajevo-rs runs as root.
 pub(crate) const NOBODY: u32 = 65534;
 /// Size of the candidate's writable tmpfs (its only writable place), and its inode cap.
-pub(crate) const TMPFS_BYTES: u64 = 64 << 20;
-const TMPFS_INODES: u32 = 4096;
+pub const TMPFS_BYTES: u64 = 64 << 20;
+pub const TMPFS_INODES: u32 = 4096;
 /// Where the candidate works, inside its view.
 pub(crate) const WORKDIR: &str = "/tmp";
 

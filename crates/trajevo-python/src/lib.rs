@@ -15,6 +15,11 @@
 pub use executor::{
     CandidateExecutor, Execution, ExecutorConfig, ExecutorError, ForkServer, Limits, ObsBatch, Predictions, SAMPLES,
 };
+/// The child's own caps, for `doctor` to show (the numbers are written once, where they are set).
+pub mod caps {
+    pub use crate::child::{MAX_FILE_BYTES, MAX_OPEN_FILES, MAX_TASKS};
+    pub use crate::isolate::{TMPFS_BYTES, TMPFS_INODES};
+}
 pub use failure::{Failure, FailureKind};
 pub use isolate::Namespaces;
 pub use protocol::{RunOutcome, SandboxReport, WorkerInfo};

@@ -263,7 +263,7 @@ pub(crate) fn decode_load(payload: &[u8]) -> io::Result<LoadHeader> {
         None
     };
     let total: usize = agents.iter().map(|&a| a as usize).sum();
-    if payload.len().checked_sub(at) != Some(total * 16 * 4) {
+    if payload.len().checked_sub(at) != Some(total * trajevo_types::OBS_FLOATS * 4) {
         return Err(bad());
     }
     Ok(LoadHeader { id, agents, origins, obs_offset: at })

@@ -8,7 +8,7 @@
 //! share frames and share rounds freely.
 
 /// Frames per window: windows whose start indices differ by less than this share frames.
-pub(crate) const WINDOW: u32 = 20;
+pub(crate) const WINDOW: u32 = trajevo_types::SEQ_LEN as u32;
 
 /// Rounds of scene indices (each round in ascending scene order). `origins[s]` is scene `s`'s
 /// (file, start index among the file's distinct frames); `None` means unknown, and then every scene

@@ -26,6 +26,8 @@ use crate::schedule;
 use crate::sys::{self, ExitStatus, OUTPUT_FD};
 use crate::zygote::{self, ScratchLayout};
 use crate::{Failure, FailureKind};
+// Floats per agent: observations `[OBS_LEN, COORDS]` and one sample's prediction `[FUT_LEN, COORDS]`.
+use trajevo_types::{COORDS, FUT_FLOATS as TRACK_FLOATS, FUT_LEN, OBS_FLOATS};
 
 const RUNNER_SOURCE: &str = include_str!("../../../python/trajevo_runner.py");
 const OFFLINE_SOURCE: &str = include_str!("../../../python/trajevo_offline.py");
@@ -35,9 +37,6 @@ pub(crate) const MAX_DATASETS: usize = 8;
 const MAX_MESSAGE_BYTES: usize = 1 << 20;
 /// After the last commit (or a reported failure), time the child gets to flush its output and exit.
 const EXIT_GRACE: Duration = Duration::from_secs(2);
-/// Floats per agent: observations `[8, 2]` and one sample's prediction `[12, 2]`.
-const OBS_FLOATS: usize = 16;
-const TRACK_FLOATS: usize = 24;
 /// End of the run, on the round channel.
 const END: u32 = u32::MAX;
 /// What the prediction area holds before the child writes a round (a quiet NaN with a payload of its
@@ -466,7 +465,7 @@ impl<'d> Plan<'d> {
             at += n;
             if let Some(i) = dst.iter().position(|v| !v.is_finite()) {
                 let (sample, agent, step, coord) =
-                    (i / (a * TRACK_FLOATS), (i / TRACK_FLOATS) % a, (i / 2) % 12, i % 2);
+                    (i / (a * TRACK_FLOATS), (i / TRACK_FLOATS) % a, (i / COORDS) % FUT_LEN, i % COORDS);
                 if dst[i].to_bits() == UNWRITTEN {
                     return Err(Failure {
                         kind: FailureKind::BadOutput,

@@ -1,2 +1,11 @@
 //! The vocabulary at the bottom of the crate graph: the words that more than one trajevo-rs crate
-//! uses, defined once. Nothing here does work; it names things.
+//! uses, defined once. Nothing here does work; it names things: the benchmark's [`Split`]s and
+//! [`Part`]s, the scene shape ([`shape`]: 8 observed and 12 predicted frames, 2 coordinates, 20
+//! samples) and the defaults that crates below the config share ([`defaults`]).
+
+pub use shape::{COORDS, FUT_FLOATS, FUT_LEN, OBS_FLOATS, OBS_LEN, SAMPLES, SEQ_LEN};
+pub use split::{Part, Split, UnknownName};
+
+pub mod defaults;
+pub mod shape;
+mod split;

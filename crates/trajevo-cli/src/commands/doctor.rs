@@ -1,6 +1,6 @@
 use serde_json::json;
 use trajevo_data::{FileStatus, Manifest};
-use trajevo_python::{ExecutorConfig, ForkServer, Limits, SandboxReport, probe};
+use trajevo_python::{ExecutorConfig, ForkServer, Limits, SandboxReport, caps, probe};
 
 use crate::ExitCode;
 
@@ -22,11 +22,18 @@ pub(crate) async fn run(data_dir: &std::path::Path, as_json: bool) -> anyhow::Re
     let rlimits = [
         ("RLIMIT_AS (memory)", format!("{} MiB (evaluator.memory_mb / --memory-mb)", limits.memory_bytes >> 20)),
         ("RLIMIT_CPU", "timeout + 1 s (SIGXCPU), then SIGKILL".to_string()),
-        ("RLIMIT_FSIZE", "64 MiB per file".to_string()),
-        ("RLIMIT_NOFILE", "256 open files".to_string()),
+        ("RLIMIT_FSIZE", format!("{} MiB per file", caps::MAX_FILE_BYTES >> 20)),
+        ("RLIMIT_NOFILE", format!("{} open files", caps::MAX_OPEN_FILES)),
         ("RLIMIT_CORE", "0 (no core dumps)".to_string()),
-        ("RLIMIT_NPROC", "64 tasks, counted in its own user namespace".to_string()),
-        ("writable space", "a 64 MiB private tmpfs (4096 inodes) in its mount namespace".to_string()),
+        ("RLIMIT_NPROC", format!("{} tasks, counted in its own user namespace", caps::MAX_TASKS)),
+        (
+            "writable space",
+            format!(
+                "a {} MiB private tmpfs ({} inodes) in its mount namespace",
+                caps::TMPFS_BYTES >> 20,
+                caps::TMPFS_INODES
+            ),
+        ),
         (
             "stdout/stderr",
             format!("{} KiB kept, killed past {} MiB", limits.max_capture_bytes >> 10, limits.max_output_bytes >> 20),

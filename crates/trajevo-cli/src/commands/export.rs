@@ -7,6 +7,7 @@ use serde_json::json;
 use trajevo_data::{Part, Split};
 use trajevo_eval::{EvalTarget, Evaluator};
 use trajevo_python::{ExecutorConfig, ForkServer, Limits};
+use trajevo_types::{COORDS, FUT_LEN, OBS_LEN, SAMPLES};
 
 use crate::ExitCode;
 use crate::exit::{CANDIDATE_FAILED, usage};
@@ -25,9 +26,9 @@ pub(crate) fn export(run_dir: &Path, out: Option<PathBuf>) -> anyhow::Result<Exi
          Fitness:   {split} {part}, {scenes} scenes, metric {metric}: J {j}, minADE {ade}, minFDE {fde}\n\
          Test:      {split} test: minADE {tade}, minFDE {tfde} (scored once, at the end of the run)\n\
          Seed J:    {seed_j} (the heuristic the search started from)\n\
-         Protocol:  predict_trajectory(trajectory [N, 8, 2] float32, absolute positions in metres)\n\
-         \x20          -> [20, N, 12, 2]: 20 futures of the whole scene; numpy's global RNG was reset with\n\
-         \x20          np.random.seed({rng_seed}) before every scene; joint best-of-20, J = 0.6 minADE + 0.4 minFDE.\n\n\
+         Protocol:  predict_trajectory(trajectory [N, {OBS_LEN}, {COORDS}] float32, absolute positions in metres)\n\
+         \x20          -> [{SAMPLES}, N, {FUT_LEN}, {COORDS}]: {SAMPLES} futures of the whole scene; numpy's global RNG was reset with\n\
+         \x20          np.random.seed({rng_seed}) before every scene; joint best-of-{SAMPLES}, J = 0.6 minADE + 0.4 minFDE.\n\n\
          Usage:     from <this module> import predict_trajectory\n\"\"\"\n\n",
         version = env!("CARGO_PKG_VERSION"),
         run = run_dir.display(),

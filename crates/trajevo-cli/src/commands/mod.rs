@@ -92,6 +92,13 @@ pub(crate) fn cores() -> usize {
     std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
 }
 
+/// The evaluator `report` and `sweep` score whole test parts with: one worker per core, the default
+/// memory, the test-part timeout and the joint metric (the published tables).
+pub(crate) fn test_evaluator(seed: u32) -> anyhow::Result<Evaluator<ForkServer>> {
+    let (timeout_s, memory_mb) = (trajevo_types::defaults::TEST_TIMEOUT_S, trajevo_types::defaults::MEMORY_MB);
+    build_evaluator(cores(), timeout_s, memory_mb, seed, trajevo_metrics::MetricMode::Joint)
+}
+
 /// An evaluator whose workers are this very binary, started as `__worker`.
 pub(crate) fn build_evaluator(
     workers: usize,

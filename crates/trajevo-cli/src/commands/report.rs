@@ -8,8 +8,9 @@ use trajevo_data::{Part, SceneSet};
 use trajevo_eval::{BASELINES, EvalTarget};
 use trajevo_evolve::{CandidateRecord, Origin};
 use trajevo_metrics::{MetricMode, score_batch};
-use trajevo_python::{CandidateExecutor, Limits, ObsBatch, SAMPLES};
+use trajevo_python::{CandidateExecutor, Limits, ObsBatch};
 use trajevo_report::{Figure, Point, Report, SceneView, render};
+use trajevo_types::{COORDS, FUT_FLOATS, FUT_LEN, OBS_FLOATS, OBS_LEN, SAMPLES};
 
 use crate::ExitCode;
 use crate::cli::DataDirArg;
@@ -52,7 +53,7 @@ pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<Exit
     let root = super::resolve_data_dir(data.data_dir.or(config.data.dir.clone()));
     let split = summary.split;
     let test = trajevo_data::load_split(&root, split, Part::Test)?;
-    let evaluator = super::build_evaluator(super::cores(), 120.0, 4096, config.evaluator.rng_seed, MetricMode::Joint)?;
+    let evaluator = super::test_evaluator(config.evaluator.rng_seed)?;
     let target = EvalTarget::new(split, Part::Test, test.clone());
     let mut figures = vec![];
     if let (Some(a), Some(f)) = (summary.test_min_ade, summary.test_min_fde) {
@@ -136,9 +137,14 @@ fn example_scenes(set: &SceneSet) -> Vec<(usize, &'static str)> {
         let mut turn = 0.0f32;
         let mut speed = 0.0f32;
         for a in 0..n {
-            let (o, f) = (&obs[a * 16..a * 16 + 16], &fut[a * 24..a * 24 + 24]);
-            let v0 = (o[14] - o[12], o[15] - o[13]);
-            let v1 = (f[22] - f[20], f[23] - f[21]);
+            let (o, f) = (&obs[a * OBS_FLOATS..(a + 1) * OBS_FLOATS], &fut[a * FUT_FLOATS..(a + 1) * FUT_FLOATS]);
+            // The last step of the observation, and of the future.
+            let step = |track: &[f32]| {
+                let n = track.len();
+                let (last, before) = (n - COORDS, n - 2 * COORDS);
+                (track[last] - track[before], track[last + 1] - track[before + 1])
+            };
+            let (v0, v1) = (step(o), step(f));
             speed += (v0.0.hypot(v0.1) + v1.0.hypot(v1.1)) / 2.0;
             let angle = (v0.0 * v1.1 - v0.1 * v1.0).atan2(v0.0 * v1.0 + v0.1 * v1.1).abs();
             if v0.0.hypot(v0.1) > 0.1 {
@@ -148,7 +154,8 @@ fn example_scenes(set: &SceneSet) -> Vec<(usize, &'static str)> {
         let mut nearest = f32::MAX;
         for a in 0..n {
             for b in a + 1..n {
-                let (pa, pb) = (&obs[a * 16 + 14..a * 16 + 16], &obs[b * 16 + 14..b * 16 + 16]);
+                let last = |agent: usize| &obs[(agent + 1) * OBS_FLOATS - COORDS..(agent + 1) * OBS_FLOATS];
+                let (pa, pb) = (last(a), last(b));
                 nearest = nearest.min((pa[0] - pb[0]).hypot(pa[1] - pb[1]));
             }
         }
@@ -188,19 +195,22 @@ async fn predict(
     let flat = predictions.as_slice();
     let scores = score_batch(flat, &picked.fut, &picked.agent_counts(), SAMPLES, MetricMode::Joint)?;
     let points = |v: &[f32], steps: usize, n: usize| -> Vec<Vec<(f32, f32)>> {
-        (0..n).map(|a| (0..steps).map(|t| (v[(a * steps + t) * 2], v[(a * steps + t) * 2 + 1])).collect()).collect()
+        let at = |a: usize, t: usize| (a * steps + t) * COORDS;
+        (0..n).map(|a| (0..steps).map(|t| (v[at(a, t)], v[at(a, t) + 1])).collect()).collect()
     };
     let mut views = Vec::new();
     let mut at = 0;
     for (i, &(s, label)) in chosen.iter().enumerate() {
         let n = picked.scenes[i].agents as usize;
-        let block = &flat[at..at + SAMPLES * n * 24];
-        at += SAMPLES * n * 24;
+        let block = &flat[at..at + SAMPLES * n * FUT_FLOATS];
+        at += SAMPLES * n * FUT_FLOATS;
         views.push(SceneView {
             title: format!("{label}: scene {s}, {n} agents, minADE {:.2} m", scores[i].min_ade),
-            observed: points(picked.obs(i), 8, n),
-            future: points(picked.fut(i), 12, n),
-            predictions: (0..SAMPLES).map(|k| points(&block[k * n * 24..(k + 1) * n * 24], 12, n)).collect(),
+            observed: points(picked.obs(i), OBS_LEN, n),
+            future: points(picked.fut(i), FUT_LEN, n),
+            predictions: (0..SAMPLES)
+                .map(|k| points(&block[k * n * FUT_FLOATS..(k + 1) * n * FUT_FLOATS], FUT_LEN, n))
+                .collect(),
             best_sample: scores[i].best_index as usize,
         });
     }

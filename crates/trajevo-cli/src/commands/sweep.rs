@@ -9,7 +9,7 @@ use trajevo_config::Config;
 use trajevo_data::{Part, Split};
 use trajevo_eval::{BASELINES, EvalTarget};
 use trajevo_evolve::{RunRecord, RunSummary};
-use trajevo_metrics::MetricMode;
+use trajevo_types::SAMPLES;
 
 use crate::ExitCode;
 use crate::cli::SweepArgs;
@@ -69,7 +69,7 @@ pub(crate) async fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
 
     // Baselines and every best on SDD, which no run ever saw.
     let root = super::resolve_data_dir(base.data.dir.clone());
-    let evaluator = super::build_evaluator(super::cores(), 120.0, 4096, base.evaluator.rng_seed, MetricMode::Joint)?;
+    let evaluator = super::test_evaluator(base.evaluator.rng_seed)?;
     let sdd = EvalTarget::new(Split::Sdd, Part::Test, trajevo_data::load_split(&root, Split::Sdd, Part::Test)?);
     let mut baseline_rows = Vec::new();
     for name in TABLE_BASELINES {
@@ -101,7 +101,7 @@ pub(crate) async fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
     let mut rows = baseline_rows;
     rows.push(("trajevo-rs (evolved)".into(), evolved, evolved_sdd));
 
-    let text = render_tables(&rows, &args.splits, args.seeds.len());
+    let text = render_tables(&rows, &args.splits, args.seeds.len(), base.evaluator.rng_seed);
     if let Some(path) = &args.csv {
         std::fs::write(path, csv(&rows)).with_context(|| format!("cannot write {}", path.display()))?;
     }
@@ -193,9 +193,9 @@ fn cell(values: &[(f64, f64)], scale: f64, d: usize) -> String {
     if values.len() > 1 { format!("{a:.d$}±{sa:.d$}/{f:.d$}±{sf:.d$}") } else { format!("{a:.d$}/{f:.d$}") }
 }
 
-fn render_tables(rows: &[Row], splits: &[Split], seeds: usize) -> String {
+fn render_tables(rows: &[Row], splits: &[Split], seeds: usize, rng_seed: u32) -> String {
     let mut s = format!(
-        "\nETH-UCY, held-out test splits: minADE/minFDE in metres (joint best-of-20, seed 3 per scene); evolved: mean ± std over {seeds} seed(s)\n\n| method |"
+        "\nETH-UCY, held-out test splits: minADE/minFDE in metres (joint best-of-{SAMPLES}, seed {rng_seed} per scene); evolved: mean ± std over {seeds} seed(s)\n\n| method |"
     );
     for split in splits {
         s.push_str(&format!(" {split} |"));

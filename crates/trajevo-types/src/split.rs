@@ -1,7 +1,25 @@
 use std::fmt;
 use std::str::FromStr;
 
-use crate::DataError;
+/// A split or part name that is none of the known ones.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum UnknownName {
+    Split(String),
+    Part(String),
+}
+
+impl fmt::Display for UnknownName {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            UnknownName::Split(s) => {
+                write!(f, "unknown split {s:?}; expected one of eth, hotel, univ, zara1, zara2, sdd")
+            }
+            UnknownName::Part(s) => write!(f, "unknown part {s:?}; expected one of train, val, test"),
+        }
+    }
+}
+
+impl std::error::Error for UnknownName {}
 
 /// A benchmark split: the five ETH-UCY leave-one-out scenes and the SDD cross-dataset test.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
@@ -51,12 +69,12 @@ impl fmt::Display for Split {
 }
 
 impl FromStr for Split {
-    type Err = DataError;
-    fn from_str(s: &str) -> Result<Self, DataError> {
+    type Err = UnknownName;
+    fn from_str(s: &str) -> Result<Self, UnknownName> {
         Split::ALL
             .into_iter()
             .find(|split| split.name().eq_ignore_ascii_case(s.trim()))
-            .ok_or_else(|| DataError::UnknownSplit(s.to_string()))
+            .ok_or_else(|| UnknownName::Split(s.to_string()))
     }
 }
 
@@ -88,12 +106,12 @@ impl fmt::Display for Part {
 }
 
 impl FromStr for Part {
-    type Err = DataError;
-    fn from_str(s: &str) -> Result<Self, DataError> {
+    type Err = UnknownName;
+    fn from_str(s: &str) -> Result<Self, UnknownName> {
         Part::ALL
             .into_iter()
             .find(|part| part.name().eq_ignore_ascii_case(s.trim()))
-            .ok_or_else(|| DataError::UnknownPart(s.to_string()))
+            .ok_or_else(|| UnknownName::Part(s.to_string()))
     }
 }
 
@@ -116,6 +134,6 @@ mod tests {
     fn unknown_names_are_errors() {
         let err = "zara3".parse::<Split>().unwrap_err();
         assert!(err.to_string().contains("zara3"), "{err}");
-        assert!(matches!("dev".parse::<Part>(), Err(DataError::UnknownPart(_))));
+        assert!(matches!("dev".parse::<Part>(), Err(UnknownName::Part(_))));
     }
 }

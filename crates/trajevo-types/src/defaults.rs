@@ -1,0 +1,20 @@
+//! The defaults that the crates below the config share with it, each written once: the config's
+//! `Default`, the executor's `Limits::default`, the command line's flags and the commands that build
+//! an evaluator of their own all take them from here. (Defaults only the config has, such as the
+//! search's hyperparameters, are in `trajevo-config`'s `Default` impls.)
+
+/// Wall-clock limit of one candidate on a whole fitness set, seconds (`evaluator.timeout_s`).
+pub const TIMEOUT_S: f64 = 20.0;
+/// Wall-clock limit of a heuristic on a whole test part, seconds: `baselines`, and the baselines and
+/// bests that `report` and `sweep` score on test parts (more scenes than a fitness set).
+pub const TEST_TIMEOUT_S: f64 = 120.0;
+/// Address-space cap of a candidate, MiB (`evaluator.memory_mb`).
+pub const MEMORY_MB: u64 = 4096;
+/// numpy's global RNG is reset to this before every scene (`evaluator.rng_seed`; the reference's).
+pub const RNG_SEED: u32 = 3;
+/// The function a candidate defines.
+pub const ENTRY: &str = "predict_trajectory";
+/// A candidate's stdout/stderr kept for its report, bytes.
+pub const MAX_CAPTURE_BYTES: usize = 64 << 10;
+/// A candidate's stdout/stderr past this kills it (`output_limit`), bytes.
+pub const MAX_OUTPUT_BYTES: u64 = 8 << 20;
