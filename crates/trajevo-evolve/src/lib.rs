@@ -8,7 +8,8 @@
 //! call and candidate ([`Event`]), and ends with a [`RunSummary`] computed from the whole journal. A
 //! candidate that has no score has a [`CandidateFailure`]: the executor's kinds and the search's own;
 //! a run ends with a [`RunStatus`]. A run folder has one writer ([`FolderLock`]),
-//! a [`RunManifest`] that a resume checks, and a journal whose lines are hash-chained ([`Journal`]).
+//! a [`RunManifest`] that a resume checks, and a journal whose lines are hash-chained ([`Journal`]);
+//! [`RunRecord`] reads a whole folder back, typed.
 //! Resuming is replaying the journal ([`Replay`]); [`plan`] tells what a budget
 //! implies, [`fitness_scenes`] builds the (optionally subsampled) fitness set. [`AnyVariation`] is the
 //! variation a config picks.
@@ -23,6 +24,7 @@ pub use journal::{
 pub use lock::{FolderLock, Holder, LOCK_FILE};
 pub use manifest::{Comparison, RunManifest};
 pub use plan::{Plan, plan};
+pub use record::{BEST_FILE, CONFIG_FILE, RunRecord, SUMMARY_FILE};
 pub use rng::Rng;
 pub use search::{Individual, Progress, ProgressFn, Search, SearchSetup};
 pub use select::{cges_probabilities, select_pairs};
@@ -41,6 +43,7 @@ mod manifest;
 mod once_map;
 mod plan;
 mod prompts;
+mod record;
 mod rng;
 mod search;
 mod select;

@@ -1,20 +1,24 @@
 //! `report RUN_DIR`: gathers what the report shows and writes `report.html`.
 
-use std::collections::HashSet;
 use std::path::Path;
 use std::sync::Arc;
 
 use anyhow::Context;
 use trajevo_data::{Part, SceneSet};
 use trajevo_eval::{BASELINES, EvalTarget};
-use trajevo_evolve::RunSummary;
+use trajevo_evolve::{CandidateRecord, Origin};
 use trajevo_metrics::{MetricMode, score_batch};
-use trajevo_python::{CandidateExecutor, Limits, ObsBatch, SAMPLES};
+use trajevo_python::{CandidateExecutor, Limits, ObsBatch};
 use trajevo_report::{Figure, Point, Report, SceneView, render};
+use trajevo_types::{COORDS, FUT_FLOATS, FUT_LEN, OBS_FLOATS, OBS_LEN, SAMPLES};
 
 use crate::ExitCode;
 use crate::cli::DataDirArg;
-use crate::exit::usage;
+
+/// An origin as the journal spells it.
+fn origin_name(origin: Origin) -> String {
+    serde_json::to_value(origin).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default()
+}
 
 /// A J, or "-" when there is none yet.
 fn j(value: Option<f64>) -> String {
@@ -22,39 +26,26 @@ fn j(value: Option<f64>) -> String {
 }
 
 pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<ExitCode> {
-    let read = |name: &str| {
-        std::fs::read_to_string(run_dir.join(name)).map_err(|e| {
-            usage(format!("{}: {e} (is this a finished `trajevo-rs run` folder?)", run_dir.join(name).display()))
-        })
-    };
-    let summary: RunSummary = serde_json::from_str(&read("summary.json")?).context("summary.json is not readable")?;
-    let config = trajevo_config::Config::load(&run_dir.join("config.toml")).map_err(|e| usage(e.to_string()))?;
-    let best_code = read("best.py")?;
-    let events: Vec<serde_json::Value> =
-        read("events.jsonl")?.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
-
-    let picks: HashSet<String> = events
-        .iter()
-        .filter(|e| e["event"] == "cges")
-        .flat_map(|e| e["picks"].as_array().cloned().unwrap_or_default())
-        .filter_map(|p| p.as_str().map(str::to_string))
-        .collect();
-    let candidates: Vec<&serde_json::Value> = events.iter().filter(|e| e["event"] == "candidate").collect();
+    let record = super::run_record(run_dir)?;
+    let (config, summary) = (&record.config, super::finished_summary(&record)?);
+    let best_code = super::best_code(&record)?;
+    let picks = record.cges_picks();
+    let candidates: Vec<&CandidateRecord> = record.candidates().collect();
     let points = candidates
         .iter()
         .map(|c| Point {
-            id: c["id"].as_str().unwrap_or("").to_string(),
-            origin: c["origin"].as_str().unwrap_or("").to_string(),
-            objective: c["summary"]["objective"].as_f64(),
-            cges_pick: picks.contains(c["id"].as_str().unwrap_or("")),
+            id: c.id.clone(),
+            origin: origin_name(c.origin),
+            objective: c.summary().map(|s| s.objective),
+            cges_pick: picks.contains(c.id.as_str()),
         })
         .collect();
     let counts = |id: &str| -> Vec<u64> {
         candidates
             .iter()
-            .find(|c| c["id"] == id)
-            .and_then(|c| c["summary"]["best_index_counts"].as_array().cloned())
-            .map(|a| a.iter().filter_map(|v| v.as_u64()).collect())
+            .find(|c| c.id == id)
+            .and_then(|c| c.summary())
+            .map(|s| s.best_index_counts.clone())
             .unwrap_or_default()
     };
 
@@ -63,8 +54,7 @@ pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<Exit
     let split = summary.split;
     let test = trajevo_data::load_split(&root, split, Part::Test)?;
     // The baselines under the run's own metric, so that the rows of the table compare.
-    let evaluator =
-        super::build_evaluator(super::cores(), 120.0, 4096, config.evaluator.rng_seed, config.evaluator.metric)?;
+    let evaluator = super::test_evaluator(config.evaluator.rng_seed, config.evaluator.metric)?;
     let target = EvalTarget::new(split, Part::Test, test.clone());
     let mut figures = vec![];
     if let (Some(a), Some(f)) = (summary.test_min_ade, summary.test_min_fde) {
@@ -162,9 +152,14 @@ fn example_scenes(set: &SceneSet) -> Vec<(usize, &'static str)> {
         let mut turn = 0.0f32;
         let mut speed = 0.0f32;
         for a in 0..n {
-            let (o, f) = (&obs[a * 16..a * 16 + 16], &fut[a * 24..a * 24 + 24]);
-            let v0 = (o[14] - o[12], o[15] - o[13]);
-            let v1 = (f[22] - f[20], f[23] - f[21]);
+            let (o, f) = (&obs[a * OBS_FLOATS..(a + 1) * OBS_FLOATS], &fut[a * FUT_FLOATS..(a + 1) * FUT_FLOATS]);
+            // The last step of the observation, and of the future.
+            let step = |track: &[f32]| {
+                let n = track.len();
+                let (last, before) = (n - COORDS, n - 2 * COORDS);
+                (track[last] - track[before], track[last + 1] - track[before + 1])
+            };
+            let (v0, v1) = (step(o), step(f));
             speed += (v0.0.hypot(v0.1) + v1.0.hypot(v1.1)) / 2.0;
             let angle = (v0.0 * v1.1 - v0.1 * v1.0).atan2(v0.0 * v1.0 + v0.1 * v1.1).abs();
             if v0.0.hypot(v0.1) > 0.1 {
@@ -174,7 +169,8 @@ fn example_scenes(set: &SceneSet) -> Vec<(usize, &'static str)> {
         let mut nearest = f32::MAX;
         for a in 0..n {
             for b in a + 1..n {
-                let (pa, pb) = (&obs[a * 16 + 14..a * 16 + 16], &obs[b * 16 + 14..b * 16 + 16]);
+                let last = |agent: usize| &obs[(agent + 1) * OBS_FLOATS - COORDS..(agent + 1) * OBS_FLOATS];
+                let (pa, pb) = (last(a), last(b));
                 nearest = nearest.min((pa[0] - pb[0]).hypot(pa[1] - pb[1]));
             }
         }
@@ -214,19 +210,22 @@ async fn predict(
     let flat = predictions.as_slice();
     let scores = score_batch(flat, &picked.fut, &picked.agent_counts(), SAMPLES, MetricMode::Joint)?;
     let points = |v: &[f32], steps: usize, n: usize| -> Vec<Vec<(f32, f32)>> {
-        (0..n).map(|a| (0..steps).map(|t| (v[(a * steps + t) * 2], v[(a * steps + t) * 2 + 1])).collect()).collect()
+        let at = |a: usize, t: usize| (a * steps + t) * COORDS;
+        (0..n).map(|a| (0..steps).map(|t| (v[at(a, t)], v[at(a, t) + 1])).collect()).collect()
     };
     let mut views = Vec::new();
     let mut at = 0;
     for (i, &(s, label)) in chosen.iter().enumerate() {
         let n = picked.scenes[i].agents as usize;
-        let block = &flat[at..at + SAMPLES * n * 24];
-        at += SAMPLES * n * 24;
+        let block = &flat[at..at + SAMPLES * n * FUT_FLOATS];
+        at += SAMPLES * n * FUT_FLOATS;
         views.push(SceneView {
             title: format!("{label}: scene {s}, {n} agents, minADE {:.2} m", scores[i].min_ade),
-            observed: points(picked.obs(i), 8, n),
-            future: points(picked.fut(i), 12, n),
-            predictions: (0..SAMPLES).map(|k| points(&block[k * n * 24..(k + 1) * n * 24], 12, n)).collect(),
+            observed: points(picked.obs(i), OBS_LEN, n),
+            future: points(picked.fut(i), FUT_LEN, n),
+            predictions: (0..SAMPLES)
+                .map(|k| points(&block[k * n * FUT_FLOATS..(k + 1) * n * FUT_FLOATS], FUT_LEN, n))
+                .collect(),
             best_sample: scores[i].best_index as usize,
         });
     }
