@@ -7,8 +7,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::Command;
 
-use trajevo_config::MockConfig;
-use trajevo_llm::MockServer;
+use trajevo_llm::{MockOptions, MockServer};
 
 fn venv_python() -> PathBuf {
     let python = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python");
@@ -19,18 +18,18 @@ fn venv_python() -> PathBuf {
 #[test]
 fn the_official_openai_client_validates_every_mock_response() {
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().unwrap();
-    let quick = MockConfig { latency_ms: 0, ..MockConfig::default() };
+    let quick = MockOptions { latency_ms: 0, ..MockOptions::default() };
     // One mock per fault, injecting it on every request.
-    let faults: Vec<(&str, MockConfig)> = vec![
+    let faults: Vec<(&str, MockOptions)> = vec![
         ("normal", quick.clone()),
-        ("rate_429", MockConfig { rate_429: 1.0, ..quick.clone() }),
-        ("rate_500", MockConfig { rate_500: 1.0, ..quick.clone() }),
-        ("slow", MockConfig { rate_slow: 1.0, slow_ms: 3000, ..quick.clone() }),
-        ("reset", MockConfig { rate_reset: 1.0, ..quick.clone() }),
-        ("malformed", MockConfig { rate_malformed: 1.0, ..quick.clone() }),
-        ("empty_choices", MockConfig { rate_empty_choices: 1.0, ..quick.clone() }),
-        ("oversize", MockConfig { rate_oversize: 1.0, ..quick.clone() }),
-        ("no_code", MockConfig { rate_no_code: 1.0, ..quick.clone() }),
+        ("rate_429", MockOptions { rate_429: 1.0, ..quick.clone() }),
+        ("rate_500", MockOptions { rate_500: 1.0, ..quick.clone() }),
+        ("slow", MockOptions { rate_slow: 1.0, slow_ms: 3000, ..quick.clone() }),
+        ("reset", MockOptions { rate_reset: 1.0, ..quick.clone() }),
+        ("malformed", MockOptions { rate_malformed: 1.0, ..quick.clone() }),
+        ("empty_choices", MockOptions { rate_empty_choices: 1.0, ..quick.clone() }),
+        ("oversize", MockOptions { rate_oversize: 1.0, ..quick.clone() }),
+        ("no_code", MockOptions { rate_no_code: 1.0, ..quick.clone() }),
     ];
     let (servers, urls): (Vec<MockServer>, BTreeMap<&str, String>) = runtime.block_on(async {
         let mut servers = Vec::new();

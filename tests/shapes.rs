@@ -24,7 +24,8 @@ use std::sync::{Arc, Mutex};
 use serde_json::Value;
 use trajevo_config::{LlmConfig, Provider};
 use trajevo_llm::{
-    AnthropicClient, ChatRequest, CostMeter, LlmClient, LlmError, Message, OpenAiClient, Operator, Outcome, RetryPolicy,
+    AnthropicClient, ChatRequest, ClientOptions, CostMeter, LlmClient, LlmError, Message, OpenAiClient, Operator,
+    Outcome, RetryPolicy,
 };
 
 const KEY: &str = "sk-shapes-7d1e0b9c44f2-SECRET";
@@ -174,7 +175,8 @@ fn outcome_of(result: &Result<trajevo_llm::ChatResponse, LlmError>) -> String {
 /// Everything that differs from what `fixture` documents, for one call of our client.
 async fn check(fixture: Arc<Fixture>) -> Vec<String> {
     let (url, requests) = serve(fixture.clone());
-    let config = llm_config(&fixture, &url);
+    // Through the run config's conversion, as a run builds its client.
+    let config = ClientOptions::from(&llm_config(&fixture, &url));
     let meter = Arc::new(CostMeter::new(1.0, 1.0, None));
     let request = ChatRequest {
         key: String::new(),

@@ -232,23 +232,25 @@ impl Default for EvaluatorConfig {
 
 impl Default for LlmConfig {
     fn default() -> Self {
+        // The client's keys default to what the LLM crate's options do (src/llm.rs converts back).
+        let client = trajevo_llm::ClientOptions::default();
         LlmConfig {
             provider: Provider::Openai,
-            base_url: "https://api.openai.com/v1".into(),
+            base_url: client.base_url,
             model: "gpt-4o-mini".into(),
-            api_key_env: "OPENAI_API_KEY".into(),
+            api_key_env: client.api_key_env,
             temperature: 1.0,
-            max_concurrency: 4,
-            request_timeout_s: 120.0,
-            max_retries: 6,
+            max_concurrency: client.max_concurrency,
+            request_timeout_s: client.request_timeout_s,
+            max_retries: client.max_retries,
             price_input_per_mtok: 0.0,
             price_output_per_mtok: 0.0,
             max_cost_usd: None,
-            max_response_bytes: 1 << 20,
-            stream: false,
-            max_tokens: None,
-            max_retry_after_s: 120.0,
-            max_failed_calls_in_row: 5,
+            max_response_bytes: client.max_response_bytes,
+            stream: client.stream,
+            max_tokens: client.max_tokens,
+            max_retry_after_s: client.max_retry_after_s,
+            max_failed_calls_in_row: client.max_failed_calls_in_row,
             reflector: None,
             mock: MockConfig::default(),
             command: None,
@@ -258,20 +260,7 @@ impl Default for LlmConfig {
 
 impl Default for MockConfig {
     fn default() -> Self {
-        MockConfig {
-            seed: 0,
-            latency_ms: 20,
-            rate_429: 0.0,
-            retry_after_s: 1,
-            rate_500: 0.0,
-            rate_slow: 0.0,
-            slow_ms: 2000,
-            rate_malformed: 0.0,
-            rate_reset: 0.0,
-            rate_empty_choices: 0.0,
-            rate_oversize: 0.0,
-            rate_no_code: 0.0,
-        }
+        MockConfig::from(&trajevo_llm::MockOptions::default())
     }
 }
 

@@ -13,3 +13,4 @@ pub use error::ConfigError;
 
 mod config;
 mod error;
+mod llm;

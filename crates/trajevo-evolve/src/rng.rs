@@ -1,24 +1,23 @@
-/// The search's random source: SplitMix64, seeded from the config. Our own (not a crate's) so that the
-/// same seed gives the same decisions whatever dependency versions a build has.
+use trajevo_types::SplitMix64;
+
+/// The search's random source: the project's SplitMix64 (`trajevo-types`), seeded from the config,
+/// with the draws the search makes (an index, a weighted pick, a shuffle). Our own (not a crate's)
+/// so that the same seed gives the same decisions whatever dependency versions a build has.
 #[derive(Debug, Clone)]
-pub struct Rng(u64);
+pub struct Rng(SplitMix64);
 
 impl Rng {
     pub fn new(seed: u64) -> Rng {
-        Rng(seed ^ 0x5DEE_CE66_D1CE_4E5B)
+        Rng(SplitMix64::from_state(seed ^ 0x5DEE_CE66_D1CE_4E5B))
     }
 
     pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
 
     /// Uniform in [0, 1).
     pub fn unit(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+        self.0.unit()
     }
 
     /// Uniform in 0..n (n > 0).
@@ -57,6 +56,16 @@ mod tests {
         let xs: Vec<u64> = (0..5).map(|_| a.next_u64()).collect();
         assert_eq!(xs, (0..5).map(|_| b.next_u64()).collect::<Vec<_>>());
         assert_ne!(xs, (0..5).map(|_| c.next_u64()).collect::<Vec<_>>());
+    }
+
+    /// The draws of seeds 0 and 42 as the search has always made them (computed apart from this code):
+    /// its decisions, and so every journal and the resume of an old run, depend on these numbers.
+    #[test]
+    fn the_draws_are_pinned() {
+        let mut r = Rng::new(0);
+        assert_eq!([r.next_u64(), r.next_u64()], [0x95B1_6F87_C43B_DE85, 0x5D89_FAF7_885C_0810]);
+        let mut r = Rng::new(42);
+        assert_eq!([r.below(10), r.below(10), r.below(10), r.weighted(&[1.0, 2.0, 3.0])], [0, 3, 0, 2]);
     }
 
     #[test]

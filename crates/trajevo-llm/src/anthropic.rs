@@ -13,13 +13,12 @@ use std::time::SystemTime;
 
 use serde_json::Value;
 use tokio::time::Instant;
-use trajevo_config::LlmConfig;
 
 use crate::http::{ApiKey, Http, Scrubber, SseReader, key_hint, read_key, retry_after, short};
 use crate::layers::{Layers, Parsed, Reply};
 use crate::retry::{AttemptError, Usage};
 use crate::status::{ErrorInfo, failure};
-use crate::{ChatRequest, ChatResponse, CostMeter, Fault, LlmClient, LlmError, RetryPolicy, Role};
+use crate::{ChatRequest, ChatResponse, ClientOptions, CostMeter, Fault, LlmClient, LlmError, RetryPolicy, Role};
 
 /// The API version this client speaks (the one Anthropic documents for the Messages API).
 pub(crate) const ANTHROPIC_VERSION: &str = "2023-06-01";
@@ -35,28 +34,27 @@ pub struct AnthropicClient {
     base_url: String,
     key: Option<ApiKey>,
     key_hint: String,
-    policy: RetryPolicy,
     stream: bool,
     max_tokens: u32,
 }
 
 impl AnthropicClient {
-    pub fn new(config: &LlmConfig, meter: Arc<CostMeter>) -> Result<AnthropicClient, LlmError> {
-        let key = read_key(config, "a local proxy that adds it")?;
+    pub fn new(options: &ClientOptions, meter: Arc<CostMeter>) -> Result<AnthropicClient, LlmError> {
+        let key = read_key(options, "a local proxy that adds it")?;
         Ok(AnthropicClient {
-            http: Arc::new(Http::new(config)?),
-            layers: Arc::new(Layers::new(config, meter, Scrubber::new(key.as_ref()))),
-            base_url: config.base_url.trim_end_matches('/').to_string(),
-            key_hint: key_hint(key.as_ref(), &config.api_key_env),
+            http: Arc::new(Http::new(options)?),
+            layers: Arc::new(Layers::new(options, meter, Scrubber::new(key.as_ref()))),
+            base_url: options.base_url.trim_end_matches('/').to_string(),
+            key_hint: key_hint(key.as_ref(), &options.api_key_env),
             key,
-            policy: RetryPolicy::new(config.max_retries),
-            stream: config.stream,
-            max_tokens: config.max_tokens.unwrap_or(DEFAULT_MAX_TOKENS),
+            stream: options.stream,
+            max_tokens: options.max_tokens.unwrap_or(DEFAULT_MAX_TOKENS),
         })
     }
 
+    /// Retries by `policy` instead of `max_retries`. Call it before cloning the client.
     pub fn with_policy(mut self, policy: RetryPolicy) -> AnthropicClient {
-        self.policy = policy;
+        Layers::unshared(&mut self.layers).set_policy(policy);
         self
     }
 
@@ -64,9 +62,7 @@ impl AnthropicClient {
     /// elsewhere). Call it before cloning the client.
     pub fn with_api_key(mut self, key: impl Into<String>) -> AnthropicClient {
         let key = ApiKey(key.into());
-        Arc::get_mut(&mut self.layers)
-            .expect("with_api_key is called before the client is cloned")
-            .set_scrubber(Scrubber::new(Some(&key)));
+        Layers::unshared(&mut self.layers).set_scrubber(Scrubber::new(Some(&key)));
         self.key_hint = key_hint(Some(&key), "");
         self.key = Some(key);
         self
@@ -115,12 +111,7 @@ impl AnthropicClient {
         let mut response = self.http.send(builder, &url).await?;
         let status = response.status().as_u16();
         let wait = retry_after(response.headers(), SystemTime::now());
-        let is_sse = response
-            .headers()
-            .get(reqwest::header::CONTENT_TYPE)
-            .and_then(|v| v.to_str().ok())
-            .is_some_and(|v| v.starts_with("text/event-stream"));
-        if is_sse && status == 200 {
+        if status == 200 && Http::is_event_stream(&response) {
             return self.read_stream(&mut response).await;
         }
         let bytes = self.http.body(&mut response, started + self.http.timeout).await?;
@@ -158,17 +149,9 @@ impl AnthropicClient {
     async fn read_stream(&self, response: &mut reqwest::Response) -> Result<Reply, AttemptError> {
         let mut sse = SseReader::default();
         let mut answer = Answer::default();
-        let (mut stopped, mut received) = (false, 0usize);
+        let mut stopped = false;
         loop {
-            let chunk = self.http.chunk(response, Instant::now() + self.http.timeout).await?;
-            let events = match &chunk {
-                Some(bytes) => {
-                    received += bytes.len();
-                    self.http.check_size(received)?;
-                    sse.feed(bytes)
-                }
-                None => sse.finish().into_iter().collect(),
-            };
+            let (events, ended) = self.http.next_events(response, &mut sse).await?;
             for event in events {
                 let data: Value = serde_json::from_str(&event.data).map_err(|e| {
                     AttemptError::transient(Fault::MalformedJson, format!("a streamed event is not valid JSON: {e}"))
@@ -193,7 +176,7 @@ impl AnthropicClient {
                     _ => {}
                 }
             }
-            if chunk.is_none() || stopped {
+            if ended || stopped {
                 break;
             }
         }
@@ -209,7 +192,7 @@ impl AnthropicClient {
 
 impl LlmClient for AnthropicClient {
     async fn chat(&self, request: ChatRequest) -> Result<ChatResponse, LlmError> {
-        self.layers.call(&self.policy, &request, |_| self.attempt(&request)).await
+        self.layers.call(&request, |_| self.attempt(&request)).await
     }
 }
 
@@ -291,13 +274,12 @@ mod tests {
 
     #[test]
     fn the_body_has_a_top_level_system_and_never_top_p() {
-        let config = LlmConfig {
-            provider: trajevo_config::Provider::Anthropic,
+        let options = ClientOptions {
             base_url: "https://api.anthropic.com/v1".into(),
             api_key_env: String::new(),
-            ..LlmConfig::default()
+            ..ClientOptions::default()
         };
-        let client = AnthropicClient::new(&config, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap();
+        let client = AnthropicClient::new(&options, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap();
         let request = ChatRequest {
             key: String::new(),
             operator: Operator::Init,

@@ -4,12 +4,11 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWriteExt};
-use trajevo_config::LlmConfig;
 
 use crate::http::Scrubber;
 use crate::layers::{Layers, Reply};
 use crate::retry::AttemptError;
-use crate::{ChatRequest, ChatResponse, CostMeter, Fault, LlmClient, LlmError, Outcome, RetryPolicy};
+use crate::{ChatRequest, ChatResponse, ClientOptions, CostMeter, Fault, LlmClient, LlmError, Outcome, RetryPolicy};
 
 /// Runs the configured command once per call (retried like HTTP faults).
 #[derive(Debug, Clone)]
@@ -17,29 +16,28 @@ pub struct CommandClient {
     argv: Vec<String>,
     env: Vec<(String, String)>,
     timeout: Duration,
-    policy: RetryPolicy,
     layers: Arc<Layers>,
     max_response_bytes: usize,
 }
 
 impl CommandClient {
-    pub fn new(config: &LlmConfig, meter: Arc<CostMeter>) -> Result<CommandClient, LlmError> {
-        let command = config.command.as_ref().filter(|c| !c.argv.is_empty()).ok_or_else(|| {
+    pub fn new(options: &ClientOptions, meter: Arc<CostMeter>) -> Result<CommandClient, LlmError> {
+        let command = options.command.as_ref().filter(|c| !c.argv.is_empty()).ok_or_else(|| {
             LlmError::Setup("provider = \"command\" needs [llm.command] argv = [\"program\", ...]".into())
         })?;
         Ok(CommandClient {
             argv: command.argv.clone(),
             env: command.env.iter().map(|(k, v)| (k.clone(), v.clone())).collect(),
-            timeout: Duration::from_secs_f64(config.request_timeout_s),
-            policy: RetryPolicy::new(config.max_retries),
+            timeout: Duration::from_secs_f64(options.request_timeout_s),
             // A program has no key to leak; its output is its own.
-            layers: Arc::new(Layers::new(config, meter, Scrubber::default())),
-            max_response_bytes: config.max_response_bytes,
+            layers: Arc::new(Layers::new(options, meter, Scrubber::default())),
+            max_response_bytes: options.max_response_bytes,
         })
     }
 
+    /// Retries by `policy` instead of `max_retries`. Call it before cloning the client.
     pub fn with_policy(mut self, policy: RetryPolicy) -> CommandClient {
-        self.policy = policy;
+        Layers::unshared(&mut self.layers).set_policy(policy);
         self
     }
 
@@ -182,7 +180,7 @@ impl Drop for GroupKill {
 
 impl LlmClient for CommandClient {
     async fn chat(&self, request: ChatRequest) -> Result<ChatResponse, LlmError> {
-        self.layers.call(&self.policy, &request, |_| self.attempt(&request)).await
+        self.layers.call(&request, |_| self.attempt(&request)).await
     }
 }
 
@@ -192,24 +190,24 @@ mod tests {
     use std::time::Instant;
 
     use super::*;
-    use crate::{Message, Operator};
+    use crate::{CommandOptions, Message, Operator};
 
     fn client(script: &str, max_response_bytes: usize) -> CommandClient {
         client_with_timeout(script, max_response_bytes, 60.0)
     }
 
     fn client_with_timeout(script: &str, max_response_bytes: usize, request_timeout_s: f64) -> CommandClient {
-        let config = LlmConfig {
+        let options = ClientOptions {
             max_retries: 0,
             request_timeout_s,
             max_response_bytes,
-            command: Some(trajevo_config::CommandConfig {
+            command: Some(CommandOptions {
                 argv: vec!["sh".into(), "-c".into(), script.into()],
                 env: Default::default(),
             }),
-            ..LlmConfig::default()
+            ..ClientOptions::default()
         };
-        CommandClient::new(&config, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap()
+        CommandClient::new(&options, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap()
     }
 
     fn request() -> ChatRequest {

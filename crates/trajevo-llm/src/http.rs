@@ -7,10 +7,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, SystemTime};
 
 use tokio::time::Instant;
-use trajevo_config::LlmConfig;
 
 use crate::retry::AttemptError;
-use crate::{Fault, LlmError};
+use crate::{ClientOptions, Fault, LlmError};
 
 /// Sent with every request: providers ask for one (and some throttle anonymous clients harder).
 pub(crate) const USER_AGENT: &str = concat!("trajevo-rs/", env!("CARGO_PKG_VERSION"));
@@ -29,16 +28,16 @@ impl fmt::Debug for ApiKey {
 }
 
 /// Reads the key from the environment variable `llm.api_key_env` names (none when it is empty).
-pub(crate) fn read_key(config: &LlmConfig, keyless_servers: &str) -> Result<Option<ApiKey>, LlmError> {
-    if config.api_key_env.is_empty() {
+pub(crate) fn read_key(options: &ClientOptions, keyless_servers: &str) -> Result<Option<ApiKey>, LlmError> {
+    if options.api_key_env.is_empty() {
         return Ok(None);
     }
-    match std::env::var(&config.api_key_env) {
+    match std::env::var(&options.api_key_env) {
         Ok(k) if !k.trim().is_empty() => Ok(Some(ApiKey(k.trim().to_string()))),
         _ => Err(LlmError::Setup(format!(
             "the environment variable {} (llm.api_key_env) holds no API key; export it, or set llm.api_key_env = \"\" \
              for a server that needs none ({keyless_servers})",
-            config.api_key_env
+            options.api_key_env
         ))),
     }
 }
@@ -109,7 +108,7 @@ pub(crate) struct Http {
 }
 
 impl Http {
-    pub(crate) fn new(config: &LlmConfig) -> Result<Http, LlmError> {
+    pub(crate) fn new(options: &ClientOptions) -> Result<Http, LlmError> {
         let client = reqwest::Client::builder()
             .user_agent(USER_AGENT)
             .connect_timeout(Duration::from_secs(10))
@@ -117,8 +116,8 @@ impl Http {
             .map_err(|e| LlmError::Setup(format!("HTTP client: {e}")))?;
         Ok(Http {
             client,
-            timeout: Duration::from_secs_f64(config.request_timeout_s),
-            max_response_bytes: config.max_response_bytes,
+            timeout: Duration::from_secs_f64(options.request_timeout_s),
+            max_response_bytes: options.max_response_bytes,
             reached: AtomicBool::new(false),
         })
     }
@@ -198,6 +197,33 @@ impl Http {
                 Fault::Connection,
                 format!("connection lost mid-answer: {}", error_chain(&e)),
             )),
+        }
+    }
+
+    /// Whether a response is a server-sent event stream.
+    pub(crate) fn is_event_stream(response: &reqwest::Response) -> bool {
+        response
+            .headers()
+            .get(reqwest::header::CONTENT_TYPE)
+            .and_then(|v| v.to_str().ok())
+            .is_some_and(|v| v.starts_with("text/event-stream"))
+    }
+
+    /// The events of the stream's next piece, and whether the stream ended with it. Each piece must
+    /// come within the request timeout of the one before (a stream that goes quiet is a timeout), and
+    /// the whole stream stays within the size limit.
+    pub(crate) async fn next_events(
+        &self,
+        response: &mut reqwest::Response,
+        sse: &mut SseReader,
+    ) -> Result<(Vec<SseEvent>, bool), AttemptError> {
+        match self.chunk(response, Instant::now() + self.timeout).await? {
+            Some(bytes) => {
+                sse.received += bytes.len();
+                self.check_size(sse.received)?;
+                Ok((sse.feed(&bytes), false))
+            }
+            None => Ok((sse.finish().into_iter().collect(), true)),
         }
     }
 
@@ -296,6 +322,8 @@ pub(crate) struct SseEvent {
 /// OpenRouter's `: OPENROUTER PROCESSING` and DeepSeek's `: keep-alive`, are skipped).
 #[derive(Debug, Default)]
 pub(crate) struct SseReader {
+    /// Bytes of the stream so far (for the size limit).
+    received: usize,
     pending: Vec<u8>,
     current: SseEvent,
     has_data: bool,

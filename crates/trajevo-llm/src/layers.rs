@@ -9,11 +9,10 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
 use tokio::sync::{Semaphore, watch};
-use trajevo_config::LlmConfig;
 
 use crate::http::Scrubber;
 use crate::retry::{AttemptError, Stop, Usage, with_retries};
-use crate::{ChatRequest, ChatResponse, CostMeter, Fault, LlmError, Outcome, RetryPolicy, Spent};
+use crate::{ChatRequest, ChatResponse, ClientOptions, CostMeter, Fault, LlmError, Outcome, RetryPolicy, Spent};
 
 /// What one attempt got back: an answer the provider billed, already classified.
 #[derive(Debug, Clone, PartialEq)]
@@ -85,6 +84,7 @@ impl Reply {
 /// The shared state of one provider's calls (one per client, shared by its clones).
 #[derive(Debug)]
 pub(crate) struct Layers {
+    policy: RetryPolicy,
     permits: Semaphore,
     meter: Arc<CostMeter>,
     scrub: Scrubber,
@@ -97,13 +97,14 @@ pub(crate) struct Layers {
 }
 
 impl Layers {
-    pub(crate) fn new(config: &LlmConfig, meter: Arc<CostMeter>, scrub: Scrubber) -> Layers {
+    pub(crate) fn new(options: &ClientOptions, meter: Arc<CostMeter>, scrub: Scrubber) -> Layers {
         Layers {
-            permits: Semaphore::new(config.max_concurrency.max(1)),
+            policy: RetryPolicy::new(options.max_retries),
+            permits: Semaphore::new(options.max_concurrency.max(1)),
             meter,
             scrub,
-            max_wait: Duration::from_secs_f64(config.max_retry_after_s),
-            max_failed_in_row: config.max_failed_calls_in_row.max(1),
+            max_wait: Duration::from_secs_f64(options.max_retry_after_s),
+            max_failed_in_row: options.max_failed_calls_in_row.max(1),
             failed_in_row: AtomicU32::new(0),
             halt: watch::Sender::new(None),
         }
@@ -111,6 +112,15 @@ impl Layers {
 
     pub(crate) fn meter(&self) -> &Arc<CostMeter> {
         &self.meter
+    }
+
+    /// The layers of a client being built (not yet cloned), to change its policy or its key.
+    pub(crate) fn unshared(layers: &mut Arc<Layers>) -> &mut Layers {
+        Arc::get_mut(layers).expect("a client is configured (with_policy, with_api_key) before it is cloned")
+    }
+
+    pub(crate) fn set_policy(&mut self, policy: RetryPolicy) {
+        self.policy = policy;
     }
 
     pub(crate) fn set_scrubber(&mut self, scrub: Scrubber) {
@@ -135,12 +145,7 @@ impl Layers {
 
     /// One call: a permit, the cost cap, `attempt(n)` with retries, then settlement. A call cut short
     /// by the halt is neither booked nor journaled (a resumed run makes it).
-    pub(crate) async fn call<F, Fut>(
-        &self,
-        policy: &RetryPolicy,
-        request: &ChatRequest,
-        attempt: F,
-    ) -> Result<ChatResponse, LlmError>
+    pub(crate) async fn call<F, Fut>(&self, request: &ChatRequest, attempt: F) -> Result<ChatResponse, LlmError>
     where
         F: FnMut(u32) -> Fut,
         Fut: Future<Output = Result<Reply, AttemptError>>,
@@ -169,7 +174,7 @@ impl Layers {
         let started = Instant::now();
         let tried = tokio::select! {
             biased;
-            tried = with_retries(policy, self.max_wait, attempt) => tried,
+            tried = with_retries(&self.policy, self.max_wait, attempt) => tried,
             err = &mut halted => return Err(err),
         };
         let latency_s = started.elapsed().as_secs_f64();

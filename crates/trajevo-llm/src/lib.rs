@@ -3,6 +3,9 @@
 //! llama.cpp, LiteLLM), the [`AnthropicClient`] for Anthropic's Messages API, a [`CommandClient`] for
 //! any local program, and the [`MockServer`] used by the quickstart and the tests.
 //!
+//! The clients and the mock take options of this crate's own ([`ClientOptions`], [`MockOptions`]);
+//! the run configuration converts into them.
+//!
 //! A [`ChatRequest`] carries the [`Operator`] that asks (init, reflection, crossover, mutation) so
 //! usage can be told apart. Every provider's call goes through the same layers (`layers.rs`): a
 //! concurrency permit, the halt after a permanent error, the cost cap of the shared [`CostMeter`],
@@ -18,6 +21,7 @@ pub use cost::{CostMeter, Totals};
 pub use error::{Fault, LlmError, Spent};
 pub use mock::{MockServer, mock_answer};
 pub use openai::OpenAiClient;
+pub use options::{ClientOptions, CommandOptions, MockOptions};
 pub use retry::RetryPolicy;
 
 mod anthropic;
@@ -29,5 +33,6 @@ mod http;
 mod layers;
 mod mock;
 mod openai;
+mod options;
 mod retry;
 mod status;

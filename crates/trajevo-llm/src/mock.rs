@@ -28,8 +28,9 @@ use axum::extract::State;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
-use trajevo_config::MockConfig;
+use trajevo_types::SplitMix64;
 
+use crate::MockOptions;
 use crate::openai::{ATTEMPT_HEADER, CALL_HEADER};
 
 /// A running mock server; stopped when dropped.
@@ -40,7 +41,7 @@ pub struct MockServer {
 }
 
 struct MockState {
-    config: MockConfig,
+    config: MockOptions,
     requests: AtomicU64,
     /// Requests seen per identity, the attempt number of clients that do not send it.
     seen: Mutex<HashMap<u64, u32>>,
@@ -48,7 +49,7 @@ struct MockState {
 
 impl MockServer {
     /// Listens on 127.0.0.1:`port` (0 = any free port).
-    pub async fn start(config: MockConfig, port: u16) -> std::io::Result<MockServer> {
+    pub async fn start(config: MockOptions, port: u16) -> std::io::Result<MockServer> {
         let listener = tokio::net::TcpListener::bind(("127.0.0.1", port)).await?;
         let addr = listener.local_addr()?;
         let state = Arc::new(MockState { config, requests: AtomicU64::new(0), seen: Mutex::new(HashMap::new()) });
@@ -90,26 +91,22 @@ impl Drop for MockServer {
     }
 }
 
-/// SplitMix64: small, seedable, and the same on every platform.
-struct Rng(u64);
+/// The mock's draws: SplitMix64 (`trajevo-types`), a stream per (seed, n), its first draw skipped.
+struct Rng(SplitMix64);
 
 impl Rng {
     fn new(seed: u64, n: u64) -> Rng {
-        let mut r = Rng(seed ^ n.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let mut r = Rng(SplitMix64::from_state(seed ^ n.wrapping_mul(trajevo_types::rng::GOLDEN_GAMMA)));
         r.next();
         r
     }
 
     fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
 
     fn unit(&mut self) -> f64 {
-        (self.next() >> 11) as f64 / (1u64 << 53) as f64
+        self.0.unit()
     }
 
     fn range(&mut self, lo: f64, hi: f64) -> f64 {
@@ -528,17 +525,17 @@ def predict_trajectory(trajectory: np.ndarray) -> np.ndarray:
 mod tests {
     use std::sync::Arc;
 
-    use trajevo_config::LlmConfig;
-
     use super::*;
-    use crate::{ChatRequest, CostMeter, LlmClient, LlmError, Message, OpenAiClient, Operator, RetryPolicy};
+    use crate::{
+        ChatRequest, ClientOptions, CostMeter, LlmClient, LlmError, Message, OpenAiClient, Operator, RetryPolicy,
+    };
 
     fn client(server: &MockServer, retries: u32) -> OpenAiClient {
-        let config = LlmConfig { api_key_env: String::new(), ..LlmConfig::default() };
+        let options = ClientOptions { api_key_env: String::new(), ..ClientOptions::default() };
         let meter = Arc::new(CostMeter::new(1.0, 1.0, None));
         let policy =
             RetryPolicy { max_retries: retries, base: Duration::from_millis(1), max_delay: Duration::from_millis(5) };
-        OpenAiClient::new(&config, &server.base_url(), meter).unwrap().with_policy(policy).with_call_headers()
+        OpenAiClient::new(&options, &server.base_url(), meter).unwrap().with_policy(policy).with_call_headers()
     }
 
     fn request(text: &str) -> ChatRequest {
@@ -553,7 +550,7 @@ mod tests {
 
     #[tokio::test]
     async fn answers_code_or_hints() {
-        let server = MockServer::start(MockConfig { latency_ms: 0, ..MockConfig::default() }, 0).await.unwrap();
+        let server = MockServer::start(MockOptions { latency_ms: 0, ..MockOptions::default() }, 0).await.unwrap();
         let c = client(&server, 0);
         let code = c.chat(request("Write a heuristic.")).await.unwrap();
         assert!(
@@ -567,7 +564,7 @@ mod tests {
     /// Issue 16, 7: an answer depends on the request (and the seed), not on when it arrives.
     #[tokio::test]
     async fn answers_depend_on_the_request_not_on_the_arrival_order() {
-        let config = MockConfig { latency_ms: 0, rate_429: 0.3, retry_after_s: 0, ..MockConfig::default() };
+        let config = MockOptions { latency_ms: 0, rate_429: 0.3, retry_after_s: 0, ..MockOptions::default() };
         let prompts: Vec<String> = (0..6).map(|i| format!("Write a heuristic, variant {i}.")).collect();
         let mut answers = Vec::new();
         for order in [vec![0, 1, 2, 3, 4, 5], vec![5, 3, 1, 0, 2, 4]] {
@@ -586,7 +583,7 @@ mod tests {
     /// The initial population's calls share one prompt: their keys tell them apart.
     #[tokio::test]
     async fn calls_with_one_prompt_differ_by_their_key() {
-        let server = MockServer::start(MockConfig { latency_ms: 0, ..MockConfig::default() }, 0).await.unwrap();
+        let server = MockServer::start(MockOptions { latency_ms: 0, ..MockOptions::default() }, 0).await.unwrap();
         let c = client(&server, 0);
         let ask = |key: &str| {
             let mut r = request("Write a heuristic.");
@@ -602,13 +599,13 @@ mod tests {
 
     #[tokio::test]
     async fn injected_faults_are_retried_and_counted() {
-        let config = MockConfig {
+        let config = MockOptions {
             latency_ms: 0,
             rate_429: 0.3,
             retry_after_s: 0,
             rate_500: 0.2,
             rate_malformed: 0.1,
-            ..MockConfig::default()
+            ..MockOptions::default()
         };
         let server = MockServer::start(config, 0).await.unwrap();
         let c = client(&server, 20);
@@ -629,12 +626,12 @@ mod tests {
 
     #[tokio::test]
     async fn unreachable_server_fails_fast_with_a_hint() {
-        let server = MockServer::start(MockConfig::default(), 0).await.unwrap();
+        let server = MockServer::start(MockOptions::default(), 0).await.unwrap();
         let url = server.base_url();
         drop(server);
         tokio::time::sleep(Duration::from_millis(50)).await;
-        let config = LlmConfig { api_key_env: String::new(), ..LlmConfig::default() };
-        let c = OpenAiClient::new(&config, &url, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap();
+        let options = ClientOptions { api_key_env: String::new(), ..ClientOptions::default() };
+        let c = OpenAiClient::new(&options, &url, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap();
         let started = std::time::Instant::now();
         let err = c.chat(request("x")).await.unwrap_err();
         assert!(matches!(err, LlmError::Permanent { status: 0, .. }), "{err:?}");
@@ -644,7 +641,7 @@ mod tests {
 
     #[tokio::test]
     async fn permanent_errors_stop_at_once_with_what_to_fix() {
-        let server = MockServer::start(MockConfig { latency_ms: 0, ..MockConfig::default() }, 0).await.unwrap();
+        let server = MockServer::start(MockOptions { latency_ms: 0, ..MockOptions::default() }, 0).await.unwrap();
         for (model, status, hint) in [
             ("status-401", 401, "llm.api_key_env"),
             ("status-403", 403, "no access"),
@@ -669,9 +666,9 @@ mod tests {
 
     #[tokio::test]
     async fn missing_key_variable_is_a_setup_error_that_does_not_show_a_key() {
-        let config = LlmConfig { api_key_env: "TRAJEVO_TEST_NO_SUCH_KEY".into(), ..LlmConfig::default() };
+        let options = ClientOptions { api_key_env: "TRAJEVO_TEST_NO_SUCH_KEY".into(), ..ClientOptions::default() };
         let err =
-            OpenAiClient::new(&config, "http://127.0.0.1:9/v1", Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap_err();
+            OpenAiClient::new(&options, "http://127.0.0.1:9/v1", Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap_err();
         assert!(err.to_string().contains("TRAJEVO_TEST_NO_SUCH_KEY"), "{err}");
     }
 }

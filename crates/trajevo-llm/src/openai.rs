@@ -10,13 +10,12 @@ use std::time::{Duration, SystemTime};
 
 use serde_json::Value;
 use tokio::time::Instant;
-use trajevo_config::LlmConfig;
 
 use crate::http::{ApiKey, Http, Scrubber, SseReader, key_hint, read_key, retry_after, short, text_of};
 use crate::layers::{Layers, Parsed, Reply};
 use crate::retry::{AttemptError, Usage};
 use crate::status::{ErrorInfo, failure};
-use crate::{ChatRequest, ChatResponse, CostMeter, Fault, LlmClient, LlmError, RetryPolicy};
+use crate::{ChatRequest, ChatResponse, ClientOptions, CostMeter, Fault, LlmClient, LlmError, RetryPolicy};
 
 /// A client for any OpenAI-compatible chat-completions API.
 #[derive(Debug, Clone)]
@@ -26,7 +25,6 @@ pub struct OpenAiClient {
     base_url: String,
     key: Option<ApiKey>,
     key_hint: String,
-    policy: RetryPolicy,
     stream: bool,
     max_tokens: Option<u32>,
     /// Send the call's key and attempt as `X-Trajevo-Call` / `X-Trajevo-Attempt` (for the mock, whose
@@ -36,17 +34,16 @@ pub struct OpenAiClient {
 
 impl OpenAiClient {
     /// Reads the key from the environment variable the config names (none when it is empty).
-    pub fn new(config: &LlmConfig, base_url: &str, meter: Arc<CostMeter>) -> Result<OpenAiClient, LlmError> {
-        let key = read_key(config, "Ollama, vLLM, llama.cpp")?;
+    pub fn new(options: &ClientOptions, base_url: &str, meter: Arc<CostMeter>) -> Result<OpenAiClient, LlmError> {
+        let key = read_key(options, "Ollama, vLLM, llama.cpp")?;
         Ok(OpenAiClient {
-            http: Arc::new(Http::new(config)?),
-            layers: Arc::new(Layers::new(config, meter, Scrubber::new(key.as_ref()))),
+            http: Arc::new(Http::new(options)?),
+            layers: Arc::new(Layers::new(options, meter, Scrubber::new(key.as_ref()))),
             base_url: base_url.trim_end_matches('/').to_string(),
-            key_hint: key_hint(key.as_ref(), &config.api_key_env),
+            key_hint: key_hint(key.as_ref(), &options.api_key_env),
             key,
-            policy: RetryPolicy::new(config.max_retries),
-            stream: config.stream,
-            max_tokens: config.max_tokens,
+            stream: options.stream,
+            max_tokens: options.max_tokens,
             call_headers: false,
         })
     }
@@ -57,8 +54,9 @@ impl OpenAiClient {
         self
     }
 
+    /// Retries by `policy` instead of `max_retries`. Call it before cloning the client.
     pub fn with_policy(mut self, policy: RetryPolicy) -> OpenAiClient {
-        self.policy = policy;
+        Layers::unshared(&mut self.layers).set_policy(policy);
         self
     }
 
@@ -66,9 +64,7 @@ impl OpenAiClient {
     /// elsewhere). Call it before cloning the client.
     pub fn with_api_key(mut self, key: impl Into<String>) -> OpenAiClient {
         let key = ApiKey(key.into());
-        Arc::get_mut(&mut self.layers)
-            .expect("with_api_key is called before the client is cloned")
-            .set_scrubber(Scrubber::new(Some(&key)));
+        Layers::unshared(&mut self.layers).set_scrubber(Scrubber::new(Some(&key)));
         self.key_hint = key_hint(Some(&key), "");
         self.key = Some(key);
         self
@@ -104,12 +100,7 @@ impl OpenAiClient {
         let mut response = self.http.send(builder, &url).await?;
         let status = response.status().as_u16();
         let wait = retry_after(response.headers(), SystemTime::now());
-        let is_sse = response
-            .headers()
-            .get(reqwest::header::CONTENT_TYPE)
-            .and_then(|v| v.to_str().ok())
-            .is_some_and(|v| v.starts_with("text/event-stream"));
-        if is_sse && status == 200 {
+        if status == 200 && Http::is_event_stream(&response) {
             return self.read_stream(&mut response).await;
         }
         // Without streaming the whole exchange has one deadline; a server that ignored `stream`
@@ -170,21 +161,12 @@ impl OpenAiClient {
     async fn read_stream(&self, response: &mut reqwest::Response) -> Result<Reply, AttemptError> {
         let mut sse = SseReader::default();
         let mut acc = Stream::default();
-        let mut received = 0usize;
         loop {
-            let chunk = self.http.chunk(response, Instant::now() + self.http.timeout).await?;
-            let events = match &chunk {
-                Some(bytes) => {
-                    received += bytes.len();
-                    self.http.check_size(received)?;
-                    sse.feed(bytes)
-                }
-                None => sse.finish().into_iter().collect(),
-            };
+            let (events, ended) = self.http.next_events(response, &mut sse).await?;
             for event in events {
                 acc.event(&event.data, &self.key_hint)?;
             }
-            if chunk.is_none() || acc.done {
+            if ended || acc.done {
                 break;
             }
         }
@@ -249,7 +231,7 @@ impl Stream {
 
 impl LlmClient for OpenAiClient {
     async fn chat(&self, request: ChatRequest) -> Result<ChatResponse, LlmError> {
-        self.layers.call(&self.policy, &request, |n| self.attempt(&request, n)).await
+        self.layers.call(&request, |n| self.attempt(&request, n)).await
     }
 }
 
@@ -402,8 +384,8 @@ mod tests {
         }
     }
 
-    fn config(max_response_bytes: usize) -> LlmConfig {
-        LlmConfig { api_key_env: String::new(), max_retries: 0, max_response_bytes, ..LlmConfig::default() }
+    fn options(max_response_bytes: usize) -> ClientOptions {
+        ClientOptions { api_key_env: String::new(), max_retries: 0, max_response_bytes, ..ClientOptions::default() }
     }
 
     #[tokio::test]
@@ -411,7 +393,7 @@ mod tests {
         let long = "x".repeat(100_000);
         for body in [format!("{{\"error\": {{\"message\": \"{long}\"}}}}"), long.clone()] {
             let url = one_answer("401 Unauthorized", body).await;
-            let client = OpenAiClient::new(&config(1 << 20), &url, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap();
+            let client = OpenAiClient::new(&options(1 << 20), &url, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap();
             match client.chat(request()).await.unwrap_err() {
                 LlmError::Permanent { status: 401, message, .. } => {
                     assert_eq!(message.len(), crate::http::MAX_ERROR_CHARS)
@@ -429,8 +411,8 @@ mod tests {
         ] {
             let sent = Arc::new(AtomicU64::new(0));
             let url = flooding_server(sent.clone(), head).await;
-            let config = LlmConfig { stream, ..config(1 << 20) };
-            let client = OpenAiClient::new(&config, &url, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap();
+            let options = ClientOptions { stream, ..options(1 << 20) };
+            let client = OpenAiClient::new(&options, &url, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap();
             let err = client.chat(request()).await.unwrap_err();
             match &err {
                 LlmError::Exhausted { spent, last } => {

@@ -145,14 +145,12 @@ fn human(wait: Duration) -> String {
     }
 }
 
-/// A uniform draw in [0, 1) from a process-wide SplitMix64 sequence: jitter needs spread, not secrecy.
+/// A uniform draw in [0, 1) from a process-wide SplitMix64 sequence (its state an atomic counter, so
+/// that concurrent calls draw without a lock): jitter needs spread, not secrecy.
 fn jitter() -> f64 {
-    static STATE: AtomicU64 = AtomicU64::new(0x9E37_79B9_7F4A_7C15);
-    let mut z = STATE.fetch_add(0x9E37_79B9_7F4A_7C15, Ordering::Relaxed);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^= z >> 31;
-    (z >> 11) as f64 / (1u64 << 53) as f64
+    use trajevo_types::rng::{GOLDEN_GAMMA, mix, unit};
+    static STATE: AtomicU64 = AtomicU64::new(GOLDEN_GAMMA);
+    unit(mix(STATE.fetch_add(GOLDEN_GAMMA, Ordering::Relaxed)))
 }
 
 #[cfg(test)]

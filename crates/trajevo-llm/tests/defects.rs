@@ -5,8 +5,9 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use trajevo_config::LlmConfig;
-use trajevo_llm::{ChatRequest, CostMeter, LlmClient, LlmError, Message, OpenAiClient, Operator, Outcome, RetryPolicy};
+use trajevo_llm::{
+    ChatRequest, ClientOptions, CostMeter, LlmClient, LlmError, Message, OpenAiClient, Operator, Outcome, RetryPolicy,
+};
 
 /// What the server does with one request.
 #[derive(Clone)]
@@ -109,11 +110,11 @@ async fn read_request(socket: &mut tokio::net::TcpStream) -> Option<String> {
     }
 }
 
-fn config() -> LlmConfig {
-    LlmConfig { api_key_env: String::new(), ..LlmConfig::default() }
+fn config() -> ClientOptions {
+    ClientOptions { api_key_env: String::new(), ..ClientOptions::default() }
 }
 
-fn client(url: &str, config: &LlmConfig, meter: Arc<CostMeter>, retries: u32) -> OpenAiClient {
+fn client(url: &str, config: &ClientOptions, meter: Arc<CostMeter>, retries: u32) -> OpenAiClient {
     let policy =
         RetryPolicy { max_retries: retries, base: Duration::from_millis(1), max_delay: Duration::from_millis(5) };
     OpenAiClient::new(config, url, meter).unwrap().with_policy(policy)
@@ -334,7 +335,7 @@ async fn a_permanent_error_stops_the_calls_still_waiting() {
         r#"{"error":{"message":"Incorrect API key provided","type":"invalid_request_error","code":"invalid_api_key"}}"#,
     )])
     .await;
-    let config = LlmConfig { max_concurrency: 2, ..config() };
+    let config = ClientOptions { max_concurrency: 2, ..config() };
     let c = client(&server.url, &config, meter(), 3);
     let calls = futures_util::future::join_all((0..10).map(|_| c.chat(request("x")))).await;
     assert!(calls.iter().all(|r| r.as_ref().is_err_and(|e| e.is_fatal())), "{calls:?}");
@@ -374,9 +375,9 @@ async fn messages_carry_no_double_period() {
 /// calls in a row instead of spending every call's full retry schedule.
 #[tokio::test(start_paused = true)]
 async fn calls_failing_in_a_row_stop_the_rest() {
-    let mock = trajevo_config::MockConfig { latency_ms: 0, rate_500: 1.0, ..Default::default() };
+    let mock = trajevo_llm::MockOptions { latency_ms: 0, rate_500: 1.0, ..Default::default() };
     let server = trajevo_llm::MockServer::start(mock, 0).await.unwrap();
-    let config = LlmConfig { max_concurrency: 4, ..config() };
+    let config = ClientOptions { max_concurrency: 4, ..config() };
     let c = OpenAiClient::new(&config, &server.base_url(), meter()).unwrap();
     let calls = futures_util::future::join_all((0..20).map(|_| c.chat(request("x")))).await;
     assert!(calls.iter().all(|r| r.is_err()));

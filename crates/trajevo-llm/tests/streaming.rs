@@ -5,9 +5,9 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use trajevo_config::{LlmConfig, MockConfig};
 use trajevo_llm::{
-    ChatRequest, CostMeter, Fault, LlmClient, LlmError, Message, MockServer, OpenAiClient, Operator, RetryPolicy,
+    ChatRequest, ClientOptions, CostMeter, Fault, LlmClient, LlmError, Message, MockOptions, MockServer, OpenAiClient,
+    Operator, RetryPolicy,
 };
 
 fn request(text: &str) -> ChatRequest {
@@ -15,13 +15,14 @@ fn request(text: &str) -> ChatRequest {
 }
 
 fn client(url: &str, request_timeout_s: f64) -> OpenAiClient {
-    let config = LlmConfig { api_key_env: String::new(), stream: true, request_timeout_s, ..LlmConfig::default() };
+    let config =
+        ClientOptions { api_key_env: String::new(), stream: true, request_timeout_s, ..ClientOptions::default() };
     OpenAiClient::new(&config, url, Arc::new(CostMeter::new(1.0, 1.0, None))).unwrap().with_policy(RetryPolicy::new(0))
 }
 
 #[tokio::test]
 async fn the_mock_streams_and_the_client_accumulates_the_deltas() {
-    let server = MockServer::start(MockConfig { latency_ms: 0, ..MockConfig::default() }, 0).await.unwrap();
+    let server = MockServer::start(MockOptions { latency_ms: 0, ..MockOptions::default() }, 0).await.unwrap();
     let answer = client(&server.base_url(), 30.0).chat(request("Write a heuristic.")).await.unwrap();
     assert!(
         answer.content.contains("```python\nimport numpy as np") && answer.content.contains("def predict_trajectory")
@@ -34,12 +35,12 @@ async fn the_mock_streams_and_the_client_accumulates_the_deltas() {
 #[tokio::test]
 async fn the_mocks_faults_reach_a_streaming_client_as_faults() {
     for (config, fault) in [
-        (MockConfig { rate_reset: 1.0, ..MockConfig::default() }, Fault::Connection),
-        (MockConfig { rate_malformed: 1.0, ..MockConfig::default() }, Fault::MalformedJson),
-        (MockConfig { rate_empty_choices: 1.0, ..MockConfig::default() }, Fault::EmptyChoices),
-        (MockConfig { rate_500: 1.0, ..MockConfig::default() }, Fault::ServerError),
+        (MockOptions { rate_reset: 1.0, ..MockOptions::default() }, Fault::Connection),
+        (MockOptions { rate_malformed: 1.0, ..MockOptions::default() }, Fault::MalformedJson),
+        (MockOptions { rate_empty_choices: 1.0, ..MockOptions::default() }, Fault::EmptyChoices),
+        (MockOptions { rate_500: 1.0, ..MockOptions::default() }, Fault::ServerError),
     ] {
-        let server = MockServer::start(MockConfig { latency_ms: 0, ..config }, 0).await.unwrap();
+        let server = MockServer::start(MockOptions { latency_ms: 0, ..config }, 0).await.unwrap();
         let err = client(&server.base_url(), 30.0).chat(request("Write a heuristic.")).await.unwrap_err();
         match &err {
             LlmError::Exhausted { spent, .. } => assert_eq!(spent.faults, [fault], "{err}"),

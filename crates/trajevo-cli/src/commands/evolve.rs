@@ -13,7 +13,7 @@ use trajevo_eval::{BASELINES, EvalTarget};
 use trajevo_evolve::{
     AnyLlm, EvolveError, OfflineClient, Progress, RunDir, RunManifest, RunSummary, Search, fitness_scenes, plan,
 };
-use trajevo_llm::{AnthropicClient, CommandClient, CostMeter, MockServer, OpenAiClient};
+use trajevo_llm::{AnthropicClient, ClientOptions, CommandClient, CostMeter, MockServer, OpenAiClient};
 
 use crate::ExitCode;
 use crate::cli::{MockArgs, ResumeArgs, RunArgs};
@@ -129,7 +129,7 @@ pub(crate) async fn resume(args: ResumeArgs) -> anyhow::Result<ExitCode> {
 }
 
 pub(crate) async fn mock(args: MockArgs) -> anyhow::Result<ExitCode> {
-    let config = trajevo_config::MockConfig {
+    let config = trajevo_llm::MockOptions {
         seed: args.seed,
         latency_ms: args.latency_ms,
         rate_429: args.rate_429,
@@ -256,28 +256,30 @@ async fn execute(
         llm_config.price_output_per_mtok,
         llm_config.max_cost_usd,
     ));
+    // The config's `[llm]` as the clients' options (trajevo-config's `From`, the one conversion).
+    let options = ClientOptions::from(llm_config);
     // The mock runs in-process, over real HTTP, and needs no key.
     let (_mock, client) = match llm_config.provider {
         Provider::Mock => {
-            let server = MockServer::start(llm_config.mock.clone(), 0).await.context("cannot start the mock LLM")?;
+            let server = MockServer::start((&llm_config.mock).into(), 0).await.context("cannot start the mock LLM")?;
             eprintln!(
                 "demo: answers come from the built-in mock LLM, not a real model (set [llm] provider = \"openai\")"
             );
-            let keyless = trajevo_config::LlmConfig { api_key_env: String::new(), ..llm_config.clone() };
+            let keyless = ClientOptions { api_key_env: String::new(), ..options };
             let client = OpenAiClient::new(&keyless, &server.base_url(), meter.clone())?.with_call_headers();
             (Some(server), AnyLlm::Http(client))
         }
         Provider::Openai => {
             let client =
-                OpenAiClient::new(llm_config, &llm_config.base_url, meter.clone()).map_err(|e| usage(e.to_string()))?;
+                OpenAiClient::new(&options, &options.base_url, meter.clone()).map_err(|e| usage(e.to_string()))?;
             (None, AnyLlm::Http(client))
         }
         Provider::Anthropic => {
-            let client = AnthropicClient::new(llm_config, meter.clone()).map_err(|e| usage(e.to_string()))?;
+            let client = AnthropicClient::new(&options, meter.clone()).map_err(|e| usage(e.to_string()))?;
             (None, AnyLlm::Anthropic(client))
         }
         Provider::Command => {
-            let client = CommandClient::new(llm_config, meter.clone()).map_err(|e| usage(e.to_string()))?;
+            let client = CommandClient::new(&options, meter.clone()).map_err(|e| usage(e.to_string()))?;
             (None, AnyLlm::Command(client))
         }
         Provider::Offline => {
