@@ -15,3 +15,4 @@ pub use error::ConfigError;
 
 mod config;
 mod error;
+mod llm;
