@@ -60,7 +60,9 @@ fn the_extractor_takes_the_evaluated_code_from_every_recorded_answer() {
             let answer = e["answer"].as_str().unwrap_or_else(|| panic!("{run} {key}: no answer recorded"));
             let file = recorded_dir().join(run).join("candidates").join(format!("{id}.py"));
             match (extract_code(answer), std::fs::read_to_string(&file)) {
-                (Ok(code), Ok(evaluated)) => assert_eq!(code, evaluated, "{run} {key}: extracted code differs from {id}.py"),
+                (Ok(code), Ok(evaluated)) => {
+                    assert_eq!(code, evaluated, "{run} {key}: extracted code differs from {id}.py")
+                }
                 (Err(why), Err(_)) => {
                     assert_eq!(failures[&id].as_deref(), Some("no_code"), "{run} {key}: {why}")
                 }

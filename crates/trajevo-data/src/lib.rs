@@ -5,10 +5,12 @@
 //! [`load_split`] does both for every file of a [`Split`] × [`Part`] and returns a [`SceneSet`]: all
 //! scenes of the split in flat, contiguous buffers (observations and futures kept apart, so the future
 //! can stay in the scoring process). [`Manifest`] verifies a data folder against the committed
-//! checksums, and [`fetch`] downloads the files from the pinned public copy.
+//! checksums, and [`fetch`] downloads the files from the pinned public copy. [`scene_group`] names the
+//! scene a file was recorded in; [`SceneSet::groups`] lists a set's scenes by scene.
 
 pub use error::DataError;
 pub use fetch::{FetchEvent, FetchReport, fetch};
+pub use groups::{ETH_UCY_GROUPS, SceneGroup, scene_group};
 pub use manifest::{FileStatus, Manifest, ManifestEntry, sha256_file};
 pub use parse::{Row, parse_file, parse_str};
 pub use scenes::{FUT_LEN, OBS_LEN, SEQ_LEN, SceneMeta, SceneSet, build_scenes, load_split, split_dir};
@@ -16,6 +18,7 @@ pub use split::{Part, Split};
 
 mod error;
 mod fetch;
+mod groups;
 mod manifest;
 mod parse;
 mod scenes;

@@ -8,11 +8,13 @@
 //! a [`RunManifest`] that a resume checks, and a journal whose lines are hash-chained ([`Journal`]).
 //! Resuming is replaying the journal ([`Replay`]); [`plan`] tells what a budget
 //! implies, [`fitness_scenes`] builds the (optionally subsampled) fitness set. [`AnyLlm`] is the
-//! provider a config picks; [`OfflineClient`] is the LLM-free control.
+//! provider a config picks; [`OfflineClient`] is the LLM-free control. [`fitness`] holds the
+//! aggregations of per-scene-group figures ([`Fitness`]).
 
 pub use any::AnyLlm;
 pub use data::fitness_scenes;
 pub use extract::{code_hash, extract_code};
+pub use fitness::{Fitness, FitnessError, GroupFigures};
 pub use journal::{
     CandidateRecord, Entry, Event, ExistingRun, FailedCall, JOURNAL_FILE, Journal, MANIFEST_FILE, Origin, Replay,
     RunDir, TestRecord, llm_key, read_journal,
@@ -29,6 +31,7 @@ pub use summary::{EvolveError, RunSummary, SummaryInput};
 mod any;
 mod data;
 mod extract;
+pub mod fitness;
 mod journal;
 mod lock;
 mod manifest;
