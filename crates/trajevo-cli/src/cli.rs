@@ -38,6 +38,9 @@ pub(crate) enum Command {
         #[command(flatten)]
         data: DataDirArg,
     },
+    /// Post-hoc analysis of a finished run: every candidate on each training scene and on the held-out
+    /// test part; which candidate each fitness aggregation would have picked (writes analysis.json).
+    Analyze(AnalyzeArgs),
     /// Write a run's best heuristic as a standalone Python module with its provenance.
     Export {
         /// A folder made by `trajevo-rs run`.
@@ -81,6 +84,23 @@ pub(crate) struct RunArgs {
     /// Print the resolved config and what the budget implies, then stop.
     #[arg(long)]
     pub dry_run: bool,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct AnalyzeArgs {
+    /// A folder made by `trajevo-rs run`, finished.
+    pub run_dir: PathBuf,
+    #[command(flatten)]
+    pub data: DataDirArg,
+    /// Wall-clock limit per candidate and scene group, seconds (default: the run's evaluator.timeout_s).
+    #[arg(long, value_name = "SECONDS")]
+    pub timeout_s: Option<f64>,
+    /// Candidates shown in the per-group table, best pooled fitness first (every pick is shown too).
+    #[arg(long, default_value_t = 5)]
+    pub top: usize,
+    /// Print exactly one JSON object (the analysis.json written into the run folder).
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

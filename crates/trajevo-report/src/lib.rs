@@ -37,6 +37,16 @@ pub struct Figure {
     pub min_fde: f64,
 }
 
+/// A table under its own heading and note: the post-hoc analysis (`trajevo-rs analyze`), when the run
+/// folder has one.
+#[derive(Debug, Clone)]
+pub struct Section {
+    pub title: String,
+    pub note: String,
+    pub headers: Vec<String>,
+    pub rows: Vec<Vec<String>>,
+}
+
 #[derive(Debug, Clone)]
 pub struct Report {
     pub title: String,
@@ -49,6 +59,8 @@ pub struct Report {
     pub figures: Vec<Figure>,
     pub failures: Vec<(String, u64)>,
     pub best_code: String,
+    /// The analysis of `analysis.json`, shown with its label.
+    pub analysis: Option<Section>,
 }
 
 const COLORS: [(&str, &str); 4] =
@@ -325,7 +337,11 @@ pre{{background:#f6f6f6;padding:12px;overflow:auto;font-size:12px}}.grid{{displa
     for f in &r.figures {
         let _ = write!(s, "<tr><td>{}</td><td>{:.4}</td><td>{:.4}</td></tr>", escape(&f.name), f.min_ade, f.min_fde);
     }
-    s.push_str("</table>\n<h2>Convergence</h2>");
+    s.push_str("</table>");
+    if let Some(a) = &r.analysis {
+        s.push_str(&section(a));
+    }
+    s.push_str("\n<h2>Convergence</h2>");
     s.push_str(&convergence_svg(&r.points));
     s.push_str("\n<h2>Which of the 20 samples win</h2>");
     s.push_str(&histogram_svg(&r.best_counts, &r.seed_counts));
@@ -347,6 +363,23 @@ pre{{background:#f6f6f6;padding:12px;overflow:auto;font-size:12px}}.grid{{displa
     s
 }
 
+fn section(a: &Section) -> String {
+    let mut s = format!("\n<h2>{}</h2><p><strong>{}</strong></p><table><tr>", escape(&a.title), escape(&a.note));
+    for h in &a.headers {
+        let _ = write!(s, "<th>{}</th>", escape(h));
+    }
+    s.push_str("</tr>");
+    for row in &a.rows {
+        s.push_str("<tr>");
+        for cell in row {
+            let _ = write!(s, "<td>{}</td>", escape(cell));
+        }
+        s.push_str("</tr>");
+    }
+    s.push_str("</table>");
+    s
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -364,5 +397,18 @@ mod tests {
         let h = histogram_svg(&[3, 0, 1], &[4, 0, 0]);
         assert_eq!(h.matches("<rect").count(), 6);
         assert_eq!(escape("x < 1 & y > \"2\""), "x &lt; 1 &amp; y &gt; &quot;2&quot;");
+    }
+
+    #[test]
+    fn a_section_shows_its_note_and_escapes_cells() {
+        let a = Section {
+            title: "Analysis".into(),
+            note: "ANALYSIS: post-hoc".into(),
+            headers: vec!["fitness".into(), "pick".into()],
+            rows: vec![vec!["pooled".into(), "a<b".into()]],
+        };
+        let html = section(&a);
+        assert!(html.contains("<strong>ANALYSIS: post-hoc</strong>") && html.contains("<td>a&lt;b</td>"), "{html}");
+        assert_eq!(html.matches("<tr>").count(), 2);
     }
 }

@@ -9,6 +9,7 @@ use crate::ExitCode;
 use crate::cli::{Cli, Command, DataDirArg, EvaluatorArgs};
 use crate::exit::usage;
 
+pub(crate) mod analyze;
 mod baselines;
 pub(crate) mod data;
 mod doctor;
@@ -25,6 +26,7 @@ pub(crate) async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::MockLlm(args) => evolve::mock(args).await,
         Command::MockAnswer { seed } => evolve::mock_answer(seed),
         Command::Eval(args) => eval::run(args).await,
+        Command::Analyze(args) => analyze::run(args).await,
         Command::Baselines(args) => baselines::run(args).await,
         Command::Data(cmd) => data::run(cmd).await,
         Command::Doctor { data, json } => doctor::run(&data_dir(&data), json).await,

@@ -129,6 +129,7 @@ pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<Exit
         figures,
         failures,
         best_code,
+        analysis: super::analyze::Analysis::load(run_dir)?.map(|a| super::analyze::section(&a)),
     };
     let out = run_dir.join("report.html");
     std::fs::write(&out, render(&report)).with_context(|| format!("cannot write {}", out.display()))?;
