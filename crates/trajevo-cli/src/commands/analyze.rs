@@ -31,6 +31,17 @@ pub(crate) const LABEL: &str = "ANALYSIS (post-hoc, not a result of the search):
 /// A fitness J re-evaluated under the same evaluator, metric and seed agrees with the journal's to this.
 const AGREEMENT: f64 = 1e-6;
 
+/// Journals written before the exact-source sha256 (evaluator protocol 1, the recorded runs among
+/// them) hold a 16-digit hash of the source without trailing spaces, blank and comment-only lines.
+const LEGACY_HASH_LEN: usize = 16;
+
+fn legacy_code_hash(code: &str) -> String {
+    use sha2::Digest;
+    let normal: Vec<&str> =
+        code.lines().map(str::trim_end).filter(|l| !l.trim().is_empty() && !l.trim_start().starts_with('#')).collect();
+    sha2::Sha256::digest(normal.join("\n").as_bytes())[..8].iter().map(|b| format!("{b:02x}")).collect()
+}
+
 /// Figures on a set of scenes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub(crate) struct Figures {
@@ -165,7 +176,12 @@ pub(crate) async fn run(args: AnalyzeArgs) -> anyhow::Result<ExitCode> {
         })?;
         let hash = code_hash(&code);
         if let Some(recorded) = &c.code_hash {
-            if !hash.starts_with(recorded.as_str()) {
+            let same = if recorded.len() == LEGACY_HASH_LEN {
+                legacy_code_hash(&code) == *recorded
+            } else {
+                hash == *recorded
+            };
+            if !same {
                 return Err(usage(format!(
                     "{} is not the code the run scored as {} (sha256 {hash}, journal {recorded})",
                     path.display(),
