@@ -78,10 +78,15 @@ fn analyze_a_mock_run() {
     assert!(label.starts_with("ANALYSIS") && label.contains("held-out test part"), "{label}");
 
     // The groups of HOTEL's training part, 20 scenes per file (univ has three files).
-    let groups: Vec<(String, u64)> =
-        a["groups"].as_array().unwrap().iter().map(|g| (g[0].as_str().unwrap().into(), g[1].as_u64().unwrap())).collect();
-    let expected: Vec<(String, u64)> =
-        [("eth", 20), ("univ", 60), ("zara1", 20), ("zara2", 20), ("zara3", 20)].map(|(n, k)| (n.into(), k)).collect();
+    let groups: Vec<(String, u64)> = a["groups"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|g| (g[0].as_str().unwrap().into(), g[1].as_u64().unwrap()))
+        .collect();
+    let expected: Vec<(String, u64)> = [("eth", 20), ("univ", 60), ("zara1", 20), ("zara2", 20), ("zara3", 20)]
+        .map(|(n, k)| (n.to_string(), k))
+        .to_vec();
     assert_eq!(groups, expected);
     let summary: Value = serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["fitness_scenes"], 140);
