@@ -12,11 +12,13 @@
 //! [`RunRecord`] reads a whole folder back, typed.
 //! Resuming is replaying the journal ([`Replay`]); [`plan`] tells what a budget
 //! implies, [`fitness_scenes`] builds the (optionally subsampled) fitness set. [`AnyVariation`] is the
-//! variation a config picks.
+//! variation a config picks. [`fitness`] holds the
+//! aggregations of per-scene-group figures ([`Fitness`]).
 
 pub use data::fitness_scenes;
 pub use extract::{code_hash, extract_code};
 pub use failure::{CandidateFailure, CandidateFailureKind};
+pub use fitness::{Fitness, FitnessError, GroupFigures};
 pub use journal::{
     CandidateRecord, Entry, Event, ExistingRun, FailedCall, JOURNAL_FILE, Journal, MANIFEST_FILE, Origin, Replay,
     RunDir, TestRecord, llm_key, read_journal,
@@ -37,6 +39,7 @@ pub use variation::{
 mod data;
 mod extract;
 mod failure;
+pub mod fitness;
 mod journal;
 mod lock;
 mod manifest;
