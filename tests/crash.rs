@@ -102,6 +102,11 @@ fn twenty_kills_and_resumes_lose_and_repeat_nothing() {
         state ^= state >> 7;
         state ^= state << 17;
         let wait = Duration::from_millis(200 + state % 1200);
+        if run.is_none() {
+            // The kill schedule counts from the journal's first line, not from the spawn: on a loaded
+            // machine starting the workers alone can take seconds.
+            wait_for_journal(&out, &mut child);
+        }
         std::thread::sleep(wait);
         let workers: Vec<u32> = common::descendants(child.id()).into_iter().map(|p| p.0).collect();
         child.kill().unwrap();
@@ -179,4 +184,25 @@ fn twenty_kills_and_resumes_lose_and_repeat_nothing() {
         llm.len(),
         keys(&events, "candidate", "id").len()
     );
+}
+
+/// Waits (up to two minutes) until the run started in `out` has journaled something; panics if the
+/// run exits or never gets there.
+fn wait_for_journal(out: &std::path::Path, child: &mut std::process::Child) {
+    let started = std::time::Instant::now();
+    loop {
+        let journaled = std::fs::read_dir(out).into_iter().flatten().flatten().any(|e| {
+            !e.file_name().to_string_lossy().starts_with('.')
+                && e.path().join("config.toml").is_file()
+                && std::fs::metadata(e.path().join("events.jsonl")).is_ok_and(|m| m.len() > 0)
+        });
+        if journaled {
+            return;
+        }
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("the run exited ({status}) before journaling anything");
+        }
+        assert!(started.elapsed() < Duration::from_secs(120), "the run journaled nothing within two minutes");
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }
