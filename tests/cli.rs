@@ -7,20 +7,10 @@ use std::collections::HashMap;
 use std::io::{BufRead, BufReader, Write};
 use std::net::TcpListener;
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Command;
 use std::sync::{Arc, Mutex};
 
-fn trajevo(args: &[&str]) -> Output {
-    Command::new(common::worker_program()).args(args).env("TRAJEVO_DATA", common::data_dir()).output().unwrap()
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+use common::{stderr, stdout, trajevo};
 
 #[test]
 fn eval_json_has_the_documented_keys_and_exit_code_zero() {

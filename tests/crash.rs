@@ -10,34 +10,13 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
+use common::{journal_so_far, run_folder};
 use serde_json::Value;
 
 const KILLS: usize = 20;
 
-fn journal(run: &Path) -> (Vec<Value>, usize) {
-    let text = std::fs::read_to_string(run.join("events.jsonl")).unwrap_or_default();
-    let mut torn = 0;
-    let mut events = Vec::new();
-    for line in text.lines().filter(|l| !l.trim().is_empty()) {
-        match serde_json::from_str(line) {
-            Ok(v) => events.push(v),
-            Err(_) => torn += 1,
-        }
-    }
-    (events, torn)
-}
-
 fn keys(events: &[Value], kind: &str, field: &str) -> Vec<String> {
     events.iter().filter(|e| e["event"] == kind).map(|e| e[field].as_str().unwrap().to_string()).collect()
-}
-
-fn run_folder(out: &Path) -> PathBuf {
-    std::fs::read_dir(out)
-        .unwrap()
-        .flatten()
-        .map(|e| e.path())
-        .find(|p| p.join("config.toml").is_file() && !p.file_name().unwrap().to_string_lossy().starts_with('.'))
-        .unwrap()
 }
 
 /// `summary.json` without what two histories of one run differ in by nature: the folder, the times,
@@ -54,11 +33,10 @@ fn comparable(run: &Path) -> Value {
 fn twenty_kills_and_resumes_lose_and_repeat_nothing() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("runs");
-    let config = common::repo_file("configs/quickstart.toml")
-        .replacen("latency_ms = 50", "latency_ms = 400", 1)
-        .replacen("max_concurrency = 8", "max_concurrency = 2", 1);
-    let cfg = tmp.path().join("run.toml");
-    std::fs::write(&cfg, config).unwrap();
+    let cfg = common::quickstart(
+        tmp.path(),
+        &[("latency_ms = 50", "latency_ms = 400"), ("max_concurrency = 8", "max_concurrency = 2")],
+    );
 
     // The same run without interruption, for the comparison at the end.
     let reference = tmp.path().join("reference");
@@ -68,8 +46,8 @@ fn twenty_kills_and_resumes_lose_and_repeat_nothing() {
         .output()
         .unwrap();
     assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
-    let reference = run_folder(&reference);
-    let (reference_events, _) = journal(&reference);
+    let reference = run_folder(&reference).unwrap();
+    let reference_events = common::journal(&reference);
     let on_track = |events: &[Value]| -> Vec<String> {
         let mut off = Vec::new();
         for e in events.iter().filter(|e| e["event"] == "llm" || e["event"] == "candidate") {
@@ -113,8 +91,8 @@ fn twenty_kills_and_resumes_lose_and_repeat_nothing() {
         let alive: Vec<u32> = workers.into_iter().filter(|&p| common::alive(p)).collect();
         assert!(alive.is_empty(), "trial {trial}: workers outlived their killed run: {alive:?}");
 
-        let dir = run.get_or_insert_with(|| run_folder(&out)).clone();
-        let (events, torn) = journal(&dir);
+        let dir = run.get_or_insert_with(|| run_folder(&out).unwrap()).clone();
+        let (events, torn) = journal_so_far(&dir);
         torn_max = torn_max.max(torn);
         assert!(
             !events.iter().any(|e| e["event"] == "run_finished"),
@@ -154,7 +132,7 @@ fn twenty_kills_and_resumes_lose_and_repeat_nothing() {
         warned > 0 || String::from_utf8_lossy(&o.stderr).contains("a torn last line"),
         "the torn line was not reported"
     );
-    let (events, _) = journal(&dir);
+    let (events, _) = journal_so_far(&dir);
     let summary: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["status"], "completed");
     assert!(summary["evaluations"].as_u64().unwrap() >= 30);

@@ -5,26 +5,11 @@ mod common;
 
 use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::time::Duration;
 
+use common::{assert_nothing_repeated, journal, of_kind, quickstart, run_folder, summary, trajevo};
 use serde_json::Value;
-
-fn trajevo(args: &[&str]) -> Output {
-    Command::new(common::worker_program()).args(args).env("TRAJEVO_DATA", common::data_dir()).output().unwrap()
-}
-
-/// The quickstart config with each `(from, to)` text substitution applied once.
-fn config(dir: &Path, patches: &[(&str, &str)]) -> PathBuf {
-    let mut text = common::repo_file("configs/quickstart.toml");
-    for (from, to) in patches {
-        assert!(text.contains(from), "patch target {from:?} not in quickstart.toml");
-        text = text.replacen(from, to, 1);
-    }
-    let path = dir.join("run.toml");
-    std::fs::write(&path, text).unwrap();
-    path
-}
 
 /// The one run folder in `output` (the shared evaluation cache lives beside it).
 fn only_run_dir(output: &Path) -> PathBuf {
@@ -34,49 +19,11 @@ fn only_run_dir(output: &Path) -> PathBuf {
     dirs[0].clone()
 }
 
-/// The run folder, once it exists (a run makes it under a hidden name, renamed when complete).
-fn run_folder(output: &Path) -> Option<PathBuf> {
-    std::fs::read_dir(output)
-        .ok()?
-        .flatten()
-        .map(|e| e.path())
-        .find(|p| !p.ends_with("cache") && !p.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.')))
-}
-
-fn events(run: &Path) -> Vec<Value> {
-    std::fs::read_to_string(run.join("events.jsonl"))
-        .unwrap()
-        .lines()
-        .filter(|l| !l.trim().is_empty())
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .collect()
-}
-
-fn of_kind<'a>(events: &'a [Value], kind: &str) -> Vec<&'a Value> {
-    events.iter().filter(|e| e["event"] == kind).collect()
-}
-
-fn summary(run: &Path) -> Value {
-    serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap()
-}
-
-/// No LLM call and no candidate appears twice in a journal.
-fn assert_nothing_repeated(events: &[Value]) {
-    let mut keys = HashSet::new();
-    for e in of_kind(events, "llm") {
-        assert!(keys.insert(e["key"].as_str().unwrap().to_string()), "LLM call {} journaled twice", e["key"]);
-    }
-    let mut ids = HashSet::new();
-    for e in of_kind(events, "candidate") {
-        assert!(ids.insert(e["id"].as_str().unwrap().to_string()), "candidate {} journaled twice", e["id"]);
-    }
-}
-
 #[test]
 fn smoke_whole_run_against_the_mock() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("runs");
-    let cfg = config(tmp.path(), &[]);
+    let cfg = quickstart(tmp.path(), &[]);
     let o = trajevo(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert_eq!(o.status.code(), Some(0), "{stdout}{}", String::from_utf8_lossy(&o.stderr));
@@ -89,7 +36,7 @@ fn smoke_whole_run_against_the_mock() {
     }
     // Every journal line parses.
     let text = std::fs::read_to_string(run.join("events.jsonl")).unwrap();
-    let events = events(&run);
+    let events = journal(&run);
     assert_eq!(events.len(), text.lines().count());
     assert_nothing_repeated(&events);
 
@@ -144,7 +91,7 @@ fn smoke_whole_run_against_the_mock() {
     std::fs::write(replayed.join("events.jsonl"), llm_only.join("\n") + "\n").unwrap();
     let o = trajevo(&["resume", replayed.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
-    let again = self::events(&replayed);
+    let again = journal(&replayed);
     assert_eq!(of_kind(&again, "llm").len(), llm_only.len(), "a replayed run must not call the LLM");
     let decisions = |ev: &[Value]| -> (Vec<Value>, BTreeMap<String, Value>) {
         let cges = of_kind(ev, "cges").into_iter().map(|c| serde_json::json!([c["archive"], c["picks"]])).collect();
@@ -162,7 +109,7 @@ fn smoke_whole_run_against_the_mock() {
 fn twenty_percent_injected_faults_still_complete_the_budget() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("runs");
-    let cfg = config(
+    let cfg = quickstart(
         tmp.path(),
         &[(
             "latency_ms = 50",
@@ -188,7 +135,7 @@ fn every_fault_type_is_survived_and_counted() {
     let out = tmp.path().join("runs");
     let faults = "latency_ms = 5\nretry_after_s = 0\nrate_429 = 0.06\nrate_500 = 0.06\nrate_slow = 0.03\nslow_ms = 2500\n\
                   rate_malformed = 0.06\nrate_reset = 0.06\nrate_empty_choices = 0.06\nrate_oversize = 0.06\nrate_no_code = 0.05";
-    let cfg = config(
+    let cfg = quickstart(
         tmp.path(),
         &[("latency_ms = 50", faults), ("max_concurrency = 8", "max_concurrency = 8\nrequest_timeout_s = 1.0")],
     );
@@ -215,8 +162,10 @@ fn every_fault_type_is_survived_and_counted() {
 fn sigkill_mid_run_then_resume_finishes_without_repeating_anything() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("runs");
-    let cfg =
-        config(tmp.path(), &[("latency_ms = 50", "latency_ms = 400"), ("max_concurrency = 8", "max_concurrency = 4")]);
+    let cfg = quickstart(
+        tmp.path(),
+        &[("latency_ms = 50", "latency_ms = 400"), ("max_concurrency = 8", "max_concurrency = 4")],
+    );
     let mut child = Command::new(common::worker_program())
         .args(["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()])
         .env("TRAJEVO_DATA", common::data_dir())
@@ -229,7 +178,7 @@ fn sigkill_mid_run_then_resume_finishes_without_repeating_anything() {
     loop {
         std::thread::sleep(Duration::from_millis(100));
         let run = run_folder(&out);
-        let n = run.map(|r| events(&r).iter().filter(|e| e["event"] == "llm").count()).unwrap_or(0);
+        let n = run.map(|r| common::journal_so_far(&r).0.iter().filter(|e| e["event"] == "llm").count()).unwrap_or(0);
         if n >= 12 || std::time::Instant::now() > deadline {
             break;
         }
@@ -237,14 +186,14 @@ fn sigkill_mid_run_then_resume_finishes_without_repeating_anything() {
     child.kill().unwrap();
     child.wait().unwrap();
     let run = only_run_dir(&out);
-    let before = events(&run);
+    let before = common::journal_so_far(&run).0;
     assert!(!before.iter().any(|e| e["event"] == "run_finished"), "killed too late to test anything");
     let answered: HashSet<String> =
         of_kind(&before, "llm").iter().map(|e| e["key"].as_str().unwrap().to_string()).collect();
 
     let o = trajevo(&["resume", run.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
-    let after = events(&run);
+    let after = journal(&run);
     assert_nothing_repeated(&after);
     assert_eq!(summary(&run)["status"], "completed");
     assert_eq!(of_kind(&after, "test").len(), 1);
@@ -267,7 +216,7 @@ fn sigkill_mid_run_then_resume_finishes_without_repeating_anything() {
 fn ctrl_c_stops_cleanly_and_the_run_resumes() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("runs");
-    let cfg = config(tmp.path(), &[("latency_ms = 50", "latency_ms = 400")]);
+    let cfg = quickstart(tmp.path(), &[("latency_ms = 50", "latency_ms = 400")]);
     let child = Command::new(common::worker_program())
         .args(["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()])
         .env("TRAJEVO_DATA", common::data_dir())
@@ -279,7 +228,7 @@ fn ctrl_c_stops_cleanly_and_the_run_resumes() {
     while std::time::Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(100));
         let run = run_folder(&out);
-        if run.is_some_and(|r| events(&r).iter().filter(|e| e["event"] == "llm").count() >= 5) {
+        if run.is_some_and(|r| common::journal_so_far(&r).0.iter().filter(|e| e["event"] == "llm").count() >= 5) {
             break;
         }
     }
@@ -298,7 +247,7 @@ fn ctrl_c_stops_cleanly_and_the_run_resumes() {
     let o = trajevo(&["resume", run.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(summary(&run)["status"], "completed");
-    assert_nothing_repeated(&events(&run));
+    assert_nothing_repeated(&journal(&run));
 }
 
 #[test]
@@ -306,7 +255,7 @@ fn cost_cap_ends_the_run_cleanly() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("runs");
     // About 1000 tokens a call at $1000 per million tokens: ~$1 a call, capped at $3.
-    let cfg = config(
+    let cfg = quickstart(
         tmp.path(),
         &[(
             "max_concurrency = 8",
@@ -320,7 +269,7 @@ fn cost_cap_ends_the_run_cleanly() {
     assert_eq!(s["status"], "cost_cap", "{s}");
     assert!(s["cost_usd"].as_f64().unwrap() >= 3.0);
     assert!(s["llm_calls"].as_u64().unwrap() < 8, "{s}");
-    assert_eq!(of_kind(&events(&run), "test").len(), 1, "a capped run still scores its best once");
+    assert_eq!(of_kind(&journal(&run), "test").len(), 1, "a capped run still scores its best once");
 }
 
 #[test]
@@ -332,29 +281,27 @@ fn dry_run_and_config_errors() {
     assert!(text.contains("mock LLM"), "{text}");
 
     let tmp = tempfile::tempdir().unwrap();
-    let cfg = config(tmp.path(), &[("pop_size = 10", "pop_size = 0")]);
+    let cfg = quickstart(tmp.path(), &[("pop_size = 10", "pop_size = 0")]);
     let o = trajevo(&["run", cfg.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("`evolution.pop_size`") && err.contains("run.toml:"), "{err}");
-    let cfg = config(tmp.path(), &[("pop_size = 10", "pop_sise = 10")]);
+    let cfg = quickstart(tmp.path(), &[("pop_size = 10", "pop_sise = 10")]);
     let err = String::from_utf8_lossy(&trajevo(&["run", cfg.to_str().unwrap()]).stderr).into_owned();
     assert!(err.contains("pop_sise") && err.contains("line"), "{err}");
     let o = trajevo(&["run", "/nonexistent.toml"]);
     assert_eq!(o.status.code(), Some(2));
     let o = trajevo(&["resume", tmp.path().to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
-    assert!(
-        String::from_utf8_lossy(&o.stderr).contains("no config.toml")
-            || String::from_utf8_lossy(&o.stderr).contains("cannot read config")
-    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("is not a run directory (no config.toml)"), "{err}");
 }
 
 #[test]
 fn a_second_run_reuses_the_evaluation_cache() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("runs");
-    let cfg = config(tmp.path(), &[("latency_ms = 50", "latency_ms = 5")]);
+    let cfg = quickstart(tmp.path(), &[("latency_ms = 50", "latency_ms = 5")]);
     for _ in 0..2 {
         let o = trajevo(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]);
         assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
@@ -364,7 +311,7 @@ fn a_second_run_reuses_the_evaluation_cache() {
         std::fs::read_dir(&out).unwrap().map(|e| e.unwrap().path()).filter(|p| !p.ends_with("cache")).collect();
     runs.sort();
     assert_eq!(runs.len(), 2);
-    let second = events(&runs[1]);
+    let second = journal(&runs[1]);
     let candidates = of_kind(&second, "candidate");
     let seed = candidates.iter().find(|c| c["id"] == "seed").unwrap();
     assert_eq!(seed["cached"], true, "the seed was scored again in the second run");

@@ -6,20 +6,12 @@ mod common;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpListener;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
+use common::{command, journal, run_folder, summary, trajevo};
 use serde_json::Value;
-
-fn trajevo(args: &[&str], envs: &[(&str, &str)]) -> Output {
-    let mut command = Command::new(common::worker_program());
-    command.args(args).env("TRAJEVO_DATA", common::data_dir());
-    for (k, v) in envs {
-        command.env(k, v);
-    }
-    command.output().unwrap()
-}
 
 fn text(o: &Output) -> String {
     format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
@@ -34,25 +26,16 @@ fn run(dir: &Path, llm: &str, envs: &[(&str, &str)]) -> (Output, PathBuf) {
     let config = dir.join("run.toml");
     std::fs::write(&config, format!("{SMALL}{llm}")).unwrap();
     let out = dir.join("runs");
-    let o = trajevo(&["run", config.to_str().unwrap(), "--output-dir", out.to_str().unwrap()], envs);
-    let run = std::fs::read_dir(&out).unwrap().flatten().map(|e| e.path()).find(|p| !p.ends_with("cache")).unwrap();
+    let o = command(&["run", config.to_str().unwrap(), "--output-dir", out.to_str().unwrap()])
+        .envs(envs.iter().copied())
+        .output()
+        .unwrap();
+    let run = run_folder(&out).unwrap();
     (o, run)
 }
 
-fn events(run: &Path) -> Vec<Value> {
-    std::fs::read_to_string(run.join("events.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect()
-}
-
 fn llm_events(run: &Path) -> Vec<Value> {
-    events(run).into_iter().filter(|e| e["event"] == "llm").collect()
-}
-
-fn summary(run: &Path) -> Value {
-    serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap()
+    journal(run).into_iter().filter(|e| e["event"] == "llm").collect()
 }
 
 /// An HTTP server on a thread: `answer(n, request)` gives status, extra headers and body of the n-th
@@ -165,7 +148,7 @@ fn refusals_are_journaled_billed_answers() {
     }
     assert_eq!(s["retries"], 0, "{s}");
     assert!(s["cost_usd"].as_f64().unwrap() > 0.0, "{s}");
-    let failed = events(&run).into_iter().find(|e| e["event"] == "candidate" && e["origin"] != "seed").unwrap();
+    let failed = journal(&run).into_iter().find(|e| e["event"] == "candidate" && e["origin"] != "seed").unwrap();
     assert!(failed["failure"]["message"].as_str().unwrap().contains("refused"), "{failed}");
     // Every call was answered (none with code): the run is not a provider failure.
     assert_eq!(o.status.code(), Some(0), "{}", text(&o));
@@ -231,7 +214,7 @@ fn failed_calls_keep_their_attempts_and_faults_through_a_resume() {
     let journal = std::fs::read_to_string(run.join("events.jsonl")).unwrap();
     let kept: Vec<&str> = journal.lines().filter(|l| !l.contains("\"run_finished\"")).collect();
     std::fs::write(run.join("events.jsonl"), kept.join("\n") + "\n").unwrap();
-    let o = trajevo(&["resume", run.to_str().unwrap()], &[]);
+    let o = trajevo(&["resume", run.to_str().unwrap()]);
     let again = summary(&run);
     for key in ["llm_calls", "llm_failed_calls", "retries", "faults_by_kind", "prompt_tokens"] {
         assert_eq!(first[key], again[key], "{key} after resume: {}", text(&o));
@@ -326,7 +309,7 @@ fn a_truncated_answer_is_journaled_and_its_failure_says_so() {
     let (o, run) = run(tmp.path(), &http_llm(&url, ""), &[]);
     let llm = llm_events(&run);
     assert!(llm.iter().all(|e| e["finish_reason"] == "length"), "{}: {:?}", text(&o), llm.first());
-    let child = events(&run).into_iter().find(|e| e["event"] == "candidate" && e["origin"] == "init").unwrap();
+    let child = journal(&run).into_iter().find(|e| e["event"] == "candidate" && e["origin"] == "init").unwrap();
     let message = child["failure"]["message"].as_str().unwrap();
     assert!(message.contains("cut off") && message.contains("length"), "{message}");
 }
@@ -334,7 +317,7 @@ fn a_truncated_answer_is_journaled_and_its_failure_says_so() {
 /// `mock-llm` has a flag for every fault the mock can inject.
 #[test]
 fn the_mock_cli_exposes_every_fault() {
-    let o = trajevo(&["mock-llm", "--help"], &[]);
+    let o = trajevo(&["mock-llm", "--help"]);
     let help = String::from_utf8_lossy(&o.stdout);
     let keys = serde_json::to_value(trajevo_config::MockConfig::default()).unwrap();
     for key in keys.as_object().unwrap().keys() {
@@ -397,7 +380,7 @@ fn every_example_config_dry_runs() {
     let mut seen = 0;
     for entry in std::fs::read_dir(&dir).unwrap().flatten() {
         let path = entry.path();
-        let o = trajevo(&["run", path.to_str().unwrap(), "--dry-run"], &[]);
+        let o = trajevo(&["run", path.to_str().unwrap(), "--dry-run"]);
         assert_eq!(o.status.code(), Some(0), "{}: {}", path.display(), text(&o));
         let out = text(&o);
         assert!(out.contains("# provider: "), "{out}");

@@ -3,29 +3,9 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
+use common::{journal, run_folder, summary, trajevo};
 use serde_json::Value;
-
-fn trajevo(args: &[&str]) -> Output {
-    Command::new(common::worker_program()).args(args).env("TRAJEVO_DATA", common::data_dir()).output().unwrap()
-}
-
-fn run_dir(out: &Path) -> PathBuf {
-    std::fs::read_dir(out).unwrap().flatten().map(|e| e.path()).find(|p| !p.ends_with("cache")).unwrap()
-}
-
-fn journal(run: &Path) -> Vec<Value> {
-    std::fs::read_to_string(run.join("events.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect()
-}
-
-fn summary(run: &Path) -> Value {
-    serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap()
-}
 
 fn write_config(dir: &Path, text: &str) -> PathBuf {
     let path = dir.join("run.toml");
@@ -54,7 +34,7 @@ fn command_provider_answers_through_the_repository_script() {
     let out = tmp.path().join("runs");
     let o = trajevo(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
-    let run = run_dir(&out);
+    let run = run_folder(&out).unwrap();
     let events = journal(&run);
     let llm: Vec<&Value> = events.iter().filter(|e| e["event"] == "llm").collect();
     assert_eq!(llm.len(), 60);
@@ -80,7 +60,7 @@ fn a_failing_command_is_a_failed_call_with_its_stderr_journaled() {
     let o = trajevo(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]);
     // Every call fails: the run stops after a few in a row, with its own status and exit code.
     assert_eq!(o.status.code(), Some(4), "{}", String::from_utf8_lossy(&o.stderr));
-    let run = run_dir(&out);
+    let run = run_folder(&out).unwrap();
     let events = journal(&run);
     let failed: Vec<&Value> = events.iter().filter(|e| e["event"] == "llm" && e["error"].is_string()).collect();
     assert!(!failed.is_empty());
@@ -112,7 +92,7 @@ fn offline_control_improves_on_the_cvm_seed_without_an_llm() {
     let out = tmp.path().join("runs");
     let o = trajevo(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
-    let run = run_dir(&out);
+    let run = run_folder(&out).unwrap();
     let s = summary(&run);
     assert_eq!(s["status"], "completed");
     assert!(s["best_objective"].as_f64().unwrap() < s["seed_objective"].as_f64().unwrap(), "{s}");

@@ -3,23 +3,18 @@
 mod common;
 
 use std::path::PathBuf;
-use std::process::{Command, Output};
+use std::process::Command;
 
-fn trajevo(args: &[&str]) -> Output {
-    Command::new(common::worker_program()).args(args).env("TRAJEVO_DATA", common::data_dir()).output().unwrap()
-}
+use common::trajevo;
 
 #[test]
 fn report_export_and_time_on_a_mock_run() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("runs");
-    let cfg = tmp.path().join("run.toml");
-    std::fs::write(&cfg, common::repo_file("configs/quickstart.toml").replacen("latency_ms = 50", "latency_ms = 5", 1))
-        .unwrap();
+    let cfg = common::quickstart(tmp.path(), &[("latency_ms = 50", "latency_ms = 5")]);
     let o = trajevo(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
-    let run: PathBuf =
-        std::fs::read_dir(&out).unwrap().flatten().map(|e| e.path()).find(|p| !p.ends_with("cache")).unwrap();
+    let run = common::run_folder(&out).unwrap();
 
     let o = trajevo(&["report", run.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));

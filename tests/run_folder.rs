@@ -7,70 +7,15 @@ mod common;
 
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use serde_json::Value;
-
-fn command(args: &[&str]) -> Command {
-    let mut c = Command::new(common::worker_program());
-    c.args(args).env("TRAJEVO_DATA", common::data_dir());
-    c
-}
-
-fn trajevo(args: &[&str]) -> Output {
-    command(args).output().unwrap()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-/// The quickstart config with each `(from, to)` substitution applied once, as `dir/run.toml`.
-fn config(dir: &Path, patches: &[(&str, &str)]) -> PathBuf {
-    let mut text = common::repo_file("configs/quickstart.toml");
-    for (from, to) in patches {
-        assert!(text.contains(from), "patch target {from:?} not in quickstart.toml");
-        text = text.replacen(from, to, 1);
-    }
-    let path = dir.join("run.toml");
-    std::fs::write(&path, text).unwrap();
-    path
-}
+use common::{assert_nothing_repeated, command, of_kind, quickstart, run_folder, stderr, stdout, summary, trajevo};
 
 /// A slow LLM (400 ms a call, two at a time): a run lasts long enough to be caught in the middle.
 const SLOW: &[(&str, &str)] =
     &[("latency_ms = 50", "latency_ms = 400"), ("max_concurrency = 8", "max_concurrency = 2")];
 const FAST: &[(&str, &str)] = &[("latency_ms = 50", "latency_ms = 5")];
-
-/// The run folder in `output`, once it exists (the shared evaluation cache lives beside it).
-fn run_folder(output: &Path) -> Option<PathBuf> {
-    std::fs::read_dir(output)
-        .ok()?
-        .flatten()
-        .map(|e| e.path())
-        .find(|p| p.join("config.toml").is_file() && !p.file_name().unwrap().to_string_lossy().starts_with('.'))
-}
-
-fn journal(run: &Path) -> Vec<Value> {
-    std::fs::read_to_string(run.join("events.jsonl"))
-        .unwrap_or_default()
-        .lines()
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .collect()
-}
-
-fn of_kind<'a>(events: &'a [Value], kind: &str) -> Vec<&'a Value> {
-    events.iter().filter(|e| e["event"] == kind).collect()
-}
-
-fn summary(run: &Path) -> Value {
-    serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap()
-}
 
 /// Waits (at most two minutes, against a hang) until `ready` holds.
 fn wait_for(what: &str, mut ready: impl FnMut() -> bool) {
@@ -92,13 +37,13 @@ fn kill(mut child: Child) {
 
 /// Starts `run` with the slow LLM and waits until `calls` LLM answers are journaled.
 fn started_run(tmp: &Path, calls: usize) -> (Child, PathBuf) {
-    let cfg = config(tmp, SLOW);
+    let cfg = quickstart(tmp, SLOW);
     let out = tmp.join("runs");
     let child = spawn(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]);
     let mut dir = None;
     wait_for("the run's first answers", || {
         dir = run_folder(&out);
-        dir.as_ref().is_some_and(|d| of_kind(&journal(d), "llm").len() >= calls)
+        dir.as_ref().is_some_and(|d| of_kind(&common::journal_so_far(d).0, "llm").len() >= calls)
     });
     (child, dir.unwrap())
 }
@@ -107,28 +52,19 @@ fn started_run(tmp: &Path, calls: usize) -> (Child, PathBuf) {
 fn killed_run(tmp: &Path, calls: usize) -> PathBuf {
     let (child, dir) = started_run(tmp, calls);
     kill(child);
-    assert!(of_kind(&journal(&dir), "run_finished").is_empty(), "the run finished before it was killed");
+    assert!(
+        of_kind(&common::journal_so_far(&dir).0, "run_finished").is_empty(),
+        "the run finished before it was killed"
+    );
     dir
 }
 
 fn completed_run(tmp: &Path, patches: &[(&str, &str)]) -> PathBuf {
-    let cfg = config(tmp, patches);
+    let cfg = quickstart(tmp, patches);
     let out = tmp.join("runs");
     let o = trajevo(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     run_folder(&out).unwrap()
-}
-
-fn assert_nothing_repeated(events: &[Value]) {
-    let mut keys = HashSet::new();
-    for e in of_kind(events, "llm") {
-        assert!(keys.insert(e["key"].as_str().unwrap().to_string()), "LLM call {} journaled twice", e["key"]);
-    }
-    let mut ids = HashSet::new();
-    for e in of_kind(events, "candidate") {
-        assert!(ids.insert(e["id"].as_str().unwrap().to_string()), "candidate {} journaled twice", e["id"]);
-    }
-    assert!(of_kind(events, "test").len() <= 1, "the test part was scored twice");
 }
 
 /// Issue 16, 1: two writers of one folder.
@@ -147,7 +83,7 @@ fn a_second_writer_is_refused_and_told_who_holds_the_folder() {
 
     // A resume while another resume is going.
     let first = spawn(&["resume", &dir_arg]);
-    wait_for("the first resume to start", || of_kind(&journal(&dir), "run_started").len() >= 2);
+    wait_for("the first resume to start", || of_kind(&common::journal_so_far(&dir).0, "run_started").len() >= 2);
     let o = trajevo(&["resume", &dir_arg]);
     assert_eq!(o.status.code(), Some(4), "{}", stderr(&o));
     assert!(stderr(&o).contains(&format!("pid {}", first.id())), "{}", stderr(&o));
@@ -165,7 +101,7 @@ fn a_second_writer_is_refused_and_told_who_holds_the_folder() {
     let mut line = String::new();
     std::io::BufRead::read_line(&mut std::io::BufReader::new(holder.stdout.take().unwrap()), &mut line).unwrap();
     assert_eq!(line, "locked\n");
-    let cfg = config(tmp.path(), FAST);
+    let cfg = quickstart(tmp.path(), FAST);
     let o = trajevo(&["sweep", cfg.to_str().unwrap(), "--splits", "eth", "--output-dir", sweep.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(4), "{}", stderr(&o));
     assert!(stderr(&o).contains("in use"), "{}", stderr(&o));
@@ -175,7 +111,7 @@ fn a_second_writer_is_refused_and_told_who_holds_the_folder() {
     assert!(dir.join("lock").is_file());
     let o = trajevo(&["resume", &dir_arg]);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
-    let events = journal(&dir);
+    let events = common::journal(&dir);
     assert_nothing_repeated(&events);
     assert_eq!(summary(&dir)["status"], "completed");
 }
@@ -195,8 +131,8 @@ fn resume_refuses_a_changed_config_or_data_and_allows_it_when_asked() {
         ("max_scenes_per_file = 60", "max_scenes_per_file = 30", "data.max_scenes_per_file"),
         ("seed = 0", "seed = 1", "run.seed"),
     ] {
-        assert!(original.contains(from), "{from:?} not in the run's config.toml:\n{original}");
-        std::fs::write(dir.join("config.toml"), original.replacen(from, to, 1)).unwrap();
+        std::fs::write(dir.join("config.toml"), common::patched(&original, "the run's config.toml", &[(from, to)]))
+            .unwrap();
         let o = trajevo(&["resume", &dir_arg]);
         assert_eq!(o.status.code(), Some(2), "{key}: {}", stderr(&o));
         let err = stderr(&o);
@@ -234,16 +170,22 @@ fn resume_refuses_a_changed_config_or_data_and_allows_it_when_asked() {
     std::fs::write(&file, &content).unwrap();
 
     // An intended change: fewer scenes per file, from the copy.
-    let fingerprints_before: HashSet<String> =
-        of_kind(&journal(&dir), "candidate").iter().filter_map(|c| c["scenes"].as_str().map(str::to_string)).collect();
+    let fingerprints_before: HashSet<String> = of_kind(&common::journal_so_far(&dir).0, "candidate")
+        .iter()
+        .filter_map(|c| c["scenes"].as_str().map(str::to_string))
+        .collect();
     std::fs::write(
         dir.join("config.toml"),
-        original.replacen("max_scenes_per_file = 60", "max_scenes_per_file = 30", 1),
+        common::patched(
+            &original,
+            "the run's config.toml",
+            &[("max_scenes_per_file = 60", "max_scenes_per_file = 30")],
+        ),
     )
     .unwrap();
     let o = resume_with(&data, &["--allow-changed"]);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
-    let events = journal(&dir);
+    let events = common::journal(&dir);
     let changes = of_kind(&events, "config_changed");
     assert_eq!(changes.len(), 1, "the allowed change is journaled once");
     assert!(changes[0]["changes"].to_string().contains("data.max_scenes_per_file"), "{}", changes[0]);
@@ -326,7 +268,7 @@ fn damage_inside_the_journal_stops_resume_with_its_line() {
     });
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains(&format!("events.jsonl:{n}")), "{}", stderr(&o));
-    assert!(!of_kind(&journal(&dir), "run_started").iter().any(|e| e["resumed"] == true));
+    assert!(!of_kind(&common::journal(&dir), "run_started").iter().any(|e| e["resumed"] == true));
 
     // A torn last line that ends inside a two-byte character: skipped, and the run finishes.
     let mut torn = intact.clone();
@@ -336,7 +278,7 @@ fn damage_inside_the_journal_stops_resume_with_its_line() {
     let o = trajevo(&["resume", dir_arg]);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     assert!(stderr(&o).contains("torn"), "{}", stderr(&o));
-    let events = journal(&dir);
+    let events = common::journal(&dir);
     assert_nothing_repeated(&events);
     assert_eq!(summary(&dir)["status"], "completed");
 }
@@ -374,11 +316,11 @@ fn a_failed_final_test_is_recorded_and_retried() {
     assert_eq!(s["status"], "test_failed", "{s}");
     assert_eq!(s["test_failure"]["kind"], "python_error", "{s}");
     assert!(s["test_failure"]["message"].as_str().unwrap().contains("too many scenes"), "{s}");
-    assert_eq!(of_kind(&journal(&dir), "test").len(), 1);
+    assert_eq!(of_kind(&common::journal(&dir), "test").len(), 1);
     // Resume tries the test again (and it fails again).
     let o = trajevo(&["resume", dir.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
-    assert_eq!(of_kind(&journal(&dir), "test").len(), 2, "the failed test was not retried");
+    assert_eq!(of_kind(&common::journal(&dir), "test").len(), 2, "the failed test was not retried");
     assert_eq!(summary(&dir)["status"], "test_failed");
 }
 
@@ -466,11 +408,11 @@ fn sigterm_and_sighup_stop_the_run_like_ctrl_c() {
         let dir = tmp.path().join(format!("s{signal}"));
         std::fs::create_dir_all(&dir).unwrap();
         let line = format!("cges_temperature = 1.0\nseed_heuristic = {:?}", seed.display().to_string());
-        let cfg = config(&dir, &[("cges_temperature = 1.0", &line)]);
+        let cfg = quickstart(&dir, &[("cges_temperature = 1.0", &line)]);
         let out = dir.join("runs");
         let child = spawn(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]);
         wait_for("the run to start", || {
-            run_folder(&out).is_some_and(|d| !of_kind(&journal(&d), "run_started").is_empty())
+            run_folder(&out).is_some_and(|d| !of_kind(&common::journal_so_far(&d).0, "run_started").is_empty())
         });
         // SAFETY: signals our own child.
         unsafe { libc::kill(child.id() as i32, signal) };
@@ -508,7 +450,7 @@ fn files_under(dir: &Path) -> Vec<PathBuf> {
 #[test]
 fn a_full_disk_ends_with_one_message_and_no_temp_files() {
     let tmp = tempfile::tempdir().unwrap();
-    let cfg = config(tmp.path(), &[("latency_ms = 50", "latency_ms = 5"), ("cache = true", "cache = false")]);
+    let cfg = quickstart(tmp.path(), &[("latency_ms = 50", "latency_ms = 5"), ("cache = true", "cache = false")]);
     let (mnt, copy) = (tmp.path().join("mnt"), tmp.path().join("copy"));
     std::fs::create_dir_all(&mnt).unwrap();
     let script = format!(

@@ -9,10 +9,15 @@ use std::process::Command;
 fn sweep_prints_both_tables_and_resumes() {
     let tmp = tempfile::tempdir().unwrap();
     let cfg = tmp.path().join("sweep.toml");
-    let text = common::repo_file("configs/quickstart.toml")
-        .replacen("budget = 30", "budget = 10", 1)
-        .replacen("latency_ms = 50", "latency_ms = 5", 1)
-        .replacen("max_scenes_per_file = 60", "max_scenes_per_file = 30", 1);
+    let text = common::patched(
+        &common::repo_file("configs/quickstart.toml"),
+        "configs/quickstart.toml",
+        &[
+            ("budget = 30", "budget = 10"),
+            ("latency_ms = 50", "latency_ms = 5"),
+            ("max_scenes_per_file = 60", "max_scenes_per_file = 30"),
+        ],
+    );
     std::fs::write(&cfg, text).unwrap();
     let folder = tmp.path().join("sweep");
     let csv = tmp.path().join("tables.csv");

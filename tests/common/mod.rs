@@ -1,8 +1,11 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
 use std::time::Duration;
+
+use serde_json::Value;
 
 use trajevo_eval::Evaluator;
 use trajevo_metrics::MetricMode;
@@ -25,6 +28,105 @@ pub fn data_dir() -> PathBuf {
 /// The binary under test, used as the evaluator worker.
 pub fn worker_program() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_trajevo-rs"))
+}
+
+/// `trajevo-rs <args>` with the benchmark data, to adjust (environment, pipes) before it runs.
+pub fn command(args: &[&str]) -> Command {
+    let mut c = Command::new(worker_program());
+    c.args(args).env("TRAJEVO_DATA", data_dir());
+    c
+}
+
+/// Runs `trajevo-rs <args>` with the benchmark data to its end.
+pub fn trajevo(args: &[&str]) -> Output {
+    command(args).output().unwrap()
+}
+
+pub fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// `text` with each `(from, to)` substitution applied once. Panics naming the first `from` not found,
+/// so that a test whose config changed under it fails instead of silently running unpatched.
+pub fn patched(text: &str, what: &str, patches: &[(&str, &str)]) -> String {
+    let mut text = text.to_string();
+    for (from, to) in patches {
+        assert!(text.contains(from), "patch target {from:?} is not in {what}:\n{text}");
+        text = text.replacen(from, to, 1);
+    }
+    text
+}
+
+/// `configs/quickstart.toml` with `patches` applied (see [`patched`]), written as `dir/run.toml`.
+pub fn quickstart(dir: &Path, patches: &[(&str, &str)]) -> PathBuf {
+    let text = patched(&repo_file("configs/quickstart.toml"), "configs/quickstart.toml", patches);
+    let path = dir.join("run.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// A run folder's journal, every line parsed: a line that is not JSON fails the test, naming it.
+pub fn journal(run: &Path) -> Vec<Value> {
+    let path = run.join("events.jsonl");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| serde_json::from_str(l).unwrap_or_else(|e| panic!("{}:{}: {e}: {l}", path.display(), i + 1)))
+        .collect()
+}
+
+/// The journal of a run that may have been killed: the events of the lines that parse, and how many
+/// did not (a kill in the middle of a write tears the last line). Nothing when there is no journal yet.
+pub fn journal_so_far(run: &Path) -> (Vec<Value>, usize) {
+    let text = std::fs::read_to_string(run.join("events.jsonl")).unwrap_or_default();
+    let (mut events, mut torn) = (Vec::new(), 0);
+    for line in text.lines().filter(|l| !l.trim().is_empty()) {
+        match serde_json::from_str(line) {
+            Ok(v) => events.push(v),
+            Err(_) => torn += 1,
+        }
+    }
+    (events, torn)
+}
+
+/// No LLM call and no candidate appears twice in a journal, and the test part is scored at most once.
+pub fn assert_nothing_repeated(events: &[Value]) {
+    let mut keys = std::collections::HashSet::new();
+    for e in of_kind(events, "llm") {
+        assert!(keys.insert(e["key"].as_str().unwrap().to_string()), "LLM call {} journaled twice", e["key"]);
+    }
+    let mut ids = std::collections::HashSet::new();
+    for e in of_kind(events, "candidate") {
+        assert!(ids.insert(e["id"].as_str().unwrap().to_string()), "candidate {} journaled twice", e["id"]);
+    }
+    assert!(of_kind(events, "test").len() <= 1, "the test part was scored twice");
+}
+
+/// The run folder in `output`, once it exists: it is made under a hidden name and renamed into place
+/// with its config, manifest and first journal line; the shared evaluation cache lives beside it.
+pub fn run_folder(output: &Path) -> Option<PathBuf> {
+    std::fs::read_dir(output)
+        .ok()?
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.join("config.toml").is_file() && !p.file_name().unwrap().to_string_lossy().starts_with('.'))
+}
+
+/// A run folder's `summary.json`.
+pub fn summary(run: &Path) -> Value {
+    let path = run.join("summary.json");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// The events of one kind (`"candidate"`, `"llm"`, ...).
+pub fn of_kind<'a>(events: &'a [Value], kind: &str) -> Vec<&'a Value> {
+    events.iter().filter(|e| e["event"] == kind).collect()
 }
 
 pub fn executor(workers: usize) -> ForkServer {

@@ -513,8 +513,7 @@ mod tests {
     #[test]
     fn wrong_type_and_negative_budget_are_parse_errors_with_lines() {
         let msg = parse("[run]\nsplit = \"zara1\"\nbudget = -5\n").unwrap_err().to_string();
-        assert!(msg.contains("budget") || msg.contains("line 3"), "{msg}");
-        assert!(msg.contains("line 3"), "{msg}");
+        assert!(msg.contains("budget") && msg.contains("line 3"), "{msg}");
         let msg = parse("[run]\nsplit = \"zara1\"\n[evolution]\npop_size = \"ten\"\n").unwrap_err().to_string();
         assert!(msg.contains("line 4"), "{msg}");
     }
