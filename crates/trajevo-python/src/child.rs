@@ -84,7 +84,7 @@ pub(crate) unsafe fn main(
 ) -> ! {
     let offer = &confinement.offer;
     let ns = offer.namespaces;
-    // SAFETY (whole block): the process is single-threaded; only libc calls on memory and fds this
+    // SAFETY: (for the whole block) the process is single-threaded; only libc calls on memory and fds this
     // child owns, before any candidate code runs.
     unsafe {
         libc::setpgid(0, 0);
@@ -197,7 +197,7 @@ pub(crate) unsafe fn main(
 /// The supervisor `C` of a candidate in its own PID namespace: waits for it and reports how it ended
 /// (wait status, peak RSS) on the control channel, which the candidate does not hold.
 unsafe fn supervise_candidate(pid: libc::pid_t) -> ! {
-    // SAFETY (whole block): plain syscalls of a single-threaded process on its own fds and child.
+    // SAFETY: (for the whole block) plain syscalls of a single-threaded process on its own fds and child.
     unsafe {
         // Keep only the control channel: the pipes must close when the candidate exits.
         for fd in [0, 1, 2, GO_FD, DONE_FD] {

@@ -222,7 +222,7 @@ struct MountAttr {
 /// Only in the freshly forked, single-threaded child, inside its own mount namespace.
 pub(crate) unsafe fn enter_view(view: &View) -> Result<(), Step> {
     let none = std::ptr::null::<libc::c_char>();
-    // SAFETY (whole block): mount-family syscalls on NUL-terminated paths prepared by the worker;
+    // SAFETY: (for the whole block) mount-family syscalls on NUL-terminated paths prepared by the worker;
     // they change only this process's private mount namespace.
     unsafe {
         ok(libc::mount(none, c"/".as_ptr(), none, libc::MS_REC | libc::MS_PRIVATE, std::ptr::null()), STEP_VIEW)?;
@@ -352,7 +352,7 @@ pub(crate) fn bounding_set() -> u64 {
 /// # Safety
 /// Only in the freshly forked, single-threaded child (it changes the credentials of the process).
 pub(crate) unsafe fn drop_privileges(ids: &Ids) -> Result<(), Step> {
-    // SAFETY (whole block): credential syscalls on the calling process only.
+    // SAFETY: (for the whole block) credential syscalls on the calling process only.
     unsafe {
         // Fails (EPERM) where setgroups is denied or we hold no CAP_SETGID: then the groups are the
         // user's own, which is fine; root's must go.

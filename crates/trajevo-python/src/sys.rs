@@ -108,9 +108,10 @@ pub(crate) fn parse_exit_report(bytes: &[u8]) -> Option<(i32, u64)> {
 /// Blocks until `pid` ends: its raw wait status and peak RSS (KiB).
 pub(crate) fn wait_raw(pid: libc::pid_t) -> io::Result<(i32, u64)> {
     let mut status = 0;
-    // SAFETY: wait4 with valid out-pointers.
+    // SAFETY: rusage is plain integers, for which all zeros is a valid value.
     let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
     loop {
+        // SAFETY: wait4 writes only through the two out-pointers, which point at live locals.
         let ret = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
         if ret == pid {
             return Ok((status, usage.ru_maxrss as u64));
