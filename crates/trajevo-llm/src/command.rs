@@ -83,8 +83,16 @@ impl CommandClient {
                 async {
                     // At most one byte past the limit is ever read: enough to know it is over.
                     let mut bytes = Vec::new();
-                    stdout.take(limit as u64 + 1).read_to_end(&mut bytes).await.map_err(Stop::Read)?;
-                    if bytes.len() > limit { Err(Stop::TooLarge) } else { Ok(bytes) }
+                    let mut reader = stdout.take(limit as u64 + 1);
+                    reader.read_to_end(&mut bytes).await.map_err(Stop::Read)?;
+                    if bytes.len() > limit {
+                        // Killed while its output pipe is still open: closing the pipe first would
+                        // let the program go on after a SIGPIPE (and its shell run what follows).
+                        group.kill();
+                        drop(reader);
+                        return Err(Stop::TooLarge);
+                    }
+                    Ok(bytes)
                 },
                 async { Ok(read_tail(stderr, STDERR_TAIL_BYTES).await) },
             )?;
@@ -169,12 +177,18 @@ async fn read_tail(mut reader: impl AsyncRead + Unpin, keep: usize) -> Vec<u8> {
 /// cancelled call), unless its leader was reaped first.
 struct GroupKill(Option<u32>);
 
-impl Drop for GroupKill {
-    fn drop(&mut self) {
+impl GroupKill {
+    fn kill(&self) {
         if let Some(pgid) = self.0.and_then(|id| i32::try_from(id).ok()).filter(|&id| id > 0) {
             // SAFETY: kill(2) takes no pointers; a negative pid names the process group.
             unsafe { libc::kill(-pgid, libc::SIGKILL) };
         }
+    }
+}
+
+impl Drop for GroupKill {
+    fn drop(&mut self) {
+        self.kill();
     }
 }
 
