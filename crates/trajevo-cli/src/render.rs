@@ -215,7 +215,7 @@ mod tests {
             seed: 3,
             scenes: 1,
             agents: 2,
-            outcome: trajevo_types::Outcome::Failed(trajevo_python::Failure {
+            outcome: trajevo_eval::Outcome::Failed(trajevo_python::Failure {
                 kind: trajevo_python::FailureKind::PythonError,
                 message: message.into(),
             }),

@@ -11,6 +11,8 @@
 pub use baselines::{BASELINES, Baseline};
 pub use cache::{CacheEntryError, CacheKey, CallKey, EVALUATOR_VERSION, EvalCache, LimitsKey, code_hash};
 pub use evaluator::{EvalError, EvalReport, EvalTarget, Evaluator, Status};
+/// A report's outcome (the shared vocabulary's), re-exported for users of [`EvalReport`].
+pub use trajevo_types::Outcome;
 
 mod baselines;
 mod cache;
