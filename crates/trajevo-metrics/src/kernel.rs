@@ -111,11 +111,13 @@ struct SceneKernel {
     fde: Vec<f64>,
     /// `[K]`: MSE of each sample.
     mse: Vec<f64>,
-    /// One step of one sample, structure of arrays: x and y of every agent.
-    xs: Vec<f64>,
-    ys: Vec<f64>,
-    /// `[N(N − 1)/2]`: whether each pair has come too close yet in the current sample.
-    hit: Vec<u8>,
+    /// `[N]`: each agent's bounding box over all steps, structure of arrays.
+    x0: Vec<f32>,
+    x1: Vec<f32>,
+    y0: Vec<f32>,
+    y1: Vec<f32>,
+    /// `[N]`: the agents in order of their boxes' left edge.
+    order: Vec<u32>,
     /// `[K]`: colliding pairs per sample.
     collisions: Vec<u32>,
 }
@@ -127,9 +129,11 @@ impl SceneKernel {
             ade: Vec::new(),
             fde: Vec::new(),
             mse: Vec::new(),
-            xs: Vec::new(),
-            ys: Vec::new(),
-            hit: Vec::new(),
+            x0: Vec::new(),
+            x1: Vec::new(),
+            y0: Vec::new(),
+            y1: Vec::new(),
+            order: Vec::new(),
             collisions: Vec::new(),
         }
     }
@@ -203,34 +207,63 @@ impl SceneKernel {
     }
 
     /// Fills `collisions[k]`: the pairs of sample k whose predicted agents come closer than
-    /// [`COLLISION_DISTANCE`] at some step. Per step the positions are laid out as two arrays, so
-    /// that the inner loop (agent i against every later agent) is a plain, vectorisable pass.
+    /// [`COLLISION_DISTANCE`] at some step. Most pairs of a scene never come near each other (on UNIV
+    /// test, 93% of a CVM-S-like prediction's pairs have bounding boxes farther apart than the
+    /// distance), so each agent's bounding box over its 12 steps is computed first and the pairs are
+    /// swept in order of the boxes' left edges: agent i meets only the agents whose left edge is within
+    /// its grown right edge, and the step-by-step test runs only for pairs whose boxes, grown by the
+    /// distance, overlap (a pair whose boxes are apart is apart at every step).
     fn count_collisions(&mut self, pred: &[f32], n: usize) {
-        let pairs = n * n.saturating_sub(1) / 2;
         let limit = COLLISION_DISTANCE * COLLISION_DISTANCE;
+        // Grown more than the distance, so that rounding in f32 can only let a pair through to the
+        // exact test (in f64), never keep one out.
+        let margin = (COLLISION_DISTANCE + 1e-3) as f32;
+        // Plain comparisons: the values are finite here (checked above), and these compile to single
+        // min/max instructions, unlike `f32::min`, which must handle NaN.
+        let (min, max) = (|a: f32, b: f32| if b < a { b } else { a }, |a: f32, b: f32| if b > a { b } else { a });
         self.collisions.clear();
         for p in pred.chunks_exact(n * TRACK) {
-            self.hit.clear();
-            self.hit.resize(pairs, 0);
-            for t in 0..FUT_LEN {
-                self.xs.clear();
-                self.ys.clear();
-                for track in p.chunks_exact(TRACK) {
-                    self.xs.push(track[2 * t] as f64);
-                    self.ys.push(track[2 * t + 1] as f64);
+            for v in [&mut self.x0, &mut self.x1, &mut self.y0, &mut self.y1] {
+                v.clear();
+            }
+            for track in p.chunks_exact(TRACK) {
+                let (mut x0, mut x1, mut y0, mut y1) = (track[0], track[0], track[1], track[1]);
+                for pt in track.chunks_exact(2) {
+                    (x0, x1, y0, y1) = (min(x0, pt[0]), max(x1, pt[0]), min(y0, pt[1]), max(y1, pt[1]));
                 }
-                let mut row = 0;
-                for i in 0..n {
-                    let (xi, yi) = (self.xs[i], self.ys[i]);
-                    let hits = &mut self.hit[row..row + n - 1 - i];
-                    for ((h, &xj), &yj) in hits.iter_mut().zip(&self.xs[i + 1..]).zip(&self.ys[i + 1..]) {
-                        let (dx, dy) = (xj - xi, yj - yi);
-                        *h |= (dx * dx + dy * dy < limit) as u8;
+                self.x0.push(x0);
+                self.x1.push(x1);
+                self.y0.push(y0);
+                self.y1.push(y1);
+            }
+            // Sweep along x: agents in order of their boxes' left edge, so that agent i is tested
+            // only against the agents whose left edge is within its grown right edge.
+            self.order.clear();
+            self.order.extend(0..n as u32);
+            let x0 = &self.x0;
+            self.order.sort_unstable_by(|&a, &b| x0[a as usize].total_cmp(&x0[b as usize]));
+            let mut count = 0u32;
+            for (at, &i) in self.order.iter().enumerate() {
+                let i = i as usize;
+                let (hi_x, lo_y, hi_y) = (self.x1[i] + margin, self.y0[i] - margin, self.y1[i] + margin);
+                let track_i = &p[i * TRACK..(i + 1) * TRACK];
+                for &j in &self.order[at + 1..] {
+                    let j = j as usize;
+                    if self.x0[j] > hi_x {
+                        break;
                     }
-                    row += n - 1 - i;
+                    if self.y0[j] > hi_y || self.y1[j] < lo_y {
+                        continue;
+                    }
+                    let track_j = &p[j * TRACK..(j + 1) * TRACK];
+                    let close = track_i.chunks_exact(2).zip(track_j.chunks_exact(2)).any(|(u, v)| {
+                        let (dx, dy) = (v[0] as f64 - u[0] as f64, v[1] as f64 - u[1] as f64);
+                        dx * dx + dy * dy < limit
+                    });
+                    count += close as u32;
                 }
             }
-            self.collisions.push(self.hit.iter().map(|&h| h as u32).sum());
+            self.collisions.push(count);
         }
     }
 }
@@ -370,29 +403,43 @@ mod tests {
 
     #[test]
     fn collisions_match_a_plain_double_loop() {
-        // 40 agents scattered over a few metres, so that some pairs come close and most do not.
+        let hash = |s: usize, i: usize, t: usize, c: usize| {
+            ((s * 7919 + i * 104_729 + t * 1299 + c * 31) as f32 * 0.618_034).fract()
+        };
         let (k, n) = (3, 40);
-        let pred = Array4::from_shape_fn((k, n, FUT_LEN, 2), |(s, i, t, c)| {
-            let h = (s * 7919 + i * 104_729 + t * 1299 + c * 31) as f32;
-            (h * 0.618_034).fract() * 3.0 + 0.05 * t as f32
+        // Agents scattered over a few metres, and agents in clusters of 4 spread over 40 m (most pairs
+        // far apart, which the sweep skips), so that some pairs come close and most do not.
+        let scattered =
+            Array4::from_shape_fn((k, n, FUT_LEN, 2), |(s, i, t, c)| hash(s, i, t, c) * 3.0 + 0.05 * t as f32);
+        let clustered = Array4::from_shape_fn((k, n, FUT_LEN, 2), |(s, i, t, c)| {
+            let centre = hash(0, i / 4, 0, c) * 40.0;
+            centre
+                + hash(s, i, 0, c) * 0.4
+                + 0.03 * t as f32 * if c == 0 { 1.0 } else { -0.5 }
+                + hash(s, i, t, c) * 0.02
         });
         let gt = Array3::<f32>::zeros((n, FUT_LEN, 2));
-        let mut want = 0;
-        for s in 0..k {
-            for i in 0..n {
-                for j in i + 1..n {
-                    let close = (0..FUT_LEN).any(|t| {
-                        let dx = pred[[s, i, t, 0]] as f64 - pred[[s, j, t, 0]] as f64;
-                        let dy = pred[[s, i, t, 1]] as f64 - pred[[s, j, t, 1]] as f64;
-                        (dx * dx + dy * dy).sqrt() < COLLISION_DISTANCE
-                    });
-                    want += close as u32;
+        for pred in [scattered, clustered] {
+            let mut want = 0;
+            for s in 0..k {
+                for i in 0..n {
+                    for j in i + 1..n {
+                        let close = (0..FUT_LEN).any(|t| {
+                            let dx = pred[[s, i, t, 0]] as f64 - pred[[s, j, t, 0]] as f64;
+                            let dy = pred[[s, i, t, 1]] as f64 - pred[[s, j, t, 1]] as f64;
+                            (dx * dx + dy * dy).sqrt() < COLLISION_DISTANCE
+                        });
+                        want += close as u32;
+                    }
                 }
             }
+            let got = score(&pred, &gt, MetricMode::Joint);
+            assert!(
+                want > 0 && want < (k * n * (n - 1) / 2) as u32 / 4,
+                "the case should have a few collisions: {want}"
+            );
+            assert_eq!((got.collisions, got.pairs), (want, (n * (n - 1) / 2) as u32));
         }
-        let got = score(&pred, &gt, MetricMode::Joint);
-        assert!(want > 0 && want < (k * n * (n - 1) / 2) as u32, "the case should have some collisions: {want}");
-        assert_eq!((got.collisions, got.pairs), (want, (n * (n - 1) / 2) as u32));
     }
 
     #[test]
