@@ -583,6 +583,17 @@ pub(crate) fn text(a: &Analysis, top: usize) -> String {
             "\nfailed in the analysis (on a group: nobody's pick; on the test part: a pick without test figures):\n  {}\n",
             failed.join("\n  ")
         );
+        // Every one of them scored in the run: a timeout here is this machine's load, not the code.
+        if a.candidates.iter().any(|c| c.failure.as_ref().is_some_and(|f| f.contains("timeout"))) {
+            s += "  (each scored in the run: a timeout here is load or a slower machine; rerun with a larger --timeout-s)\n";
+        }
+        let pooled = a.picks.iter().find(|p| p.fitness == Fitness::Pooled).map(|p| p.id.as_str());
+        if a.run_best.is_some() && pooled != a.run_best.as_deref() {
+            s += &format!(
+                "  the run's own pick, {}, is not the pooled pick here (see the failures above)\n",
+                a.run_best.as_deref().unwrap_or_default()
+            );
+        }
     }
     s
 }
