@@ -73,11 +73,20 @@ pub fn quickstart(dir: &Path, patches: &[(&str, &str)]) -> PathBuf {
 pub fn journal(run: &Path) -> Vec<Value> {
     let path = run.join("events.jsonl");
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
-    text.lines()
+    let events: Vec<Value> = text
+        .lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
         .map(|(i, l)| serde_json::from_str(l).unwrap_or_else(|e| panic!("{}:{}: {e}: {l}", path.display(), i + 1)))
-        .collect()
+        .collect();
+    // The tests read the raw lines (a format check of their own); the commands read the folder
+    // through `RunRecord`, which must see the same events.
+    if run.join("config.toml").is_file() {
+        let record = trajevo_evolve::RunRecord::load(run)
+            .unwrap_or_else(|e| panic!("RunRecord::load({}) failed: {e}", run.display()));
+        assert_eq!(record.events().count(), events.len(), "RunRecord reads another number of events");
+    }
+    events
 }
 
 /// The journal of a run that may have been killed: the events of the lines that parse, and how many

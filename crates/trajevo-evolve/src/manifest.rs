@@ -141,12 +141,17 @@ impl RunManifest {
                 &short(&now.seed_heuristic.sha256),
             );
         }
-        for (what, a, b) in [
-            ("trajevo-rs version", &self.trajevo_version, &now.trajevo_version),
-            ("evaluator version", &self.evaluator_version, &now.evaluator_version),
-        ] {
-            if a != b {
-                change(what, a, b);
+        if self.trajevo_version != now.trajevo_version {
+            change("trajevo-rs version", &self.trajevo_version, &now.trajevo_version);
+        }
+        if self.evaluator_version != now.evaluator_version {
+            if scores_unchanged(&self.evaluator_version, &now.evaluator_version, now.config.evaluator.metric) {
+                c.notices.push(format!(
+                    "evaluator version {} → {}: the run's metric ({}) scores as before (summaries gain figures)",
+                    self.evaluator_version, now.evaluator_version, now.config.evaluator.metric
+                ));
+            } else {
+                change("evaluator version", &self.evaluator_version, &now.evaluator_version);
             }
         }
         for name in self.prompts.keys().chain(now.prompts.keys().filter(|k| !self.prompts.contains_key(*k))) {
@@ -226,6 +231,14 @@ impl RunManifest {
     }
 }
 
+/// Whether a run recorded under evaluator version `was` scores exactly as under `is` with `metric`:
+/// protocol 6 only added figures beside J and the `mse` mode, and changed what `per-agent` means
+/// (scene-weighted → pooled), so a protocol-5 run of any other metric resumes unchanged.
+fn scores_unchanged(was: &str, is: &str, metric: trajevo_metrics::MetricMode) -> bool {
+    let (Some(a), Some(b)) = (was.strip_suffix(" protocol 5"), is.strip_suffix(" protocol 6")) else { return false };
+    a == b && metric != trajevo_metrics::MetricMode::PerAgent
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -296,5 +309,20 @@ mod tests {
         assert_eq!(now.config.evaluator.metric, trajevo_metrics::MetricMode::PerAgent);
         let changes = old.compare(&now).changes.join("\n");
         assert!(changes.contains("evaluator version: trajevo-eval") && changes.contains("protocol 5 →"), "{changes}");
+    }
+
+    #[test]
+    fn a_joint_run_of_evaluator_protocol_5_resumes_with_a_notice() {
+        let text = "[run]\nsplit = \"zara1\"\n";
+        let mut old = manifest(text);
+        old.evaluator_version = format!("trajevo-eval {} protocol 5", env!("CARGO_PKG_VERSION"));
+        let mut now = manifest(text);
+        now.evaluator_version = EVALUATOR_VERSION.into();
+        let c = old.compare(&now);
+        assert!(c.changes.is_empty(), "{c:?}");
+        assert!(c.notices.iter().any(|n| n.contains("protocol 5") && n.contains("scores as before")), "{c:?}");
+        // Any other version change is still a change.
+        old.evaluator_version = format!("trajevo-eval {} protocol 4", env!("CARGO_PKG_VERSION"));
+        assert_eq!(old.compare(&now).changes.len(), 1);
     }
 }
