@@ -128,6 +128,7 @@ mod tests {
             min_mse: None,
             collision_rate: None,
             collision_rate_selected: None,
+            winners: None,
         };
         let stats = stats_block(&summary);
         assert!(stats.contains("{0: 3, 1: 0}") && stats.contains("J 0.7000"), "{stats}");

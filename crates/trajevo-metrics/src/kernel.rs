@@ -10,6 +10,10 @@ use trajevo_types::{COORDS, FUT_FLOATS as TRACK};
 /// one sample collide in that sample (`docs/protocol.md`, Collisions).
 pub const COLLISION_DISTANCE: f64 = 0.1;
 
+/// Two samples whose joint ADE (or FDE) differ by no more than this (metres) tie: the same sample
+/// computed along two float paths must not make a winner.
+pub const TIE_TOLERANCE: f64 = 1e-9;
+
 /// One scene's figures under a [`MetricMode`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SceneScore {
@@ -18,6 +22,11 @@ pub struct SceneScore {
     /// The sample the best-index histogram counts (ties go to the lowest index): the lowest joint
     /// ADE, except in `mse` mode, where it is the lowest MSE (that mode's k*).
     pub best_index: u32,
+    /// The one sample of lowest joint ADE and the one of lowest joint FDE; `None` when several
+    /// samples share the lowest value (within [`TIE_TOLERANCE`]): a static scene, or a heuristic whose
+    /// samples are identical, has no winner, and the tie-aware histograms count it for no index.
+    pub ade_winner: Option<u32>,
+    pub fde_winner: Option<u32>,
     /// Agents of the scene: its weight in the pooled `per-agent` mode.
     pub agents: u32,
     /// min_k ADE_k and min_k FDE_k, each minimised on its own, whatever the mode: the scene's
@@ -100,6 +109,13 @@ impl MetricsError {
             other => other,
         }
     }
+}
+
+/// `star` (the argmin of `values`) when no other sample comes within [`TIE_TOLERANCE`] of it.
+fn sole_winner(values: &[f64], star: usize) -> Option<u32> {
+    let best = values[star];
+    let tied = values.iter().enumerate().any(|(i, &v)| i != star && v - best <= TIE_TOLERANCE);
+    (!tied).then_some(star as u32)
 }
 
 /// Scratch space reused across the scenes of a batch.
@@ -192,6 +208,8 @@ impl SceneKernel {
             min_ade,
             min_fde,
             best_index: best_index as u32,
+            ade_winner: sole_winner(&ade_k, ade_star),
+            fde_winner: sole_winner(&fde_k, fde_star),
             agents: n as u32,
             jade: ade_k[ade_star],
             jfde: fde_k[fde_star],
@@ -399,7 +417,30 @@ mod tests {
     fn ties_go_to_the_lowest_index() {
         let gt = still_gt(3);
         let pred = shifted(20, &gt, |s, _, _| if s == 7 || s == 12 { 1.0 } else { 3.0 });
-        assert_eq!(score(&pred, &gt, MetricMode::Joint).best_index, 7);
+        let s = score(&pred, &gt, MetricMode::Joint);
+        assert_eq!(s.best_index, 7);
+        // The tie-aware winners: samples 7 and 12 share the lowest ADE and FDE, so neither wins.
+        assert_eq!((s.ade_winner, s.fde_winner), (None, None));
+    }
+
+    #[test]
+    fn a_sole_winner_is_named_for_ade_and_fde_separately() {
+        let gt = still_gt(2);
+        // Sample 4 is nearest on average (ADE), sample 9 ends nearest (FDE): off by 1 at every step but
+        // 2 at the last, against 3 at every step but 0.5 at the last; the others off by 5.
+        let pred = shifted(20, &gt, |s, _, t| match (s, t == FUT_LEN - 1) {
+            (4, false) => 1.0,
+            (4, true) => 2.0,
+            (9, false) => 3.0,
+            (9, true) => 0.5,
+            _ => 5.0,
+        });
+        let s = score(&pred, &gt, MetricMode::Joint);
+        assert_eq!((s.best_index, s.ade_winner, s.fde_winner), (4, Some(4), Some(9)));
+        // Twenty identical samples: the histogram's index 0, and no tie-aware winner.
+        let same = shifted(20, &gt, |_, _, _| 1.0);
+        let s = score(&same, &gt, MetricMode::Joint);
+        assert_eq!((s.best_index, s.ade_winner, s.fde_winner), (0, None, None));
     }
 
     #[test]
@@ -411,6 +452,7 @@ mod tests {
             let (a, b) = (score(&one, &gt, mode), score(&twenty, &gt, mode));
             assert!((a.min_ade - b.min_ade).abs() < 1e-12 && (a.min_fde - b.min_fde).abs() < 1e-12, "{mode}");
             assert_eq!(b.best_index, 0);
+            assert_eq!((b.ade_winner, b.fde_winner, a.ade_winner), (None, None, Some(0)), "{mode}");
         }
     }
 

@@ -42,6 +42,38 @@ pub struct Summary {
     /// split (`None` in the per-agent modes, which select no one sample).
     #[serde(default)]
     pub collision_rate_selected: Option<f64>,
+    /// The tie-aware best-index histograms, of minADE and of minFDE winners (absent in records
+    /// written before them: `best_index_counts` stays, with its old meaning, for those).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub winners: Option<Winners>,
+}
+
+/// Which sample won each scene, ties left out: `ade[k]` scenes whose one sample of lowest joint ADE
+/// was k ([`SceneScore::ade_winner`]); `ade_ties` scenes where several samples shared the lowest
+/// ADE (counted for no index); the same for FDE.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Winners {
+    pub ade: Vec<u64>,
+    pub ade_ties: u64,
+    pub fde: Vec<u64>,
+    pub fde_ties: u64,
+}
+
+impl Winners {
+    fn count(scores: &[SceneScore], k: usize) -> Winners {
+        let mut w = Winners { ade: vec![0; k], ade_ties: 0, fde: vec![0; k], fde_ties: 0 };
+        for s in scores {
+            match s.ade_winner {
+                Some(i) => w.ade[i as usize] += 1,
+                None => w.ade_ties += 1,
+            }
+            match s.fde_winner {
+                Some(i) => w.fde[i as usize] += 1,
+                None => w.fde_ties += 1,
+            }
+        }
+        w
+    }
 }
 
 impl Summary {
@@ -81,14 +113,20 @@ impl Summary {
             min_mse: Some(min_mse),
             collision_rate,
             collision_rate_selected: selected.and_then(|c| rate(c, pairs)),
+            winners: Some(Winners::count(scores, k)),
         }
     }
 
     /// The statistics line given to the LLM: how often each sample index gave the lowest ADE.
     pub fn best_index_text(&self) -> String {
-        let items: Vec<String> = self.best_index_counts.iter().enumerate().map(|(k, c)| format!("{k}: {c}")).collect();
-        format!("{{{}}}", items.join(", "))
+        histogram_text(&self.best_index_counts)
     }
+}
+
+/// `{0: 3, 1: 0, ...}`: a histogram over the sample indices.
+pub fn histogram_text(counts: &[u64]) -> String {
+    let items: Vec<String> = counts.iter().enumerate().map(|(k, c)| format!("{k}: {c}")).collect();
+    format!("{{{}}}", items.join(", "))
 }
 
 #[cfg(test)]
@@ -103,6 +141,8 @@ mod tests {
             min_ade,
             min_fde,
             best_index,
+            ade_winner: Some(best_index),
+            fde_winner: None,
             agents: 2,
             jade: min_ade,
             jfde: min_fde,
@@ -123,6 +163,8 @@ mod tests {
         assert_eq!(s.best_index_counts, vec![1, 0, 2]);
         assert_eq!(s.best_index_text(), "{0: 1, 1: 0, 2: 2}");
         assert_eq!(s.agents, 99);
+        // The helper's scenes have an ADE winner and tie for FDE.
+        assert_eq!(s.winners, Some(Winners { ade: vec![1, 0, 2], ade_ties: 0, fde: vec![0, 0, 0], fde_ties: 3 }));
     }
 
     /// Two scenes, K = 2, errors along y only (constant over the steps unless said), agent i of a
@@ -208,6 +250,6 @@ mod tests {
         let old = r#"{"mode":"joint","scenes":1,"agents":2,"min_ade":1.0,"min_fde":2.0,"objective":1.4,
             "best_index_counts":[1,0]}"#;
         let s: Summary = serde_json::from_str(old).unwrap();
-        assert_eq!((s.jade, s.min_mse, s.collision_rate), (None, None, None));
+        assert_eq!((s.jade, s.min_mse, s.collision_rate, s.winners), (None, None, None, None));
     }
 }
