@@ -20,8 +20,29 @@ pub fn select_pairs(
     }
     let n = ranked.len();
     let rank_weights: Vec<f64> = (0..n).map(|r| 1.0 / (r + 1 + n) as f64).collect();
-    let mut pairs = Vec::with_capacity(n_pairs);
+    // Pairs of parents that differ in objective: while some is not drawn yet, a drawn pair is drawn
+    // again (from the same stream, so the redraws are as seeded as the draws).
+    let possible = (0..n).map(|a| (a + 1..n).filter(|&b| ranked[a].1 != ranked[b].1).count()).sum::<usize>();
+    let mut pairs: Vec<(usize, usize)> = Vec::with_capacity(n_pairs);
     for _ in 0..n_pairs {
+        let fresh = pairs.len() < possible;
+        let mut redraws = 0;
+        loop {
+            let pair = draw_pair(&ranked, &rank_weights, random_prob, rng);
+            if !fresh || !pairs.contains(&pair) || redraws >= 1000 {
+                pairs.push(pair);
+                break;
+            }
+            redraws += 1;
+        }
+    }
+    Some(pairs)
+}
+
+/// One (worse, better) pair of pool indices from `ranked` (sorted, at least two distinct objectives).
+fn draw_pair(ranked: &[(usize, f64)], rank_weights: &[f64], random_prob: f64, rng: &mut Rng) -> (usize, usize) {
+    let n = ranked.len();
+    {
         let uniform = rng.unit() < random_prob;
         let draw = |rng: &mut Rng| if uniform { rng.below(n) } else { rng.weighted(&rank_weights) };
         let a = draw(rng);
@@ -36,9 +57,8 @@ pub fn select_pairs(
             b = (0..n).find(|&i| ranked[i].1 != ranked[a].1).expect("two distinct objectives exist");
         }
         let (worse, better) = if ranked[a].1 > ranked[b].1 { (a, b) } else { (b, a) };
-        pairs.push((ranked[worse].0, ranked[better].0));
+        (ranked[worse].0, ranked[better].0)
     }
-    Some(pairs)
 }
 
 /// CGES: the probability of drawing each archive entry (one per generation; `None` = that
@@ -123,6 +143,22 @@ mod tests {
         // Uniform: P(best in pair) = 2/10 ≈ 0.2 (a bit more: ties are redrawn). Rank-biased: more.
         assert!((uniform - 0.2).abs() < 0.02, "{uniform}");
         assert!(ranked > uniform + 0.02, "{ranked} vs {uniform}");
+    }
+
+    #[test]
+    fn no_pair_is_drawn_twice_while_another_is_left() {
+        let pool: Vec<(usize, f64)> = (0..6).map(|i| (i, i as f64)).collect();
+        for seed in 0..50 {
+            let pairs = select_pairs(&pool, 10, 0.7, &mut Rng::new(seed)).unwrap();
+            let distinct: std::collections::HashSet<_> = pairs.iter().collect();
+            assert_eq!(distinct.len(), 10, "seed {seed}: {pairs:?}");
+            assert_eq!(pairs, select_pairs(&pool, 10, 0.7, &mut Rng::new(seed)).unwrap(), "deterministic");
+        }
+        // Three individuals have three pairs: the fourth and fifth draws repeat one.
+        let small = [(0, 1.0), (1, 2.0), (2, 3.0)];
+        let pairs = select_pairs(&small, 5, 0.7, &mut Rng::new(1)).unwrap();
+        let distinct: std::collections::HashSet<_> = pairs.iter().collect();
+        assert_eq!((pairs.len(), distinct.len()), (5, 3), "{pairs:?}");
     }
 
     #[test]

@@ -26,7 +26,7 @@ use crate::rng::Rng;
 use crate::select::select_pairs;
 use crate::status::RunStatus;
 use crate::summary::SummaryInput;
-use crate::variation::{Operator, Pair, Variation};
+use crate::variation::{Context, FailureNote, Mark, Operator, Pair, Standing, Variation};
 use crate::{EvolveError, RunSummary};
 
 pub use population::Individual;
@@ -146,12 +146,15 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
 
         // Initial population, all asked at once; each evaluated as its code arrives.
         (self.progress)(Progress::Phase { title: "gen 0 initial population".into(), candidates: evo.init_pop_size });
+        let seed_mark = Mark { id: seed.record.id.clone(), objective: seed.objective() };
+        let mut known = Known { seed: seed_mark.clone(), best: seed_mark, failed: Vec::new() };
         let init = futures_util::future::join_all((0..evo.init_pop_size).map(|i| {
             let seed = seed.as_parent();
+            let ctx = known.context(i);
             async move {
                 let key = format!("init/{i}");
-                let answer =
-                    self.asker.ask(&self.run, &key, Operator::Init, self.asker.variation.initial(&key, &seed)).await;
+                let call = self.asker.variation.initial(&key, &seed, &ctx);
+                let answer = self.asker.ask(&self.run, &key, Operator::Init, call).await;
                 let birth = Birth {
                     id: format!("g0-init{i}"),
                     generation: 0,
@@ -163,6 +166,7 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
         }))
         .await;
         let init: Vec<Individual> = init.into_iter().collect::<Result<Vec<_>, _>>()?.into_iter().flatten().collect();
+        known.saw(&init);
         let mut population = Population::start(&seed, &init);
         let mut long_term = String::new();
         self.generation_done(0, population.elitist())?;
@@ -191,9 +195,12 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
                     title: format!("gen {g} reflection + crossover"),
                     candidates: pairs.len(),
                 });
-                let results = futures_util::future::join_all(
-                    pairs.iter().enumerate().map(|(p, &(w, b))| self.crossover(g, p, &pool[w], &pool[b], bar)),
-                )
+                let (known, pool) = (&known, &pool);
+                let results = futures_util::future::join_all(pairs.iter().enumerate().map(|(p, &(w, b))| {
+                    let mut ctx = known.context(p);
+                    ctx.failures = known.children_failures(&[&pool[w].record.id, &pool[b].record.id]);
+                    async move { self.crossover(g, p, &pool[w], &pool[b], bar, &ctx).await }
+                }))
                 .await;
                 for result in results {
                     let (reflection, child) = result?;
@@ -205,13 +212,17 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
                     "generation {g}: fewer than two distinct valid objectives, so no crossover; mutation only"
                 )));
             }
+            known.saw(&children);
             population.crossed(g, children);
 
             // Long-term reflection over this generation's short-term ones.
             if !short_term.is_empty() && !self.stopping() {
                 (self.progress)(Progress::Phase { title: format!("gen {g} long-term reflection"), candidates: 0 });
                 let key = format!("g{g}/long_term");
-                let call = self.asker.variation.long_term(&key, &long_term, &short_term);
+                let mut ctx = known.context(0);
+                ctx.failures = known.recent_failures(g);
+                ctx.ranked = ranked_population(&population.pool());
+                let call = self.asker.variation.long_term(&key, &long_term, &short_term, &ctx);
                 match self.asker.ask(&self.run, &key, Operator::Reflection, call).await {
                     Ok(answer) => long_term = answer.into_text(),
                     Err(AskError::Journal(e)) => return Err(e),
@@ -234,11 +245,20 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
                     candidates: draw.bases.len(),
                 });
                 let long_term = &long_term;
-                let mutants =
-                    futures_util::future::join_all(draw.bases.iter().enumerate().map(|(m, base)| async move {
+                let seen = &known;
+                let mutants = futures_util::future::join_all(draw.bases.iter().enumerate().map(|(m, base)| {
+                    // A different direction per slot: two mutants of one base get different prompts.
+                    let mut ctx = seen.context(m);
+                    ctx.failures = seen.children_failures(&[&base.record.id]);
+                    for f in seen.recent_failures(g) {
+                        if !ctx.failures.iter().any(|c| c.id == f.id) {
+                            ctx.failures.push(f);
+                        }
+                    }
+                    async move {
                         let key = format!("g{g}/mutate/{m}");
                         let base_parent = base.as_parent();
-                        let call = self.asker.variation.mutate(&key, long_term, &base_parent);
+                        let call = self.asker.variation.mutate(&key, long_term, &base_parent, &ctx);
                         let answer = self.asker.ask(&self.run, &key, Operator::Mutation, call).await;
                         let birth = Birth {
                             id: format!("g{g}-m{m}"),
@@ -247,12 +267,14 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
                             parents: vec![base.record.id.clone()],
                         };
                         self.child(birth, answer, bar).await
-                    }))
-                    .await;
+                    }
+                }))
+                .await;
                 let mut made = Vec::new();
                 for mutant in mutants {
                     made.extend(mutant?);
                 }
+                known.saw(&made);
                 population.add_mutants(made);
             }
             population.close(g);
@@ -353,10 +375,11 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
         worse: &Individual,
         better: &Individual,
         bar: Option<f64>,
+        ctx: &Context,
     ) -> Result<(Option<String>, Option<Individual>), EvolveError> {
         let pair = Pair { worse: worse.as_parent(), better: better.as_parent() };
         let key = format!("g{g}/reflect/{p}");
-        let call = self.asker.variation.reflect(&key, &pair);
+        let call = self.asker.variation.reflect(&key, &pair, ctx);
         let reflection = match self.asker.ask(&self.run, &key, Operator::Reflection, call).await {
             Ok(answer) => Some(answer.into_text()),
             Err(AskError::Journal(e)) => return Err(e),
@@ -366,7 +389,7 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
             return Ok((reflection, None));
         }
         let key = format!("g{g}/crossover/{p}");
-        let call = self.asker.variation.crossover(&key, &pair, reflection.as_deref());
+        let call = self.asker.variation.crossover(&key, &pair, reflection.as_deref(), ctx);
         let answer = self.asker.ask(&self.run, &key, Operator::Crossover, call).await;
         let parents = vec![worse.record.id.clone(), better.record.id.clone()];
         let birth = Birth { id: format!("g{g}-x{p}"), generation: g, origin: Origin::Crossover, parents };
@@ -455,6 +478,76 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
     fn tally(&self) -> std::sync::MutexGuard<'_, Tally> {
         self.tally.lock().expect("tally lock")
     }
+}
+
+/// What the prompts are told of the run so far: the seed, the best so far and every failed
+/// candidate, each taken in at the end of a phase in slot order (so a replay builds the same).
+struct Known {
+    seed: Mark,
+    best: Mark,
+    /// Failed candidates, oldest first: (generation, parents, note).
+    failed: Vec<(u32, Vec<String>, FailureNote)>,
+}
+
+impl Known {
+    fn context(&self, slot: usize) -> Context {
+        Context { slot, seed: Some(self.seed.clone()), best: Some(self.best.clone()), ..Context::default() }
+    }
+
+    /// Takes in a phase's individuals (in slot order).
+    fn saw(&mut self, individuals: &[Individual]) {
+        for i in individuals {
+            match i.record.failure() {
+                Some(f) => self.failed.push((
+                    i.record.generation,
+                    i.record.parents.clone(),
+                    FailureNote { id: i.record.id.clone(), kind: f.kind.to_string(), message: f.message.clone() },
+                )),
+                None if i.objective() < self.best.objective => {
+                    self.best = Mark { id: i.record.id.clone(), objective: i.objective() }
+                }
+                None => {}
+            }
+        }
+    }
+
+    /// Failed children of any of `parents`, most recent first.
+    fn children_failures(&self, parents: &[&String]) -> Vec<FailureNote> {
+        let of = |ps: &Vec<String>| ps.iter().any(|p| parents.contains(&p));
+        self.failed.iter().rev().filter(|(_, ps, _)| of(ps)).map(|(_, _, n)| n.clone()).collect()
+    }
+
+    /// Failures of generation `g` and the one before, most recent first.
+    fn recent_failures(&self, g: u32) -> Vec<FailureNote> {
+        self.failed.iter().rev().filter(|(born, _, _)| born + 1 >= g).map(|(_, _, n)| n.clone()).collect()
+    }
+}
+
+/// The population the long-term reflection sees: best first (ties by id), with a line on where each
+/// came from.
+fn ranked_population(pool: &[&Individual]) -> Vec<Standing> {
+    let mut ranked: Vec<Standing> = pool
+        .iter()
+        .filter_map(|i| {
+            let s = i.record.summary()?;
+            let parents = i.record.parents.join(" × ");
+            let origin = match i.record.origin {
+                Origin::Seed => "the seed".to_string(),
+                Origin::Init => "initial population".to_string(),
+                Origin::Crossover => format!("crossover of {parents}"),
+                Origin::Mutation => format!("mutation of {parents}"),
+            };
+            Some(Standing {
+                id: i.record.id.clone(),
+                objective: s.objective,
+                min_ade: s.min_ade,
+                min_fde: s.min_fde,
+                origin,
+            })
+        })
+        .collect();
+    ranked.sort_by(|a, b| a.objective.total_cmp(&b.objective).then_with(|| a.id.cmp(&b.id)));
+    ranked
 }
 
 fn now() -> String {

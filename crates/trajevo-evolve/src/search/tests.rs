@@ -17,7 +17,7 @@ use trajevo_python::{CandidateExecutor, Execution, ExecutorError, Failure, Failu
 
 use super::*;
 use crate::manifest::RunManifest;
-use crate::variation::{Asked, Pair, Parent, Reply};
+use crate::variation::{Asked, Context, Pair, Parent, Reply};
 
 /// Scenes of `agents` pedestrians standing at the origin for `frames` frames (`frames - 19` scenes).
 fn scenes(frames: usize, agents: usize) -> SceneSet {
@@ -115,19 +115,19 @@ impl Scripted {
 }
 
 impl Variation for Scripted {
-    async fn initial(&self, key: &str, _seed: &Parent<'_>) -> Asked {
+    async fn initial(&self, key: &str, _seed: &Parent<'_>, _ctx: &Context) -> Asked {
         self.answer(key, true)
     }
-    async fn reflect(&self, key: &str, _pair: &Pair<'_>) -> Asked {
+    async fn reflect(&self, key: &str, _pair: &Pair<'_>, _ctx: &Context) -> Asked {
         self.answer(key, false)
     }
-    async fn crossover(&self, key: &str, _pair: &Pair<'_>, _hints: Option<&str>) -> Asked {
+    async fn crossover(&self, key: &str, _pair: &Pair<'_>, _hints: Option<&str>, _ctx: &Context) -> Asked {
         self.answer(key, true)
     }
-    async fn long_term(&self, key: &str, _previous: &str, _short_term: &[String]) -> Asked {
+    async fn long_term(&self, key: &str, _previous: &str, _short_term: &[String], _ctx: &Context) -> Asked {
         self.answer(key, false)
     }
-    async fn mutate(&self, key: &str, _long_term: &str, _base: &Parent<'_>) -> Asked {
+    async fn mutate(&self, key: &str, _long_term: &str, _base: &Parent<'_>, _ctx: &Context) -> Asked {
         self.answer(key, true)
     }
 }
@@ -136,19 +136,19 @@ impl Variation for Scripted {
 struct Unreachable;
 
 impl Variation for Unreachable {
-    async fn initial(&self, key: &str, _seed: &Parent<'_>) -> Asked {
+    async fn initial(&self, key: &str, _seed: &Parent<'_>, _ctx: &Context) -> Asked {
         panic!("asked {key}")
     }
-    async fn reflect(&self, key: &str, _pair: &Pair<'_>) -> Asked {
+    async fn reflect(&self, key: &str, _pair: &Pair<'_>, _ctx: &Context) -> Asked {
         panic!("asked {key}")
     }
-    async fn crossover(&self, key: &str, _pair: &Pair<'_>, _hints: Option<&str>) -> Asked {
+    async fn crossover(&self, key: &str, _pair: &Pair<'_>, _hints: Option<&str>, _ctx: &Context) -> Asked {
         panic!("asked {key}")
     }
-    async fn long_term(&self, key: &str, _previous: &str, _short_term: &[String]) -> Asked {
+    async fn long_term(&self, key: &str, _previous: &str, _short_term: &[String], _ctx: &Context) -> Asked {
         panic!("asked {key}")
     }
-    async fn mutate(&self, key: &str, _long_term: &str, _base: &Parent<'_>) -> Asked {
+    async fn mutate(&self, key: &str, _long_term: &str, _base: &Parent<'_>, _ctx: &Context) -> Asked {
         panic!("asked {key}")
     }
 }

@@ -1,6 +1,6 @@
 use trajevo_llm::{AnthropicClient, ChatRequest, ChatResponse, CommandClient, LlmClient, LlmError, OpenAiClient};
 
-use super::{Asked, LlmVariation, OfflineVariation, Pair, Parent, Variation};
+use super::{Asked, Context, LlmVariation, OfflineVariation, Pair, Parent, Variation};
 
 /// The LLM client a config picks, as one type.
 pub enum AnyLlm {
@@ -26,38 +26,38 @@ pub enum AnyVariation {
 }
 
 impl Variation for AnyVariation {
-    async fn initial(&self, key: &str, seed: &Parent<'_>) -> Asked {
+    async fn initial(&self, key: &str, seed: &Parent<'_>, ctx: &Context) -> Asked {
         match self {
-            AnyVariation::Llm(v) => v.initial(key, seed).await,
-            AnyVariation::Offline(v) => v.initial(key, seed).await,
+            AnyVariation::Llm(v) => v.initial(key, seed, ctx).await,
+            AnyVariation::Offline(v) => v.initial(key, seed, ctx).await,
         }
     }
 
-    async fn reflect(&self, key: &str, pair: &Pair<'_>) -> Asked {
+    async fn reflect(&self, key: &str, pair: &Pair<'_>, ctx: &Context) -> Asked {
         match self {
-            AnyVariation::Llm(v) => v.reflect(key, pair).await,
-            AnyVariation::Offline(v) => v.reflect(key, pair).await,
+            AnyVariation::Llm(v) => v.reflect(key, pair, ctx).await,
+            AnyVariation::Offline(v) => v.reflect(key, pair, ctx).await,
         }
     }
 
-    async fn crossover(&self, key: &str, pair: &Pair<'_>, hints: Option<&str>) -> Asked {
+    async fn crossover(&self, key: &str, pair: &Pair<'_>, hints: Option<&str>, ctx: &Context) -> Asked {
         match self {
-            AnyVariation::Llm(v) => v.crossover(key, pair, hints).await,
-            AnyVariation::Offline(v) => v.crossover(key, pair, hints).await,
+            AnyVariation::Llm(v) => v.crossover(key, pair, hints, ctx).await,
+            AnyVariation::Offline(v) => v.crossover(key, pair, hints, ctx).await,
         }
     }
 
-    async fn long_term(&self, key: &str, previous: &str, short_term: &[String]) -> Asked {
+    async fn long_term(&self, key: &str, previous: &str, short_term: &[String], ctx: &Context) -> Asked {
         match self {
-            AnyVariation::Llm(v) => v.long_term(key, previous, short_term).await,
-            AnyVariation::Offline(v) => v.long_term(key, previous, short_term).await,
+            AnyVariation::Llm(v) => v.long_term(key, previous, short_term, ctx).await,
+            AnyVariation::Offline(v) => v.long_term(key, previous, short_term, ctx).await,
         }
     }
 
-    async fn mutate(&self, key: &str, long_term: &str, base: &Parent<'_>) -> Asked {
+    async fn mutate(&self, key: &str, long_term: &str, base: &Parent<'_>, ctx: &Context) -> Asked {
         match self {
-            AnyVariation::Llm(v) => v.mutate(key, long_term, base).await,
-            AnyVariation::Offline(v) => v.mutate(key, long_term, base).await,
+            AnyVariation::Llm(v) => v.mutate(key, long_term, base, ctx).await,
+            AnyVariation::Offline(v) => v.mutate(key, long_term, base, ctx).await,
         }
     }
 }

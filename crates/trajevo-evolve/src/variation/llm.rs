@@ -3,8 +3,10 @@
 use trajevo_config::Config;
 use trajevo_llm::{ChatRequest, LlmClient, Message};
 
-use super::{Asked, Operator, Pair, Parent, Reply, Variation};
-use crate::prompts::{self, Parents};
+use trajevo_eval::BASELINES;
+
+use super::{Asked, Context, Operator, Pair, Parent, Reply, Variation};
+use crate::prompts::{self, Parents, Task};
 
 /// Prompts + an LLM client. Reflections may go to another model (`[llm.reflector]`).
 pub struct LlmVariation<L> {
@@ -15,6 +17,7 @@ pub struct LlmVariation<L> {
     reflector_temperature: Option<f64>,
     reflection_max_words: usize,
     long_term_max_words: usize,
+    task: Task,
 }
 
 impl<L: LlmClient> LlmVariation<L> {
@@ -29,6 +32,7 @@ impl<L: LlmClient> LlmVariation<L> {
             reflector_temperature: llm.reflector.as_ref().and_then(|r| r.temperature),
             reflection_max_words: config.evolution.reflection_max_words,
             long_term_max_words: config.evolution.long_term_max_words,
+            task: Task { rng_seed: u64::from(config.evaluator.rng_seed) },
         }
     }
 
@@ -53,40 +57,53 @@ fn stats(parent: &Parent<'_>) -> String {
     parent.summary.map(prompts::stats_block).unwrap_or_else(|| "failed".into())
 }
 
+/// The parents of `pair` as the templates take them (their statistics blocks made by the caller).
+fn parents<'a>(pair: &'a Pair<'a>, worse_stats: &'a str, better_stats: &'a str) -> Parents<'a> {
+    Parents {
+        worse_id: pair.worse.id,
+        worse_code: pair.worse.code,
+        worse_stats,
+        better_id: pair.better.id,
+        better_code: pair.better.code,
+        better_stats,
+    }
+}
+
+/// The shipped baseline init slot `slot` is shown: in turn, every baseline but the seed itself.
+fn init_baseline(seed_code: &str, slot: usize) -> (&'static str, &'static str) {
+    let pool: Vec<_> = BASELINES.iter().filter(|b| b.source.trim() != seed_code.trim()).collect();
+    let b = pool[slot % pool.len()];
+    (b.name, b.source)
+}
+
 impl<L: LlmClient> Variation for LlmVariation<L> {
-    async fn initial(&self, key: &str, seed: &Parent<'_>) -> Asked {
-        self.ask(key, Operator::Init, prompts::init(seed.code)).await
+    async fn initial(&self, key: &str, seed: &Parent<'_>, ctx: &Context) -> Asked {
+        let baseline = init_baseline(seed.code, ctx.slot);
+        let messages = prompts::init(&self.task, seed.code, &stats(seed), baseline, ctx);
+        self.ask(key, Operator::Init, messages).await
     }
 
-    async fn reflect(&self, key: &str, pair: &Pair<'_>) -> Asked {
+    async fn reflect(&self, key: &str, pair: &Pair<'_>, ctx: &Context) -> Asked {
         let (worse_stats, better_stats) = (stats(&pair.worse), stats(&pair.better));
-        let parents = Parents {
-            worse_code: pair.worse.code,
-            worse_stats: &worse_stats,
-            better_code: pair.better.code,
-            better_stats: &better_stats,
-        };
-        self.ask(key, Operator::Reflection, prompts::reflection(&parents, self.reflection_max_words)).await
-    }
-
-    async fn crossover(&self, key: &str, pair: &Pair<'_>, hints: Option<&str>) -> Asked {
-        let (worse_stats, better_stats) = (stats(&pair.worse), stats(&pair.better));
-        let parents = Parents {
-            worse_code: pair.worse.code,
-            worse_stats: &worse_stats,
-            better_code: pair.better.code,
-            better_stats: &better_stats,
-        };
-        let messages = prompts::crossover(&parents, hints.unwrap_or("(no hints available)"));
-        self.ask(key, Operator::Crossover, messages).await
-    }
-
-    async fn long_term(&self, key: &str, previous: &str, short_term: &[String]) -> Asked {
-        let messages = prompts::long_term(previous, short_term, self.long_term_max_words);
+        let parents = parents(pair, &worse_stats, &better_stats);
+        let messages = prompts::reflection(&self.task, &parents, ctx, self.reflection_max_words);
         self.ask(key, Operator::Reflection, messages).await
     }
 
-    async fn mutate(&self, key: &str, long_term: &str, base: &Parent<'_>) -> Asked {
-        self.ask(key, Operator::Mutation, prompts::mutation(long_term, base.code, &stats(base))).await
+    async fn crossover(&self, key: &str, pair: &Pair<'_>, hints: Option<&str>, ctx: &Context) -> Asked {
+        let (worse_stats, better_stats) = (stats(&pair.worse), stats(&pair.better));
+        let parents = parents(pair, &worse_stats, &better_stats);
+        let messages = prompts::crossover(&self.task, &parents, hints.unwrap_or("(no hints available)"), ctx);
+        self.ask(key, Operator::Crossover, messages).await
+    }
+
+    async fn long_term(&self, key: &str, previous: &str, short_term: &[String], ctx: &Context) -> Asked {
+        let messages = prompts::long_term(previous, short_term, ctx, self.long_term_max_words);
+        self.ask(key, Operator::Reflection, messages).await
+    }
+
+    async fn mutate(&self, key: &str, long_term: &str, base: &Parent<'_>, ctx: &Context) -> Asked {
+        let messages = prompts::mutation(&self.task, long_term, (base.id, base.code, &stats(base)), ctx);
+        self.ask(key, Operator::Mutation, messages).await
     }
 }

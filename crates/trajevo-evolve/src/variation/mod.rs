@@ -54,6 +54,47 @@ pub struct Pair<'a> {
     pub better: Parent<'a>,
 }
 
+/// A reference point of the run: an individual and its J.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mark {
+    pub id: String,
+    pub objective: f64,
+}
+
+/// A failed candidate, as the prompts show it (the message is the executor's or the search's, which
+/// may quote the model's own output: the prompts escape and trim it).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FailureNote {
+    pub id: String,
+    pub kind: String,
+    pub message: String,
+}
+
+/// An individual of the ranked population the long-term reflection sees.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Standing {
+    pub id: String,
+    pub objective: f64,
+    pub min_ade: f64,
+    pub min_fde: f64,
+    /// One line: `crossover of g0-init2 × g0-init5`, `mutation of g1-x3`, `initial`, `seed`.
+    pub origin: String,
+}
+
+/// What the search tells a variation besides the parents: the call's slot in its phase (an init
+/// slot, a pair, a mutant), the seed's and the best-so-far J, the failures the call concerns (failed
+/// children of its parents, a generation's recent failures) and, for the long-term reflection, the
+/// ranked population. All of it comes from journaled values, in a fixed order: a replayed run builds
+/// the same context.
+#[derive(Debug, Clone, Default)]
+pub struct Context {
+    pub slot: usize,
+    pub seed: Option<Mark>,
+    pub best: Option<Mark>,
+    pub failures: Vec<FailureNote>,
+    pub ranked: Vec<Standing>,
+}
+
 /// What a variation made.
 #[derive(Debug, Clone)]
 pub enum Reply {
@@ -77,17 +118,35 @@ pub struct Asked {
 /// same whatever order its calls are made in.
 pub trait Variation: Send + Sync {
     /// A member of the initial population, given the seed heuristic.
-    fn initial(&self, key: &str, seed: &Parent<'_>) -> impl Future<Output = Asked> + Send;
+    fn initial(&self, key: &str, seed: &Parent<'_>, ctx: &Context) -> impl Future<Output = Asked> + Send;
 
     /// A short-term reflection: why the better parent of `pair` is better (text).
-    fn reflect(&self, key: &str, pair: &Pair<'_>) -> impl Future<Output = Asked> + Send;
+    fn reflect(&self, key: &str, pair: &Pair<'_>, ctx: &Context) -> impl Future<Output = Asked> + Send;
 
     /// A child of `pair`, guided by the reflection on it (`None` when it failed).
-    fn crossover(&self, key: &str, pair: &Pair<'_>, hints: Option<&str>) -> impl Future<Output = Asked> + Send;
+    fn crossover(
+        &self,
+        key: &str,
+        pair: &Pair<'_>,
+        hints: Option<&str>,
+        ctx: &Context,
+    ) -> impl Future<Output = Asked> + Send;
 
     /// The long-term reflection: `previous` updated with this generation's short-term ones (text).
-    fn long_term(&self, key: &str, previous: &str, short_term: &[String]) -> impl Future<Output = Asked> + Send;
+    fn long_term(
+        &self,
+        key: &str,
+        previous: &str,
+        short_term: &[String],
+        ctx: &Context,
+    ) -> impl Future<Output = Asked> + Send;
 
     /// A mutant of `base`, guided by the long-term reflection.
-    fn mutate(&self, key: &str, long_term: &str, base: &Parent<'_>) -> impl Future<Output = Asked> + Send;
+    fn mutate(
+        &self,
+        key: &str,
+        long_term: &str,
+        base: &Parent<'_>,
+        ctx: &Context,
+    ) -> impl Future<Output = Asked> + Send;
 }

@@ -11,7 +11,7 @@ use trajevo_eval::BASELINES;
 use trajevo_llm::{LlmError, Message, Spent};
 use trajevo_python::{ForkServer, TransformOp, TransformRequest};
 
-use super::{Asked, Pair, Parent, Reply, Variation};
+use super::{Asked, Context, Pair, Parent, Reply, Variation};
 
 pub struct OfflineVariation {
     executor: ForkServer,
@@ -64,7 +64,7 @@ impl OfflineVariation {
 }
 
 impl Variation for OfflineVariation {
-    async fn initial(&self, key: &str, _seed: &Parent<'_>) -> Asked {
+    async fn initial(&self, key: &str, _seed: &Parent<'_>, _ctx: &Context) -> Asked {
         // CVM (the usual seed) has no constant to perturb: start from the other baselines.
         let pool: Vec<_> = BASELINES.iter().filter(|b| b.name != "CVM").collect();
         let base = pool[OfflineVariation::call_number(key) as usize % pool.len()];
@@ -72,21 +72,21 @@ impl Variation for OfflineVariation {
         self.transform(key, TransformOp::Mutate, vec![base.source.to_string()], what).await
     }
 
-    async fn reflect(&self, _key: &str, pair: &Pair<'_>) -> Asked {
+    async fn reflect(&self, _key: &str, pair: &Pair<'_>, _ctx: &Context) -> Asked {
         self.empty(&format!("reflect on {} and {}", pair.worse.id, pair.better.id))
     }
 
-    async fn crossover(&self, key: &str, pair: &Pair<'_>, _hints: Option<&str>) -> Asked {
+    async fn crossover(&self, key: &str, pair: &Pair<'_>, _hints: Option<&str>, _ctx: &Context) -> Asked {
         let sources = vec![pair.worse.code.to_string(), pair.better.code.to_string()];
         let what = format!("cross {} with {}", pair.worse.id, pair.better.id);
         self.transform(key, TransformOp::Crossover, sources, what).await
     }
 
-    async fn long_term(&self, _key: &str, _previous: &str, _short_term: &[String]) -> Asked {
+    async fn long_term(&self, _key: &str, _previous: &str, _short_term: &[String], _ctx: &Context) -> Asked {
         self.empty("long-term reflection")
     }
 
-    async fn mutate(&self, key: &str, _long_term: &str, base: &Parent<'_>) -> Asked {
+    async fn mutate(&self, key: &str, _long_term: &str, base: &Parent<'_>, _ctx: &Context) -> Asked {
         let what = format!("mutate {}", base.id);
         self.transform(key, TransformOp::Mutate, vec![base.code.to_string()], what).await
     }
