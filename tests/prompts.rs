@@ -95,11 +95,14 @@ fn a_mock_runs_prompts_inform_the_model() {
 
     // No pair reflected on twice in one generation; no two mutation prompts alike in one.
     for g in 1..=2 {
-        let pairs: Vec<&Value> = candidates
+        // In slot order (candidates are journaled as they finish).
+        let prefix = format!("g{g}-x");
+        let mut slots: Vec<(usize, &Value)> = candidates
             .iter()
-            .filter(|c| c["id"].as_str().unwrap().starts_with(&format!("g{g}-x")))
-            .map(|c| &c["parents"])
+            .filter_map(|c| Some((c["id"].as_str()?.strip_prefix(&prefix)?.parse().ok()?, &c["parents"])))
             .collect();
+        slots.sort_by_key(|s| s.0);
+        let pairs: Vec<&Value> = slots.into_iter().map(|s| s.1).collect();
         assert!(!pairs.is_empty());
         // Every pair of the pool is drawn before one is drawn again (k parents make k(k-1)/2 pairs).
         let parents: HashSet<String> =
