@@ -44,7 +44,7 @@ fn draw_pair(ranked: &[(usize, f64)], rank_weights: &[f64], random_prob: f64, rn
     let n = ranked.len();
     {
         let uniform = rng.unit() < random_prob;
-        let draw = |rng: &mut Rng| if uniform { rng.below(n) } else { rng.weighted(&rank_weights) };
+        let draw = |rng: &mut Rng| if uniform { rng.below(n) } else { rng.weighted(rank_weights) };
         let a = draw(rng);
         let mut b = draw(rng);
         let mut tries = 0;
