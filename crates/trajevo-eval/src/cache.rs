@@ -16,7 +16,7 @@ use crate::{EvalReport, EvalTarget};
 /// Protocol 6: `per-agent` means pooled over the split's agents (it meant scene-weighted before, now
 /// `per-agent-scene`), and reports carry JADE/JFDE, the minimum MSE and the collision rates. A run
 /// folder of protocol 5 is refused by `resume` (its manifest names the change) unless accepted.
-pub const EVALUATOR_VERSION: &str = concat!("trajevo-eval ", env!("CARGO_PKG_VERSION"), " protocol 6");
+pub const EVALUATOR_VERSION: &str = concat!("trajevo-eval ", env!("CARGO_PKG_VERSION"), " protocol 7");
 
 /// An entry larger than this is not one we wrote (reports are a few KiB; output is capped at 64 KiB).
 const MAX_ENTRY_BYTES: u64 = 16 << 20;

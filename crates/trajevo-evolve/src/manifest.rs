@@ -231,12 +231,14 @@ impl RunManifest {
     }
 }
 
-/// Whether a run recorded under evaluator version `was` scores exactly as under `is` with `metric`:
-/// protocol 6 only added figures beside J and the `mse` mode, and changed what `per-agent` means
-/// (scene-weighted → pooled), so a protocol-5 run of any other metric resumes unchanged.
+/// Whether a run recorded under evaluator version `was` scores exactly as under `is` with `metric`.
+/// Protocols 6 and 7 only added figures beside J (JADE/JFDE, MSE, collisions, tie-aware winners) and
+/// the `mse` mode, but 6 changed what `per-agent` means (scene-weighted → pooled): so a run of
+/// protocol 5 or later resumes unchanged, except a protocol-5 `per-agent` one.
 fn scores_unchanged(was: &str, is: &str, metric: trajevo_metrics::MetricMode) -> bool {
-    let (Some(a), Some(b)) = (was.strip_suffix(" protocol 5"), is.strip_suffix(" protocol 6")) else { return false };
-    a == b && metric != trajevo_metrics::MetricMode::PerAgent
+    let split = |v: &str| v.rsplit_once(" protocol ").and_then(|(p, n)| Some((p.to_string(), n.parse::<u32>().ok()?)));
+    let (Some((a, old)), Some((b, new))) = (split(was), split(is)) else { return false };
+    a == b && (5..=new).contains(&old) && (old >= 6 || metric != trajevo_metrics::MetricMode::PerAgent)
 }
 
 #[cfg(test)]
