@@ -268,7 +268,7 @@ fn damage_inside_the_journal_stops_resume_with_its_line() {
     });
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains(&format!("events.jsonl:{n}")), "{}", stderr(&o));
-    assert!(!of_kind(&common::journal(&dir), "run_started").iter().any(|e| e["resumed"] == true));
+    assert!(!of_kind(&common::journal_so_far(&dir).0, "run_started").iter().any(|e| e["resumed"] == true));
 
     // A torn last line that ends inside a two-byte character: skipped, and the run finishes.
     let mut torn = intact.clone();
