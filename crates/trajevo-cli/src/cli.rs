@@ -60,6 +60,12 @@ pub(crate) enum Command {
         part: Part,
         #[command(flatten)]
         data: DataDirArg,
+        /// The wall-clock budget per scene, ms (limit: clamp(budget × scenes, 10 s, 600 s)) [default: 200].
+        #[arg(long, value_name = "MS")]
+        time_ms_per_scene: Option<f64>,
+        /// A fixed wall-clock limit, seconds, whatever the scene count (overrides the budget).
+        #[arg(long, value_name = "SECONDS")]
+        timeout_s: Option<f64>,
         #[arg(long)]
         json: bool,
     },
@@ -93,7 +99,11 @@ pub(crate) struct AnalyzeArgs {
     pub run_dir: PathBuf,
     #[command(flatten)]
     pub data: DataDirArg,
-    /// Wall-clock limit per candidate and scene group, seconds (default: the run's evaluator.timeout_s).
+    /// A candidate's wall-clock budget per scene, ms (default: the run's evaluator.time_ms_per_scene).
+    #[arg(long, value_name = "MS")]
+    pub time_ms_per_scene: Option<f64>,
+    /// A fixed wall-clock limit per candidate and scene group, seconds (default: the run's
+    /// evaluator.timeout_s, if its config has one; else its per-scene budget).
     #[arg(long, value_name = "SECONDS")]
     pub timeout_s: Option<f64>,
     /// Candidates shown in the per-group table, best pooled fitness first (every pick is shown too).
@@ -201,7 +211,12 @@ pub(crate) struct EvaluatorArgs {
     /// numpy's global RNG is reset to this before every scene (the reference uses 3).
     #[arg(long, default_value_t = defaults::RNG_SEED)]
     pub seed: u32,
-    /// Wall-clock limit per candidate and split, seconds [default: 20 for eval, 120 for baselines].
+    /// A candidate's wall-clock budget per scene, ms: its limit is clamp(budget × scenes, 10 s, 600 s)
+    /// [default: 200].
+    #[arg(long, value_name = "MS")]
+    pub time_ms_per_scene: Option<f64>,
+    /// A fixed wall-clock limit per candidate and split, seconds, whatever its scene count (overrides
+    /// the per-scene budget).
     #[arg(long, value_name = "SECONDS")]
     pub timeout_s: Option<f64>,
     /// Address-space cap per candidate, MiB.

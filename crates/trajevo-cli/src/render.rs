@@ -275,6 +275,7 @@ mod tests {
                 message: message.into(),
             }),
             seconds: 0.1,
+            queue_seconds: 0.0,
             ms_per_scene: None,
             output: "\x1b[2Jcleared\nminADE      0.0100 m\n".into(),
             output_bytes: 30,

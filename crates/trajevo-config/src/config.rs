@@ -96,7 +96,18 @@ pub struct EvolutionConfig {
 pub struct EvaluatorConfig {
     /// Candidates evaluated at once; default one per core.
     pub workers: Option<usize>,
-    pub timeout_s: f64,
+    /// A candidate's wall-clock budget per scene it runs on, ms: its limit is
+    /// `clamp(time_ms_per_scene × scenes, time_floor_s, time_cap_s)`, per worker's share of the scenes.
+    pub time_ms_per_scene: f64,
+    /// The least limit, seconds (start-up, tiny sets).
+    pub time_floor_s: f64,
+    /// The most, seconds (a candidate that loops forever on a large set).
+    pub time_cap_s: f64,
+    /// A fixed total limit per candidate, seconds, whatever its scene count: overrides the per-scene
+    /// budget. The key of configs written before budgets existed (their run folders resume with
+    /// the limit they ran under); new configs leave it out.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub timeout_s: Option<f64>,
     pub memory_mb: u64,
     /// numpy's RNG is reset to this before every scene (the reference uses 3).
     pub rng_seed: u32,
@@ -247,7 +258,10 @@ impl Default for EvaluatorConfig {
     fn default() -> Self {
         EvaluatorConfig {
             workers: None,
-            timeout_s: defaults::TIMEOUT_S,
+            time_ms_per_scene: defaults::TIME_MS_PER_SCENE,
+            time_floor_s: defaults::TIME_FLOOR_S,
+            time_cap_s: defaults::TIME_CAP_S,
+            timeout_s: None,
             memory_mb: defaults::MEMORY_MB,
             rng_seed: defaults::RNG_SEED,
             metric: MetricMode::Joint,
@@ -362,8 +376,29 @@ impl ConfigFile {
         if v.workers == Some(0) {
             return bad("evaluator.workers", "must be at least 1".into());
         }
-        if !(v.timeout_s.is_finite() && v.timeout_s > 0.0) {
-            return bad("evaluator.timeout_s", format!("must be a positive number of seconds, not {}", v.timeout_s));
+        if let Some(t) = v.timeout_s.filter(|t| !(t.is_finite() && *t > 0.0)) {
+            return bad("evaluator.timeout_s", format!("must be a positive number of seconds, not {t}"));
+        }
+        if !(v.time_ms_per_scene.is_finite() && v.time_ms_per_scene > 0.0) {
+            return bad(
+                "evaluator.time_ms_per_scene",
+                format!("must be a positive number of milliseconds, not {}", v.time_ms_per_scene),
+            );
+        }
+        if !(v.time_floor_s.is_finite() && v.time_floor_s > 0.0) {
+            return bad(
+                "evaluator.time_floor_s",
+                format!("must be a positive number of seconds, not {}", v.time_floor_s),
+            );
+        }
+        if !(v.time_cap_s.is_finite() && v.time_cap_s >= v.time_floor_s) {
+            return bad(
+                "evaluator.time_cap_s",
+                format!(
+                    "must be a number of seconds at least evaluator.time_floor_s ({}), not {}",
+                    v.time_floor_s, v.time_cap_s
+                ),
+            );
         }
         if v.early_stop_scenes == Some(0) {
             return bad(
@@ -465,6 +500,14 @@ impl ConfigFile {
             }
         }
         Ok(())
+    }
+}
+
+impl EvaluatorConfig {
+    /// The per-scene budget of `time_ms_per_scene`, `time_floor_s` and `time_cap_s` (which an explicit
+    /// `timeout_s` overrides: see [`EvaluatorConfig::timeout_s`]).
+    pub fn time_budget(&self) -> trajevo_types::TimeBudget {
+        trajevo_types::TimeBudget::from_secs(self.time_ms_per_scene / 1000.0, self.time_floor_s, self.time_cap_s)
     }
 }
 
@@ -705,7 +748,8 @@ mod properties {
         fn bad_values_name_their_key(
             key in prop::sample::select(vec![
                 ("evolution", "pop_size"), ("evolution", "mutation_rate"), ("evolution", "cges_temperature"),
-                ("run", "budget"), ("evaluator", "timeout_s"), ("llm", "temperature"), ("llm", "max_concurrency"),
+                ("run", "budget"), ("evaluator", "timeout_s"), ("evaluator", "time_ms_per_scene"),
+                ("evaluator", "time_floor_s"), ("llm", "temperature"), ("llm", "max_concurrency"),
             ]),
             value in prop_oneof![(-1000i64..1000).prop_map(|v| v.to_string()), (-10.0f64..10.0).prop_map(|v| format!("{v:.3}"))],
         ) {

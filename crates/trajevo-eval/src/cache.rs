@@ -59,6 +59,9 @@ pub struct CallKey {
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct LimitsKey {
     pub timeout: Duration,
+    /// The per-scene budget (absent with a fixed timeout, so keys made before budgets stay the same).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub budget: Option<trajevo_types::TimeBudget>,
     pub memory_bytes: u64,
     pub max_capture_bytes: u64,
     pub max_output_bytes: u64,
@@ -69,9 +72,21 @@ pub struct LimitsKey {
 impl From<&Limits> for LimitsKey {
     fn from(limits: &Limits) -> LimitsKey {
         // No `..`: a new field of `Limits` does not compile until it is placed in the key.
-        let Limits { timeout, memory_bytes, max_capture_bytes, max_output_bytes, seed: _, entry, time_scenes } = limits;
+        // The note only explains the timeout.
+        let Limits {
+            timeout,
+            budget,
+            timeout_note: _,
+            memory_bytes,
+            max_capture_bytes,
+            max_output_bytes,
+            seed: _,
+            entry,
+            time_scenes,
+        } = limits;
         LimitsKey {
             timeout: *timeout,
+            budget: *budget,
             memory_bytes: *memory_bytes,
             max_capture_bytes: *max_capture_bytes as u64,
             max_output_bytes: *max_output_bytes,
@@ -337,6 +352,7 @@ mod tests {
             agents: 0,
             outcome: Outcome::Failed(trajevo_python::Failure { kind: FailureKind::PythonError, message: "no".into() }),
             seconds: 0.1,
+            queue_seconds: 0.0,
             ms_per_scene: None,
             output: String::new(),
             output_bytes: 0,

@@ -96,8 +96,12 @@ pub struct EvalReport {
     /// The summary, or why the candidate failed; written as `status`, `summary` and `failure`.
     #[serde(flatten, serialize_with = "outcome_with_status")]
     pub outcome: Outcome<Summary>,
-    /// Wall time of the whole evaluation (fork to scored).
+    /// Wall time of the whole evaluation (submitted to scored), the queue wait included.
     pub seconds: f64,
+    /// Of `seconds`, the time spent waiting for a worker (with shards, the longest wait of one):
+    /// `seconds - queue_seconds` is the candidate's own run time.
+    #[serde(default)]
+    pub queue_seconds: f64,
     /// Candidate time per scene (its calls, the reseeding and output checks), when it completed.
     pub ms_per_scene: Option<f64>,
     /// The candidate's stdout/stderr (cut at the capture limit) and how many bytes it wrote.
@@ -189,20 +193,45 @@ impl<E: CandidateExecutor> Evaluator<E> {
     /// Scores `source` on `target`. A candidate's failure is an `Ok` report with status failed; `Err`
     /// means the evaluator itself could not work.
     pub async fn evaluate(&self, source: &str, target: &EvalTarget) -> Result<EvalReport, EvalError> {
-        let Some(cache) = &self.cache else { return self.run(source, target).await };
+        self.evaluate_within(source, target, &self.limits).await
+    }
+
+    /// Scores a candidate that passed its fitness evaluation at `fitness_ms_per_scene` (its measured
+    /// time per scene there) on `target`, the held-out test part: its budget is
+    /// [`TimeBudget::proven`](trajevo_types::TimeBudget::proven), never below the normal one and at
+    /// least 5 × its fitness speed, so it cannot fail for time where it passed (a fixed timeout
+    /// stays as given).
+    pub async fn evaluate_proven(
+        &self,
+        source: &str,
+        target: &EvalTarget,
+        fitness_ms_per_scene: Option<f64>,
+    ) -> Result<EvalReport, EvalError> {
+        let budget = self.limits.budget.map(|b| b.proven(fitness_ms_per_scene, target.scenes.len()));
+        let limits = Limits { budget, ..self.limits.clone() };
+        self.evaluate_within(source, target, &limits).await
+    }
+
+    async fn evaluate_within(
+        &self,
+        source: &str,
+        target: &EvalTarget,
+        limits: &Limits,
+    ) -> Result<EvalReport, EvalError> {
+        let Some(cache) = &self.cache else { return self.run(source, target, limits).await };
         let key = EvalCache::key(source, target, self.mode, self.limits.seed);
         if let Some(report) = cache.get(&key) {
             return Ok(EvalReport { from_cache: true, ..report });
         }
-        let report = self.run(source, target).await?;
+        let report = self.run(source, target, limits).await?;
         cache.put(&key, &report);
         Ok(report)
     }
 
-    async fn run(&self, source: &str, target: &EvalTarget) -> Result<EvalReport, EvalError> {
+    async fn run(&self, source: &str, target: &EvalTarget, limits: &Limits) -> Result<EvalReport, EvalError> {
         let started = Instant::now();
         let pending = self.pending.fetch_add(1, Ordering::SeqCst) + 1;
-        let result = self.run_shards(source, target, pending).await;
+        let result = self.run_shards(source, target, pending, limits).await;
         self.pending.fetch_sub(1, Ordering::SeqCst);
         let (outcome, result) = result?;
         let scenes = target.scenes.len();
@@ -215,6 +244,7 @@ impl<E: CandidateExecutor> Evaluator<E> {
             agents: target.scenes.total_agents(),
             outcome: result,
             seconds: started.elapsed().as_secs_f64(),
+            queue_seconds: outcome.queue_seconds,
             ms_per_scene: outcome.call_seconds.map(|s| s * 1000.0 / scenes.max(1) as f64),
             output: outcome.output,
             output_bytes: outcome.output_bytes,
@@ -239,6 +269,7 @@ impl<E: CandidateExecutor> Evaluator<E> {
         source: &str,
         target: &EvalTarget,
         pending: usize,
+        limits: &Limits,
     ) -> Result<(RunOutcome, Outcome<Summary>), EvalError> {
         let n = self.shard_count(target.scenes.len(), pending);
         let (shards, whole);
@@ -251,7 +282,9 @@ impl<E: CandidateExecutor> Evaluator<E> {
         };
         type ShardRun = Result<(usize, RunOutcome, Option<Vec<SceneScore>>), EvalError>;
         let runs = futures_util::future::join_all(parts.iter().map(|&(first, batch, scenes)| async move {
-            let execution = self.executor.execute(source, batch, &self.limits).await?;
+            // Each shard's limit from its own scene count: the one place a budget becomes a timeout.
+            let limits = limits.for_scenes(scenes.len());
+            let execution = self.executor.execute(source, batch, &limits).await?;
             let mut outcome = execution.outcome;
             let Some(predictions) = execution.predictions else { return ShardRun::Ok((first, outcome, None)) };
             let (scenes, mode) = (scenes.clone(), self.mode);
@@ -297,6 +330,7 @@ impl<E: CandidateExecutor> Evaluator<E> {
             merged.max_rss_kb = merged.max_rss_kb.max(outcome.max_rss_kb);
             merged.rounds += outcome.rounds;
             merged.scenes_done += outcome.scenes_done;
+            merged.queue_seconds = merged.queue_seconds.max(outcome.queue_seconds);
             merged.scene_seconds.extend(outcome.scene_seconds);
             match shard_scores {
                 Some(s) => scores.extend(s),

@@ -157,10 +157,22 @@ pub struct CandidateRecord {
     /// The result was taken from an earlier individual with the same code, in this run or (through the
     /// evaluation cache) another one: no evaluation ran.
     pub cached: bool,
+    /// Wall time from its scoring's start to its record, the wait for a worker included.
     pub seconds: f64,
     /// The fingerprint of the fitness scenes it was scored on (absent in old journals).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub scenes: Option<String>,
+    /// Of its evaluation, the time it waited for a worker (the longest of its shards'), seconds.
+    /// Absent when no evaluation of its own ran (shared, cached, no code) and in old journals.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub queue_seconds: Option<f64>,
+    /// Its evaluation's own time, the queue wait excluded, seconds (absent likewise).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub run_seconds: Option<f64>,
+    /// Its measured time per fitness scene (its calls), when it completed there: the final test
+    /// gives it a budget from this (see `TimeBudget::proven`). Kept for shared and cached results.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ms_per_scene: Option<f64>,
 }
 
 impl CandidateRecord {
@@ -841,6 +853,9 @@ mod tests {
             cached: false,
             seconds: 0.1,
             scenes: None,
+            queue_seconds: None,
+            run_seconds: None,
+            ms_per_scene: None,
         })
     }
 

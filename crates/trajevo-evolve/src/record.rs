@@ -118,6 +118,9 @@ mod tests {
             cached: false,
             seconds: 0.0,
             scenes: None,
+            queue_seconds: None,
+            run_seconds: None,
+            ms_per_scene: None,
         })
     }
 

@@ -18,7 +18,7 @@ use crate::protocol::{self, Job, RunOutcome, RunRequest, TransformRequest, Worke
 use crate::sys::{self, OUTPUT_FD};
 use crate::worker::MAX_DATASETS;
 use crate::{Failure, FailureKind};
-use trajevo_types::defaults;
+use trajevo_types::{TimeBudget, defaults};
 
 /// Samples per prediction (K), re-exported from the shape in trajevo-types.
 pub use trajevo_types::SAMPLES;
@@ -78,8 +78,14 @@ impl ExecutorConfig {
 /// Per-candidate limits.
 #[derive(Debug, Clone)]
 pub struct Limits {
-    /// Wall-clock time for the whole split.
+    /// Wall-clock time of this run (the whole batch). With a `budget`, the evaluator sets it for each
+    /// batch it runs from the batch's scene count ([`Limits::for_scenes`]).
     pub timeout: Duration,
+    /// The per-scene budget the timeout is computed from; `None`: `timeout` is a fixed total (an
+    /// explicit `--timeout-s` / `evaluator.timeout_s`, or a caller's own limit).
+    pub budget: Option<TimeBudget>,
+    /// How `timeout` came about (`25 ms/scene × 2322 scenes, floor 10 s`), quoted by a timeout's message.
+    pub timeout_note: Option<String>,
     /// Address-space cap (RLIMIT_AS) of the candidate's process.
     pub memory_bytes: u64,
     /// stdout/stderr kept for the report; the rest is counted and dropped.
@@ -98,12 +104,29 @@ impl Default for Limits {
     fn default() -> Limits {
         Limits {
             timeout: Duration::from_secs_f64(defaults::TIMEOUT_S),
+            budget: None,
+            timeout_note: None,
             memory_bytes: defaults::MEMORY_MB << 20,
             max_capture_bytes: defaults::MAX_CAPTURE_BYTES,
             max_output_bytes: defaults::MAX_OUTPUT_BYTES,
             seed: defaults::RNG_SEED,
             entry: defaults::ENTRY.into(),
             time_scenes: false,
+        }
+    }
+}
+
+impl Limits {
+    /// These limits for a run on `scenes` scenes: with a budget, its timeout is the budget's limit
+    /// there (`clamp(per_scene × scenes, floor, cap)`) and the CPU-time limit follows from it (the
+    /// child sets RLIMIT_CPU to the timeout plus a second); without, the fixed timeout stands.
+    pub fn for_scenes(&self, scenes: usize) -> Limits {
+        match self.budget {
+            Some(budget) => {
+                let limit = budget.limit(scenes);
+                Limits { timeout: limit.limit, timeout_note: Some(limit.explain()), ..self.clone() }
+            }
+            None => self.clone(),
         }
     }
 }
@@ -269,7 +292,10 @@ impl CandidateExecutor for ForkServer {
     }
 
     async fn execute(&self, source: &str, batch: &Arc<ObsBatch>, limits: &Limits) -> Result<Execution, ExecutorError> {
-        let (permit, mut worker) = self.checkout().await?;
+        // The queue wait: from the submission to a worker slot taken (a worker started, if none
+        // was idle, counts as the candidate's own time).
+        let submitted = std::time::Instant::now();
+        let (permit, mut worker, queue_seconds) = self.checkout(submitted).await?;
         let len = batch.prediction_len();
         let capacity = self.pool.config.output_capacity;
         if (len * 4) as u64 > capacity {
@@ -290,11 +316,13 @@ impl CandidateExecutor for ForkServer {
                 one_scene_per_round: limits.time_scenes,
             },
             timeout_ms: limits.timeout.as_millis() as u64,
+            timeout_note: limits.timeout_note.clone(),
             memory_bytes: limits.memory_bytes,
             max_capture_bytes: limits.max_capture_bytes,
             max_output_bytes: limits.max_output_bytes,
         };
         let reply = tokio::time::timeout(limits.timeout + REPLY_GRACE, worker.run_request(Some(batch), &request)).await;
+        let reply = reply.map(|r| r.map(|outcome| RunOutcome { queue_seconds, ..outcome }));
         match reply {
             Ok(Ok(outcome)) if outcome.failure.is_none() => Ok(Execution {
                 outcome,
@@ -310,34 +338,43 @@ impl CandidateExecutor for ForkServer {
             }
             // The worker died or hung (a candidate may kill its parent): drop it (kill_on_drop) and
             // report the candidate as failed; the next candidate gets a fresh worker.
-            Ok(Err(WorkerFault::Lost(message))) => Ok(lost(message)),
-            Err(_) => Ok(lost(format!(
-                "the evaluator worker did not answer within {:.0} s of the timeout; it was killed",
-                REPLY_GRACE.as_secs_f64()
-            ))),
+            Ok(Err(WorkerFault::Lost(message))) => Ok(lost(message, queue_seconds)),
+            Err(_) => Ok(lost(
+                format!(
+                    "the evaluator worker did not answer within {:.0} s of the timeout; it was killed",
+                    REPLY_GRACE.as_secs_f64()
+                ),
+                queue_seconds,
+            )),
         }
     }
 }
 
 impl ForkServer {
     /// A slot and an idle worker (a new one when none is idle).
-    async fn checkout(&self) -> Result<(OwnedSemaphorePermit, Worker), ExecutorError> {
+    /// Also the seconds since `submitted` until the slot was free: the time the job queued.
+    async fn checkout(
+        &self,
+        submitted: std::time::Instant,
+    ) -> Result<(OwnedSemaphorePermit, Worker, f64), ExecutorError> {
         let permit = self.pool.permits.clone().acquire_owned().await.expect("semaphore never closed");
+        let queued = submitted.elapsed().as_secs_f64();
         let worker = match self.pool.take() {
             Some(worker) => worker,
             None => Worker::spawn(&self.pool.config).await?,
         };
-        Ok((permit, worker))
+        Ok((permit, worker, queued))
     }
 
     /// Runs `trajevo_offline.transform` on `request` in a sandboxed child (the sources are tokenized,
     /// never executed) and returns the new source.
     pub async fn transform(&self, request: &TransformRequest, timeout: Duration) -> Result<String, ExecutorError> {
-        let (_permit, mut worker) = self.checkout().await?;
+        let (_permit, mut worker, _) = self.checkout(std::time::Instant::now()).await?;
         let limits = Limits::default();
         let request = RunRequest {
             job: Job::Transform(request.clone()),
             timeout_ms: timeout.as_millis() as u64,
+            timeout_note: None,
             memory_bytes: limits.memory_bytes,
             max_capture_bytes: limits.max_capture_bytes,
             max_output_bytes: limits.max_output_bytes,
@@ -359,10 +396,11 @@ impl ForkServer {
     }
 }
 
-fn lost(message: String) -> Execution {
+fn lost(message: String, queue_seconds: f64) -> Execution {
     Execution {
         outcome: RunOutcome {
             failure: Some(Failure { kind: FailureKind::WorkerLost, message }),
+            queue_seconds,
             ..RunOutcome::default()
         },
         predictions: None,

@@ -62,6 +62,9 @@ pub enum TransformOp {
 pub(crate) struct RunRequest {
     pub job: Job,
     pub timeout_ms: u64,
+    /// How the timeout was computed, for its message (`25 ms/scene × 2322 scenes, floor 10 s`).
+    #[serde(default)]
+    pub timeout_note: Option<String>,
     pub memory_bytes: u64,
     pub max_capture_bytes: usize,
     pub max_output_bytes: u64,
@@ -156,6 +159,9 @@ pub struct RunOutcome {
     /// Rounds the scenes were delivered in (see `schedule.rs`).
     #[serde(default)]
     pub rounds: usize,
+    /// Seconds the job waited for a worker slot before it ran (set by the executor, not the worker).
+    #[serde(default)]
+    pub queue_seconds: f64,
 }
 
 /// The worker's versions, sent once when it is ready.

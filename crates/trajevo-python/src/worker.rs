@@ -269,6 +269,7 @@ impl Env {
             let request = RunRequest {
                 job: Job::Probe { paths: probe_paths.clone() },
                 timeout_ms: 10_000,
+                timeout_note: None,
                 memory_bytes: 4 << 30,
                 max_capture_bytes: 4096,
                 max_output_bytes: 1 << 20,
@@ -591,6 +592,29 @@ struct Transformed {
     message: Option<String>,
 }
 
+/// A timeout's message: when, the limit and how it was computed, how far the candidate got and its
+/// speed on the rounds it committed (the worker times each round from delivery to commit), e.g.
+/// `timeout after 61.2 s (limit 60.0 s = 25 ms/scene × 2322 scenes): 1204 of 2322 scenes done,
+/// 50.8 ms/scene; the process was killed`.
+fn timeout_message(request: &RunRequest, p: &Progress, scenes: usize, after_s: f64) -> String {
+    let limit = request.timeout_ms as f64 / 1000.0;
+    let how = request.timeout_note.as_ref().map(|note| format!(" = {note}")).unwrap_or_default();
+    let done = p.committed_scenes;
+    let speed = if done > 0 {
+        format!(", {:.1} ms/scene", p.round_seconds.iter().sum::<f64>() * 1000.0 / done as f64)
+    } else {
+        match p.in_flight {
+            Some((round, since)) => {
+                format!(" (round {} in flight for {:.1} s)", round + 1, since.elapsed().as_secs_f64())
+            }
+            None => " (no round delivered)".to_string(),
+        }
+    };
+    format!(
+        "timeout after {after_s:.1} s (limit {limit:.1} s{how}): {done} of {scenes} scenes done{speed}; the process was killed"
+    )
+}
+
 /// Kinds a candidate may report about itself; anything else it claims (a timeout, a lost worker) is
 /// the worker's to say, and becomes `python_error`.
 fn reportable(kind: FailureKind) -> bool {
@@ -654,12 +678,14 @@ impl Supervisor<'_, '_> {
         let mut ctl_seen = 0usize;
         let mut reaped = None;
         let mut timed_out = false;
+        let mut timed_out_after = 0.0;
         let mut too_loud = false;
         loop {
             let now = Instant::now();
             if now >= deadline {
                 // A failure or result already reported stands; only a candidate still working timed out.
                 timed_out = !p.finished && p.failure.is_none() && p.result.is_none();
+                timed_out_after = self.started.elapsed().as_secs_f64();
                 break;
             }
             if p.exit_by.is_some_and(|t| now >= t) {
@@ -776,22 +802,7 @@ impl Supervisor<'_, '_> {
             }
             None
         } else if timed_out {
-            let rate = if p.committed_scenes > 0 {
-                format!(
-                    ", {:.2} ms per scene so far",
-                    p.round_seconds.iter().sum::<f64>() * 1000.0 / p.committed_scenes as f64
-                )
-            } else {
-                String::new()
-            };
-            Some(Failure {
-                kind: FailureKind::Timeout,
-                message: format!(
-                    "no result within the {:.1} s timeout ({} of {scenes} scenes done{rate}); the process was killed",
-                    request.timeout_ms as f64 / 1000.0,
-                    p.committed_scenes
-                ),
-            })
+            Some(Failure { kind: FailureKind::Timeout, message: timeout_message(request, &p, scenes, timed_out_after) })
         } else if let Some(failure) = p.failure.take() {
             Some(failure)
         } else if let Some(body) = p.result.take() {

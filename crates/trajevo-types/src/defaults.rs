@@ -3,7 +3,19 @@
 //! an evaluator of their own all take them from here. (Defaults only the config has, such as the
 //! search's hyperparameters, are in `trajevo-config`'s `Default` impls.)
 
-/// Wall-clock limit of one candidate on a whole fitness set, seconds (`evaluator.timeout_s`).
+/// A candidate's wall-clock budget per scene it runs on, milliseconds (`evaluator.time_ms_per_scene`;
+/// see `budget.rs`). Real heuristics cost 0.2–10 ms per scene alone on a 2-core machine and up to
+/// several times that when the machine is loaded; `benches/budget_check.sh` checks every recorded and
+/// published heuristic against it on every test part.
+pub const TIME_MS_PER_SCENE: f64 = 200.0;
+/// The least wall-clock limit of a candidate, seconds (`evaluator.time_floor_s`): the fixed start-up
+/// and tiny sets.
+pub const TIME_FLOOR_S: f64 = 10.0;
+/// The most wall-clock time a candidate gets, seconds (`evaluator.time_cap_s`): what a candidate that
+/// loops forever costs on a large set.
+pub const TIME_CAP_S: f64 = 600.0;
+/// Wall-clock limit of a fixed-timeout evaluation, seconds: `Limits::default()` of the executor, when
+/// no per-scene budget is given.
 pub const TIMEOUT_S: f64 = 20.0;
 /// Wall-clock limit of a heuristic on a whole test part, seconds: `baselines`, and the baselines and
 /// bests that `report` and `sweep` score on test parts (more scenes than a fitness set).

@@ -4,12 +4,14 @@
 //! samples) the defaults that crates below the config share ([`defaults`]) and the one
 //! seeded generator ([`SplitMix64`]).
 
+pub use budget::{Limit, PROVEN_HEADROOM, TimeBudget};
 pub use failure::{Failure, FailureKind, Outcome};
 pub use metric::MetricMode;
 pub use rng::SplitMix64;
 pub use shape::{COORDS, FUT_FLOATS, FUT_LEN, OBS_FLOATS, OBS_LEN, SAMPLES, SEQ_LEN};
 pub use split::{Part, Split, UnknownName};
 
+pub mod budget;
 pub mod defaults;
 mod failure;
 mod metric;

@@ -204,11 +204,8 @@ pub(crate) async fn run(args: AnalyzeArgs) -> anyhow::Result<ExitCode> {
         .collect();
     let test = EvalTarget::new(split, Part::Test, trajevo_data::load_split(&root, split, Part::Test)?);
     let ev = &config.evaluator;
-    let timeout_s = args.timeout_s.unwrap_or(ev.timeout_s);
-    if !(timeout_s.is_finite() && timeout_s > 0.0) {
-        return Err(usage(format!("--timeout-s must be a positive number of seconds, not {timeout_s}")));
-    }
-    let evaluator = super::build_evaluator(super::cores(), timeout_s, ev.memory_mb, ev.rng_seed, ev.metric)?;
+    let time = super::TimeLimit::from_flags(args.time_ms_per_scene, args.timeout_s, ev.time_budget(), ev.timeout_s)?;
+    let evaluator = super::build_evaluator(super::cores(), time, ev.memory_mb, ev.rng_seed, ev.metric)?;
     eprintln!(
         "analysis of {}: {} candidate(s) and CVM on {} group(s) of {} {} ({} scenes) and on {} test ({} scenes)",
         dir.display(),

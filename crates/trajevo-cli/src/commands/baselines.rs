@@ -19,7 +19,7 @@ pub(crate) async fn run(args: BaselinesArgs) -> anyhow::Result<ExitCode> {
     for &split in &splits {
         targets.push(Arc::new(EvalTarget::new(split, args.part, trajevo_data::load_split(&root, split, args.part)?)));
     }
-    let evaluator = Arc::new(super::evaluator(&args.evaluator, usize::MAX, trajevo_types::defaults::TEST_TIMEOUT_S)?);
+    let evaluator = Arc::new(super::evaluator(&args.evaluator, usize::MAX)?);
     let jobs: Vec<(usize, usize)> =
         (0..BASELINES.len()).flat_map(|b| (0..targets.len()).map(move |t| (b, t))).collect();
     let progress = ProgressBar::new(jobs.len() as u64).with_style(

@@ -14,7 +14,7 @@ pub(crate) async fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
     let scenes = trajevo_data::load_split(&root, args.split, args.part)?;
     let target = EvalTarget::new(args.split, args.part, scenes);
     // Every core: the candidate's scenes are split across the workers (same figures as one).
-    let evaluator = super::evaluator(&args.evaluator, usize::MAX, trajevo_types::defaults::TIMEOUT_S)?;
+    let evaluator = super::evaluator(&args.evaluator, usize::MAX)?;
     let report = evaluator.evaluate(&source, &target).await.context("evaluation failed")?;
 
     if args.json {

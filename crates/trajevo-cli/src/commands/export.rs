@@ -58,6 +58,7 @@ pub(crate) async fn time(
     split: Split,
     part: Part,
     data_dir: &Path,
+    time: super::TimeLimit,
     as_json: bool,
 ) -> anyhow::Result<ExitCode> {
     let source = std::fs::read_to_string(file).map_err(|e| usage(format!("cannot read {}: {e}", file.display())))?;
@@ -65,7 +66,7 @@ pub(crate) async fn time(
     let program = std::env::current_exe().context("cannot locate the trajevo-rs binary")?;
     let mut config = ExecutorConfig::new(program);
     config.workers = 1;
-    let limits = Limits { time_scenes: true, timeout: std::time::Duration::from_secs(600), ..Limits::default() };
+    let limits = time.apply(Limits { time_scenes: true, ..Limits::default() });
     let evaluator = Evaluator::new(ForkServer::new(config), limits, Default::default());
     let report = evaluator.evaluate(&source, &target).await.context("timing failed")?;
     if let Some(f) = report.failure() {

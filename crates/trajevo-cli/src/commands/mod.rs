@@ -5,6 +5,7 @@ use anyhow::Context;
 use trajevo_eval::Evaluator;
 use trajevo_evolve::{RunRecord, RunSummary};
 use trajevo_python::{ExecutorConfig, ForkServer, Limits};
+use trajevo_types::TimeBudget;
 
 use crate::ExitCode;
 use crate::cli::{Cli, Command, DataDirArg, EvaluatorArgs};
@@ -34,8 +35,9 @@ pub(crate) async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Export { run_dir, out } => export::export(&run_dir, out),
         Command::Report { run_dir, data } => report::run(&run_dir, data).await,
         Command::Sweep(args) => sweep::run(args).await,
-        Command::Time { file, split, part, data, json } => {
-            export::time(&file, split, part, &data_dir(&data), json).await
+        Command::Time { file, split, part, data, time_ms_per_scene, timeout_s, json } => {
+            let time = TimeLimit::from_flags(time_ms_per_scene, timeout_s, TimeBudget::default(), None)?;
+            export::time(&file, split, part, &data_dir(&data), time, json).await
         }
     }
 }
@@ -70,16 +72,60 @@ pub(crate) fn resolve_data_dir(explicit: Option<PathBuf>) -> PathBuf {
     })
 }
 
-/// An evaluator from the command-line options; `default_timeout_s` applies without `--timeout-s`.
-pub(crate) fn evaluator(
-    args: &EvaluatorArgs,
-    max_workers: usize,
-    default_timeout_s: f64,
-) -> anyhow::Result<Evaluator<ForkServer>> {
-    let timeout_s = args.timeout_s.unwrap_or(default_timeout_s);
-    if !(timeout_s.is_finite() && timeout_s > 0.0) {
-        return Err(usage(format!("--timeout-s must be a positive number of seconds, not {timeout_s}")));
+/// A candidate's time limit: a per-scene budget (the default), or a fixed total whatever the scene
+/// count (`--timeout-s`, or `evaluator.timeout_s` of a config written before budgets existed).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum TimeLimit {
+    Budget(TimeBudget),
+    Fixed(f64),
+}
+
+impl TimeLimit {
+    /// `base` with `--time-ms-per-scene` in it, unless `--timeout-s` (or the config's fixed
+    /// `timeout_s`, `fixed`) overrides it; the flags are checked.
+    pub(crate) fn from_flags(
+        time_ms_per_scene: Option<f64>,
+        timeout_s: Option<f64>,
+        base: TimeBudget,
+        fixed: Option<f64>,
+    ) -> anyhow::Result<TimeLimit> {
+        if let Some(t) = timeout_s.filter(|t| !(t.is_finite() && *t > 0.0)) {
+            return Err(usage(format!("--timeout-s must be a positive number of seconds, not {t}")));
+        }
+        if let Some(ms) = time_ms_per_scene.filter(|ms| !(ms.is_finite() && *ms > 0.0)) {
+            return Err(usage(format!("--time-ms-per-scene must be a positive number of milliseconds, not {ms}")));
+        }
+        Ok(match (timeout_s, time_ms_per_scene, fixed) {
+            (Some(t), _, _) => TimeLimit::Fixed(t),
+            (None, Some(ms), _) => {
+                TimeLimit::Budget(TimeBudget { per_scene: Duration::from_secs_f64(ms / 1000.0), ..base })
+            }
+            (None, None, Some(t)) => TimeLimit::Fixed(t),
+            (None, None, None) => TimeLimit::Budget(base),
+        })
     }
+
+    /// A config's `[evaluator]` time keys.
+    pub(crate) fn of_config(ev: &trajevo_config::EvaluatorConfig) -> TimeLimit {
+        match ev.timeout_s {
+            Some(t) => TimeLimit::Fixed(t),
+            None => TimeLimit::Budget(ev.time_budget()),
+        }
+    }
+
+    /// `limits` under this time limit (the evaluator turns a budget into each run's timeout).
+    pub(crate) fn apply(self, limits: Limits) -> Limits {
+        match self {
+            TimeLimit::Budget(budget) => Limits { timeout: budget.cap, budget: Some(budget), ..limits },
+            TimeLimit::Fixed(t) => Limits { timeout: Duration::from_secs_f64(t), budget: None, ..limits },
+        }
+    }
+}
+
+/// An evaluator from the command-line options: the default per-scene budget, unless
+/// `--time-ms-per-scene` or `--timeout-s` says otherwise.
+pub(crate) fn evaluator(args: &EvaluatorArgs, max_workers: usize) -> anyhow::Result<Evaluator<ForkServer>> {
+    let time = TimeLimit::from_flags(args.time_ms_per_scene, args.timeout_s, TimeBudget::default(), None)?;
     if args.memory_mb < 256 {
         return Err(usage(format!("--memory-mb {} is too small: numpy alone needs about 256 MiB", args.memory_mb)));
     }
@@ -87,7 +133,7 @@ pub(crate) fn evaluator(
         return Err(usage("--workers must be at least 1"));
     }
     let workers = args.workers.unwrap_or_else(|| cores().min(max_workers));
-    build_evaluator(workers, timeout_s, args.memory_mb, args.seed, args.metric)
+    build_evaluator(workers, time, args.memory_mb, args.seed, args.metric)
 }
 
 pub(crate) fn cores() -> usize {
@@ -95,16 +141,16 @@ pub(crate) fn cores() -> usize {
 }
 
 /// The evaluator `report` and `sweep` score whole test parts with: one worker per core, the default
-/// memory, the test-part timeout and the joint metric (the published tables).
+/// memory, the default per-scene budget and the joint metric (the published tables).
 pub(crate) fn test_evaluator(seed: u32, metric: trajevo_metrics::MetricMode) -> anyhow::Result<Evaluator<ForkServer>> {
-    let (timeout_s, memory_mb) = (trajevo_types::defaults::TEST_TIMEOUT_S, trajevo_types::defaults::MEMORY_MB);
-    build_evaluator(cores(), timeout_s, memory_mb, seed, metric)
+    let memory_mb = trajevo_types::defaults::MEMORY_MB;
+    build_evaluator(cores(), TimeLimit::Budget(TimeBudget::default()), memory_mb, seed, metric)
 }
 
 /// An evaluator whose workers are this very binary, started as `__worker`.
 pub(crate) fn build_evaluator(
     workers: usize,
-    timeout_s: f64,
+    time: TimeLimit,
     memory_mb: u64,
     seed: u32,
     metric: trajevo_metrics::MetricMode,
@@ -112,11 +158,6 @@ pub(crate) fn build_evaluator(
     let program = std::env::current_exe().context("cannot locate the trajevo-rs binary to start workers")?;
     let mut config = ExecutorConfig::new(program);
     config.workers = workers.max(1);
-    let limits = Limits {
-        timeout: Duration::from_secs_f64(timeout_s),
-        memory_bytes: memory_mb << 20,
-        seed,
-        ..Limits::default()
-    };
+    let limits = time.apply(Limits { memory_bytes: memory_mb << 20, seed, ..Limits::default() });
     Ok(Evaluator::new(ForkServer::new(config), limits, metric))
 }

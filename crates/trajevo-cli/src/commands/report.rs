@@ -203,7 +203,8 @@ async fn predict(
     let indices: Vec<usize> = chosen.iter().map(|c| c.0).collect();
     let picked = set.select(&indices);
     let batch = Arc::new(ObsBatch::with_origins(picked.agent_counts(), picked.obs.clone(), picked.origins()));
-    let limits = Limits { seed, ..Limits::default() };
+    // The evaluator's limits (its per-scene budget) for these few scenes.
+    let limits = Limits { seed, ..evaluator.limits().for_scenes(indices.len()) };
     let execution = evaluator.executor().execute(code, &batch, &limits).await?;
     let Some(predictions) = execution.predictions else {
         anyhow::bail!("the best heuristic failed on the example scenes: {:?}", execution.outcome.failure);

@@ -443,7 +443,8 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
         }
         let Some(code) = &best.code else { return Ok(None) };
         (self.progress)(Progress::Phase { title: "final: held-out test (once)".into(), candidates: 1 });
-        let report = self.scorer.evaluator().evaluate(code, &self.test).await?;
+        // Its fitness speed sets its test budget: it cannot fail for time where it passed.
+        let report = self.scorer.evaluator().evaluate_proven(code, &self.test, best.record.ms_per_scene).await?;
         self.run.append(&Event::Test {
             id: best.record.id.clone(),
             outcome: report.outcome.clone(),

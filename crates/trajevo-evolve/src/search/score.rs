@@ -33,9 +33,33 @@ pub struct Scorer<E> {
     /// The fixed, seeded subset scored first when early stop is on.
     early: Option<EvalTarget>,
     early_stop_factor: f64,
-    /// Evaluations shared by identical code (the sha256 of the exact source): the outcome, and
-    /// whether it came from the evaluation cache.
-    once: OnceMap<String, (Verdict, bool)>,
+    /// Evaluations shared by identical code (the sha256 of the exact source).
+    once: OnceMap<String, Evaluated>,
+}
+
+/// One evaluation of a source: its outcome, whether it came from the evaluation cache, and its times.
+#[derive(Debug, Clone)]
+struct Evaluated {
+    verdict: Verdict,
+    from_cache: bool,
+    /// Waiting for a worker and running, summed over the stages (the subset, then every scene).
+    queue_seconds: f64,
+    run_seconds: f64,
+    /// On the fitness scenes, when it completed there.
+    ms_per_scene: Option<f64>,
+}
+
+impl Evaluated {
+    fn of(report: &trajevo_eval::EvalReport, earlier: Option<&Evaluated>) -> Evaluated {
+        let (queue, run) = earlier.map_or((0.0, 0.0), |e| (e.queue_seconds, e.run_seconds));
+        Evaluated {
+            verdict: report.outcome.clone().map_failure(CandidateFailure::from),
+            from_cache: report.from_cache,
+            queue_seconds: queue + report.queue_seconds,
+            run_seconds: run + (report.seconds - report.queue_seconds).max(0.0),
+            ms_per_scene: report.ms_per_scene,
+        }
+    }
 }
 
 impl<E: CandidateExecutor> Scorer<E> {
@@ -96,16 +120,19 @@ impl<E: CandidateExecutor> Scorer<E> {
             return Ok(record.clone());
         }
         let started = Instant::now();
-        let (outcome, cached) = match code {
-            Err(failure) => (Outcome::Failed(failure.clone()), false),
+        let (outcome, cached, times) = match code {
+            Err(failure) => (Outcome::Failed(failure.clone()), false, None),
             Ok(code) => {
                 run.write_candidate(&birth.id, code)?;
                 let hash = hash.clone().expect("code has a hash");
-                let ((outcome, from_cache), here) =
-                    self.once.get_or_try_init(hash, || self.evaluate(code, bar)).await?;
-                (outcome, !here || from_cache)
+                let (e, here) = self.once.get_or_try_init(hash, || self.evaluate(code, bar)).await?;
+                let cached = !here || e.from_cache;
+                // The queue and run times are of an evaluation this child ran; its speed is its code's.
+                let own = (!cached).then_some((e.queue_seconds, e.run_seconds));
+                (e.verdict, cached, Some((own, e.ms_per_scene)))
             }
         };
+        let (own, ms_per_scene) = times.unwrap_or((None, None));
         let record = CandidateRecord {
             id: birth.id,
             generation: birth.generation,
@@ -116,31 +143,35 @@ impl<E: CandidateExecutor> Scorer<E> {
             cached,
             seconds: started.elapsed().as_secs_f64(),
             scenes: Some(scenes),
+            queue_seconds: own.map(|o| o.0),
+            run_seconds: own.map(|o| o.1),
+            ms_per_scene,
         };
         run.append(&Event::Candidate(record.clone()))?;
         Ok(record)
     }
 
     /// The staged evaluation: the subset first when there is a bar, then the fitness scenes.
-    async fn evaluate(&self, code: &str, bar: Option<f64>) -> Result<(Verdict, bool), EvolveError> {
+    async fn evaluate(&self, code: &str, bar: Option<f64>) -> Result<Evaluated, EvolveError> {
+        let mut earlier = None;
         if let (Some(bar), Some(early)) = (bar, &self.early) {
             let partial = self.evaluator.evaluate(code, early).await?;
+            let staged = Evaluated { ms_per_scene: None, ..Evaluated::of(&partial, None) };
             if let Some(j) = partial.summary().map(|s| s.objective).filter(|&j| j > bar) {
                 let message = format!(
                     "partial J {j:.4} on {} scenes exceeds {bar:.4} ({} × the population's worst J); stopped early",
                     early.scenes.len(),
                     self.early_stop_factor
                 );
-                return Ok((
-                    Outcome::Failed(CandidateFailure::new(CandidateFailureKind::EarlyStopped, message)),
-                    false,
-                ));
+                let verdict = Outcome::Failed(CandidateFailure::new(CandidateFailureKind::EarlyStopped, message));
+                return Ok(Evaluated { verdict, from_cache: false, ..staged });
             }
             if !partial.outcome.is_scored() {
-                return Ok((partial.outcome.map_failure(CandidateFailure::from), partial.from_cache));
+                return Ok(staged);
             }
+            earlier = Some(staged);
         }
         let report = self.evaluator.evaluate(code, &self.fitness).await?;
-        Ok((report.outcome.map_failure(CandidateFailure::from), report.from_cache))
+        Ok(Evaluated::of(&report, earlier.as_ref()))
     }
 }
