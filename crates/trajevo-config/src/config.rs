@@ -391,13 +391,13 @@ impl ConfigFile {
                 format!("must be a positive number of seconds, not {}", v.time_floor_s),
             );
         }
-        if !(v.time_cap_s.is_finite() && v.time_cap_s >= v.time_floor_s) {
+        if !(v.time_cap_s.is_finite() && v.time_cap_s > 0.0) {
+            return bad("evaluator.time_cap_s", format!("must be a positive number of seconds, not {}", v.time_cap_s));
+        }
+        if v.time_floor_s > v.time_cap_s {
             return bad(
-                "evaluator.time_cap_s",
-                format!(
-                    "must be a number of seconds at least evaluator.time_floor_s ({}), not {}",
-                    v.time_floor_s, v.time_cap_s
-                ),
+                "evaluator.time_floor_s",
+                format!("must be at most evaluator.time_cap_s ({} s), not {}", v.time_cap_s, v.time_floor_s),
             );
         }
         if v.early_stop_scenes == Some(0) {

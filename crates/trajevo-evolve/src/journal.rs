@@ -842,6 +842,17 @@ pub(crate) fn now() -> String {
 mod tests {
     use super::*;
 
+    #[test]
+    fn a_candidate_line_without_queue_run_or_speed_loads() {
+        let line = r#"{"id":"g0-i1","generation":0,"origin":"init","parents":["seed"],"code_hash":null,
+            "summary":null,"failure":{"kind":"no_code","message":"none"},"cached":false,"seconds":1.5}"#;
+        let r: CandidateRecord = serde_json::from_str(line).unwrap();
+        assert_eq!((r.queue_seconds, r.run_seconds, r.ms_per_scene), (None, None, None));
+        assert_eq!(r.seconds, 1.5);
+        // And a new one is written without the absent fields.
+        assert!(!serde_json::to_string(&r).unwrap().contains("queue_seconds"));
+    }
+
     fn record(id: &str) -> Event {
         Event::Candidate(CandidateRecord {
             id: id.into(),

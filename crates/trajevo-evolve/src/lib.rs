@@ -46,6 +46,7 @@ mod manifest;
 mod once_map;
 mod plan;
 mod prompts;
+pub use prompts::time_budget;
 mod record;
 mod rng;
 mod search;

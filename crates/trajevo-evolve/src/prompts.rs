@@ -40,6 +40,33 @@ fn fill(template: &str, values: &[(&str, &str)]) -> String {
     out
 }
 
+/// The system prompt's `{time_budget}`: the limit in the model's terms, per scene of up to N
+/// pedestrians on one core, with N's range and median taken from the fitness scenes (`agents`: each
+/// scene's pedestrian count), e.g. `Time limit: 200 ms per scene on one CPU core, for scenes of 1 to
+/// 89 pedestrians (typically 7); code over it is killed and scores nothing.`
+pub fn time_budget(ms_per_scene: f64, agents: &[u32]) -> String {
+    let mut sorted = agents.to_vec();
+    sorted.sort_unstable();
+    let ms = if ms_per_scene >= 10.0 { format!("{ms_per_scene:.0}") } else { format!("{ms_per_scene:.1}") };
+    let scenes = match (sorted.first(), sorted.last()) {
+        (Some(min), Some(max)) => {
+            format!(", for scenes of {min} to {max} pedestrians (typically {})", sorted[sorted.len() / 2])
+        }
+        _ => String::new(),
+    };
+    format!("Time limit: {ms} ms per scene on one CPU core{scenes}; code over it is killed and scores nothing.")
+}
+
+/// `messages` with the system prompt's `{time_budget}` filled (or the line dropped without one).
+pub fn with_time_budget(mut messages: Vec<Message>, line: Option<&str>) -> Vec<Message> {
+    for m in &mut messages {
+        if m.content.contains("{time_budget}") {
+            m.content = m.content.replace("{time_budget}", line.unwrap_or("")).trim_end().to_string();
+        }
+    }
+    messages
+}
+
 fn messages(user: String) -> Vec<Message> {
     vec![Message::system(SYSTEM.trim()), Message::user(user.trim())]
 }
@@ -112,6 +139,20 @@ pub fn mutation(long_term: &str, code: &str, stats: &str) -> Vec<Message> {
 mod tests {
     use super::*;
     use trajevo_metrics::MetricMode;
+
+    #[test]
+    fn the_time_budget_is_stated_in_the_models_terms() {
+        let line = time_budget(200.0, &[3, 1, 89, 7, 7]);
+        assert_eq!(
+            line,
+            "Time limit: 200 ms per scene on one CPU core, for scenes of 1 to 89 pedestrians (typically 7); code \
+             over it is killed and scores nothing."
+        );
+        let m = with_time_budget(init("def predict_trajectory(t): pass"), Some(&line));
+        assert!(m[0].content.ends_with(&line), "{}", m[0].content);
+        let m = with_time_budget(init("x"), None);
+        assert!(!m[0].content.contains('{'), "{}", m[0].content);
+    }
 
     #[test]
     fn every_placeholder_is_filled() {

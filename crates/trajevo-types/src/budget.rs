@@ -55,9 +55,9 @@ impl TimeBudget {
     /// The budget of the final test of a candidate that passed its fitness evaluation at
     /// `fitness_ms_per_scene` (its measured call time): at least this budget, and at least
     /// [`PROVEN_HEADROOM`] × that speed per scene, with the cap raised as far as that needs. Its limit on
-    /// any set is then at least the floor plus 5 × what its fitness speed needs there, so a
-    /// load spike or slower scenes cannot fail it for time, while code that loops forever on a test
-    /// scene is still stopped (the limit stays finite).
+    /// any set is then at least the normal limit and at least 5 × what its fitness speed needs there
+    /// (the start-up is in the floor), so a load spike or slower scenes do not fail it for time, while
+    /// code that loops forever on a test scene is still stopped (the limit stays finite).
     pub fn proven(&self, fitness_ms_per_scene: Option<f64>, scenes: usize) -> TimeBudget {
         let Some(ms) = fitness_ms_per_scene.filter(|ms| ms.is_finite() && *ms > 0.0) else { return *self };
         let per_scene = self.per_scene.max(Duration::from_secs_f64(PROVEN_HEADROOM * ms / 1000.0));
@@ -138,7 +138,7 @@ mod tests {
         let b = budget();
         let proven = b.proven(Some(70.0), 20_000);
         let limit = proven.limit(20_000).limit.as_secs_f64();
-        assert!((limit - (10.0 + 0.35 * 20_000.0)).abs() < 1e-6, "{limit}");
+        assert!((limit - 0.35 * 20_000.0).abs() < 1e-6, "{limit}");
         assert!(limit > b.cap.as_secs_f64());
         // Fast code keeps the normal budget.
         assert_eq!(b.proven(Some(1.0), 2322), b);

@@ -253,7 +253,17 @@ async fn execute(
     // The config's `[llm]` as the clients' options (trajevo-config's `From`, the one conversion).
     let options = ClientOptions::from(llm_config);
     // The mock runs in-process, over real HTTP, and needs no key.
-    let llm = |client: AnyLlm| AnyVariation::Llm(LlmVariation::new(client, &config));
+    // The model is told its time limit per scene on these fitness scenes (with a fixed timeout_s:
+    // that total spread over them), and the pedestrian counts it will meet.
+    let time = super::TimeLimit::of_config(&config.evaluator);
+    let scenes = fitness.scenes.len().max(1);
+    let limit_s = match time {
+        super::TimeLimit::Budget(b) => b.limit(scenes).limit.as_secs_f64(),
+        super::TimeLimit::Fixed(t) => t,
+    };
+    let budget_line = trajevo_evolve::time_budget(limit_s * 1000.0 / scenes as f64, &fitness.scenes.agent_counts());
+    let llm =
+        |client: AnyLlm| AnyVariation::Llm(LlmVariation::new(client, &config).with_time_budget(budget_line.clone()));
     let (_mock, variation) = match llm_config.provider {
         Provider::Mock => {
             let server = MockServer::start((&llm_config.mock).into(), 0).await.context("cannot start the mock LLM")?;

@@ -73,7 +73,15 @@ impl CandidateExecutor for Shared {
             });
         }
         let value: f32 = marker(source, "value").map_or(1.0, |v| v.parse().unwrap());
-        let outcome = RunOutcome { scenes_done: batch.agents.len(), call_seconds: Some(0.0), ..Default::default() };
+        // `# queue s`: as if it had waited s seconds for a worker; `# call s`: its calls took s seconds.
+        let queue_seconds = marker(source, "queue").map_or(0.0, |v| v.parse().unwrap());
+        let call_seconds = marker(source, "call").map_or(0.0, |v| v.parse().unwrap());
+        let outcome = RunOutcome {
+            scenes_done: batch.agents.len(),
+            call_seconds: Some(call_seconds),
+            queue_seconds,
+            ..Default::default()
+        };
         Ok(Execution { outcome, predictions: Some(vec![value; batch.prediction_len()]) })
     }
 }
@@ -214,6 +222,38 @@ fn improving(key: &str) -> Result<Option<String>, LlmError> {
     let n: f64 = key.rsplit('/').next().unwrap().parse().unwrap();
     let g: f64 = key.strip_prefix('g').and_then(|k| k.split('/').next()).map_or(0.0, |g| g.parse().unwrap());
     Ok(Some(source(&format!("# value {}", 1.0 / (1.0 + g + 0.1 * n)))))
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_journal_records_queue_wait_run_time_and_speed_apart() {
+    let dir = tempfile::tempdir().unwrap();
+    let h = Harness::new();
+    let config = config("");
+    // Every child is the same code: the first evaluates it, the others share that evaluation.
+    let child = source("# value 0.5\n# queue 0.25\n# call 1.1");
+    let search = h.search(&config, Scripted::new(move |_| Ok(Some(child.clone()))), new_run(dir.path(), &config));
+    search.run().await.unwrap();
+    let records = candidates(search.run_dir());
+    let fitness_scenes = 11.0; // scenes(30, 3)
+    let seed = records.iter().find(|r| r.origin == Origin::Seed).unwrap();
+    assert_eq!(seed.queue_seconds, Some(0.0), "{seed:?}");
+    assert!(seed.run_seconds.is_some_and(|r| r >= 0.0), "{seed:?}");
+    let children: Vec<_> = records.iter().filter(|r| r.origin != Origin::Seed).collect();
+    let own: Vec<_> = children.iter().filter(|r| !r.cached).collect();
+    assert_eq!(own.len(), 1, "one evaluation of the shared code: {children:?}");
+    assert_eq!(own[0].queue_seconds, Some(0.25));
+    let run = own[0].run_seconds.unwrap();
+    assert!(run >= 0.0 && run <= own[0].seconds, "{:?}", own[0]);
+    for r in children.iter().filter(|r| r.cached) {
+        assert_eq!((r.queue_seconds, r.run_seconds), (None, None), "a shared result ran nothing itself: {r:?}");
+    }
+    for r in &children {
+        let ms = r.ms_per_scene.unwrap();
+        assert!((ms - 1100.0 / fitness_scenes).abs() < 1e-9, "its speed is its code's: {r:?}");
+    }
+    // Written as fields of the journal's candidate lines.
+    let journal = std::fs::read_to_string(search.run_dir().path.join("events.jsonl")).unwrap();
+    assert!(journal.contains("\"queue_seconds\":0.25") && journal.contains("\"run_seconds\":"), "{journal}");
 }
 
 #[tokio::test(start_paused = true)]

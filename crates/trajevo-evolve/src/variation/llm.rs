@@ -15,6 +15,8 @@ pub struct LlmVariation<L> {
     reflector_temperature: Option<f64>,
     reflection_max_words: usize,
     long_term_max_words: usize,
+    /// The system prompt's time-budget line ([`prompts::time_budget`]).
+    time_budget: Option<String>,
 }
 
 impl<L: LlmClient> LlmVariation<L> {
@@ -29,10 +31,18 @@ impl<L: LlmClient> LlmVariation<L> {
             reflector_temperature: llm.reflector.as_ref().and_then(|r| r.temperature),
             reflection_max_words: config.evolution.reflection_max_words,
             long_term_max_words: config.evolution.long_term_max_words,
+            time_budget: None,
         }
     }
 
+    /// States `line` ([`prompts::time_budget`]) in every system prompt.
+    pub fn with_time_budget(mut self, line: String) -> LlmVariation<L> {
+        self.time_budget = Some(line);
+        self
+    }
+
     async fn ask(&self, key: &str, operator: Operator, messages: Vec<Message>) -> Asked {
+        let messages = prompts::with_time_budget(messages, self.time_budget.as_deref());
         let reflection = operator == Operator::Reflection;
         let model = self.reflector_model.clone().filter(|_| reflection).unwrap_or_else(|| self.model.clone());
         let temperature = self.reflector_temperature.filter(|_| reflection).unwrap_or(self.temperature);
