@@ -24,6 +24,8 @@ pub use failure::{Failure, FailureKind};
 pub use isolate::Namespaces;
 pub use protocol::{RunOutcome, SandboxReport, TransformOp, TransformRequest, WorkerInfo};
 pub use sandbox::{Protections, probe};
+/// The per-scene budget `Limits::budget` holds (from trajevo-types).
+pub use trajevo_types::TimeBudget;
 pub use worker::worker_main;
 
 mod child;
