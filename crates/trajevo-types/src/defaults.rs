@@ -17,9 +17,6 @@ pub const TIME_CAP_S: f64 = 600.0;
 /// Wall-clock limit of a fixed-timeout evaluation, seconds: `Limits::default()` of the executor, when
 /// no per-scene budget is given.
 pub const TIMEOUT_S: f64 = 20.0;
-/// Wall-clock limit of a heuristic on a whole test part, seconds: `baselines`, and the baselines and
-/// bests that `report` and `sweep` score on test parts (more scenes than a fitness set).
-pub const TEST_TIMEOUT_S: f64 = 120.0;
 /// Address-space cap of a candidate, MiB (`evaluator.memory_mb`).
 pub const MEMORY_MB: u64 = 4096;
 /// numpy's global RNG is reset to this before every scene (`evaluator.rng_seed`; the reference's).

@@ -21,7 +21,7 @@ pub(crate) async fn run(data_dir: &std::path::Path, as_json: bool) -> anyhow::Re
     let limits = Limits::default();
     let rlimits = [
         ("RLIMIT_AS (memory)", format!("{} MiB (evaluator.memory_mb / --memory-mb)", limits.memory_bytes >> 20)),
-        ("RLIMIT_CPU", "timeout + 1 s (SIGXCPU), then SIGKILL".to_string()),
+        ("RLIMIT_CPU", "the wall limit + 1 s (SIGXCPU), then SIGKILL".to_string()),
         ("RLIMIT_FSIZE", format!("{} MiB per file", caps::MAX_FILE_BYTES >> 20)),
         ("RLIMIT_NOFILE", format!("{} open files", caps::MAX_OPEN_FILES)),
         ("RLIMIT_CORE", "0 (no core dumps)".to_string()),
@@ -38,7 +38,12 @@ pub(crate) async fn run(data_dir: &std::path::Path, as_json: bool) -> anyhow::Re
             "stdout/stderr",
             format!("{} KiB kept, killed past {} MiB", limits.max_capture_bytes >> 10, limits.max_output_bytes >> 20),
         ),
-        ("wall clock", "SIGKILL to the process group at the timeout".to_string()),
+        (
+            "wall clock",
+            "clamp(evaluator.time_ms_per_scene × scenes, time_floor_s, time_cap_s), or a fixed timeout_s; SIGKILL to the \
+             process group at it"
+                .to_string(),
+        ),
     ];
     let data = Manifest::builtin().verify(data_dir);
     let data_state = match &data {

@@ -360,7 +360,7 @@ async fn execute(
                 "test_failed" => {
                     eprintln!(
                         "the best heuristic failed on the test part; `{resume_hint}` tries the test again (with \
-                         --allow-changed after a change of, e.g., evaluator.timeout_s)"
+                         --allow-changed after a change of, e.g., evaluator.time_ms_per_scene)"
                     );
                     Ok(ExitCode::from(CANDIDATE_FAILED))
                 }
