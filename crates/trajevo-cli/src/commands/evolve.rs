@@ -253,7 +253,17 @@ async fn execute(
     // The config's `[llm]` as the clients' options (trajevo-config's `From`, the one conversion).
     let options = ClientOptions::from(llm_config);
     // The mock runs in-process, over real HTTP, and needs no key.
-    let llm = |client: AnyLlm| AnyVariation::Llm(LlmVariation::new(client, &config));
+    // The model is told its time limit per scene on these fitness scenes (with a fixed timeout_s:
+    // that total spread over them), and the pedestrian counts it will meet.
+    let time = super::TimeLimit::of_config(&config.evaluator);
+    let scenes = fitness.scenes.len().max(1);
+    let limit_s = match time {
+        super::TimeLimit::Budget(b) => b.limit(scenes).limit.as_secs_f64(),
+        super::TimeLimit::Fixed(t) => t,
+    };
+    let budget_line = trajevo_evolve::time_budget(limit_s * 1000.0 / scenes as f64, &fitness.scenes.agent_counts());
+    let llm =
+        |client: AnyLlm| AnyVariation::Llm(LlmVariation::new(client, &config).with_time_budget(budget_line.clone()));
     let (_mock, variation) = match llm_config.provider {
         Provider::Mock => {
             let server = MockServer::start((&llm_config.mock).into(), 0).await.context("cannot start the mock LLM")?;
@@ -288,7 +298,8 @@ async fn execute(
     };
     let ev = &config.evaluator;
     let workers = ev.workers.unwrap_or_else(super::cores);
-    let mut evaluator = super::build_evaluator(workers, ev.timeout_s, ev.memory_mb, ev.rng_seed, ev.metric)?;
+    let mut evaluator =
+        super::build_evaluator(workers, super::TimeLimit::of_config(ev), ev.memory_mb, ev.rng_seed, ev.metric)?;
     if ev.cache {
         let dir = ev.cache_dir.clone().unwrap_or_else(|| config.run.output_dir.join("cache"));
         let cache = trajevo_eval::EvalCache::new(&dir, evaluator.limits())
@@ -349,7 +360,7 @@ async fn execute(
                 "test_failed" => {
                     eprintln!(
                         "the best heuristic failed on the test part; `{resume_hint}` tries the test again (with \
-                         --allow-changed after a change of, e.g., evaluator.timeout_s)"
+                         --allow-changed after a change of, e.g., evaluator.time_ms_per_scene)"
                     );
                     Ok(ExitCode::from(CANDIDATE_FAILED))
                 }

@@ -18,6 +18,8 @@ pub struct LlmVariation<L> {
     reflection_max_words: usize,
     long_term_max_words: usize,
     task: Task,
+    /// The system prompt's time-budget line ([`prompts::time_budget`]).
+    time_budget: Option<String>,
 }
 
 impl<L: LlmClient> LlmVariation<L> {
@@ -33,10 +35,18 @@ impl<L: LlmClient> LlmVariation<L> {
             reflection_max_words: config.evolution.reflection_max_words,
             long_term_max_words: config.evolution.long_term_max_words,
             task: Task { rng_seed: u64::from(config.evaluator.rng_seed) },
+            time_budget: None,
         }
     }
 
+    /// States `line` ([`prompts::time_budget`]) in every system prompt.
+    pub fn with_time_budget(mut self, line: String) -> LlmVariation<L> {
+        self.time_budget = Some(line);
+        self
+    }
+
     async fn ask(&self, key: &str, operator: Operator, messages: Vec<Message>) -> Asked {
+        let messages = prompts::with_time_budget(messages, self.time_budget.as_deref());
         let reflection = operator == Operator::Reflection;
         let model = self.reflector_model.clone().filter(|_| reflection).unwrap_or_else(|| self.model.clone());
         let temperature = self.reflector_temperature.filter(|_| reflection).unwrap_or(self.temperature);
