@@ -50,7 +50,8 @@ async fn search_with(
     dir: &std::path::Path,
 ) -> trajevo_evolve::RunSummary {
     let text = format!(
-        "[run]\nsplit = \"eth\"\nbudget = 20\n[data]\nmax_scenes_per_file = 10\n[evaluator]\nworkers = 1\n{extra}"
+        "[run]\nsplit = \"eth\"\nbudget = 20\n[data]\nmax_scenes_per_file = 10\n[evolution]\nvalidation = \"none\"\n\
+         [evaluator]\nworkers = 1\n{extra}"
     );
     let config = Config::parse(&text, std::path::Path::new("t.toml")).unwrap();
     let root = common::data_dir();
@@ -61,7 +62,7 @@ async fn search_with(
     let meter = Arc::new(CostMeter::new(0.0, 0.0, None));
     let evaluator = common::evaluator(1, Duration::from_secs(20));
     let seed = BASELINES.iter().find(|b| b.name == "CVM").unwrap().source.to_string();
-    let manifest = RunManifest::new(&config, &root, &fitness, &test, &seed).unwrap();
+    let manifest = RunManifest::new(&config, &root, &fitness, &test, None, &seed).unwrap();
     let run = RunDir::create(dir, "t", &config.to_toml(), &manifest, "run").unwrap();
     let variation = LlmVariation::new(llm, &config);
     let search = Search::new(SearchSetup {
@@ -71,6 +72,7 @@ async fn search_with(
         evaluator,
         fitness,
         test,
+        validation: None,
         run,
         seed_code: seed,
         progress: Arc::new(|_| {}),

@@ -274,6 +274,7 @@ mod tests {
                 kind: trajevo_python::FailureKind::PythonError,
                 message: message.into(),
             }),
+            groups: Vec::new(),
             seconds: 0.1,
             queue_seconds: 0.0,
             ms_per_scene: None,

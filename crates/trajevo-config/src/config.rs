@@ -3,7 +3,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use trajevo_data::{Part, Split};
 use trajevo_metrics::MetricMode;
-use trajevo_types::defaults;
+use trajevo_types::{Fitness, defaults};
 
 use crate::ConfigError;
 
@@ -89,6 +89,25 @@ pub struct EvolutionConfig {
     pub long_term_max_words: usize,
     /// The seed heuristic (a Python file); default: the constant-velocity baseline.
     pub seed_heuristic: Option<PathBuf>,
+    /// How a candidate's figures per scene group become the fitness that selection, CGES and the
+    /// final pick compare: `pooled` (J over all fitness windows, the published fitness), `macro`,
+    /// `relative`, `worst` or `upper` (`docs/method.md`, "Fitness aggregations").
+    pub fitness: Fitness,
+    /// The final pick: `val` scores the top `validation_top` candidates by fitness on the training
+    /// scenes' `val` files, which the search never used, and keeps the best there; `none` keeps the
+    /// best by fitness (the published protocol, whose fitness part is `val` itself).
+    pub validation: Validation,
+    pub validation_top: usize,
+}
+
+/// How the final best is chosen (`evolution.validation`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Validation {
+    /// The best on the validation part among the top candidates by fitness.
+    Val,
+    /// The best by fitness.
+    None,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -250,6 +269,9 @@ impl Default for EvolutionConfig {
             reflection_max_words: 200,
             long_term_max_words: 300,
             seed_heuristic: None,
+            fitness: Fitness::Pooled,
+            validation: Validation::Val,
+            validation_top: 5,
         }
     }
 }
@@ -368,6 +390,17 @@ impl ConfigFile {
                 "data.fitness_part",
                 "cannot be test: the test part is scored once, at the end (use train or val)".into(),
             );
+        }
+        if e.validation == Validation::Val && self.data.fitness_part == Part::Val {
+            return bad(
+                "evolution.validation",
+                "cannot be \"val\" when data.fitness_part is val: the validation part would be the fitness part; \
+                 set evolution.validation = \"none\" (the published protocol) or data.fitness_part = \"train\""
+                    .into(),
+            );
+        }
+        if e.validation_top == 0 {
+            return bad("evolution.validation_top", "must be at least 1".into());
         }
         if self.data.max_scenes_per_file == Some(0) {
             return bad("data.max_scenes_per_file", "must be at least 1 (or left out for all scenes)".into());

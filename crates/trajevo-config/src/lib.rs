@@ -9,7 +9,7 @@
 
 pub use config::{
     CommandConfig, Config, ConfigFile, DataConfig, EvaluatorConfig, EvolutionConfig, LlmConfig, MockConfig, Provider,
-    ReflectorConfig, RunConfig, RunOptions,
+    ReflectorConfig, RunConfig, RunOptions, Validation,
 };
 pub use error::ConfigError;
 

@@ -16,7 +16,8 @@ use crate::{EvalReport, EvalTarget};
 /// Protocol 6: `per-agent` means pooled over the split's agents (it meant scene-weighted before, now
 /// `per-agent-scene`), and reports carry JADE/JFDE, the minimum MSE and the collision rates. A run
 /// folder of protocol 5 is refused by `resume` (its manifest names the change) unless accepted.
-pub const EVALUATOR_VERSION: &str = concat!("trajevo-eval ", env!("CARGO_PKG_VERSION"), " protocol 7");
+/// Protocol 7: tie-aware winner histograms. Protocol 8: reports carry the figures per scene group.
+pub const EVALUATOR_VERSION: &str = concat!("trajevo-eval ", env!("CARGO_PKG_VERSION"), " protocol 8");
 
 /// An entry larger than this is not one we wrote (reports are a few KiB; output is capped at 64 KiB).
 const MAX_ENTRY_BYTES: u64 = 16 << 20;
@@ -351,6 +352,7 @@ mod tests {
             scenes: 0,
             agents: 0,
             outcome: Outcome::Failed(trajevo_python::Failure { kind: FailureKind::PythonError, message: "no".into() }),
+            groups: Vec::new(),
             seconds: 0.1,
             queue_seconds: 0.0,
             ms_per_scene: None,

@@ -3,10 +3,10 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Instant;
 
-use trajevo_data::{Part, SceneSet, Split};
+use trajevo_data::{Part, SceneGroup, SceneSet, Split};
 use trajevo_metrics::{MetricMode, MetricsError, SceneScore, Summary, score_batch};
 use trajevo_python::{CandidateExecutor, ExecutorError, Failure, FailureKind, Limits, ObsBatch, RunOutcome, SAMPLES};
-use trajevo_types::Outcome;
+use trajevo_types::{GroupFigures, Outcome};
 
 use crate::EvalCache;
 
@@ -17,6 +17,8 @@ pub struct EvalTarget {
     pub scenes: Arc<SceneSet>,
     batch: Arc<ObsBatch>,
     agents: Vec<u32>,
+    /// The scenes by scene group (`SceneSet::groups`): every report has its figures per group.
+    groups: Vec<SceneGroup>,
     fingerprint: OnceLock<String>,
     /// The scenes cut into n contiguous shards, per n, made when first asked for.
     shards: Mutex<HashMap<usize, Arc<Vec<Shard>>>>,
@@ -36,12 +38,14 @@ impl EvalTarget {
     pub fn new(split: Split, part: Part, scenes: SceneSet) -> EvalTarget {
         let agents = scenes.agent_counts();
         let batch = Arc::new(ObsBatch::with_origins(agents.clone(), scenes.obs.clone(), scenes.origins()));
+        let groups = scenes.groups();
         EvalTarget {
             split,
             part,
             scenes: Arc::new(scenes),
             batch,
             agents,
+            groups,
             fingerprint: OnceLock::new(),
             shards: Mutex::new(HashMap::new()),
         }
@@ -67,6 +71,17 @@ impl EvalTarget {
                 Arc::new(shards)
             })
             .clone()
+    }
+
+    /// The scenes by scene group, in `SceneSet::groups`' order.
+    pub fn groups(&self) -> &[SceneGroup] {
+        &self.groups
+    }
+
+    /// A report's groups are this target's (same names, same scene counts, same order).
+    fn same_groups(&self, figures: &[GroupFigures]) -> bool {
+        figures.len() == self.groups.len()
+            && figures.iter().zip(&self.groups).all(|(f, g)| f.group == g.name && f.scenes == g.scenes.len())
     }
 
     /// A hash of exactly these scenes (observations, futures, agents), for cache keys.
@@ -96,6 +111,10 @@ pub struct EvalReport {
     /// The summary, or why the candidate failed; written as `status`, `summary` and `failure`.
     #[serde(flatten, serialize_with = "outcome_with_status")]
     pub outcome: Outcome<Summary>,
+    /// When scored: the figures on each scene group of the target (from the same scene scores as
+    /// the summary, so no second evaluation), in `SceneSet::groups`' order.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub groups: Vec<GroupFigures>,
     /// Wall time of the whole evaluation (submitted to scored), the queue wait included.
     pub seconds: f64,
     /// Of `seconds`, the time spent waiting for a worker (with shards, the longest wait of one):
@@ -220,7 +239,8 @@ impl<E: CandidateExecutor> Evaluator<E> {
     ) -> Result<EvalReport, EvalError> {
         let Some(cache) = &self.cache else { return self.run(source, target, limits).await };
         let key = EvalCache::key(source, target, self.mode, self.limits.seed);
-        if let Some(report) = cache.get(&key) {
+        // An entry without this target's groups (written before reports had them) is not used.
+        if let Some(report) = cache.get(&key).filter(|r| !r.outcome.is_scored() || target.same_groups(&r.groups)) {
             return Ok(EvalReport { from_cache: true, ..report });
         }
         let report = self.run(source, target, limits).await?;
@@ -233,7 +253,7 @@ impl<E: CandidateExecutor> Evaluator<E> {
         let pending = self.pending.fetch_add(1, Ordering::SeqCst) + 1;
         let result = self.run_shards(source, target, pending, limits).await;
         self.pending.fetch_sub(1, Ordering::SeqCst);
-        let (outcome, result) = result?;
+        let (outcome, result, groups) = result?;
         let scenes = target.scenes.len();
         Ok(EvalReport {
             split: target.split,
@@ -243,6 +263,7 @@ impl<E: CandidateExecutor> Evaluator<E> {
             scenes,
             agents: target.scenes.total_agents(),
             outcome: result,
+            groups,
             seconds: started.elapsed().as_secs_f64(),
             queue_seconds: outcome.queue_seconds,
             ms_per_scene: outcome.call_seconds.map(|s| s * 1000.0 / scenes.max(1) as f64),
@@ -270,7 +291,7 @@ impl<E: CandidateExecutor> Evaluator<E> {
         target: &EvalTarget,
         pending: usize,
         limits: &Limits,
-    ) -> Result<(RunOutcome, Outcome<Summary>), EvalError> {
+    ) -> Result<(RunOutcome, Outcome<Summary>, Vec<GroupFigures>), EvalError> {
         let n = self.shard_count(target.scenes.len(), pending);
         let (shards, whole);
         let parts: Vec<(usize, &Arc<ObsBatch>, &Arc<SceneSet>)> = if n == 1 {
@@ -338,9 +359,11 @@ impl<E: CandidateExecutor> Evaluator<E> {
             }
         }
         merged.call_seconds = if failure.is_none() { call_seconds } else { None };
+        let mut groups = Vec::new();
         let result = match failure {
             Some(failure) => Outcome::Failed(failure),
             None if complete => {
+                groups = self.group_figures(target, &scores);
                 Outcome::Scored(Summary::from_scores(&scores, self.mode, SAMPLES, target.scenes.total_agents()))
             }
             // A shard without predictions always says why; this is a broken executor.
@@ -349,7 +372,27 @@ impl<E: CandidateExecutor> Evaluator<E> {
                 message: "the executor returned neither predictions nor a failure".into(),
             }),
         };
-        Ok((merged, result))
+        Ok((merged, result, groups))
+    }
+
+    /// The figures of each of `target`'s scene groups, from the scores of all its scenes (in order).
+    fn group_figures(&self, target: &EvalTarget, scores: &[SceneScore]) -> Vec<GroupFigures> {
+        target
+            .groups
+            .iter()
+            .map(|g| {
+                let picked: Vec<SceneScore> = g.scenes.iter().map(|&s| scores[s]).collect();
+                let agents = g.scenes.iter().map(|&s| target.agents[s] as usize).sum();
+                let summary = Summary::from_scores(&picked, self.mode, SAMPLES, agents);
+                GroupFigures {
+                    group: g.name.clone(),
+                    scenes: g.scenes.len(),
+                    min_ade: summary.min_ade,
+                    min_fde: summary.min_fde,
+                    objective: summary.objective,
+                }
+            })
+            .collect()
     }
 }
 

@@ -1,7 +1,7 @@
 use std::path::Path;
 
 use trajevo_config::Config;
-use trajevo_data::{SceneSet, load_split};
+use trajevo_data::{Part, SceneSet, load_split};
 
 use crate::Rng;
 
@@ -9,7 +9,13 @@ use crate::Rng;
 /// `data.max_scenes_per_file` scenes per file, drawn with a seeded shuffle per file (sorted file order),
 /// kept in their original order.
 pub fn fitness_scenes(config: &Config, root: &Path) -> Result<SceneSet, trajevo_data::DataError> {
-    let all = load_split(root, config.split(), config.data.fitness_part)?;
+    part_scenes(config, root, config.data.fitness_part)
+}
+
+/// The held-out split's `part` (the fitness part, or the validation part) with the subsample of
+/// `data.max_scenes_per_file` that [`fitness_scenes`] describes.
+pub fn part_scenes(config: &Config, root: &Path, part: Part) -> Result<SceneSet, trajevo_data::DataError> {
+    let all = load_split(root, config.split(), part)?;
     let Some(cap) = config.data.max_scenes_per_file else { return Ok(all) };
     let mut picked = Vec::new();
     for file in 0..all.files.len() as u32 {

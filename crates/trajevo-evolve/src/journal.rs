@@ -8,7 +8,7 @@
 //! that does not verify stops a resume. Journals of versions without checksums are read as they were
 //! (their lines are "legacy"), and chained from their last line on.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fs::{File, OpenOptions};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -19,6 +19,7 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use trajevo_llm::{ChatResponse, Fault, Message, Outcome, Spent};
 use trajevo_metrics::Summary;
+use trajevo_types::{Fitness, GroupFigures, Part};
 
 use crate::extract::{code_hash, extract_code};
 use crate::failure::CandidateFailure;
@@ -120,6 +121,42 @@ pub enum Event {
         best_objective: Option<f64>,
         evaluations: u32,
     },
+    /// The reference (CVM) on a part the search scores on (the fitness part, the validation part):
+    /// its figures per scene group are what the relative fitness aggregations divide by.
+    Reference {
+        part: Part,
+        /// The reference's name (`CVM`).
+        name: String,
+        code_hash: String,
+        /// The fingerprint of the scenes.
+        scenes: String,
+        summary: Summary,
+        groups: Vec<GroupFigures>,
+    },
+    /// A finalist (one of the top `evolution.validation_top` by fitness) scored on the validation
+    /// part, which no earlier decision saw.
+    Validation {
+        id: String,
+        code_hash: Option<String>,
+        /// Written as `summary` and `failure`.
+        #[serde(flatten)]
+        outcome: trajevo_types::Outcome<Summary>,
+        #[serde(default, skip_serializing_if = "Vec::is_empty")]
+        groups: Vec<GroupFigures>,
+        /// Every aggregation of `groups` (the reference: CVM on the validation part).
+        #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+        fitness: BTreeMap<Fitness, f64>,
+        scenes: String,
+    },
+    /// The final best, decided before the test part is opened: `rule` `validation` (the lowest
+    /// validation value of the finalists, in fitness order) or `fitness` (the elitist).
+    FinalPick {
+        id: String,
+        rule: String,
+        /// The candidates it was chosen from, best fitness first, and the value each was compared by.
+        finalists: Vec<String>,
+        values: Vec<Option<f64>>,
+    },
     /// The final best on the held-out test part: a success, or a failure that `resume` tries again.
     Test {
         id: String,
@@ -129,6 +166,14 @@ pub enum Event {
         /// The fingerprint of the test scenes.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         scenes: Option<String>,
+    },
+    /// Another finalist on the held-out test part, after the final pick and its test: for the
+    /// summary and the report only (no decision reads it).
+    FinalistTest {
+        id: String,
+        #[serde(flatten)]
+        outcome: trajevo_types::Outcome<Summary>,
+        scenes: String,
     },
     /// An invocation ends (`completed`, `cost_cap`, `llm_error`, `test_failed`, `interrupted`).
     RunFinished {
@@ -173,12 +218,26 @@ pub struct CandidateRecord {
     /// gives it a budget from this (see `TimeBudget::proven`). Kept for shared and cached results.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ms_per_scene: Option<f64>,
+    /// Its figures on each scene group of the fitness part (absent in journals before groups).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub groups: Vec<GroupFigures>,
+    /// Every fitness aggregation of `groups` (CVM on the fitness part as the reference), so that a
+    /// finished run can be re-ranked by any of them.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub fitness: BTreeMap<Fitness, f64>,
 }
 
 impl CandidateRecord {
     /// J, or +inf for a failed individual.
     pub fn objective(&self) -> f64 {
         self.summary().map(|s| s.objective).unwrap_or(f64::INFINITY)
+    }
+
+    /// Its fitness by `aggregation`, +inf for a failed individual: `pooled` is J itself (so a run
+    /// of the default selects exactly as before aggregations existed); the others come from the
+    /// journaled `fitness` (+inf when absent).
+    pub fn fitness_value(&self, aggregation: Fitness) -> f64 {
+        value_of(self.summary(), &self.fitness, aggregation)
     }
 
     pub fn summary(&self) -> Option<&Summary> {
@@ -188,6 +247,43 @@ impl CandidateRecord {
     pub fn failure(&self) -> Option<&CandidateFailure> {
         self.outcome.failure()
     }
+}
+
+/// The value of an aggregation for a summary and its aggregations (see
+/// [`CandidateRecord::fitness_value`]).
+pub fn value_of(summary: Option<&Summary>, fitness: &BTreeMap<Fitness, f64>, aggregation: Fitness) -> f64 {
+    match (summary, aggregation) {
+        (None, _) => f64::INFINITY,
+        (Some(s), Fitness::Pooled) => s.objective,
+        (Some(_), f) => fitness.get(&f).copied().unwrap_or(f64::INFINITY),
+    }
+}
+
+/// Every aggregation of a scored candidate's `groups` against the reference's (`pooled`: its J).
+/// An aggregation that cannot be computed (no groups, no reference) is left out.
+pub fn aggregations(summary: &Summary, groups: &[GroupFigures], reference: &[GroupFigures]) -> BTreeMap<Fitness, f64> {
+    let mut out = BTreeMap::new();
+    out.insert(Fitness::Pooled, summary.objective);
+    for f in Fitness::ALL.into_iter().filter(|f| *f != Fitness::Pooled) {
+        if let Ok(v) = f.aggregate(groups, reference) {
+            out.insert(f, v);
+        }
+    }
+    out
+}
+
+/// The run's final best as journaled: the final pick, else the last generation's elitist.
+pub fn final_best_id(entries: &[Entry]) -> Option<String> {
+    let pick = entries.iter().rev().find_map(|e| match &e.event {
+        Event::FinalPick { id, .. } => Some(id.clone()),
+        _ => None,
+    });
+    pick.or_else(|| {
+        entries.iter().rev().find_map(|e| match &e.event {
+            Event::Generation { best_id, .. } => best_id.clone(),
+            _ => None,
+        })
+    })
 }
 
 /// A journaled call that failed after its retries: its error and what it took.
@@ -212,6 +308,25 @@ pub struct TestRecord {
     pub scenes: Option<String>,
 }
 
+/// A journaled reference on a part.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReferenceRecord {
+    pub code_hash: String,
+    pub scenes: String,
+    pub summary: Summary,
+    pub groups: Vec<GroupFigures>,
+}
+
+/// A journaled validation of a finalist.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ValidationRecord {
+    pub code_hash: Option<String>,
+    pub outcome: trajevo_types::Outcome<Summary>,
+    pub groups: Vec<GroupFigures>,
+    pub fitness: BTreeMap<Fitness, f64>,
+    pub scenes: String,
+}
+
 /// What a journal already holds, for a resumed run (the last record of a key wins).
 #[derive(Debug, Default)]
 pub struct Replay {
@@ -219,6 +334,13 @@ pub struct Replay {
     pub candidates: HashMap<String, CandidateRecord>,
     /// The last test of the final best.
     pub test: Option<TestRecord>,
+    /// The reference's figures per part (the last record of a part wins).
+    pub references: HashMap<Part, ReferenceRecord>,
+    /// Finalists scored on the validation part, by id.
+    pub validations: HashMap<String, ValidationRecord>,
+    pub final_pick: Option<Event>,
+    /// Finalists other than the final best scored on the test part, by id.
+    pub finalist_tests: HashMap<String, TestRecord>,
     pub cges: HashMap<u32, Event>,
     pub generations: HashMap<u32, Event>,
     /// Legacy lines that could not be read (torn by a crash of a version without checksums).
@@ -280,6 +402,30 @@ impl Replay {
                 }
                 Event::Test { id, outcome, scenes } => {
                     replay.test = Some(TestRecord { id: id.clone(), outcome: outcome.clone(), scenes: scenes.clone() })
+                }
+                Event::Reference { part, code_hash, scenes, summary, groups, .. } => {
+                    let record = ReferenceRecord {
+                        code_hash: code_hash.clone(),
+                        scenes: scenes.clone(),
+                        summary: summary.clone(),
+                        groups: groups.clone(),
+                    };
+                    replay.references.insert(*part, record);
+                }
+                Event::Validation { id, code_hash, outcome, groups, fitness, scenes } => {
+                    let record = ValidationRecord {
+                        code_hash: code_hash.clone(),
+                        outcome: outcome.clone(),
+                        groups: groups.clone(),
+                        fitness: fitness.clone(),
+                        scenes: scenes.clone(),
+                    };
+                    replay.validations.insert(id.clone(), record);
+                }
+                e @ Event::FinalPick { .. } => replay.final_pick = Some(e.clone()),
+                Event::FinalistTest { id, outcome, scenes } => {
+                    let record = TestRecord { id: id.clone(), outcome: outcome.clone(), scenes: Some(scenes.clone()) };
+                    replay.finalist_tests.insert(id.clone(), record);
                 }
                 e @ Event::Cges { generation, .. } => {
                     replay.cges.insert(*generation, e.clone());
@@ -680,12 +826,9 @@ impl ExistingRun {
         out
     }
 
-    /// The run's best so far: the last generation's elitist.
+    /// The run's best so far: the final pick, else the last generation's elitist.
     fn best_id(&self) -> Option<String> {
-        self.journal.entries.iter().rev().find_map(|e| match &e.event {
-            Event::Generation { best_id, .. } => best_id.clone(),
-            _ => None,
-        })
+        final_best_id(&self.journal.entries)
     }
 
     /// Puts back what can be derived from the journal and the manifest and is missing or differs:
@@ -867,6 +1010,8 @@ mod tests {
             queue_seconds: None,
             run_seconds: None,
             ms_per_scene: None,
+            groups: Vec::new(),
+            fitness: Default::default(),
         })
     }
 

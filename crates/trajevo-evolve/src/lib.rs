@@ -12,16 +12,16 @@
 //! [`RunRecord`] reads a whole folder back, typed.
 //! Resuming is replaying the journal ([`Replay`]); [`plan`] tells what a budget
 //! implies, [`fitness_scenes`] builds the (optionally subsampled) fitness set. [`AnyVariation`] is the
-//! variation a config picks. [`fitness`] holds the
-//! aggregations of per-scene-group figures ([`Fitness`]).
+//! variation a config picks. [`fitness`] (from trajevo-types) holds
+//! the aggregations of per-scene-group figures ([`Fitness`]).
 
-pub use data::fitness_scenes;
+pub use data::{fitness_scenes, part_scenes};
 pub use extract::{code_hash, extract_code};
 pub use failure::{CandidateFailure, CandidateFailureKind};
-pub use fitness::{Fitness, FitnessError, GroupFigures};
 pub use journal::{
-    CandidateRecord, Entry, Event, ExistingRun, FailedCall, JOURNAL_FILE, Journal, MANIFEST_FILE, Origin, Replay,
-    RunDir, TestRecord, llm_key, read_journal,
+    CandidateRecord, Entry, Event, ExistingRun, FailedCall, JOURNAL_FILE, Journal, MANIFEST_FILE, Origin,
+    ReferenceRecord, Replay, RunDir, TestRecord, ValidationRecord, aggregations, final_best_id, llm_key, read_journal,
+    value_of,
 };
 pub use lock::{FolderLock, Holder, LOCK_FILE};
 pub use manifest::{Comparison, RunManifest};
@@ -32,6 +32,7 @@ pub use search::{Individual, Progress, ProgressFn, Search, SearchSetup};
 pub use select::{cges_probabilities, select_pairs};
 pub use status::RunStatus;
 pub use summary::{EvolveError, RunSummary, SummaryInput};
+pub use trajevo_types::fitness::{self, Fitness, FitnessError, GroupFigures};
 pub use variation::{
     AnyLlm, AnyVariation, Asked, LlmVariation, OfflineVariation, Operator, Pair, Parent, Reply, Variation,
 };
@@ -39,7 +40,6 @@ pub use variation::{
 mod data;
 mod extract;
 mod failure;
-pub mod fitness;
 mod journal;
 mod lock;
 mod manifest;

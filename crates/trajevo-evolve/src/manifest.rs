@@ -33,6 +33,19 @@ pub struct RunManifest {
     pub data: DataRecord,
     pub fitness: ScenesRecord,
     pub test: ScenesRecord,
+    /// The validation part of the final pick (`evolution.validation = "val"`; absent in manifests
+    /// written before it existed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation: Option<ValidationPart>,
+}
+
+/// The validation part's scenes and its files' sha256 (kept apart from `data.files`, so that a
+/// manifest written before validation existed still compares equal on those).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ValidationPart {
+    #[serde(flatten)]
+    pub scenes: ScenesRecord,
+    pub files: BTreeMap<String, String>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -87,15 +100,26 @@ impl RunManifest {
         data_dir: &Path,
         fitness: &EvalTarget,
         test: &EvalTarget,
+        validation: Option<&EvalTarget>,
         seed_code: &str,
     ) -> Result<RunManifest, EvolveError> {
-        let mut files = BTreeMap::new();
-        for path in fitness.scenes.files.iter().chain(&test.scenes.files) {
-            let name = path.strip_prefix(data_dir).unwrap_or(path).to_string_lossy().into_owned();
-            let sha = trajevo_data::sha256_file(path)?
-                .ok_or_else(|| EvolveError::io(path, std::io::ErrorKind::NotFound.into()))?;
-            files.insert(name, sha);
-        }
+        let checksums = |paths: &mut dyn Iterator<Item = &PathBuf>| -> Result<BTreeMap<String, String>, EvolveError> {
+            let mut files = BTreeMap::new();
+            for path in paths {
+                let name = path.strip_prefix(data_dir).unwrap_or(path).to_string_lossy().into_owned();
+                let sha = trajevo_data::sha256_file(path)?
+                    .ok_or_else(|| EvolveError::io(path, std::io::ErrorKind::NotFound.into()))?;
+                files.insert(name, sha);
+            }
+            Ok(files)
+        };
+        let files = checksums(&mut fitness.scenes.files.iter().chain(&test.scenes.files))?;
+        let validation = match validation {
+            Some(v) => {
+                Some(ValidationPart { scenes: ScenesRecord::of(v), files: checksums(&mut v.scenes.files.iter())? })
+            }
+            None => None,
+        };
         Ok(RunManifest {
             format: FORMAT,
             written: chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Secs, true),
@@ -107,6 +131,7 @@ impl RunManifest {
             data: DataRecord { dir: std::fs::canonicalize(data_dir).unwrap_or_else(|_| data_dir.into()), files },
             fitness: ScenesRecord::of(fitness),
             test: ScenesRecord::of(test),
+            validation,
         })
     }
 
@@ -184,6 +209,27 @@ impl RunManifest {
                 change(what, &show(a), &show(b));
             }
         }
+        match (&self.validation, &now.validation) {
+            // A run started before the final pick by validation existed: its end is new, what it
+            // computed so far is not. Said, not refused.
+            (None, Some(_)) => c.notices.push(
+                "the run was started before the final pick by validation: it ends by scoring its top candidates on the \
+                 val part (evolution.validation = \"val\")"
+                    .into(),
+            ),
+            (Some(_), None) => change("validation part", &"scored", &"not scored"),
+            (Some(a), Some(b)) => {
+                if a.scenes != b.scenes {
+                    change("validation scenes", &a.scenes.fingerprint, &b.scenes.fingerprint);
+                }
+                for name in a.files.keys().chain(b.files.keys().filter(|k| !a.files.contains_key(*k))) {
+                    if a.files.get(name) != b.files.get(name) {
+                        change(&format!("validation data file {name} (sha256)"), &opt(a.files.get(name)), &opt(b.files.get(name)));
+                    }
+                }
+            }
+            _ => {}
+        }
         if self.data.dir != now.data.dir && self.data.files == now.data.files {
             c.notices.push(format!(
                 "the data is read from {} now ({} when the run started): the same files",
@@ -254,6 +300,7 @@ mod tests {
             evaluator_version: "e".into(),
             config,
             seed_heuristic: SourceRecord { sha256: code_hash("x"), code: "x".into() },
+            validation: None,
             prompts: crate::prompts::template_versions(),
             data: DataRecord { dir: "/d".into(), files: BTreeMap::from([("a.txt".into(), "aa".into())]) },
             fitness: ScenesRecord {

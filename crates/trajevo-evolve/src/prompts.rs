@@ -3,7 +3,9 @@
 use trajevo_llm::Message;
 use trajevo_metrics::{Summary, histogram_text};
 
-use crate::variation::{Context, FailureNote, Mark, Standing};
+use trajevo_types::{Fitness, GroupFigures};
+
+use crate::variation::{Context, FailureNote, Mark, Scenes, Standing};
 
 const SYSTEM: &str = include_str!("../prompts/system.md");
 const TASK: &str = include_str!("../prompts/task.md");
@@ -164,13 +166,57 @@ pub fn failures_block(failures: &[FailureNote]) -> String {
     lines.join("\n")
 }
 
-/// The seed's and the best-so-far J, as every generation prompt shows them.
+/// The seed's and the best-so-far J (and fitness, when the run's aggregation is not J itself), then
+/// the training scenes, the fitness rule and the held-out scene, as every generation prompt shows them.
 pub fn standing_block(ctx: &Context) -> String {
+    let pooled = ctx.scenes.as_ref().is_none_or(|s| s.fitness == Fitness::Pooled);
     let mark = |what: &str, m: &Option<Mark>| match m {
-        Some(m) => format!("{what} {} scores J {:.4}", m.id, m.objective),
+        Some(m) if pooled => format!("{what} {} scores J {:.4}", m.id, m.objective),
+        Some(m) => format!("{what} {} scores J {:.4}, fitness {:.4}", m.id, m.objective, m.fitness),
         None => format!("{what}: not known yet"),
     };
-    format!("{}; {} (lower is better).", mark("The seed", &ctx.seed), mark("the best so far", &ctx.best))
+    let mut out = format!("{}; {} (lower is better).", mark("The seed", &ctx.seed), mark("the best so far", &ctx.best));
+    if let Some(scenes) = &ctx.scenes {
+        out.push('\n');
+        out.push_str(&scenes_block(scenes));
+    }
+    out
+}
+
+/// The training scenes with CVM's J on each, what the fitness is, and the held-out scene.
+pub fn scenes_block(s: &Scenes) -> String {
+    let names: Vec<String> =
+        s.reference.iter().map(|g| format!("{} ({} scenes, CVM J {:.4})", g.group, g.scenes, g.objective)).collect();
+    let rule = match s.fitness {
+        Fitness::Pooled => "J over all windows of the training scenes (a scene with more windows weighs more)",
+        Fitness::Macro => "the mean of J over the training scenes (each scene weighs the same)",
+        Fitness::Relative => "the mean over the training scenes of J divided by CVM's J on that scene",
+        Fitness::Worst => "the largest over the training scenes of J divided by CVM's J on that scene",
+        Fitness::Upper => {
+            "the mean over the training scenes of J divided by CVM's J on that scene, plus one standard deviation of \
+             those ratios (a margin for a scene not seen)"
+        }
+    };
+    format!(
+        "Training scenes: {}. Fitness ({}): {rule}. The heuristic chosen at the end is tested on {}, a scene none of \
+         these comes from: it must hold on a scene it has never seen, so prefer what works on every training scene \
+         over what wins on one.",
+        if names.is_empty() { "(not known)".to_string() } else { names.join(", ") },
+        s.fitness,
+        s.held_out
+    )
+}
+
+/// A candidate's J on each training scene, beside CVM's.
+pub fn groups_line(groups: &[GroupFigures], reference: &[GroupFigures]) -> String {
+    let cells: Vec<String> = groups
+        .iter()
+        .map(|g| match reference.iter().find(|r| r.group == g.group) {
+            Some(r) => format!("{} {:.4} (CVM {:.4})", g.group, g.objective, r.objective),
+            None => format!("{} {:.4}", g.group, g.objective),
+        })
+        .collect();
+    format!("J per training scene: {}", cells.join(", "))
 }
 
 /// The ranked population of the long-term reflection, at most `max` lines.
@@ -387,8 +433,8 @@ mod tests {
         let task = Task { rng_seed: 3 };
         let ctx = Context {
             slot: 1,
-            seed: Some(Mark { id: "seed".into(), objective: 0.9 }),
-            best: Some(Mark { id: "g1-x2".into(), objective: 0.5 }),
+            seed: Some(Mark { id: "seed".into(), objective: 0.9, fitness: 0.9 }),
+            best: Some(Mark { id: "g1-x2".into(), objective: 0.5, fitness: 0.5 }),
             failures: vec![FailureNote {
                 id: "g1-x4".into(),
                 kind: "timeout".into(),
@@ -398,10 +444,12 @@ mod tests {
             ranked: vec![Standing {
                 id: "g1-x2".into(),
                 objective: 0.5,
+                fitness: 0.5,
                 min_ade: 0.4,
                 min_fde: 0.65,
                 origin: "crossover of a × b".into(),
             }],
+            scenes: None,
         };
         let all = [
             init(&task, "SEED", &stats, ("CTRV", "CTRV CODE"), &ctx),

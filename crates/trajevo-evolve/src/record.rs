@@ -121,6 +121,8 @@ mod tests {
             queue_seconds: None,
             run_seconds: None,
             ms_per_scene: None,
+            groups: Vec::new(),
+            fitness: Default::default(),
         })
     }
 

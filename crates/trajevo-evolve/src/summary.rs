@@ -288,6 +288,8 @@ mod tests {
             queue_seconds: None,
             run_seconds: None,
             ms_per_scene: None,
+            groups: Vec::new(),
+            fitness: Default::default(),
         })
     }
 
@@ -355,6 +357,13 @@ mod tests {
 pub enum EvolveError {
     #[error("the seed heuristic failed, so there is nothing to evolve from: {0}")]
     SeedFailed(CandidateFailure),
+    #[error(
+        "the reference (CVM) failed on the {part} part, so no aggregation relative to it can be computed: {failure}; \
+         check the sandbox with `trajevo-rs doctor`"
+    )]
+    ReferenceFailed { part: trajevo_data::Part, failure: Failure },
+    #[error("evolution.validation is \"val\" but the search was given no validation part; load the val part's scenes")]
+    ValidationMissing,
     /// An I/O error on a file of the run folder (a full disk, a read-only folder).
     #[error("cannot write or read {path}: {error}")]
     Io { path: PathBuf, error: std::io::Error },

@@ -7,12 +7,12 @@ use std::sync::{Arc, Mutex};
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use tokio::signal::unix::{Signal, SignalKind, signal};
-use trajevo_config::{Config, Provider};
+use trajevo_config::{Config, Provider, Validation};
 use trajevo_data::Part;
 use trajevo_eval::{BASELINES, EvalTarget};
 use trajevo_evolve::{
     AnyLlm, AnyVariation, EvolveError, LlmVariation, OfflineVariation, Progress, RunDir, RunManifest, RunSummary,
-    Search, SearchSetup, fitness_scenes, plan,
+    Search, SearchSetup, fitness_scenes, part_scenes, plan,
 };
 use trajevo_llm::{AnthropicClient, ClientOptions, CommandClient, CostMeter, MockServer, OpenAiClient};
 
@@ -62,11 +62,11 @@ pub(crate) async fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     }
     // Everything that can be checked is checked before the run folder exists.
     let seed_code = seed_code(&config)?;
-    let (root, fitness, test) = targets(&config)?;
-    let manifest = RunManifest::new(&config, &root, &fitness, &test, &seed_code)?;
+    let targets = targets(&config)?;
+    let manifest = targets.manifest(&config, &seed_code)?;
     let run_dir = RunDir::create(&config.run.output_dir, &config.run.name, &config.to_toml(), &manifest, "run")?;
     eprintln!("run folder: {}", run_dir.path.display());
-    execute(config, seed_code, fitness, test, run_dir, stops).await
+    execute(config, seed_code, targets, run_dir, stops).await
 }
 
 pub(crate) async fn resume(args: ResumeArgs) -> anyhow::Result<ExitCode> {
@@ -92,8 +92,8 @@ pub(crate) async fn resume(args: ResumeArgs) -> anyhow::Result<ExitCode> {
     let config = Config::load_relative_to(&existing.path.join("config.toml"), Path::new(""))
         .map_err(|e| usage(e.to_string()))?;
     let seed_code = seed_code(&config)?;
-    let (root, fitness, test) = targets(&config)?;
-    let current = RunManifest::new(&config, &root, &fitness, &test, &seed_code)?;
+    let targets = targets(&config)?;
+    let current = targets.manifest(&config, &seed_code)?;
     let changes = match &existing.manifest {
         Some(recorded) => {
             let comparison = recorded.compare(&current);
@@ -119,7 +119,7 @@ pub(crate) async fn resume(args: ResumeArgs) -> anyhow::Result<ExitCode> {
     }
     let run_dir = existing.continue_run(&current, &changes, "resume")?;
     eprintln!("resuming {}", run_dir.path.display());
-    execute(config, seed_code, fitness, test, run_dir, stops).await
+    execute(config, seed_code, targets, run_dir, stops).await
 }
 
 pub(crate) async fn mock(args: MockArgs) -> anyhow::Result<ExitCode> {
@@ -193,13 +193,39 @@ fn seed_text(config: &Config) -> anyhow::Result<String> {
     }
 }
 
-/// The data folder, and the run's fitness and test scenes from it.
-fn targets(config: &Config) -> anyhow::Result<(PathBuf, EvalTarget, EvalTarget)> {
+/// The data folder, and the run's scenes from it.
+struct Targets {
+    root: PathBuf,
+    fitness: EvalTarget,
+    test: EvalTarget,
+    /// With `evolution.validation = "val"`.
+    validation: Option<EvalTarget>,
+}
+
+impl Targets {
+    fn manifest(&self, config: &Config, seed_code: &str) -> anyhow::Result<RunManifest> {
+        Ok(RunManifest::new(config, &self.root, &self.fitness, &self.test, self.validation.as_ref(), seed_code)?)
+    }
+}
+
+fn targets(config: &Config) -> anyhow::Result<Targets> {
     let root = super::resolve_data_dir(config.data.dir.clone());
     let split = config.split();
     let fitness = EvalTarget::new(split, config.data.fitness_part, fitness_scenes(config, &root)?);
     let test = EvalTarget::new(split, Part::Test, trajevo_data::load_split(&root, split, Part::Test)?);
-    Ok((root, fitness, test))
+    let validation = match config.evolution.validation {
+        Validation::Val => {
+            let scenes = part_scenes(config, &root, Part::Val).map_err(|e| {
+                usage(format!(
+                    "{e}\nthe final pick scores the top candidates on the {split} val part (evolution.validation = \
+                     \"val\"); provide its files, or set evolution.validation = \"none\" to pick by fitness alone"
+                ))
+            })?;
+            Some(EvalTarget::new(split, Part::Val, scenes))
+        }
+        Validation::None => None,
+    };
+    Ok(Targets { root, fitness, test, validation })
 }
 
 fn dry_run(config: &Config) -> String {
@@ -239,11 +265,11 @@ fn dry_run(config: &Config) -> String {
 async fn execute(
     config: Config,
     seed_code: String,
-    fitness: EvalTarget,
-    test: EvalTarget,
+    targets: Targets,
     run_dir: RunDir,
     mut stops: Stops,
 ) -> anyhow::Result<ExitCode> {
+    let Targets { fitness, test, validation, .. } = targets;
     let llm_config = &config.llm;
     let meter = Arc::new(CostMeter::new(
         llm_config.price_input_per_mtok,
@@ -315,6 +341,7 @@ async fn execute(
         evaluator,
         fitness,
         test,
+        validation,
         run: run_dir,
         seed_code,
         progress: progress.clone(),

@@ -19,14 +19,16 @@ use trajevo_config::Config;
 use trajevo_eval::{EvalTarget, Evaluator};
 use trajevo_llm::{CostMeter, LlmError, Totals};
 use trajevo_python::{CandidateExecutor, Failure};
+use trajevo_types::GroupFigures;
 
 use crate::failure::{CandidateFailure, CandidateFailureKind};
-use crate::journal::{CandidateRecord, Event, Origin, Replay, RunDir};
+use crate::fitness;
+use crate::journal::{CandidateRecord, Event, Origin, Replay, RunDir, ValidationRecord, aggregations, value_of};
 use crate::rng::Rng;
 use crate::select::select_pairs;
 use crate::status::RunStatus;
 use crate::summary::SummaryInput;
-use crate::variation::{Context, FailureNote, Mark, Operator, Pair, Standing, Variation};
+use crate::variation::{Context, FailureNote, Mark, Operator, Pair, Scenes, Standing, Variation};
 use crate::{EvolveError, RunSummary};
 
 pub use population::Individual;
@@ -75,6 +77,8 @@ pub struct SearchSetup<V, E> {
     pub fitness: EvalTarget,
     /// The held-out split's test part.
     pub test: EvalTarget,
+    /// The validation part (the training scenes' `val` files) when `evolution.validation` is `val`.
+    pub validation: Option<EvalTarget>,
     pub run: RunDir,
     pub seed_code: String,
     pub progress: ProgressFn,
@@ -87,6 +91,7 @@ pub struct Search<V, E> {
     asker: Asker<V>,
     scorer: Scorer<E>,
     test: EvalTarget,
+    validation: Option<EvalTarget>,
     run: RunDir,
     replay: Replay,
     progress: ProgressFn,
@@ -100,11 +105,17 @@ struct Tally {
     evaluations: u32,
     /// The best so far, for the progress display.
     best: Option<CandidateRecord>,
+    /// Every individual, in the order they were scored (which varies: sort before deciding).
+    all: Vec<Individual>,
 }
 
 impl<V: Variation, E: CandidateExecutor> Search<V, E> {
     pub fn new(setup: SearchSetup<V, E>) -> Result<Search<V, E>, EvolveError> {
-        let SearchSetup { config, variation, meter, evaluator, fitness, test, run, seed_code, progress } = setup;
+        let SearchSetup { config, variation, meter, evaluator, fitness, test, validation, run, seed_code, progress } =
+            setup;
+        if config.evolution.validation == trajevo_config::Validation::Val && validation.is_none() {
+            return Err(EvolveError::ValidationMissing);
+        }
         let mut replay = run.replay();
         let journaled = std::mem::take(&mut replay.llm);
         let ev = &config.evaluator;
@@ -115,6 +126,7 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
             config,
             meter,
             test,
+            validation,
             run,
             replay,
             progress,
@@ -136,18 +148,26 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
         let mut rng = Rng::new(self.config.run.seed);
         let evo = &self.config.evolution;
 
-        // Seed: a failure here is fatal.
+        // The reference (CVM) on the fitness part first: every candidate's record holds its
+        // aggregations relative to it. Then the seed: a failure of either is fatal (the seed's said
+        // first, being the user's code).
         (self.progress)(Progress::Phase { title: "gen 0 seed".into(), candidates: 1 });
+        let reference = self.scorer.reference(&self.run, &self.replay, self.scorer.fitness()).await;
         let seed_birth = Birth { id: "seed".into(), generation: 0, origin: Origin::Seed, parents: vec![] };
         let seed = self.evaluate(seed_birth, Ok(self.seed_code.clone()), None).await?;
         if let Some(failure) = seed.record.failure() {
             return Err(EvolveError::SeedFailed(failure.clone()));
         }
+        let scenes = Arc::new(Scenes {
+            fitness: evo.fitness,
+            reference: reference?.groups,
+            held_out: self.config.split().to_string(),
+        });
 
         // Initial population, all asked at once; each evaluated as its code arrives.
         (self.progress)(Progress::Phase { title: "gen 0 initial population".into(), candidates: evo.init_pop_size });
-        let seed_mark = Mark { id: seed.record.id.clone(), objective: seed.objective() };
-        let mut known = Known { seed: seed_mark.clone(), best: seed_mark, failed: Vec::new() };
+        let seed_mark = Mark::of(&seed);
+        let mut known = Known { seed: seed_mark.clone(), best: seed_mark, failed: Vec::new(), scenes: scenes.clone() };
         let init = futures_util::future::join_all((0..evo.init_pop_size).map(|i| {
             let seed = seed.as_parent();
             let ctx = known.context(i);
@@ -185,7 +205,7 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
             } else {
                 None
             };
-            let ranked: Vec<(usize, f64)> = pool.iter().enumerate().map(|(k, i)| (k, i.objective())).collect();
+            let ranked: Vec<(usize, f64)> = pool.iter().enumerate().map(|(k, i)| (k, i.fitness())).collect();
             let pairs = select_pairs(&ranked, evo.pop_size, evo.random_selection_prob, &mut rng);
 
             let mut short_term = Vec::new();
@@ -302,13 +322,17 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
         // The held-out test part, once, for the final best; not after an LLM error (the run is to be
         // fixed, or waited for, and resumed, and will be tested then). A failed test is the run's
         // failure, and a resume tries it again.
-        if !status.is_llm_stop() && self.test_best(&elitist).await?.is_some() {
-            status = RunStatus::TestFailed;
+        let best = if status.is_llm_stop() { elitist } else { self.final_pick(elitist).await? };
+        if !status.is_llm_stop() {
+            if self.test_best(&best).await?.is_some() {
+                status = RunStatus::TestFailed;
+            }
+            self.test_finalists(&best).await?;
         }
-        if let Some(code) = &elitist.code {
+        if let Some(code) = &best.code {
             self.run.write_file("best.py", code.as_bytes())?;
         }
-        self.finish(status, None, Some(&elitist.record.id))
+        self.finish(status, None, Some(&best.record.id))
     }
 
     /// For a run stopped from outside (a signal): journals the stop and writes `summary.json` with
@@ -352,6 +376,7 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
         let journaled = match event {
             Event::Cges { generation, .. } => self.replay.cges.get(generation),
             Event::Generation { generation, .. } => self.replay.generations.get(generation),
+            Event::FinalPick { .. } => self.replay.final_pick.as_ref(),
             _ => None,
         };
         match journaled {
@@ -423,7 +448,9 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
     ) -> Result<Individual, EvolveError> {
         let record = self.scorer.score(&self.run, &self.replay, birth, &code, bar).await?;
         self.count(&record);
-        Ok(Individual { record, code: code.ok() })
+        let individual = Individual::new(record, code.ok(), self.config.evolution.fitness);
+        self.tally().all.push(individual.clone());
+        Ok(individual)
     }
 
     /// Books an individual in the counters and reports it.
@@ -450,7 +477,7 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
         self.journal_walk(&Event::Generation {
             generation,
             best_id: Some(elitist.record.id.clone()),
-            best_objective: Some(elitist.objective()),
+            best_objective: Some(elitist.fitness()),
             evaluations,
         })
     }
@@ -476,6 +503,147 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
         Ok(report.outcome.into_failure())
     }
 
+    /// The top `evolution.validation_top` distinct codes by fitness (ties: the earlier generation,
+    /// then the id), the elitist first.
+    fn finalists(&self, elitist: &Individual) -> Vec<Individual> {
+        let mut all: Vec<Individual> = self.tally().all.iter().filter(|i| i.is_valid()).cloned().collect();
+        all.sort_by(|a, b| {
+            a.fitness()
+                .total_cmp(&b.fitness())
+                .then(a.record.generation.cmp(&b.record.generation))
+                .then_with(|| a.record.id.cmp(&b.record.id))
+        });
+        let mut finalists = vec![elitist.clone()];
+        for i in all {
+            if finalists.len() >= self.config.evolution.validation_top {
+                break;
+            }
+            if !finalists.iter().any(|f| f.record.code_hash == i.record.code_hash) {
+                finalists.push(i);
+            }
+        }
+        finalists
+    }
+
+    /// The final best, journaled before the test part is opened: with a validation part, the
+    /// finalist of lowest validation value by the run's aggregation (ties: the better by fitness;
+    /// the elitist when none scored there); without, the elitist.
+    async fn final_pick(&self, elitist: Individual) -> Result<Individual, EvolveError> {
+        let aggregation = self.config.evolution.fitness;
+        let Some(val) = &self.validation else {
+            self.journal_walk(&Event::FinalPick {
+                id: elitist.record.id.clone(),
+                rule: "fitness".into(),
+                finalists: vec![elitist.record.id.clone()],
+                values: vec![Some(elitist.fitness())],
+            })?;
+            return Ok(elitist);
+        };
+        let finalists = self.finalists(&elitist);
+        (self.progress)(Progress::Phase {
+            title: format!("final: validation of the top {} by fitness", finalists.len()),
+            candidates: finalists.len(),
+        });
+        let reference = self.scorer.reference(&self.run, &self.replay, val).await?;
+        let scored = futures_util::future::join_all(finalists.iter().map(|f| self.validate(f, val, &reference.groups)))
+            .await
+            .into_iter()
+            .collect::<Result<Vec<_>, _>>()?;
+        let values: Vec<f64> = scored.iter().map(|v| value_of(v.outcome.summary(), &v.fitness, aggregation)).collect();
+        let picked = match fitness::pick(&values) {
+            Some(i) => i,
+            None => {
+                (self.progress)(Progress::Notice(
+                    "no finalist scored on the validation part: the final best is the best by fitness".into(),
+                ));
+                0
+            }
+        };
+        self.journal_walk(&Event::FinalPick {
+            id: finalists[picked].record.id.clone(),
+            rule: "validation".into(),
+            finalists: finalists.iter().map(|f| f.record.id.clone()).collect(),
+            values: values.iter().map(|v| v.is_finite().then_some(*v)).collect(),
+        })?;
+        Ok(finalists[picked].clone())
+    }
+
+    /// A finalist on the validation part: journaled, or scored (with the budget its fitness speed
+    /// proved) and journaled.
+    async fn validate(
+        &self,
+        finalist: &Individual,
+        val: &EvalTarget,
+        reference: &[GroupFigures],
+    ) -> Result<ValidationRecord, EvolveError> {
+        let scenes = val.fingerprint();
+        let id = &finalist.record.id;
+        if let Some(v) = self.replay.validations.get(id) {
+            if v.scenes == scenes && v.code_hash == finalist.record.code_hash {
+                return Ok(v.clone());
+            }
+        }
+        let code = finalist.code.as_deref().unwrap_or_default();
+        let report = self.scorer.evaluator().evaluate_proven(code, val, finalist.record.ms_per_scene).await?;
+        let fitness = report.summary().map(|s| aggregations(s, &report.groups, reference)).unwrap_or_default();
+        let record = ValidationRecord {
+            code_hash: finalist.record.code_hash.clone(),
+            outcome: report.outcome,
+            groups: report.groups,
+            fitness,
+            scenes,
+        };
+        self.run.append(&Event::Validation {
+            id: id.clone(),
+            code_hash: record.code_hash.clone(),
+            outcome: record.outcome.clone(),
+            groups: record.groups.clone(),
+            fitness: record.fitness.clone(),
+            scenes: record.scenes.clone(),
+        })?;
+        Ok(record)
+    }
+
+    /// The other finalists on the test part, for the summary and the report, after the final pick
+    /// and its test (no decision reads them); each once.
+    async fn test_finalists(&self, best: &Individual) -> Result<(), EvolveError> {
+        let Some(Event::FinalPick { finalists, .. }) = self.run.entries().iter().rev().find_map(|e| match &e.event {
+            e @ Event::FinalPick { .. } => Some(e.clone()),
+            _ => None,
+        }) else {
+            return Ok(());
+        };
+        let scenes = self.test.fingerprint();
+        let all = self.tally().all.clone();
+        let others: Vec<&Individual> = finalists
+            .iter()
+            .filter(|id| **id != best.record.id)
+            .filter(|id| self.replay.finalist_tests.get(*id).is_none_or(|t| t.scenes.as_deref() != Some(&scenes)))
+            .filter_map(|id| all.iter().find(|i| i.record.id == *id))
+            .collect();
+        if others.is_empty() {
+            return Ok(());
+        }
+        (self.progress)(Progress::Phase {
+            title: format!("final: the other {} finalist(s) on test (report only)", others.len()),
+            candidates: others.len(),
+        });
+        let reports = futures_util::future::join_all(others.iter().map(|i| {
+            let code = i.code.as_deref().unwrap_or_default();
+            self.scorer.evaluator().evaluate_proven(code, &self.test, i.record.ms_per_scene)
+        }))
+        .await;
+        for (i, report) in others.iter().zip(reports) {
+            let report = report?;
+            self.run.append(&Event::FinalistTest {
+                id: i.record.id.clone(),
+                outcome: report.outcome,
+                scenes: scenes.clone(),
+            })?;
+        }
+        Ok(())
+    }
+
     fn tally(&self) -> std::sync::MutexGuard<'_, Tally> {
         self.tally.lock().expect("tally lock")
     }
@@ -488,11 +656,24 @@ struct Known {
     best: Mark,
     /// Failed candidates, oldest first: (generation, parents, note).
     failed: Vec<(u32, Vec<String>, FailureNote)>,
+    scenes: Arc<Scenes>,
+}
+
+impl Mark {
+    fn of(i: &Individual) -> Mark {
+        Mark { id: i.record.id.clone(), objective: i.record.objective(), fitness: i.fitness() }
+    }
 }
 
 impl Known {
     fn context(&self, slot: usize) -> Context {
-        Context { slot, seed: Some(self.seed.clone()), best: Some(self.best.clone()), ..Context::default() }
+        Context {
+            slot,
+            seed: Some(self.seed.clone()),
+            best: Some(self.best.clone()),
+            scenes: Some(self.scenes.clone()),
+            ..Context::default()
+        }
     }
 
     /// Takes in a phase's individuals (in slot order).
@@ -504,9 +685,7 @@ impl Known {
                     i.record.parents.clone(),
                     FailureNote { id: i.record.id.clone(), kind: f.kind.to_string(), message: f.message.clone() },
                 )),
-                None if i.objective() < self.best.objective => {
-                    self.best = Mark { id: i.record.id.clone(), objective: i.objective() }
-                }
+                None if i.fitness() < self.best.fitness => self.best = Mark::of(i),
                 None => {}
             }
         }
@@ -541,13 +720,14 @@ fn ranked_population(pool: &[&Individual]) -> Vec<Standing> {
             Some(Standing {
                 id: i.record.id.clone(),
                 objective: s.objective,
+                fitness: i.fitness(),
                 min_ade: s.min_ade,
                 min_fde: s.min_fde,
                 origin,
             })
         })
         .collect();
-    ranked.sort_by(|a, b| a.objective.total_cmp(&b.objective).then_with(|| a.id.cmp(&b.id)));
+    ranked.sort_by(|a, b| a.fitness.total_cmp(&b.fitness).then_with(|| a.id.cmp(&b.id)));
     ranked
 }
 

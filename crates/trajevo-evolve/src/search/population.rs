@@ -1,6 +1,8 @@
 //! What the search keeps between generations: the population, the archive of each generation's best
 //! (for CGES), and the elitist.
 
+use trajevo_types::Fitness;
+
 use crate::journal::CandidateRecord;
 use crate::rng::Rng;
 use crate::select::cges_probabilities;
@@ -11,11 +13,20 @@ use crate::variation::Parent;
 pub struct Individual {
     pub record: CandidateRecord,
     pub code: Option<String>,
+    /// Its fitness by the run's aggregation (`evolution.fitness`), +inf when it failed: what
+    /// selection, CGES and the elitist compare.
+    fitness: f64,
 }
 
 impl Individual {
-    pub fn objective(&self) -> f64 {
-        self.record.objective()
+    pub fn new(record: CandidateRecord, code: Option<String>, aggregation: Fitness) -> Individual {
+        let fitness = record.fitness_value(aggregation);
+        Individual { record, code, fitness }
+    }
+
+    /// The run's fitness (lower is better).
+    pub fn fitness(&self) -> f64 {
+        self.fitness
     }
 
     pub fn is_valid(&self) -> bool {
@@ -24,13 +35,18 @@ impl Individual {
 
     /// As a variation sees it.
     pub fn as_parent(&self) -> Parent<'_> {
-        Parent { id: &self.record.id, code: self.code.as_deref().unwrap_or_default(), summary: self.record.summary() }
+        Parent {
+            id: &self.record.id,
+            code: self.code.as_deref().unwrap_or_default(),
+            summary: self.record.summary(),
+            groups: &self.record.groups,
+        }
     }
 }
 
-/// The valid individual of lowest J (the first of equals).
+/// The valid individual of lowest fitness (the first of equals).
 pub fn best_of<'a>(individuals: impl IntoIterator<Item = &'a Individual>) -> Option<&'a Individual> {
-    individuals.into_iter().filter(|i| i.is_valid()).min_by(|a, b| a.objective().total_cmp(&b.objective()))
+    individuals.into_iter().filter(|i| i.is_valid()).min_by(|a, b| a.fitness().total_cmp(&b.fitness()))
 }
 
 /// The CGES draw of a generation: the archive's objectives, their probabilities, the bases drawn.
@@ -90,7 +106,7 @@ impl Population {
     /// The CGES bases for `mutants` mutants: drawn from the archive by its probabilities, or the
     /// elitist each time when no entry can be drawn.
     pub fn draw_bases(&self, mutants: usize, temperature: f64, rng: &mut Rng) -> CgesDraw {
-        let objectives: Vec<Option<f64>> = self.archive.iter().map(|a| a.as_ref().map(|i| i.objective())).collect();
+        let objectives: Vec<Option<f64>> = self.archive.iter().map(|a| a.as_ref().map(|i| i.fitness())).collect();
         let probabilities = cges_probabilities(&objectives, temperature);
         let bases = (0..mutants)
             .map(|_| {
@@ -113,7 +129,7 @@ impl Population {
     pub fn close(&mut self, g: u32) {
         let best = self.best_of_generation(g);
         self.archive[g as usize] = best.clone();
-        if let Some(best) = best.filter(|b| b.objective() < self.elitist.objective()) {
+        if let Some(best) = best.filter(|b| b.fitness() < self.elitist.fitness()) {
             self.elitist = best;
         }
     }
@@ -123,9 +139,10 @@ impl Population {
     }
 }
 
-/// The early-stop bar of a generation: `factor` times the worst finite J among the parents (fixed
-/// before any child is evaluated, so that it does not depend on which child finishes first).
+/// The early-stop bar of a generation: `factor` times the worst finite J among the parents, fixed
+/// before any child is evaluated, so that it does not depend on which child finishes first. It is J
+/// whatever the aggregation: it is compared with a partial J on a subset.
 pub fn early_stop_bar(pool: &[&Individual], factor: f64) -> Option<f64> {
-    let worst = pool.iter().map(|i| i.objective()).filter(|j| j.is_finite()).fold(f64::NEG_INFINITY, f64::max);
+    let worst = pool.iter().map(|i| i.record.objective()).filter(|j| j.is_finite()).fold(f64::NEG_INFINITY, f64::max);
     worst.is_finite().then_some(worst * factor)
 }

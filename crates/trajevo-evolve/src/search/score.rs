@@ -2,17 +2,18 @@
 //! distinct source (the run-once map: identical code shares it), staged when early stop is on (a
 //! seeded subset first, stopped when hopeless, then every fitness scene).
 
+use std::sync::OnceLock;
 use std::time::Instant;
 
-use trajevo_eval::{EvalTarget, Evaluator};
+use trajevo_eval::{BASELINES, EvalTarget, Evaluator};
 use trajevo_metrics::Summary;
 use trajevo_python::CandidateExecutor;
-use trajevo_types::Outcome;
+use trajevo_types::{GroupFigures, Outcome};
 
 use crate::EvolveError;
 use crate::extract::code_hash;
 use crate::failure::{CandidateFailure, CandidateFailureKind};
-use crate::journal::{CandidateRecord, Event, Origin, Replay, RunDir};
+use crate::journal::{CandidateRecord, Event, Origin, ReferenceRecord, Replay, RunDir, aggregations};
 use crate::once_map::OnceMap;
 use crate::rng::Rng;
 
@@ -35,7 +36,13 @@ pub struct Scorer<E> {
     early_stop_factor: f64,
     /// Evaluations shared by identical code (the sha256 of the exact source).
     once: OnceMap<String, Evaluated>,
+    /// CVM's figures per scene group of the fitness part: the reference of the relative
+    /// aggregations, set before the first candidate is scored.
+    reference: OnceLock<Vec<GroupFigures>>,
 }
+
+/// The reference every relative aggregation divides by.
+pub const REFERENCE: &str = "CVM";
 
 /// One evaluation of a source: its outcome, whether it came from the evaluation cache, and its times.
 #[derive(Debug, Clone)]
@@ -47,6 +54,8 @@ struct Evaluated {
     run_seconds: f64,
     /// On the fitness scenes, when it completed there.
     ms_per_scene: Option<f64>,
+    /// Its figures per scene group, when scored.
+    groups: Vec<GroupFigures>,
 }
 
 impl Evaluated {
@@ -58,6 +67,7 @@ impl Evaluated {
             queue_seconds: queue + report.queue_seconds,
             run_seconds: run + (report.seconds - report.queue_seconds).max(0.0),
             ms_per_scene: report.ms_per_scene,
+            groups: report.groups.clone(),
         }
     }
 }
@@ -79,7 +89,48 @@ impl<E: CandidateExecutor> Scorer<E> {
             picked.sort_unstable();
             EvalTarget::new(fitness.split, fitness.part, fitness.scenes.select(&picked))
         });
-        Scorer { evaluator, fitness, early, early_stop_factor, once: OnceMap::default() }
+        Scorer { evaluator, fitness, early, early_stop_factor, once: OnceMap::default(), reference: OnceLock::new() }
+    }
+
+    /// The reference (CVM) on `target`: journaled, or evaluated and journaled. On the fitness part
+    /// it becomes this scorer's reference. A failure is fatal, as the seed's: CVM is numpy arithmetic,
+    /// and a sandbox that cannot run it cannot run anything.
+    pub async fn reference(
+        &self,
+        run: &RunDir,
+        replay: &Replay,
+        target: &EvalTarget,
+    ) -> Result<ReferenceRecord, EvolveError> {
+        let code = BASELINES.iter().find(|b| b.name == REFERENCE).expect("CVM ships").source;
+        let (hash, scenes) = (code_hash(code), target.fingerprint());
+        let journaled =
+            replay.references.get(&target.part).filter(|r| r.code_hash == hash && r.scenes == scenes).cloned();
+        let record = match journaled {
+            Some(r) => r,
+            None => {
+                let report = self.evaluator.evaluate(code, target).await?;
+                let summary = match report.outcome {
+                    Outcome::Scored(s) => s,
+                    Outcome::Failed(failure) => {
+                        return Err(EvolveError::ReferenceFailed { part: target.part, failure });
+                    }
+                };
+                let record = ReferenceRecord { code_hash: hash, scenes, summary, groups: report.groups };
+                run.append(&Event::Reference {
+                    part: target.part,
+                    name: REFERENCE.into(),
+                    code_hash: record.code_hash.clone(),
+                    scenes: record.scenes.clone(),
+                    summary: record.summary.clone(),
+                    groups: record.groups.clone(),
+                })?;
+                record
+            }
+        };
+        if target.part == self.fitness.part {
+            let _ = self.reference.set(record.groups.clone());
+        }
+        Ok(record)
     }
 
     pub fn evaluator(&self) -> &Evaluator<E> {
@@ -120,8 +171,8 @@ impl<E: CandidateExecutor> Scorer<E> {
             return Ok(record.clone());
         }
         let started = Instant::now();
-        let (outcome, cached, times) = match code {
-            Err(failure) => (Outcome::Failed(failure.clone()), false, None),
+        let (outcome, cached, times, groups) = match code {
+            Err(failure) => (Outcome::Failed(failure.clone()), false, None, None),
             Ok(code) => {
                 run.write_candidate(&birth.id, code)?;
                 let hash = hash.clone().expect("code has a hash");
@@ -129,10 +180,13 @@ impl<E: CandidateExecutor> Scorer<E> {
                 let cached = !here || e.from_cache;
                 // The queue and run times are of an evaluation this child ran; its speed is its code's.
                 let own = (!cached).then_some((e.queue_seconds, e.run_seconds));
-                (e.verdict, cached, Some((own, e.ms_per_scene)))
+                (e.verdict, cached, Some((own, e.ms_per_scene)), Some(e.groups))
             }
         };
         let (own, ms_per_scene) = times.unwrap_or((None, None));
+        let groups = groups.unwrap_or_default();
+        let reference = self.reference.get().map_or(&[][..], Vec::as_slice);
+        let fitness = outcome.summary().map(|s| aggregations(s, &groups, reference)).unwrap_or_default();
         let record = CandidateRecord {
             id: birth.id,
             generation: birth.generation,
@@ -146,6 +200,8 @@ impl<E: CandidateExecutor> Scorer<E> {
             queue_seconds: own.map(|o| o.0),
             run_seconds: own.map(|o| o.1),
             ms_per_scene,
+            groups,
+            fitness,
         };
         run.append(&Event::Candidate(record.clone()))?;
         Ok(record)
@@ -156,7 +212,7 @@ impl<E: CandidateExecutor> Scorer<E> {
         let mut earlier = None;
         if let (Some(bar), Some(early)) = (bar, &self.early) {
             let partial = self.evaluator.evaluate(code, early).await?;
-            let staged = Evaluated { ms_per_scene: None, ..Evaluated::of(&partial, None) };
+            let staged = Evaluated { ms_per_scene: None, groups: Vec::new(), ..Evaluated::of(&partial, None) };
             if let Some(j) = partial.summary().map(|s| s.objective).filter(|&j| j > bar) {
                 let message = format!(
                     "partial J {j:.4} on {} scenes exceeds {bar:.4} ({} × the population's worst J); stopped early",

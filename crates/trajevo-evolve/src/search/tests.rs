@@ -1,7 +1,8 @@
 //! The search on an in-memory executor and a scripted variation: no Python, no data, no LLM. A
 //! candidate's source says how it fares (`# value 0.5`: every prediction is 0.5, on scenes whose
 //! pedestrians stand at the origin, so its J grows with the value; `# fail timeout`: it fails so;
-//! `# sleep 5`: it takes 5 s of tokio time first).
+//! `# sleep 5`: it takes 5 s of tokio time first; `# val 0.3`: its value on the validation scenes,
+//! which have four pedestrians where the others have three).
 
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -14,6 +15,7 @@ use trajevo_eval::{EvalTarget, Evaluator};
 use trajevo_llm::{ChatResponse, CostMeter, LlmError, Message};
 use trajevo_metrics::MetricMode;
 use trajevo_python::{CandidateExecutor, Execution, ExecutorError, Failure, FailureKind, Limits, ObsBatch, RunOutcome};
+use trajevo_types::Fitness;
 
 use super::*;
 use crate::manifest::RunManifest;
@@ -21,10 +23,14 @@ use crate::variation::{Asked, Context, Pair, Parent, Reply};
 
 /// Scenes of `agents` pedestrians standing at the origin for `frames` frames (`frames - 19` scenes).
 fn scenes(frames: usize, agents: usize) -> SceneSet {
+    scenes_of("made-up.txt", frames, agents)
+}
+
+fn scenes_of(file: &str, frames: usize, agents: usize) -> SceneSet {
     let rows: Vec<Row> = (0..frames)
         .flat_map(|f| (0..agents).map(move |a| Row { frame: f as f64 * 10.0, ped: a as f64, x: 0.0, y: 0.0, line: 0 }))
         .collect();
-    build_scenes(&rows, Path::new("made-up.txt")).unwrap()
+    build_scenes(&rows, Path::new(file)).unwrap()
 }
 
 /// How a source fares, by its marker lines.
@@ -72,7 +78,24 @@ impl CandidateExecutor for Shared {
                 predictions: None,
             });
         }
-        let value: f32 = marker(source, "value").map_or(1.0, |v| v.parse().unwrap());
+        let on_val = batch.agents.iter().all(|&a| a == 4);
+        let value: f32 = match (on_val, marker(source, "val")) {
+            (true, Some(v)) => v.parse().unwrap(),
+            _ => marker(source, "value").map_or(1.0, |v| v.parse().unwrap()),
+        };
+        // `# small x`: its value on scenes of two pedestrians (`small.txt`, a second scene group).
+        let small: Option<f32> = marker(source, "small").map(|v| v.parse().unwrap());
+        let mut predictions = vec![value; batch.prediction_len()];
+        if let Some(small) = small {
+            let mut at = 0;
+            for &a in batch.agents.iter() {
+                let len = batch.prediction_len() / batch.agents.iter().map(|&a| a as usize).sum::<usize>() * a as usize;
+                if a == 2 {
+                    predictions[at..at + len].fill(small);
+                }
+                at += len;
+            }
+        }
         // `# queue s`: as if it had waited s seconds for a worker; `# call s`: its calls took s seconds.
         let queue_seconds = marker(source, "queue").map_or(0.0, |v| v.parse().unwrap());
         let call_seconds = marker(source, "call").map_or(0.0, |v| v.parse().unwrap());
@@ -82,7 +105,7 @@ impl CandidateExecutor for Shared {
             queue_seconds,
             ..Default::default()
         };
-        Ok(Execution { outcome, predictions: Some(vec![value; batch.prediction_len()]) })
+        Ok(Execution { outcome, predictions: Some(predictions) })
     }
 }
 
@@ -170,11 +193,13 @@ fn config(extra: &str) -> Config {
 struct Harness {
     fake: Arc<Fake>,
     notices: Arc<Mutex<Vec<String>>>,
+    /// The fitness part: one group (`made-up`) unless a test adds another.
+    fitness: Mutex<Option<SceneSet>>,
 }
 
 impl Harness {
     fn new() -> Harness {
-        Harness { fake: Arc::new(Fake::default()), notices: Arc::default() }
+        Harness { fake: Arc::new(Fake::default()), notices: Arc::default(), fitness: Mutex::new(None) }
     }
 
     fn search<V: Variation>(&self, config: &Config, variation: V, run: RunDir) -> Search<V, Shared> {
@@ -189,8 +214,15 @@ impl Harness {
             variation,
             meter: Arc::new(CostMeter::new(0.0, 0.0, None)),
             evaluator: Evaluator::new(Shared(self.fake.clone()), Limits::default(), MetricMode::Joint),
-            fitness: EvalTarget::new(Split::Eth, Part::Train, scenes(30, 3)),
+            fitness: EvalTarget::new(
+                Split::Eth,
+                Part::Train,
+                self.fitness.lock().unwrap().clone().unwrap_or_else(|| scenes(30, 3)),
+            ),
             test: EvalTarget::new(Split::Eth, Part::Test, scenes(24, 2)),
+            // Four pedestrians a scene, where the fitness scenes have three: `# val x` tells them apart.
+            validation: (config.evolution.validation == trajevo_config::Validation::Val)
+                .then(|| EvalTarget::new(Split::Eth, Part::Val, scenes(24, 4))),
             run,
             seed_code: source("# value 2.0"),
             progress,
@@ -330,7 +362,7 @@ async fn identical_code_runs_once_and_failures_become_failed_individuals() {
     assert!(shared.len() > 3, "{same:#?}");
     assert_eq!(shared.iter().filter(|r| !r.cached).count(), 1);
     assert!(shared.iter().all(|r| r.summary() == shared[0].summary()));
-    assert_eq!(h.fake.runs_of("# value 0.5"), [11, 5], "fitness once, test once");
+    assert_eq!(h.fake.runs_of("# value 0.5"), [11, 5, 5], "fitness once, validation once, test once");
 }
 
 #[tokio::test(start_paused = true)]
@@ -425,5 +457,119 @@ async fn a_failing_seed_ends_the_search_before_any_call() {
         Err(EvolveError::SeedFailed(f)) => assert_eq!(f.kind, CandidateFailureKind::Run(FailureKind::Timeout)),
         other => panic!("{other:?}"),
     }
-    assert_eq!(h.fake.total(), 1);
+    // The reference (CVM) on the fitness part, then the seed.
+    assert_eq!(h.fake.total(), 2);
+}
+
+/// Finalists of a search whose fitness and validation disagree: `g0-init0` is the best by fitness but
+/// poor on validation, `g0-init1` second by fitness and best on validation.
+fn validation_script(key: &str) -> Result<Option<String>, LlmError> {
+    Ok(Some(match key {
+        "init/0" => source("# value 0.2\n# val 3.0"),
+        "init/1" => source("# value 0.3\n# val 0.1"),
+        _ => source("# value 0.9"),
+    }))
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_final_best_is_the_finalist_best_on_validation() {
+    let dir = tempfile::tempdir().unwrap();
+    let h = Harness::new();
+    let config = config("validation_top = 3\n");
+    let search = h.search(&config, Scripted::new(validation_script), new_run(dir.path(), &config));
+    let summary = search.run().await.unwrap();
+    let events = events(search.run_dir());
+    let validated: Vec<&str> = events
+        .iter()
+        .filter_map(|e| match e {
+            Event::Validation { id, .. } => Some(id.as_str()),
+            _ => None,
+        })
+        .collect();
+    // The top 3 distinct codes by fitness: the two inits, then the first of the 0.9 ones by generation
+    // and id; each validated once.
+    assert_eq!(validated.len(), 3, "{validated:?}");
+    assert!(validated.contains(&"g0-init0") && validated.contains(&"g0-init1"), "{validated:?}");
+    let pick = events.iter().position(|e| matches!(e, Event::FinalPick { .. })).expect("a final pick");
+    match &events[pick] {
+        Event::FinalPick { id, rule, finalists, values } => {
+            assert_eq!((id.as_str(), rule.as_str()), ("g0-init1", "validation"));
+            assert_eq!(finalists[..2], ["g0-init0".to_string(), "g0-init1".to_string()]);
+            assert!(values[1].unwrap() < values[0].unwrap());
+        }
+        _ => unreachable!(),
+    }
+    // The test part is opened only after the pick: the pick's test, then the other finalists'.
+    let first_test = events.iter().position(|e| matches!(e, Event::Test { .. } | Event::FinalistTest { .. })).unwrap();
+    assert!(first_test > pick);
+    assert!(matches!(&events[first_test], Event::Test { id, .. } if id == "g0-init1"));
+    let others = events.iter().filter(|e| matches!(e, Event::FinalistTest { .. })).count();
+    assert_eq!(others, 2);
+    assert_eq!(summary.best_id, "g0-init1");
+    // The elitist by fitness stays g0-init0 in the generation records.
+    assert!(events.iter().any(|e| matches!(e, Event::Generation { best_id: Some(b), .. } if b == "g0-init0")));
+    // A resumed walk decides the same and scores nothing again.
+    let path = search.run_dir().path.clone();
+    drop(search);
+    let again = Harness::new();
+    let run = RunDir::open(&path, "resume").unwrap().continue_run(&RunManifest::sample(), &[], "resume").unwrap();
+    let resumed = again.search(&config, Unreachable, run).run().await.unwrap();
+    assert_eq!(resumed.best_id, "g0-init1");
+    assert_eq!(again.fake.total(), 0, "evaluated again: {:?}", again.fake.runs.lock().unwrap());
+    assert!(again.notices.lock().unwrap().iter().all(|n| !n.contains("decides otherwise")), "{:?}", again.notices);
+}
+
+#[tokio::test(start_paused = true)]
+async fn without_validation_the_final_best_is_the_best_by_fitness() {
+    let dir = tempfile::tempdir().unwrap();
+    let h = Harness::new();
+    let config = config("validation = \"none\"\n");
+    let search = h.search(&config, Scripted::new(validation_script), new_run(dir.path(), &config));
+    let summary = search.run().await.unwrap();
+    let events = events(search.run_dir());
+    assert!(!events.iter().any(|e| matches!(e, Event::Validation { .. } | Event::FinalistTest { .. })));
+    assert!(
+        events.iter().any(|e| matches!(e, Event::FinalPick { id, rule, .. } if id == "g0-init0" && rule == "fitness"))
+    );
+    assert_eq!(summary.best_id, "g0-init0");
+}
+
+/// A specialist (good on the big group, bad on the small one) and a generalist: `pooled` prefers
+/// the first, `worst` the second, in selection and in the final pick.
+#[tokio::test(start_paused = true)]
+async fn the_aggregation_decides_which_candidate_is_best() {
+    for (aggregation, best) in [("pooled", "g0-init0"), ("worst", "g0-init1"), ("macro", "g0-init1")] {
+        let dir = tempfile::tempdir().unwrap();
+        let h = Harness::new();
+        let mut fitness = scenes_of("big.txt", 30, 3);
+        fitness.append(scenes_of("small.txt", 22, 2));
+        *h.fitness.lock().unwrap() = Some(fitness);
+        let config = config(&format!("validation = \"none\"\nfitness = \"{aggregation}\"\n"));
+        let script = |key: &str| {
+            Ok(Some(match key {
+                // J is the value × √2. Specialist: 11 big scenes at 0.3, 3 small at 1.0 (pooled 0.45,
+                // macro 0.65, worst 1.0 of CVM); generalist: 0.6 everywhere.
+                "init/0" => source("# value 0.3\n# small 1.0"),
+                "init/1" => source("# value 0.6"),
+                _ => source("# value 1.5"),
+            }))
+        };
+        let search = h.search(&config, Scripted::new(script), new_run(dir.path(), &config));
+        let summary = search.run().await.unwrap();
+        assert_eq!(summary.best_id, best, "{aggregation}");
+        let records = candidates(search.run_dir());
+        let specialist = records.iter().find(|r| r.id == "g0-init0").unwrap();
+        // Every aggregation is journaled, whichever the run uses; the groups too.
+        assert_eq!(specialist.fitness.len(), Fitness::ALL.len(), "{:?}", specialist.fitness);
+        assert_eq!(specialist.groups.iter().map(|g| g.group.as_str()).collect::<Vec<_>>(), ["big", "small"]);
+        assert_eq!(specialist.fitness[&Fitness::Pooled], specialist.summary().unwrap().objective);
+        let ev = events(search.run_dir());
+        let reference = ev.iter().find_map(|e| match e {
+            Event::Reference { groups, part, .. } if *part == Part::Train => Some(groups.clone()),
+            _ => None,
+        });
+        let reference = reference.expect("the reference is journaled");
+        let worst = Fitness::Worst.aggregate(&specialist.groups, &reference).unwrap();
+        assert_eq!(specialist.fitness[&Fitness::Worst], worst);
+    }
 }

@@ -62,9 +62,17 @@ impl<L: LlmClient> LlmVariation<L> {
     }
 }
 
-/// A parent's figures as the prompts show them.
-fn stats(parent: &Parent<'_>) -> String {
-    parent.summary.map(prompts::stats_block).unwrap_or_else(|| "failed".into())
+/// A parent's figures as the prompts show them, with its J on each training scene beside CVM's.
+fn stats(parent: &Parent<'_>, ctx: &Context) -> String {
+    let Some(summary) = parent.summary else { return "failed".into() };
+    let mut out = prompts::stats_block(summary);
+    if let Some(scenes) = &ctx.scenes {
+        if !parent.groups.is_empty() {
+            out.push_str("; ");
+            out.push_str(&prompts::groups_line(parent.groups, &scenes.reference));
+        }
+    }
+    out
 }
 
 /// The parents of `pair` as the templates take them (their statistics blocks made by the caller).
@@ -89,19 +97,19 @@ fn init_baseline(seed_code: &str, slot: usize) -> (&'static str, &'static str) {
 impl<L: LlmClient> Variation for LlmVariation<L> {
     async fn initial(&self, key: &str, seed: &Parent<'_>, ctx: &Context) -> Asked {
         let baseline = init_baseline(seed.code, ctx.slot);
-        let messages = prompts::init(&self.task, seed.code, &stats(seed), baseline, ctx);
+        let messages = prompts::init(&self.task, seed.code, &stats(seed, ctx), baseline, ctx);
         self.ask(key, Operator::Init, messages).await
     }
 
     async fn reflect(&self, key: &str, pair: &Pair<'_>, ctx: &Context) -> Asked {
-        let (worse_stats, better_stats) = (stats(&pair.worse), stats(&pair.better));
+        let (worse_stats, better_stats) = (stats(&pair.worse, ctx), stats(&pair.better, ctx));
         let parents = parents(pair, &worse_stats, &better_stats);
         let messages = prompts::reflection(&self.task, &parents, ctx, self.reflection_max_words);
         self.ask(key, Operator::Reflection, messages).await
     }
 
     async fn crossover(&self, key: &str, pair: &Pair<'_>, hints: Option<&str>, ctx: &Context) -> Asked {
-        let (worse_stats, better_stats) = (stats(&pair.worse), stats(&pair.better));
+        let (worse_stats, better_stats) = (stats(&pair.worse, ctx), stats(&pair.better, ctx));
         let parents = parents(pair, &worse_stats, &better_stats);
         let messages = prompts::crossover(&self.task, &parents, hints.unwrap_or("(no hints available)"), ctx);
         self.ask(key, Operator::Crossover, messages).await
@@ -113,7 +121,7 @@ impl<L: LlmClient> Variation for LlmVariation<L> {
     }
 
     async fn mutate(&self, key: &str, long_term: &str, base: &Parent<'_>, ctx: &Context) -> Asked {
-        let messages = prompts::mutation(&self.task, long_term, (base.id, base.code, &stats(base)), ctx);
+        let messages = prompts::mutation(&self.task, long_term, (base.id, base.code, &stats(base, ctx)), ctx);
         self.ask(key, Operator::Mutation, messages).await
     }
 }

@@ -9,6 +9,7 @@ use std::future::Future;
 
 use trajevo_llm::{ChatResponse, LlmError, Message};
 use trajevo_metrics::Summary;
+use trajevo_types::{Fitness, GroupFigures};
 
 pub use any::{AnyLlm, AnyVariation};
 pub use llm::LlmVariation;
@@ -45,6 +46,8 @@ pub struct Parent<'a> {
     pub id: &'a str,
     pub code: &'a str,
     pub summary: Option<&'a Summary>,
+    /// Its figures per training scene group (empty when failed, or journaled before groups).
+    pub groups: &'a [GroupFigures],
 }
 
 /// Two parents of a crossover, the worse one first.
@@ -54,11 +57,21 @@ pub struct Pair<'a> {
     pub better: Parent<'a>,
 }
 
-/// A reference point of the run: an individual and its J.
+/// A reference point of the run: an individual, its J and its fitness by the run's aggregation.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Mark {
     pub id: String,
     pub objective: f64,
+    pub fitness: f64,
+}
+
+/// What every generation prompt says of the scenes: the run's fitness aggregation, the reference's
+/// (CVM's) figures per training scene group and the held-out scene the final heuristic is tested on.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Scenes {
+    pub fitness: Fitness,
+    pub reference: Vec<GroupFigures>,
+    pub held_out: String,
 }
 
 /// A failed candidate, as the prompts show it (the message is the executor's or the search's, which
@@ -75,6 +88,8 @@ pub struct FailureNote {
 pub struct Standing {
     pub id: String,
     pub objective: f64,
+    /// By the run's aggregation (the ranking's order).
+    pub fitness: f64,
     pub min_ade: f64,
     pub min_fde: f64,
     /// One line: `crossover of g0-init2 × g0-init5`, `mutation of g1-x3`, `initial`, `seed`.
@@ -93,6 +108,7 @@ pub struct Context {
     pub best: Option<Mark>,
     pub failures: Vec<FailureNote>,
     pub ranked: Vec<Standing>,
+    pub scenes: Option<std::sync::Arc<Scenes>>,
 }
 
 /// What a variation made.
