@@ -9,7 +9,8 @@ use trajevo_python::Failure;
 use crate::failure::CandidateFailure;
 use crate::status::RunStatus;
 
-use crate::journal::{CandidateRecord, Entry, Event};
+use crate::journal::{CandidateRecord, Entry, Event, value_of};
+use trajevo_types::{Fitness, GroupFigures};
 
 /// `summary.json`: what a run achieved and what it cost, computed from its whole journal (every
 /// invocation), so a resumed run's summary is the one an uninterrupted run would have written.
@@ -71,6 +72,42 @@ pub struct RunSummary {
     /// `run` and `resume` invocations that worked on the run.
     #[serde(default)]
     pub invocations: u32,
+    /// The aggregation selection, CGES and the final pick used (`evolution.fitness`).
+    #[serde(default)]
+    pub fitness: Fitness,
+    /// The best's fitness by that aggregation (`best_objective` is its J).
+    #[serde(default)]
+    pub best_fitness: Option<f64>,
+    /// How the final best was chosen: `validation` or `fitness` (absent before the run ended, and in
+    /// runs made before the final pick was journaled).
+    #[serde(default)]
+    pub final_pick: Option<String>,
+    /// The best's and the reference's (CVM's) figures per scene group of the fitness part.
+    #[serde(default)]
+    pub best_groups: Vec<GroupFigures>,
+    #[serde(default)]
+    pub reference_groups: Vec<GroupFigures>,
+    /// The candidates the final pick chose from, best fitness first: fitness, validation and test.
+    #[serde(default)]
+    pub finalists: Vec<Finalist>,
+}
+
+/// A finalist's figures in the summary.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Finalist {
+    pub id: String,
+    /// Whether it is the final best.
+    pub picked: bool,
+    /// J on the fitness part, and its fitness by the run's aggregation.
+    pub fitness_objective: Option<f64>,
+    pub fitness: Option<f64>,
+    /// J on the validation part, and the value the pick compared (the run's aggregation there).
+    pub validation_objective: Option<f64>,
+    pub validation: Option<f64>,
+    pub validation_failure: Option<String>,
+    pub test_min_ade: Option<f64>,
+    pub test_min_fde: Option<f64>,
+    pub test_objective: Option<f64>,
 }
 
 /// What the journal does not say, for [`RunSummary::from_entries`].
@@ -91,7 +128,7 @@ impl RunSummary {
         let mut candidates: BTreeMap<&str, &CandidateRecord> = BTreeMap::new();
         let mut order: Vec<&str> = Vec::new();
         let mut llm = BTreeMap::new();
-        let mut last_elitist = None;
+        let (mut last_elitist, mut picked) = (None, None);
         for e in entries {
             match &e.event {
                 Event::Candidate(r) if candidates.insert(&r.id, r).is_none() => order.push(&r.id),
@@ -99,10 +136,11 @@ impl RunSummary {
                     llm.insert(key.as_str(), &e.event);
                 }
                 Event::Generation { best_id: Some(id), .. } => last_elitist = Some(id.as_str()),
+                Event::FinalPick { id, .. } => picked = Some(id.as_str()),
                 _ => {}
             }
         }
-        let best = input.best_id.or(last_elitist).and_then(|id| candidates.get(id).copied()).or_else(|| {
+        let best = input.best_id.or(picked).or(last_elitist).and_then(|id| candidates.get(id).copied()).or_else(|| {
             // Ties go to the earlier candidate, as in the search.
             order.iter().map(|id| candidates[id]).filter(|r| r.summary().is_some()).fold(
                 None,
@@ -158,6 +196,47 @@ impl RunSummary {
             }
         }
         let best_summary = best.and_then(|b| b.summary());
+        let aggregation = input.config.evolution.fitness;
+        let (mut reference_groups, mut final_pick, mut finalist_ids) = (Vec::new(), None, Vec::new());
+        let (mut validations, mut tests) = (BTreeMap::new(), BTreeMap::new());
+        for e in entries {
+            match &e.event {
+                Event::Reference { part, groups, .. } if *part == input.config.data.fitness_part => {
+                    reference_groups = groups.clone()
+                }
+                Event::Validation { id, outcome, fitness, .. } => {
+                    validations.insert(id.as_str(), (outcome, value_of(outcome.summary(), fitness, aggregation)));
+                }
+                Event::FinalPick { rule, finalists, .. } => {
+                    final_pick = Some(rule.clone());
+                    finalist_ids = finalists.clone();
+                }
+                Event::Test { id, outcome, .. } | Event::FinalistTest { id, outcome, .. } => {
+                    tests.insert(id.as_str(), outcome);
+                }
+                _ => {}
+            }
+        }
+        let finalists = finalist_ids
+            .iter()
+            .map(|id| {
+                let record = candidates.get(id.as_str());
+                let val = validations.get(id.as_str());
+                let test = tests.get(id.as_str()).and_then(|t| t.summary());
+                Finalist {
+                    id: id.clone(),
+                    picked: best.is_some_and(|b| b.id == *id),
+                    fitness_objective: record.and_then(|r| r.summary()).map(|s| s.objective),
+                    fitness: record.map(|r| r.fitness_value(aggregation)).filter(|v| v.is_finite()),
+                    validation_objective: val.and_then(|v| v.0.summary()).map(|s| s.objective),
+                    validation: val.map(|v| v.1).filter(|v| v.is_finite()),
+                    validation_failure: val.and_then(|v| v.0.failure()).map(|f| f.to_string()),
+                    test_min_ade: test.map(|t| t.min_ade),
+                    test_min_fde: test.map(|t| t.min_fde),
+                    test_objective: test.map(|t| t.objective),
+                }
+            })
+            .collect();
         RunSummary {
             status: input.status,
             stop_reason: input.stop_reason.clone(),
@@ -194,6 +273,12 @@ impl RunSummary {
             cost_usd,
             wall_seconds: wall_seconds(entries),
             invocations: entries.iter().filter(|e| matches!(e.event, Event::RunStarted { .. })).count() as u32,
+            fitness: aggregation,
+            best_fitness: best.map(|b| b.fitness_value(aggregation)).filter(|v| v.is_finite()),
+            final_pick,
+            best_groups: best.map(|b| b.groups.clone()).unwrap_or_default(),
+            reference_groups,
+            finalists,
         }
     }
 

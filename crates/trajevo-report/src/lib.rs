@@ -64,6 +64,8 @@ pub struct Report {
     pub figures: Vec<Figure>,
     pub failures: Vec<(String, u64)>,
     pub best_code: String,
+    /// Tables after the test figures: the final pick, the figures per scene group.
+    pub sections: Vec<Section>,
     /// The analysis of `analysis.json`, shown with its label.
     pub analysis: Option<Section>,
 }
@@ -353,6 +355,9 @@ pre{{background:#f6f6f6;padding:12px;overflow:auto;font-size:12px}}.grid{{displa
         );
     }
     s.push_str("</table>");
+    for t in &r.sections {
+        s.push_str(&section(t));
+    }
     if let Some(a) = &r.analysis {
         s.push_str(&section(a));
     }

@@ -486,6 +486,39 @@ fn render_summary(s: &RunSummary) -> String {
         let at = s.test_collision_rate_selected.map(|x| format!(", {:.2}% at the selected sample", 100.0 * x));
         test_more.push_str(&format!("; collisions {:.2}% of (sample, pair)s{}", 100.0 * c, at.unwrap_or_default()));
     }
+    // The final pick: the finalists' fitness, validation and test (the test figures were opened after
+    // the pick), and the best's J per training scene beside CVM's.
+    let mut pick = String::new();
+    if let Some(rule) = &s.final_pick {
+        let what = if rule == "validation" { "best on validation of the top by fitness" } else { "best by fitness" };
+        pick.push_str(&format!("\nfinal pick  {} ({what}; fitness: {})", s.best_id, s.fitness));
+        if s.finalists.len() > 1 {
+            pick.push_str("\n            finalist     fitness J  fitness   val J     val       test J");
+            for f in &s.finalists {
+                pick.push_str(&format!(
+                    "\n          {} {:<12} {:<10} {:<9} {:<9} {:<9} {}",
+                    if f.picked { "*" } else { " " },
+                    f.id,
+                    opt(f.fitness_objective),
+                    opt(f.fitness),
+                    opt(f.validation_objective),
+                    opt(f.validation),
+                    opt(f.test_objective)
+                ));
+            }
+        }
+    }
+    if !s.best_groups.is_empty() {
+        let cells: Vec<String> = s
+            .best_groups
+            .iter()
+            .map(|g| match s.reference_groups.iter().find(|r| r.group == g.group) {
+                Some(r) => format!("{} {:.4} (CVM {:.4})", g.group, g.objective, r.objective),
+                None => format!("{} {:.4}", g.group, g.objective),
+            })
+            .collect();
+        pick.push_str(&format!("\nper scene   J of the best: {}", cells.join(", ")));
+    }
     let estimated = match s.llm_calls_tokens_estimated {
         0 => String::new(),
         n => format!(" (estimated for {n} call(s): no usage reported)"),
@@ -495,7 +528,7 @@ fn render_summary(s: &RunSummary) -> String {
          split       {} held out; fitness on {} ({} scenes), metric {}\n\
          seed J      {}\n\
          best J      {best}\n\
-         test        {test}{test_more}\n\
+         test        {test}{test_more}{pick}\n\
          candidates  {} in {} generation(s); failures: {failures}\n\
          LLM         {} calls ({} failed), {} retries{faults}, {} tokens{estimated}, ${:.4}\n\
          time        {:.1} s\n",

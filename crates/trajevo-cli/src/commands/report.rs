@@ -6,10 +6,10 @@ use std::sync::Arc;
 use anyhow::Context;
 use trajevo_data::{Part, SceneSet};
 use trajevo_eval::{BASELINES, EvalTarget};
-use trajevo_evolve::{CandidateRecord, Origin};
+use trajevo_evolve::{CandidateRecord, GroupFigures, Origin, RunSummary};
 use trajevo_metrics::{MetricMode, score_batch};
 use trajevo_python::{CandidateExecutor, Limits, ObsBatch};
-use trajevo_report::{Figure, Point, Report, SceneView, render};
+use trajevo_report::{Figure, Point, Report, SceneView, Section, render};
 use trajevo_types::{COORDS, FUT_FLOATS, FUT_LEN, OBS_FLOATS, OBS_LEN, SAMPLES};
 
 use crate::ExitCode;
@@ -23,6 +23,107 @@ fn origin_name(origin: Origin) -> String {
 /// A J, or "-" when there is none yet.
 fn j(value: Option<f64>) -> String {
     value.map_or("-".into(), |v| format!("{v:.4}"))
+}
+
+/// The finalists of the final pick: fitness, validation and test, the pick marked.
+fn final_pick_section(s: &RunSummary) -> Option<Section> {
+    let rule = s.final_pick.as_deref()?;
+    let rows = s
+        .finalists
+        .iter()
+        .map(|f| {
+            vec![
+                f.id.clone(),
+                if f.picked { "final best".into() } else { String::new() },
+                j(f.fitness_objective),
+                j(f.fitness),
+                match &f.validation_failure {
+                    Some(e) => format!("failed: {e}"),
+                    None => j(f.validation_objective),
+                },
+                j(f.validation),
+                match (f.test_min_ade, f.test_min_fde) {
+                    (Some(a), Some(b)) => format!("{a:.4} / {b:.4}"),
+                    _ => "-".into(),
+                },
+                j(f.test_objective),
+            ]
+        })
+        .collect();
+    let how = if rule == "validation" {
+        "the finalist of lowest validation value (the training scenes' val files, which no search decision saw)"
+    } else {
+        "the best by fitness (evolution.validation = \"none\")"
+    };
+    Some(Section {
+        title: "Final pick: fitness, validation and test".into(),
+        note: format!(
+            "Fitness aggregation: {}. The final best is {how}; it was journaled before the test part was opened. The \
+             other finalists' test figures are shown for comparison only: no decision used them.",
+            s.fitness
+        ),
+        headers: [
+            "candidate",
+            "",
+            "fitness J",
+            &format!("fitness ({})", s.fitness),
+            "validation J",
+            "validation value",
+            "test minADE / minFDE",
+            "test J",
+        ]
+        .map(String::from)
+        .to_vec(),
+        rows,
+    })
+}
+
+/// J on each training scene group: CVM, the best of each candidate family by the run's fitness, and
+/// the final best, each with its ratio to CVM.
+fn groups_section(s: &RunSummary, candidates: &[&CandidateRecord]) -> Option<Section> {
+    if s.reference_groups.is_empty() {
+        return None;
+    }
+    let cell = |groups: &[GroupFigures], name: &str| -> String {
+        let reference = s.reference_groups.iter().find(|r| r.group == name);
+        match (groups.iter().find(|g| g.group == name), reference) {
+            (Some(g), Some(r)) if r.objective > 0.0 => {
+                format!("{:.4} ({:.2}×)", g.objective, g.objective / r.objective)
+            }
+            (Some(g), _) => format!("{:.4}", g.objective),
+            _ => "-".into(),
+        }
+    };
+    let names: Vec<&str> = s.reference_groups.iter().map(|g| g.group.as_str()).collect();
+    let row = |label: String, groups: &[GroupFigures]| -> Vec<String> {
+        std::iter::once(label).chain(names.iter().map(|n| cell(groups, n))).collect()
+    };
+    let mut rows = vec![row("CVM (reference)".into(), &s.reference_groups)];
+    for origin in [Origin::Seed, Origin::Init, Origin::Crossover, Origin::Mutation] {
+        let best = candidates
+            .iter()
+            .filter(|c| c.origin == origin && !c.groups.is_empty())
+            .min_by(|a, b| a.fitness_value(s.fitness).total_cmp(&b.fitness_value(s.fitness)));
+        if let Some(c) = best {
+            rows.push(row(format!("best {}: {}", origin_name(origin), c.id), &c.groups));
+        }
+    }
+    if !s.best_groups.is_empty() {
+        rows.push(row(format!("final best: {}", s.best_id), &s.best_groups));
+    }
+    let headers = std::iter::once("candidate".to_string())
+        .chain(s.reference_groups.iter().map(|g| format!("{} ({} scenes)", g.group, g.scenes)))
+        .collect();
+    Some(Section {
+        title: "Per training scene: J and its ratio to CVM".into(),
+        note: format!(
+            "The fitness part by scene group (the recording a data file belongs to). The held-out scene, {}, is in none \
+             of them: a heuristic that is much worse than CVM on one of these may be worse on it too.",
+            s.split
+        ),
+        headers,
+        rows,
+    })
 }
 
 pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<ExitCode> {
@@ -135,6 +236,7 @@ pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<Exit
         figures,
         failures,
         best_code,
+        sections: [final_pick_section(&summary), groups_section(&summary, &candidates)].into_iter().flatten().collect(),
         analysis: super::analyze::Analysis::load(run_dir)?.map(|a| super::analyze::section(&a)),
     };
     let out = run_dir.join("report.html");
