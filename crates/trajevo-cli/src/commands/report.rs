@@ -236,7 +236,7 @@ pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<Exit
         figures,
         failures,
         best_code,
-        sections: [final_pick_section(&summary), groups_section(&summary, &candidates)].into_iter().flatten().collect(),
+        sections: [final_pick_section(summary), groups_section(summary, &candidates)].into_iter().flatten().collect(),
         analysis: super::analyze::Analysis::load(run_dir)?.map(|a| super::analyze::section(&a)),
     };
     let out = run_dir.join("report.html");
