@@ -702,6 +702,8 @@ mod tests {
             // 1 + init_pop_size (8) = 9 leaves no room for a generation.
             ("[run]\nsplit = \"eth\"\nbudget = 9\n", "run.budget"),
             ("[run]\nsplit = \"eth\"\n[data]\nfitness_part = \"test\"\n", "data.fitness_part"),
+            ("[run]\nsplit = \"eth\"\n[data]\nfitness_part = \"val\"\n", "evolution.validation"),
+            ("[run]\nsplit = \"eth\"\n[evolution]\nvalidation_top = 0\n", "evolution.validation_top"),
             ("[run]\nsplit = \"eth\"\n[llm]\ntemperature = 3.0\n", "llm.temperature"),
             ("[run]\nsplit = \"eth\"\n[llm]\nbase_url = \"api.openai.com\"\n", "llm.base_url"),
             ("[run]\nsplit = \"eth\"\n[llm.mock]\nrate_429 = 2\n", "llm.mock.rate_429"),

@@ -7,6 +7,8 @@ pub struct Plan {
     /// Candidates evaluated on the fitness scenes (seed included).
     pub evaluations: u32,
     pub llm_calls: u32,
+    /// Finalists scored on the validation part (at most; fewer when fewer distinct codes scored).
+    pub validation_evaluations: u32,
     /// Evaluations of the final best on the test part.
     pub test_evaluations: u32,
 }
@@ -23,7 +25,11 @@ pub fn plan(config: &Config) -> Plan {
         evaluations += (e.pop_size + config.mutants()) as u32;
         llm_calls += (2 * e.pop_size + 1 + config.mutants()) as u32;
     }
-    Plan { generations, evaluations, llm_calls, test_evaluations: 1 }
+    let validation_evaluations = match e.validation {
+        trajevo_config::Validation::Val => e.validation_top as u32,
+        trajevo_config::Validation::None => 0,
+    };
+    Plan { generations, evaluations, llm_calls, validation_evaluations, test_evaluations: 1 }
 }
 
 #[cfg(test)]
@@ -35,7 +41,14 @@ mod tests {
     #[test]
     fn published_budget_gives_three_generations() {
         let config = Config::parse("[run]\nsplit = \"eth\"\n", Path::new("c")).unwrap();
-        assert_eq!(plan(&config), Plan { generations: 3, evaluations: 54, llm_calls: 8 + 3 * 26, test_evaluations: 1 });
+        let published = Plan {
+            generations: 3,
+            evaluations: 54,
+            llm_calls: 8 + 3 * 26,
+            validation_evaluations: 5,
+            test_evaluations: 1,
+        };
+        assert_eq!(plan(&config), published);
         let small = Config::parse("[run]\nsplit = \"eth\"\nbudget = 30\n", Path::new("c")).unwrap();
         assert_eq!(plan(&small).generations, 2);
     }

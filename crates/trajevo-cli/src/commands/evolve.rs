@@ -247,9 +247,18 @@ fn dry_run(config: &Config) -> String {
             if config.llm.api_key_env.is_empty() { "<none>" } else { &config.llm.api_key_env }
         ),
     };
+    let pick = match p.validation_evaluations {
+        0 => format!("the best by {} fitness is the final best", config.evolution.fitness),
+        n => format!(
+            "the top {n} by {} fitness scored on {} val, the best there is the final best (then the others on test, \
+             for the table)",
+            config.evolution.fitness,
+            config.split()
+        ),
+    };
     format!(
-        "{}\n# provider: {provider}\n# budget {} → {} generation(s): {} candidates evaluated on {} {}, {} LLM calls, \
-         the final best scored {} time on {} test\n",
+        "{}\n# provider: {provider}\n# budget {} → {} generation(s): {} candidates evaluated on {} {}, {} LLM calls; \
+         {pick}; the final best scored {} time on {} test\n",
         config.to_toml().trim_end(),
         config.run.budget,
         p.generations,
