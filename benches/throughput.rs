@@ -96,11 +96,23 @@ async fn bench() {
     // CVM (the cheapest heuristic there is: the delivery rounds' cost shows most) and a known 1 ms per
     // scene (the cheapest real heuristics cost that much: the evaluator's overhead must stay small).
     let only_floor = std::env::var_os("TRAJEVO_BENCH_ONLY_FLOOR").is_some();
+    // And what a real model wrote: the bests of the two recorded runs (`../shared/recorded`, or
+    // $TRAJEVO_RECORDED), a vectorised one and a heavy one.
+    let recorded = std::env::var_os("TRAJEVO_RECORDED")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(ROOT).join("../shared/recorded"));
+    let recorded_best = |run: &str| {
+        let path = recorded.join(run).join("best.py");
+        assert!(path.is_file(), "no recorded heuristic at {} (set TRAJEVO_RECORDED)", path.display());
+        path
+    };
     let heuristics = [
         ("CVM", Path::new(ROOT).join("python/baselines/cvm.py")),
         ("CVM-S", cvm_s_path.clone()),
         ("multi-strategy (loops over agents)", multi_path),
         ("1 ms per scene (spin)", Path::new(ROOT).join("benches/heuristics/spin_1ms.py")),
+        ("recorded ETH run's best (real, vectorised)", recorded_best("eth-capable-model")),
+        ("recorded ZARA1 run's best (real, heavy)", recorded_best("zara1-capable-model")),
     ];
     let targets = [(Split::Zara1, Part::Train), (Split::Univ, Part::Test)];
     let mut rows = Vec::new();
