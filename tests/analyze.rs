@@ -127,9 +127,9 @@ fn analyze_a_mock_run() {
         let ratio = f(&p["test"]["objective"]) / f(&cvm["test"]["objective"]);
         assert!((f(&p["test_ratio_to_cvm"]) - ratio).abs() < 1e-12);
     }
-    // The pooled pick is the run's own best (same fitness, same order).
+    // The pooled pick is the run's best by fitness (same fitness, same order): its first finalist.
     assert_eq!(picks[0]["fitness"], "pooled");
-    assert_eq!(picks[0]["id"], summary["best_id"]);
+    assert_eq!(picks[0]["id"], summary["finalists"][0]["id"]);
     assert_eq!(a["run_best"], summary["best_id"]);
 
     // The text: the label first, a line per aggregation naming its pick, the per-group table.

@@ -105,6 +105,23 @@ fn top_level_functions(code: &str) -> Vec<String> {
 
 pub use trajevo_eval::code_hash;
 
+/// Journals written before the exact-source sha256 (evaluator protocol 1, the recorded runs among
+/// them) hold a 16-digit hash of the source without trailing spaces, blank and comment-only lines.
+pub const LEGACY_HASH_LEN: usize = 16;
+
+/// That legacy hash of `code`.
+pub fn legacy_code_hash(code: &str) -> String {
+    use sha2::Digest;
+    let normal: Vec<&str> =
+        code.lines().map(str::trim_end).filter(|l| !l.trim().is_empty() && !l.trim_start().starts_with('#')).collect();
+    sha2::Sha256::digest(normal.join("\n").as_bytes())[..8].iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Whether a journaled code hash (today's sha256, or a legacy one) is that of `code`.
+pub fn is_hash_of(recorded: &str, code: &str) -> bool {
+    if recorded.len() == LEGACY_HASH_LEN { legacy_code_hash(code) == recorded } else { code_hash(code) == recorded }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

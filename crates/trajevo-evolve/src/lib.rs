@@ -16,7 +16,7 @@
 //! the aggregations of per-scene-group figures ([`Fitness`]).
 
 pub use data::{fitness_scenes, part_scenes};
-pub use extract::{code_hash, extract_code};
+pub use extract::{LEGACY_HASH_LEN, code_hash, extract_code, is_hash_of, legacy_code_hash};
 pub use failure::{CandidateFailure, CandidateFailureKind};
 pub use journal::{
     CandidateRecord, Entry, Event, ExistingRun, FailedCall, JOURNAL_FILE, Journal, MANIFEST_FILE, Origin,

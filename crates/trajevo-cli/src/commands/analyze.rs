@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use trajevo_data::{Part, Split};
 use trajevo_eval::{BASELINES, EVALUATOR_VERSION, EvalReport, EvalTarget, Evaluator, code_hash};
 use trajevo_evolve::fitness::{self, Fitness, GroupFigures};
-use trajevo_evolve::{CandidateRecord, Event, JOURNAL_FILE, Journal, fitness_scenes};
+use trajevo_evolve::{CandidateRecord, Event, JOURNAL_FILE, Journal, fitness_scenes, is_hash_of};
 use trajevo_metrics::MetricMode;
 use trajevo_python::ForkServer;
 
@@ -30,17 +30,6 @@ pub(crate) const LABEL: &str = "ANALYSIS (post-hoc, not a result of the search):
 
 /// A fitness J re-evaluated under the same evaluator, metric and seed agrees with the journal's to this.
 const AGREEMENT: f64 = 1e-6;
-
-/// Journals written before the exact-source sha256 (evaluator protocol 1, the recorded runs among
-/// them) hold a 16-digit hash of the source without trailing spaces, blank and comment-only lines.
-const LEGACY_HASH_LEN: usize = 16;
-
-fn legacy_code_hash(code: &str) -> String {
-    use sha2::Digest;
-    let normal: Vec<&str> =
-        code.lines().map(str::trim_end).filter(|l| !l.trim().is_empty() && !l.trim_start().starts_with('#')).collect();
-    sha2::Sha256::digest(normal.join("\n").as_bytes())[..8].iter().map(|b| format!("{b:02x}")).collect()
-}
 
 /// Figures on a set of scenes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -164,10 +153,7 @@ pub(crate) async fn run(args: AnalyzeArgs) -> anyhow::Result<ExitCode> {
     if scored.is_empty() {
         return Err(usage(format!("{}: no candidate scored; nothing to analyse", dir.display())));
     }
-    let run_best = journal.entries.iter().rev().find_map(|e| match &e.event {
-        Event::Generation { best_id, .. } => best_id.clone(),
-        _ => None,
-    });
+    let run_best = trajevo_evolve::final_best_id(&journal.entries);
     let mut sources: Vec<String> = Vec::new();
     for c in &scored {
         let path = dir.join("candidates").join(format!("{}.py", c.id));
@@ -176,12 +162,7 @@ pub(crate) async fn run(args: AnalyzeArgs) -> anyhow::Result<ExitCode> {
         })?;
         let hash = code_hash(&code);
         if let Some(recorded) = &c.code_hash {
-            let same = if recorded.len() == LEGACY_HASH_LEN {
-                legacy_code_hash(&code) == *recorded
-            } else {
-                hash == *recorded
-            };
-            if !same {
+            if !is_hash_of(recorded, &code) {
                 return Err(usage(format!(
                     "{} is not the code the run scored as {} (sha256 {hash}, journal {recorded})",
                     path.display(),

@@ -11,7 +11,7 @@ use trajevo_python::CandidateExecutor;
 use trajevo_types::{GroupFigures, Outcome};
 
 use crate::EvolveError;
-use crate::extract::code_hash;
+use crate::extract::{code_hash, is_hash_of};
 use crate::failure::{CandidateFailure, CandidateFailureKind};
 use crate::journal::{CandidateRecord, Event, Origin, ReferenceRecord, Replay, RunDir, aggregations};
 use crate::once_map::OnceMap;
@@ -160,10 +160,14 @@ impl<E: CandidateExecutor> Scorer<E> {
         let hash = code.as_ref().ok().map(|c| code_hash(c));
         let scenes = self.fitness.fingerprint();
         // A journaled evaluation of this code on these scenes (old journals did not name the scenes).
-        let journaled = replay
-            .candidates
-            .get(&birth.id)
-            .filter(|r| r.code_hash == hash && r.scenes.as_ref().is_none_or(|s| *s == scenes));
+        // (A journal of protocol 1 names the code by its legacy hash.)
+        let same_code = |r: &CandidateRecord| match (&r.code_hash, code) {
+            (Some(recorded), Ok(code)) => is_hash_of(recorded, code),
+            (None, Err(_)) => true,
+            _ => false,
+        };
+        let journaled =
+            replay.candidates.get(&birth.id).filter(|r| same_code(r) && r.scenes.as_ref().is_none_or(|s| *s == scenes));
         if let Some(record) = journaled {
             if let Ok(code) = code {
                 run.restore_candidate(&birth.id, code)?;
