@@ -215,3 +215,78 @@ fn the_published_protocol_picks_by_fitness_and_validation_on_the_fitness_part_is
     let err = common::stderr(&o);
     assert!(err.contains("evolution.validation") && err.contains("\"none\""), "{err}");
 }
+
+/// The front by hand from the journal: (id, fitness, ms) of every scored candidate that no other
+/// beats in both (a missing speed counts as infinitely slow).
+fn front_by_hand(events: &[Value]) -> Vec<(String, f64, f64)> {
+    let points: Vec<(String, f64, f64)> = of_kind(events, "candidate")
+        .into_iter()
+        .filter(|c| c["summary"].is_object())
+        .map(|c| {
+            let ms = c["ms_per_scene"].as_f64().unwrap_or(f64::INFINITY);
+            (c["id"].as_str().unwrap().to_string(), f(&c["fitness"]["pooled"]), ms)
+        })
+        .collect();
+    let beats = |a: &(String, f64, f64), b: &(String, f64, f64)| a.1 <= b.1 && a.2 <= b.2 && (a.1 < b.1 || a.2 < b.2);
+    points.iter().filter(|p| !points.iter().any(|q| beats(q, p))).cloned().collect()
+}
+
+#[test]
+fn a_pareto_run_selects_by_the_speed_front_and_the_report_and_export_show_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = mock_run(tmp.path(), &[("validation_top = 5 ", "objective = \"pareto\"\nvalidation_top = 5 ")]);
+    let events = journal(&run);
+    let s = summary(&run);
+    assert_eq!(s["status"], "completed");
+    assert_eq!(s["objective"], "pareto");
+
+    // The summary's front is the journal's, computed here.
+    let mut hand = front_by_hand(&events);
+    hand.sort_by(|a, b| a.1.total_cmp(&b.1).then_with(|| a.0.cmp(&b.0)));
+    let front: Vec<(String, f64)> = s["front"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| (p["id"].as_str().unwrap().to_string(), f(&p["fitness"])))
+        .collect();
+    assert_eq!(front, hand.iter().map(|p| (p.0.clone(), p.1)).collect::<Vec<_>>());
+    // The fastest within 5% of the best fitness, by hand.
+    let best = hand.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
+    let scored: Vec<&Value> = of_kind(&events, "candidate").into_iter().filter(|c| c["summary"].is_object()).collect();
+    let fastest_ms = scored
+        .iter()
+        .filter(|c| f(&c["fitness"]["pooled"]) <= best * 1.05)
+        .map(|c| c["ms_per_scene"].as_f64().unwrap_or(f64::INFINITY))
+        .fold(f64::INFINITY, f64::min);
+    assert_eq!(f(&s["fastest_within_5pct"]["ms_per_scene"]), fastest_ms);
+
+    // CGES under pareto draws from the archive and the front of everything scored before the draw:
+    // every front member of the candidates journaled before a draw is among its entries.
+    for (at, e) in events.iter().enumerate().filter(|(_, e)| e["event"] == "cges") {
+        let entries: Vec<&str> = e["archive"].as_array().unwrap().iter().filter_map(|a| a.as_str()).collect();
+        for (id, _, _) in front_by_hand(&events[..at]) {
+            assert!(
+                entries.contains(&id.as_str()),
+                "g{}: front member {id} not drawn from: {entries:?}",
+                e["generation"]
+            );
+        }
+    }
+
+    // The report plots fitness against speed with both marks; export takes the fastest within 5%.
+    let o = common::trajevo(&["report", run.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    let html = std::fs::read_to_string(run.join("report.html")).unwrap();
+    assert!(html.contains("Fitness against speed") && html.contains("fastest within 5%: ") && html.contains("best: "));
+    let out = tmp.path().join("fast.py");
+    let o =
+        common::trajevo(&["export", run.to_str().unwrap(), "--fastest-within", "5%", "--out", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    let id = s["fastest_within_5pct"]["id"].as_str().unwrap();
+    let exported = std::fs::read_to_string(&out).unwrap();
+    let code = std::fs::read_to_string(run.join("candidates").join(format!("{id}.py"))).unwrap();
+    assert!(
+        exported.ends_with(&code)
+            && exported.contains(&format!("fastest candidate within 5.0% of the best fitness: {id}"))
+    );
+}

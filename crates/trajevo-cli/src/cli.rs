@@ -49,6 +49,10 @@ pub(crate) enum Command {
         /// Where to write it (default: ./trajevo_<split>_<run folder name>.py).
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
+        /// Export instead the fastest candidate (measured ms per fitness scene) whose fitness is within
+        /// this margin of the best's, e.g. `5%`.
+        #[arg(long, value_name = "PERCENT", value_parser = parse_percent)]
+        fastest_within: Option<f64>,
     },
     /// Measure a heuristic's inference time per scene on one core (median and p95 over a split).
     Time {
@@ -337,4 +341,14 @@ mod tests {
             ]
         );
     }
+}
+
+/// `5%` or `5` → 0.05.
+fn parse_percent(s: &str) -> Result<f64, String> {
+    let v: f64 =
+        s.trim().trim_end_matches('%').trim().parse().map_err(|_| format!("not a percentage: {s:?} (e.g. 5%)"))?;
+    if !(v.is_finite() && v >= 0.0) {
+        return Err(format!("the margin must be a non-negative percentage, not {s:?}"));
+    }
+    Ok(v / 100.0)
 }

@@ -98,6 +98,17 @@ pub struct EvolutionConfig {
     /// best by fitness (the published protocol, whose fitness part is `val` itself).
     pub validation: Validation,
     pub validation_top: usize,
+    /// What selection and CGES rank by: `j` (the fitness alone) or `pareto` (the front of fitness
+    /// against measured ms per scene first, then fitness; `docs/method.md`, "Speed as an objective").
+    pub objective: Objective,
+}
+
+/// `evolution.objective`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Objective {
+    J,
+    Pareto,
 }
 
 /// How the final best is chosen (`evolution.validation`).
@@ -272,6 +283,7 @@ impl Default for EvolutionConfig {
             fitness: Fitness::Pooled,
             validation: Validation::Val,
             validation_top: 5,
+            objective: Objective::J,
         }
     }
 }

@@ -8,8 +8,8 @@
 //! once at start-up; a [`ConfigError`] names the file, the key and its line.
 
 pub use config::{
-    CommandConfig, Config, ConfigFile, DataConfig, EvaluatorConfig, EvolutionConfig, LlmConfig, MockConfig, Provider,
-    ReflectorConfig, RunConfig, RunOptions, Validation,
+    CommandConfig, Config, ConfigFile, DataConfig, EvaluatorConfig, EvolutionConfig, LlmConfig, MockConfig, Objective,
+    Provider, ReflectorConfig, RunConfig, RunOptions, Validation,
 };
 pub use error::ConfigError;
 

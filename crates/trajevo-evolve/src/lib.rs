@@ -31,7 +31,7 @@ pub use rng::Rng;
 pub use search::{Individual, Progress, ProgressFn, Search, SearchSetup};
 pub use select::{cges_probabilities, select_pairs};
 pub use status::RunStatus;
-pub use summary::{EvolveError, RunSummary, SummaryInput};
+pub use summary::{EvolveError, Finalist, RunSummary, SpeedPoint, SummaryInput};
 pub use trajevo_types::fitness::{self, Fitness, FitnessError, GroupFigures};
 pub use variation::{
     AnyLlm, AnyVariation, Asked, LlmVariation, OfflineVariation, Operator, Pair, Parent, Reply, Variation,
@@ -44,6 +44,7 @@ mod journal;
 mod lock;
 mod manifest;
 mod once_map;
+pub mod pareto;
 mod plan;
 mod prompts;
 pub use prompts::time_budget;

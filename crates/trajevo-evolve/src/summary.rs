@@ -90,6 +90,25 @@ pub struct RunSummary {
     /// The candidates the final pick chose from, best fitness first: fitness, validation and test.
     #[serde(default)]
     pub finalists: Vec<Finalist>,
+    /// `evolution.objective`: `j`, or `pareto` (selection and CGES by the front of fitness against
+    /// speed).
+    #[serde(default)]
+    pub objective: Option<String>,
+    /// The front of fitness against measured ms per fitness scene over every scored candidate,
+    /// best fitness first, whatever the objective.
+    #[serde(default)]
+    pub front: Vec<SpeedPoint>,
+    /// The fastest candidate whose fitness is within 5% of the best (`pareto::fastest_within`).
+    #[serde(default)]
+    pub fastest_within_5pct: Option<SpeedPoint>,
+}
+
+/// A candidate's fitness and measured speed.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SpeedPoint {
+    pub id: String,
+    pub fitness: f64,
+    pub ms_per_scene: Option<f64>,
 }
 
 /// A finalist's figures in the summary.
@@ -237,6 +256,21 @@ impl RunSummary {
                 }
             })
             .collect();
+        // Scored candidates in journal order, for the front (ties in the front keep that order).
+        let scored: Vec<&CandidateRecord> =
+            order.iter().map(|id| candidates[id]).filter(|r| r.summary().is_some()).collect();
+        let points: Vec<crate::pareto::Point> = scored
+            .iter()
+            .map(|r| crate::pareto::Point { fitness: r.fitness_value(aggregation), ms_per_scene: r.ms_per_scene })
+            .collect();
+        let speed = |i: usize| SpeedPoint {
+            id: scored[i].id.clone(),
+            fitness: points[i].fitness,
+            ms_per_scene: points[i].ms_per_scene,
+        };
+        let mut front: Vec<SpeedPoint> = crate::pareto::front(&points).into_iter().map(speed).collect();
+        front.sort_by(|a, b| a.fitness.total_cmp(&b.fitness).then_with(|| a.id.cmp(&b.id)));
+        let fastest_within_5pct = crate::pareto::fastest_within(&points, 0.05).map(speed);
         RunSummary {
             status: input.status,
             stop_reason: input.stop_reason.clone(),
@@ -279,6 +313,12 @@ impl RunSummary {
             best_groups: best.map(|b| b.groups.clone()).unwrap_or_default(),
             reference_groups,
             finalists,
+            objective: Some(match input.config.evolution.objective {
+                trajevo_config::Objective::J => "j".into(),
+                trajevo_config::Objective::Pareto => "pareto".into(),
+            }),
+            front,
+            fastest_within_5pct,
         }
     }
 

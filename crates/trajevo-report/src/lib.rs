@@ -66,6 +66,8 @@ pub struct Report {
     pub best_code: String,
     /// Tables after the test figures: the final pick, the figures per scene group.
     pub sections: Vec<Section>,
+    /// Every scored candidate's fitness and speed (the plot of fitness against speed).
+    pub speed: Vec<SpeedDot>,
     /// The analysis of `analysis.json`, shown with its label.
     pub analysis: Option<Section>,
 }
@@ -80,6 +82,107 @@ fn color(origin: &str) -> &'static str {
 /// Escapes text for XML.
 pub fn escape(text: &str) -> String {
     text.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+}
+
+/// A scored candidate on the speed plot.
+#[derive(Debug, Clone)]
+pub struct SpeedDot {
+    pub id: String,
+    pub fitness: f64,
+    /// Measured ms per fitness scene.
+    pub ms_per_scene: f64,
+    pub on_front: bool,
+    pub best: bool,
+    /// The fastest within 5% of the best fitness.
+    pub fastest: bool,
+}
+
+/// Fitness against measured ms per scene (log scale): every scored candidate, the front joined by a
+/// line, the best and the fastest within 5% of it marked and named.
+pub fn speed_svg(dots: &[SpeedDot]) -> String {
+    let (w, h, left, top, bottom) = (720.0, 300.0, 60.0, 20.0, 40.0);
+    let finite: Vec<&SpeedDot> =
+        dots.iter().filter(|d| d.fitness.is_finite() && d.ms_per_scene.is_finite() && d.ms_per_scene > 0.0).collect();
+    let range = |v: Vec<f64>, pad: f64| match (v.iter().cloned().reduce(f64::min), v.iter().cloned().reduce(f64::max)) {
+        (Some(lo), Some(hi)) if hi > lo => (lo - (hi - lo) * pad, hi + (hi - lo) * pad),
+        (Some(v), _) => (v - 0.1, v + 0.1),
+        _ => (0.0, 1.0),
+    };
+    let (lo, hi) = range(finite.iter().map(|d| d.fitness).collect(), 0.08);
+    let (xlo, xhi) = range(finite.iter().map(|d| d.ms_per_scene.log10()).collect(), 0.05);
+    let x = |ms: f64| left + (w - left - 20.0) * (ms.log10() - xlo) / (xhi - xlo);
+    let y = |v: f64| top + (h - top - bottom) * (hi - v) / (hi - lo);
+    let mut s = format!(
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" role="img"><title>Fitness against speed</title>"#
+    );
+    let _ = write!(
+        s,
+        r##"<rect x="{left}" y="{top}" width="{}" height="{}" fill="#fafafa" stroke="#cccccc"/>"##,
+        w - left - 20.0,
+        h - top - bottom
+    );
+    for k in 0..=4 {
+        let v = lo + (hi - lo) * k as f64 / 4.0;
+        let _ = write!(
+            s,
+            r##"<text x="{}" y="{}" font-size="11" text-anchor="end" fill="#555555">{v:.3}</text>"##,
+            left - 6.0,
+            y(v) + 4.0
+        );
+        let ms = 10f64.powf(xlo + (xhi - xlo) * k as f64 / 4.0);
+        let _ = write!(
+            s,
+            r##"<text x="{}" y="{}" font-size="11" text-anchor="middle" fill="#555555">{ms:.2}</text>"##,
+            x(ms),
+            h - bottom + 14.0
+        );
+    }
+    let _ = write!(
+        s,
+        r##"<text x="{}" y="{}" font-size="12" text-anchor="middle" fill="#333333">ms per fitness scene (log scale, measured)</text>"##,
+        (w + left) / 2.0,
+        h - 8.0
+    );
+    let _ = write!(
+        s,
+        r##"<text x="14" y="{}" font-size="12" fill="#333333" transform="rotate(-90 14 {})">fitness (lower is better)</text>"##,
+        h / 2.0 + 50.0,
+        h / 2.0 + 50.0
+    );
+    let mut front: Vec<&&SpeedDot> = finite.iter().filter(|d| d.on_front).collect();
+    front.sort_by(|a, b| a.ms_per_scene.total_cmp(&b.ms_per_scene));
+    let path: Vec<String> = front.iter().map(|d| format!("{:.1},{:.1}", x(d.ms_per_scene), y(d.fitness))).collect();
+    if path.len() > 1 {
+        let _ =
+            write!(s, r##"<polyline points="{}" fill="none" stroke="#d62728" stroke-width="1.5"/>"##, path.join(" "));
+    }
+    for d in &finite {
+        let fill = if d.on_front { "#d62728" } else { "#888888" };
+        let _ = write!(
+            s,
+            r##"<circle cx="{:.1}" cy="{:.1}" r="3.5" fill="{fill}"><title>{}: {:.4}, {:.3} ms/scene</title></circle>"##,
+            x(d.ms_per_scene),
+            y(d.fitness),
+            escape(&d.id),
+            d.fitness,
+            d.ms_per_scene
+        );
+        for (mark, label, dy) in [(d.best, "best", -8.0), (d.fastest, "fastest within 5%", 14.0)] {
+            if mark {
+                let _ = write!(
+                    s,
+                    r##"<circle cx="{:.1}" cy="{:.1}" r="7" fill="none" stroke="#222222"/><text x="{:.1}" y="{:.1}" font-size="11" fill="#222222">{label}: {}</text>"##,
+                    x(d.ms_per_scene),
+                    y(d.fitness),
+                    x(d.ms_per_scene) + 9.0,
+                    y(d.fitness) + dy,
+                    escape(&d.id)
+                );
+            }
+        }
+    }
+    s.push_str("</svg>");
+    s
 }
 
 /// J of every candidate in evaluation order, coloured by operator, with the best-so-far line, CGES picks
@@ -360,6 +463,10 @@ pre{{background:#f6f6f6;padding:12px;overflow:auto;font-size:12px}}.grid{{displa
     }
     if let Some(a) = &r.analysis {
         s.push_str(&section(a));
+    }
+    if !r.speed.is_empty() {
+        s.push_str("\n<h2>Fitness against speed</h2><p class=\"legend\">red: the front (no other candidate is both better and faster); ringed: the best by fitness and the fastest within 5% of it (<code>trajevo-rs export --fastest-within 5%</code>). Speeds are measured by the worker, outside the candidate, on a shared machine.</p>");
+        s.push_str(&speed_svg(&r.speed));
     }
     s.push_str("\n<h2>Convergence</h2>");
     s.push_str(&convergence_svg(&r.points));

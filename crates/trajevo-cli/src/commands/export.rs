@@ -13,10 +13,55 @@ use crate::ExitCode;
 use crate::exit::{CANDIDATE_FAILED, usage};
 use crate::render;
 
-pub(crate) fn export(run_dir: &Path, out: Option<PathBuf>) -> anyhow::Result<ExitCode> {
+pub(crate) fn export(run_dir: &Path, out: Option<PathBuf>, fastest_within: Option<f64>) -> anyhow::Result<ExitCode> {
     let record = super::run_record(run_dir)?;
-    let summary = super::finished_summary(&record)?;
-    let code = super::best_code(&record)?;
+    let mut summary = super::finished_summary(&record)?.clone();
+    let mut code = super::best_code(&record)?;
+    let mut chosen = String::new();
+    if let Some(margin) = fastest_within {
+        // The fastest within the margin of the best fitness, over every scored candidate.
+        let scored: Vec<&trajevo_evolve::CandidateRecord> =
+            record.candidates().filter(|c| c.summary().is_some()).collect();
+        let points: Vec<trajevo_evolve::pareto::Point> = scored
+            .iter()
+            .map(|c| trajevo_evolve::pareto::Point {
+                fitness: c.fitness_value(summary.fitness),
+                ms_per_scene: c.ms_per_scene,
+            })
+            .collect();
+        let i = trajevo_evolve::pareto::fastest_within(&points, margin)
+            .ok_or_else(|| usage(format!("{}: no candidate scored; nothing to export", run_dir.display())))?;
+        let c = scored[i];
+        let path = run_dir.join("candidates").join(format!("{}.py", c.id));
+        code = std::fs::read_to_string(&path).map_err(|e| usage(format!("cannot read {}: {e}", path.display())))?;
+        if !c.code_hash.as_deref().is_some_and(|h| trajevo_evolve::is_hash_of(h, &code)) {
+            return Err(usage(format!("{} is not the code the run scored as {}", path.display(), c.id)));
+        }
+        let s = c.summary().expect("scored");
+        chosen = format!(
+            "Chosen:    the fastest candidate within {:.1}% of the best fitness: {} at {} ms per fitness scene \
+             (the final best, {}, {})\n",
+            margin * 100.0,
+            c.id,
+            c.ms_per_scene.map_or("not measured".into(), |m| format!("{m:.3}")),
+            summary.best_id,
+            scored
+                .iter()
+                .find(|p| p.id == summary.best_id)
+                .and_then(|p| p.ms_per_scene)
+                .map_or("speed not measured".into(), |m| format!("{m:.3} ms per scene"))
+        ) + "\n";
+        if c.id != summary.best_id {
+            // Its own fitness figures; the test part was scored for the final best (and finalists) only.
+            let test = summary.finalists.iter().find(|f| f.id == c.id);
+            summary.best_id = c.id.clone();
+            summary.best_objective = Some(s.objective);
+            summary.best_min_ade = Some(s.min_ade);
+            summary.best_min_fde = Some(s.min_fde);
+            summary.test_min_ade = test.and_then(|t| t.test_min_ade);
+            summary.test_min_fde = test.and_then(|t| t.test_min_fde);
+        }
+    }
     let rng_seed = record.config.evaluator.rng_seed;
     let f = |v: Option<f64>| v.map(|v| format!("{v:.4}")).unwrap_or_else(|| "not measured".into());
     let header = format!(
@@ -29,6 +74,7 @@ pub(crate) fn export(run_dir: &Path, out: Option<PathBuf>) -> anyhow::Result<Exi
          Protocol:  predict_trajectory(trajectory [N, {OBS_LEN}, {COORDS}] float32, absolute positions in metres)\n\
          \x20          -> [{SAMPLES}, N, {FUT_LEN}, {COORDS}]: {SAMPLES} futures of the whole scene; numpy's global RNG was reset with\n\
          \x20          np.random.seed({rng_seed}) before every scene; joint best-of-{SAMPLES}, J = 0.6 minADE + 0.4 minFDE.\n\n\
+         {chosen}\
          Usage:     from <this module> import predict_trajectory\n\"\"\"\n\n",
         version = env!("CARGO_PKG_VERSION"),
         run = run_dir.display(),

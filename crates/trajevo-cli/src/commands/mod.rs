@@ -32,7 +32,7 @@ pub(crate) async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Baselines(args) => baselines::run(args).await,
         Command::Data(cmd) => data::run(cmd).await,
         Command::Doctor { data, json } => doctor::run(&data_dir(&data), json).await,
-        Command::Export { run_dir, out } => export::export(&run_dir, out),
+        Command::Export { run_dir, out, fastest_within } => export::export(&run_dir, out, fastest_within),
         Command::Report { run_dir, data } => report::run(&run_dir, data).await,
         Command::Sweep(args) => sweep::run(args).await,
         Command::Time { file, split, part, data, time_ms_per_scene, timeout_s, json } => {

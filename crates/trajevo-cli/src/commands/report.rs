@@ -9,7 +9,7 @@ use trajevo_eval::{BASELINES, EvalTarget};
 use trajevo_evolve::{CandidateRecord, GroupFigures, Origin, RunSummary};
 use trajevo_metrics::{MetricMode, score_batch};
 use trajevo_python::{CandidateExecutor, Limits, ObsBatch};
-use trajevo_report::{Figure, Point, Report, SceneView, Section, render};
+use trajevo_report::{Figure, Point, Report, SceneView, Section, SpeedDot, render};
 use trajevo_types::{COORDS, FUT_FLOATS, FUT_LEN, OBS_FLOATS, OBS_LEN, SAMPLES};
 
 use crate::ExitCode;
@@ -23,6 +23,26 @@ fn origin_name(origin: Origin) -> String {
 /// A J, or "-" when there is none yet.
 fn j(value: Option<f64>) -> String {
     value.map_or("-".into(), |v| format!("{v:.4}"))
+}
+
+/// Every scored candidate with a measured speed, the front, the best by fitness and the fastest
+/// within 5% of it marked (from the summary, which computes them from the journal).
+fn speed_dots(s: &RunSummary, candidates: &[&CandidateRecord]) -> Vec<SpeedDot> {
+    let best = s.front.first().map(|p| p.id.as_str());
+    candidates
+        .iter()
+        .filter(|c| c.summary().is_some())
+        .filter_map(|c| {
+            Some(SpeedDot {
+                id: c.id.clone(),
+                fitness: c.fitness_value(s.fitness),
+                ms_per_scene: c.ms_per_scene?,
+                on_front: s.front.iter().any(|p| p.id == c.id),
+                best: best == Some(c.id.as_str()),
+                fastest: s.fastest_within_5pct.as_ref().is_some_and(|p| p.id == c.id),
+            })
+        })
+        .collect()
 }
 
 /// The finalists of the final pick: fitness, validation and test, the pick marked.
@@ -237,6 +257,7 @@ pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<Exit
         failures,
         best_code,
         sections: [final_pick_section(summary), groups_section(summary, &candidates)].into_iter().flatten().collect(),
+        speed: speed_dots(summary, &candidates),
         analysis: super::analyze::Analysis::load(run_dir)?.map(|a| super::analyze::section(&a)),
     };
     let out = run_dir.join("report.html");

@@ -22,7 +22,6 @@ use trajevo_python::{CandidateExecutor, Failure};
 use trajevo_types::GroupFigures;
 
 use crate::failure::{CandidateFailure, CandidateFailureKind};
-use crate::fitness;
 use crate::journal::{CandidateRecord, Event, Origin, Replay, RunDir, ValidationRecord, aggregations, value_of};
 use crate::rng::Rng;
 use crate::select::select_pairs;
@@ -30,6 +29,8 @@ use crate::status::RunStatus;
 use crate::summary::SummaryInput;
 use crate::variation::{Context, FailureNote, Mark, Operator, Pair, Scenes, Standing, Variation};
 use crate::{EvolveError, RunSummary};
+use crate::{fitness, pareto};
+use trajevo_config::Objective;
 
 pub use population::Individual;
 
@@ -205,7 +206,11 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
             } else {
                 None
             };
-            let ranked: Vec<(usize, f64)> = pool.iter().enumerate().map(|(k, i)| (k, i.fitness())).collect();
+            let ranked: Vec<(usize, f64)> = match evo.objective {
+                Objective::J => pool.iter().enumerate().map(|(k, i)| (k, i.fitness())).collect(),
+                // The front of fitness against speed first, then fitness (`pareto::ranking_keys`).
+                Objective::Pareto => pareto::ranking_keys(&points(&pool)).into_iter().enumerate().collect(),
+            };
             let pairs = select_pairs(&ranked, evo.pop_size, evo.random_selection_prob, &mut rng);
 
             let mut short_term = Vec::new();
@@ -252,10 +257,15 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
 
             // Elitist mutation, bases drawn by CGES from every generation's best.
             if !self.stopping() {
-                let draw = population.draw_bases(self.config.mutants(), evo.cges_temperature, &mut rng);
+                // Under `pareto`, the speed front of everything scored so far joins the archive.
+                let front = match evo.objective {
+                    Objective::J => Vec::new(),
+                    Objective::Pareto => self.front(),
+                };
+                let draw = population.draw_bases(&front, self.config.mutants(), evo.cges_temperature, &mut rng);
                 self.journal_walk(&Event::Cges {
                     generation: g,
-                    archive: population.archive().iter().map(|a| a.as_ref().map(|i| i.record.id.clone())).collect(),
+                    archive: draw.ids.clone(),
                     objectives: draw.objectives,
                     probabilities: draw.probabilities,
                     picks: draw.bases.iter().map(|b| b.record.id.clone()).collect(),
@@ -503,6 +513,14 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
         Ok(report.outcome.into_failure())
     }
 
+    /// The front of fitness against measured speed over every valid individual so far, best fitness
+    /// first (ties by id): a set fixed by the journaled values, whatever order they arrived in.
+    fn front(&self) -> Vec<Individual> {
+        let mut all: Vec<Individual> = self.tally().all.iter().filter(|i| i.is_valid()).cloned().collect();
+        all.sort_by(|a, b| a.fitness().total_cmp(&b.fitness()).then_with(|| a.record.id.cmp(&b.record.id)));
+        pareto::front(&points(&all)).into_iter().map(|i| all[i].clone()).collect()
+    }
+
     /// The top `evolution.validation_top` distinct codes by fitness (ties: the earlier generation,
     /// then the id), the elitist first.
     fn finalists(&self, elitist: &Individual) -> Vec<Individual> {
@@ -729,6 +747,11 @@ fn ranked_population(pool: &[&Individual]) -> Vec<Standing> {
         .collect();
     ranked.sort_by(|a, b| a.fitness.total_cmp(&b.fitness).then_with(|| a.id.cmp(&b.id)));
     ranked
+}
+
+/// The pareto points of individuals: fitness and measured ms per fitness scene.
+fn points(individuals: &[Individual]) -> Vec<pareto::Point> {
+    individuals.iter().map(|i| pareto::Point { fitness: i.fitness(), ms_per_scene: i.record.ms_per_scene }).collect()
 }
 
 fn now() -> String {

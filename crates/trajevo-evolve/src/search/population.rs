@@ -51,6 +51,8 @@ pub fn best_of<'a>(individuals: impl IntoIterator<Item = &'a Individual>) -> Opt
 
 /// The CGES draw of a generation: the archive's objectives, their probabilities, the bases drawn.
 pub struct CgesDraw {
+    /// The entries drawn from: the archive's (one per generation), then the extra ones.
+    pub ids: Vec<Option<String>>,
     pub objectives: Vec<Option<f64>>,
     pub probabilities: Vec<f64>,
     pub bases: Vec<Individual>,
@@ -81,10 +83,6 @@ impl Population {
         &self.elitist
     }
 
-    pub fn archive(&self) -> &[Option<Individual>] {
-        &self.archive
-    }
-
     /// The parents to select from: the valid members, and the elitist.
     pub fn pool(&self) -> Vec<&Individual> {
         let mut pool: Vec<&Individual> = self.members.iter().filter(|i| i.is_valid()).collect();
@@ -103,21 +101,29 @@ impl Population {
         self.archive.push(self.best_of_generation(g));
     }
 
-    /// The CGES bases for `mutants` mutants: drawn from the archive by its probabilities, or the
-    /// elitist each time when no entry can be drawn.
-    pub fn draw_bases(&self, mutants: usize, temperature: f64, rng: &mut Rng) -> CgesDraw {
-        let objectives: Vec<Option<f64>> = self.archive.iter().map(|a| a.as_ref().map(|i| i.fitness())).collect();
+    /// The CGES bases for `mutants` mutants: drawn by their probabilities from the archive and then
+    /// `extra` (the speed front under `pareto`; those already in the archive are not added twice),
+    /// or the elitist each time when no entry can be drawn.
+    pub fn draw_bases(&self, extra: &[Individual], mutants: usize, temperature: f64, rng: &mut Rng) -> CgesDraw {
+        let mut entries: Vec<Option<Individual>> = self.archive.clone();
+        for e in extra {
+            if !entries.iter().flatten().any(|a| a.record.id == e.record.id) {
+                entries.push(Some(e.clone()));
+            }
+        }
+        let objectives: Vec<Option<f64>> = entries.iter().map(|a| a.as_ref().map(|i| i.fitness())).collect();
         let probabilities = cges_probabilities(&objectives, temperature);
         let bases = (0..mutants)
             .map(|_| {
                 if probabilities.iter().any(|&p| p > 0.0) {
-                    self.archive[rng.weighted(&probabilities)].clone().expect("positive probability means present")
+                    entries[rng.weighted(&probabilities)].clone().expect("positive probability means present")
                 } else {
                     self.elitist.clone()
                 }
             })
             .collect();
-        CgesDraw { objectives, probabilities, bases }
+        let ids = entries.iter().map(|a| a.as_ref().map(|i| i.record.id.clone())).collect();
+        CgesDraw { ids, objectives, probabilities, bases }
     }
 
     pub fn add_mutants(&mut self, mutants: impl IntoIterator<Item = Individual>) {
