@@ -294,6 +294,16 @@ fn parse_metric(s: &str) -> Result<MetricMode, String> {
     s.parse()
 }
 
+/// `5%` or `5` → 0.05.
+fn parse_percent(s: &str) -> Result<f64, String> {
+    let v: f64 =
+        s.trim().trim_end_matches('%').trim().parse().map_err(|_| format!("not a percentage: {s:?} (e.g. 5%)"))?;
+    if !(v.is_finite() && v >= 0.0) {
+        return Err(format!("the margin must be a non-negative percentage, not {s:?}"));
+    }
+    Ok(v / 100.0)
+}
+
 #[cfg(test)]
 mod tests {
     use clap::Parser;
@@ -341,14 +351,4 @@ mod tests {
             ]
         );
     }
-}
-
-/// `5%` or `5` → 0.05.
-fn parse_percent(s: &str) -> Result<f64, String> {
-    let v: f64 =
-        s.trim().trim_end_matches('%').trim().parse().map_err(|_| format!("not a percentage: {s:?} (e.g. 5%)"))?;
-    if !(v.is_finite() && v >= 0.0) {
-        return Err(format!("the margin must be a non-negative percentage, not {s:?}"));
-    }
-    Ok(v / 100.0)
 }
