@@ -132,6 +132,8 @@ fn a_mock_run_journals_groups_and_picks_its_best_on_validation_before_the_test()
     let html = std::fs::read_to_string(run.join("report.html")).unwrap();
     assert!(html.contains("Final pick: fitness, validation and test") && html.contains("final best"));
     assert!(html.contains("Per training scene: J and its ratio to CVM") && html.contains("univ ("));
+    // And the plot of each family's best relative to CVM per group.
+    assert!(html.contains("Per training scene, relative to CVM") && html.contains("× CVM</title>"));
 
     // `analyze` scores every group on its own: the same figures as the journal's, from one evaluation.
     let o = common::trajevo(&["analyze", run.to_str().unwrap(), "--json"]);

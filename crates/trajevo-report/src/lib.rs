@@ -68,6 +68,9 @@ pub struct Report {
     pub sections: Vec<Section>,
     /// Every scored candidate's fitness and speed (the plot of fitness against speed).
     pub speed: Vec<SpeedDot>,
+    /// The training scene groups and each family's best relative to CVM on them (the per-scene plot).
+    pub groups: Vec<String>,
+    pub group_bars: Vec<GroupBars>,
     /// The analysis of `analysis.json`, shown with its label.
     pub analysis: Option<Section>,
 }
@@ -82,6 +85,91 @@ fn color(origin: &str) -> &'static str {
 /// Escapes text for XML.
 pub fn escape(text: &str) -> String {
     text.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+}
+
+/// One bar group of the per-scene plot: a candidate (a family's best) and its J / CVM's J on each
+/// scene group, in the order of the plot's groups (`None`: no figure there).
+#[derive(Debug, Clone)]
+pub struct GroupBars {
+    pub label: String,
+    pub ratios: Vec<Option<f64>>,
+}
+
+/// J / CVM's J per training scene group for each candidate family's best: bars around the 1.0 line
+/// (CVM), one colour per family, one cluster per group.
+pub fn groups_svg(groups: &[String], bars: &[GroupBars]) -> String {
+    let (w, h, left, top, bottom) = (720.0, 260.0, 60.0, 20.0, 56.0);
+    let values: Vec<f64> =
+        bars.iter().flat_map(|b| b.ratios.iter().flatten().copied()).filter(|v| v.is_finite()).collect();
+    let hi = values.iter().copied().fold(1.2_f64, f64::max) * 1.05;
+    let y = |v: f64| top + (h - top - bottom) * (hi - v) / hi;
+    let cluster = (w - left - 20.0) / groups.len().max(1) as f64;
+    let bar = cluster * 0.8 / bars.len().max(1) as f64;
+    let mut s = format!(
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" role="img"><title>J relative to CVM per training scene</title>"#
+    );
+    let _ = write!(
+        s,
+        r##"<rect x="{left}" y="{top}" width="{}" height="{}" fill="#fafafa" stroke="#cccccc"/>"##,
+        w - left - 20.0,
+        h - top - bottom
+    );
+    for k in 0..=4 {
+        let v = hi * k as f64 / 4.0;
+        let _ = write!(
+            s,
+            r##"<text x="{}" y="{}" font-size="11" text-anchor="end" fill="#555555">{v:.2}</text>"##,
+            left - 6.0,
+            y(v) + 4.0
+        );
+    }
+    let _ = write!(
+        s,
+        r##"<line x1="{left}" x2="{}" y1="{:.1}" y2="{:.1}" stroke="#222222" stroke-dasharray="4 3"/>"##,
+        w - 20.0,
+        y(1.0),
+        y(1.0)
+    );
+    let palette = ["#222222", "#1f77b4", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b"];
+    for (gi, g) in groups.iter().enumerate() {
+        let x0 = left + cluster * gi as f64 + cluster * 0.1;
+        let _ = write!(
+            s,
+            r##"<text x="{:.1}" y="{}" font-size="11" text-anchor="middle" fill="#333333">{}</text>"##,
+            x0 + cluster * 0.4,
+            h - bottom + 14.0,
+            escape(g)
+        );
+        for (bi, b) in bars.iter().enumerate() {
+            if let Some(v) = b.ratios.get(gi).copied().flatten().filter(|v| v.is_finite()) {
+                let _ = write!(
+                    s,
+                    r##"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="{}"><title>{}: {} {v:.3} × CVM</title></rect>"##,
+                    x0 + bar * bi as f64,
+                    y(v),
+                    bar * 0.9,
+                    (y(0.0) - y(v)).max(0.0),
+                    palette[bi % palette.len()],
+                    escape(&b.label),
+                    escape(g)
+                );
+            }
+        }
+    }
+    for (bi, b) in bars.iter().enumerate() {
+        let x = left + 150.0 * (bi % 4) as f64;
+        let yy = h - 22.0 + 12.0 * (bi / 4) as f64;
+        let _ = write!(
+            s,
+            r##"<rect x="{x:.1}" y="{:.1}" width="10" height="10" fill="{}"/><text x="{:.1}" y="{yy:.1}" font-size="11" fill="#333333">{}</text>"##,
+            yy - 9.0,
+            palette[bi % palette.len()],
+            x + 14.0,
+            escape(&b.label)
+        );
+    }
+    s.push_str("</svg>");
+    s
 }
 
 /// A scored candidate on the speed plot.
@@ -463,6 +551,10 @@ pre{{background:#f6f6f6;padding:12px;overflow:auto;font-size:12px}}.grid{{displa
     }
     if let Some(a) = &r.analysis {
         s.push_str(&section(a));
+    }
+    if !r.group_bars.is_empty() {
+        s.push_str("\n<h2>Per training scene, relative to CVM</h2><p class=\"legend\">J of each candidate family's best (by the run's fitness) divided by CVM's J on each training scene group; below the dashed line is better than CVM. The held-out scene is none of these.</p>");
+        s.push_str(&groups_svg(&r.groups, &r.group_bars));
     }
     if !r.speed.is_empty() {
         s.push_str("\n<h2>Fitness against speed</h2><p class=\"legend\">red: the front (no other candidate is both better and faster); ringed: the best by fitness and the fastest within 5% of it (<code>trajevo-rs export --fastest-within 5%</code>). Speeds are measured by the worker, outside the candidate, on a shared machine.</p>");

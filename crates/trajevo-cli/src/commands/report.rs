@@ -9,7 +9,7 @@ use trajevo_eval::{BASELINES, EvalTarget};
 use trajevo_evolve::{CandidateRecord, GroupFigures, Origin, RunSummary};
 use trajevo_metrics::{MetricMode, score_batch};
 use trajevo_python::{CandidateExecutor, Limits, ObsBatch};
-use trajevo_report::{Figure, Point, Report, SceneView, Section, SpeedDot, render};
+use trajevo_report::{Figure, GroupBars, Point, Report, SceneView, Section, SpeedDot, render};
 use trajevo_types::{COORDS, FUT_FLOATS, FUT_LEN, OBS_FLOATS, OBS_LEN, SAMPLES};
 
 use crate::ExitCode;
@@ -23,6 +23,36 @@ fn origin_name(origin: Origin) -> String {
 /// A J, or "-" when there is none yet.
 fn j(value: Option<f64>) -> String {
     value.map_or("-".into(), |v| format!("{v:.4}"))
+}
+
+/// Each candidate family's best by the run's fitness (and the final best): J / CVM's J per group.
+fn group_bars(s: &RunSummary, candidates: &[&CandidateRecord]) -> Vec<GroupBars> {
+    let ratios = |groups: &[GroupFigures]| -> Vec<Option<f64>> {
+        s.reference_groups
+            .iter()
+            .map(|r| {
+                groups
+                    .iter()
+                    .find(|g| g.group == r.group)
+                    .filter(|_| r.objective > 0.0)
+                    .map(|g| g.objective / r.objective)
+            })
+            .collect()
+    };
+    let mut bars = Vec::new();
+    for origin in [Origin::Seed, Origin::Init, Origin::Crossover, Origin::Mutation] {
+        let best = candidates
+            .iter()
+            .filter(|c| c.origin == origin && !c.groups.is_empty())
+            .min_by(|a, b| a.fitness_value(s.fitness).total_cmp(&b.fitness_value(s.fitness)));
+        if let Some(c) = best {
+            bars.push(GroupBars { label: format!("{} ({})", origin_name(origin), c.id), ratios: ratios(&c.groups) });
+        }
+    }
+    if !s.best_groups.is_empty() {
+        bars.push(GroupBars { label: format!("final best ({})", s.best_id), ratios: ratios(&s.best_groups) });
+    }
+    bars
 }
 
 /// Every scored candidate with a measured speed, the front, the best by fitness and the fastest
@@ -258,6 +288,8 @@ pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<Exit
         best_code,
         sections: [final_pick_section(summary), groups_section(summary, &candidates)].into_iter().flatten().collect(),
         speed: speed_dots(summary, &candidates),
+        groups: summary.reference_groups.iter().map(|g| g.group.clone()).collect(),
+        group_bars: group_bars(summary, &candidates),
         analysis: super::analyze::Analysis::load(run_dir)?.map(|a| super::analyze::section(&a)),
     };
     let out = run_dir.join("report.html");
