@@ -120,6 +120,13 @@ fn a_mock_run_journals_groups_and_picks_its_best_on_validation_before_the_test()
         assert_eq!(r["picked"], Value::Bool(id == s["best_id"]));
     }
     assert_eq!(s["best_groups"].as_array().unwrap().len(), groups.len());
+    // Every scored candidate's J per group is in the summary too.
+    for c in &scored {
+        let js: Vec<f64> = c["groups"].as_array().unwrap().iter().map(|g| f(&g["objective"])).collect();
+        let in_summary: Vec<f64> =
+            s["candidate_groups"][c["id"].as_str().unwrap()].as_array().unwrap().iter().map(f).collect();
+        assert_eq!(in_summary, js, "{}", c["id"]);
+    }
     let best = std::fs::read_to_string(run.join("best.py")).unwrap();
     assert_eq!(
         best,
@@ -134,6 +141,10 @@ fn a_mock_run_journals_groups_and_picks_its_best_on_validation_before_the_test()
     assert!(html.contains("Per training scene: J and its ratio to CVM") && html.contains("univ ("));
     // And the plot of each family's best relative to CVM per group.
     assert!(html.contains("Per training scene, relative to CVM") && html.contains("× CVM</title>"));
+    assert!(html.contains("Every candidate per training scene"));
+    for c in &scored {
+        assert!(html.contains(&format!("<td>{}</td>", c["id"].as_str().unwrap())), "{} not in the report", c["id"]);
+    }
 
     // `analyze` scores every group on its own: the same figures as the journal's, from one evaluation.
     let o = common::trajevo(&["analyze", run.to_str().unwrap(), "--json"]);

@@ -87,6 +87,10 @@ pub struct RunSummary {
     pub best_groups: Vec<GroupFigures>,
     #[serde(default)]
     pub reference_groups: Vec<GroupFigures>,
+    /// Every scored candidate's J per scene group of the fitness part, by id (groups in the order of
+    /// `reference_groups`).
+    #[serde(default)]
+    pub candidate_groups: BTreeMap<String, Vec<f64>>,
     /// The candidates the final pick chose from, best fitness first: fitness, validation and test.
     #[serde(default)]
     pub finalists: Vec<Finalist>,
@@ -311,6 +315,11 @@ impl RunSummary {
             best_fitness: best.map(|b| b.fitness_value(aggregation)).filter(|v| v.is_finite()),
             final_pick,
             best_groups: best.map(|b| b.groups.clone()).unwrap_or_default(),
+            candidate_groups: candidates
+                .values()
+                .filter(|r| r.summary().is_some() && !r.groups.is_empty())
+                .map(|r| (r.id.clone(), r.groups.iter().map(|g| g.objective).collect()))
+                .collect(),
             reference_groups,
             finalists,
             objective: Some(match input.config.evolution.objective {

@@ -25,6 +25,38 @@ fn j(value: Option<f64>) -> String {
     value.map_or("-".into(), |v| format!("{v:.4}"))
 }
 
+/// Every scored candidate's J per training scene group, best fitness first.
+fn every_candidate_section(s: &RunSummary, candidates: &[&CandidateRecord]) -> Option<Section> {
+    if s.reference_groups.is_empty() {
+        return None;
+    }
+    let mut scored: Vec<&&CandidateRecord> = candidates.iter().filter(|c| !c.groups.is_empty()).collect();
+    scored.sort_by(|a, b| {
+        a.fitness_value(s.fitness).total_cmp(&b.fitness_value(s.fitness)).then_with(|| a.id.cmp(&b.id))
+    });
+    let rows = scored
+        .iter()
+        .map(|c| {
+            let mut row = vec![c.id.clone(), origin_name(c.origin), format!("{:.4}", c.fitness_value(s.fitness))];
+            row.extend(s.reference_groups.iter().map(|r| {
+                c.groups.iter().find(|g| g.group == r.group).map_or("-".into(), |g| format!("{:.4}", g.objective))
+            }));
+            row
+        })
+        .collect();
+    let headers = ["candidate".to_string(), "origin".into(), format!("fitness ({})", s.fitness)]
+        .into_iter()
+        .chain(s.reference_groups.iter().map(|g| format!("{} J (CVM {:.4})", g.group, g.objective)))
+        .collect();
+    Some(Section {
+        title: "Every candidate per training scene".into(),
+        note: "J on each scene group of the fitness part, from the same evaluation as its fitness; best fitness first."
+            .into(),
+        headers,
+        rows,
+    })
+}
+
 /// Each candidate family's best by the run's fitness (and the final best): J / CVM's J per group.
 fn group_bars(s: &RunSummary, candidates: &[&CandidateRecord]) -> Vec<GroupBars> {
     let ratios = |groups: &[GroupFigures]| -> Vec<Option<f64>> {
@@ -286,7 +318,14 @@ pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<Exit
         figures,
         failures,
         best_code,
-        sections: [final_pick_section(summary), groups_section(summary, &candidates)].into_iter().flatten().collect(),
+        sections: [
+            final_pick_section(summary),
+            groups_section(summary, &candidates),
+            every_candidate_section(summary, &candidates),
+        ]
+        .into_iter()
+        .flatten()
+        .collect(),
         speed: speed_dots(summary, &candidates),
         groups: summary.reference_groups.iter().map(|g| g.group.clone()).collect(),
         group_bars: group_bars(summary, &candidates),
