@@ -87,6 +87,34 @@ pub fn escape(text: &str) -> String {
     text.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 
+/// A plot's frame: the opening `<svg>` with its title, the plot area, and labels on the y axis at
+/// `ticks` (value, its y position), written with `decimals` decimals.
+fn frame(
+    title: &str,
+    (w, h, left, top, bottom): (f64, f64, f64, f64, f64),
+    ticks: &[(f64, f64)],
+    decimals: usize,
+) -> String {
+    let mut s = format!(
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" role="img"><title>{title}</title>"#
+    );
+    let _ = write!(
+        s,
+        r##"<rect x="{left}" y="{top}" width="{}" height="{}" fill="#fafafa" stroke="#cccccc"/>"##,
+        w - left - 20.0,
+        h - top - bottom
+    );
+    for (v, y) in ticks {
+        let _ = write!(
+            s,
+            r##"<text x="{}" y="{}" font-size="11" text-anchor="end" fill="#555555">{v:.decimals$}</text>"##,
+            left - 6.0,
+            y + 4.0
+        );
+    }
+    s
+}
+
 /// One bar group of the per-scene plot: a candidate (a family's best) and its J / CVM's J on each
 /// scene group, in the order of the plot's groups (`None`: no figure there).
 #[derive(Debug, Clone)]
@@ -105,24 +133,8 @@ pub fn groups_svg(groups: &[String], bars: &[GroupBars]) -> String {
     let y = |v: f64| top + (h - top - bottom) * (hi - v) / hi;
     let cluster = (w - left - 20.0) / groups.len().max(1) as f64;
     let bar = cluster * 0.8 / bars.len().max(1) as f64;
-    let mut s = format!(
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" role="img"><title>J relative to CVM per training scene</title>"#
-    );
-    let _ = write!(
-        s,
-        r##"<rect x="{left}" y="{top}" width="{}" height="{}" fill="#fafafa" stroke="#cccccc"/>"##,
-        w - left - 20.0,
-        h - top - bottom
-    );
-    for k in 0..=4 {
-        let v = hi * k as f64 / 4.0;
-        let _ = write!(
-            s,
-            r##"<text x="{}" y="{}" font-size="11" text-anchor="end" fill="#555555">{v:.2}</text>"##,
-            left - 6.0,
-            y(v) + 4.0
-        );
-    }
+    let ticks: Vec<(f64, f64)> = (0..=4).map(|k| hi * k as f64 / 4.0).map(|v| (v, y(v))).collect();
+    let mut s = frame("J relative to CVM per training scene", (w, h, left, top, bottom), &ticks, 2);
     let _ = write!(
         s,
         r##"<line x1="{left}" x2="{}" y1="{:.1}" y2="{:.1}" stroke="#222222" stroke-dasharray="4 3"/>"##,
@@ -200,23 +212,9 @@ pub fn speed_svg(dots: &[SpeedDot]) -> String {
     let (xlo, xhi) = range(finite.iter().map(|d| d.ms_per_scene.log10()).collect(), 0.05);
     let x = |ms: f64| left + (w - left - 20.0) * (ms.log10() - xlo) / (xhi - xlo);
     let y = |v: f64| top + (h - top - bottom) * (hi - v) / (hi - lo);
-    let mut s = format!(
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" role="img"><title>Fitness against speed</title>"#
-    );
-    let _ = write!(
-        s,
-        r##"<rect x="{left}" y="{top}" width="{}" height="{}" fill="#fafafa" stroke="#cccccc"/>"##,
-        w - left - 20.0,
-        h - top - bottom
-    );
+    let ticks: Vec<(f64, f64)> = (0..=4).map(|k| lo + (hi - lo) * k as f64 / 4.0).map(|v| (v, y(v))).collect();
+    let mut s = frame("Fitness against speed", (w, h, left, top, bottom), &ticks, 3);
     for k in 0..=4 {
-        let v = lo + (hi - lo) * k as f64 / 4.0;
-        let _ = write!(
-            s,
-            r##"<text x="{}" y="{}" font-size="11" text-anchor="end" fill="#555555">{v:.3}</text>"##,
-            left - 6.0,
-            y(v) + 4.0
-        );
         let ms = 10f64.powf(xlo + (xhi - xlo) * k as f64 / 4.0);
         let _ = write!(
             s,
@@ -288,24 +286,8 @@ pub fn convergence_svg(points: &[Point]) -> String {
     let n = points.len().max(2) as f64;
     let x = |i: usize| left + (w - left - 20.0) * i as f64 / (n - 1.0);
     let y = |v: f64| top + (h - top - bottom) * (hi - v) / (hi - lo);
-    let mut s = format!(
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" role="img"><title>Convergence of J</title>"#
-    );
-    let _ = write!(
-        s,
-        r##"<rect x="{left}" y="{top}" width="{}" height="{}" fill="#fafafa" stroke="#cccccc"/>"##,
-        w - left - 20.0,
-        h - top - bottom
-    );
-    for k in 0..=4 {
-        let v = lo + (hi - lo) * k as f64 / 4.0;
-        let _ = write!(
-            s,
-            r##"<text x="{}" y="{}" font-size="11" text-anchor="end" fill="#555555">{v:.3}</text>"##,
-            left - 6.0,
-            y(v) + 4.0
-        );
-    }
+    let ticks: Vec<(f64, f64)> = (0..=4).map(|k| lo + (hi - lo) * k as f64 / 4.0).map(|v| (v, y(v))).collect();
+    let mut s = frame("Convergence of J", (w, h, left, top, bottom), &ticks, 3);
     let _ = write!(
         s,
         r##"<text x="{}" y="{}" font-size="12" text-anchor="middle" fill="#333333">candidates in evaluation order</text>"##,

@@ -25,6 +25,22 @@ fn j(value: Option<f64>) -> String {
     value.map_or("-".into(), |v| format!("{v:.4}"))
 }
 
+/// The best by the run's fitness of each candidate family (seed, init, crossover, mutation) that has
+/// figures per group.
+fn family_bests<'a>(s: &RunSummary, candidates: &[&'a CandidateRecord]) -> Vec<(Origin, &'a CandidateRecord)> {
+    [Origin::Seed, Origin::Init, Origin::Crossover, Origin::Mutation]
+        .into_iter()
+        .filter_map(|origin| {
+            candidates
+                .iter()
+                .copied()
+                .filter(|c| c.origin == origin && !c.groups.is_empty())
+                .min_by(|a, b| a.fitness_value(s.fitness).total_cmp(&b.fitness_value(s.fitness)))
+                .map(|c| (origin, c))
+        })
+        .collect()
+}
+
 /// Every scored candidate's J per training scene group, best fitness first.
 fn every_candidate_section(s: &RunSummary, candidates: &[&CandidateRecord]) -> Option<Section> {
     if s.reference_groups.is_empty() {
@@ -71,16 +87,13 @@ fn group_bars(s: &RunSummary, candidates: &[&CandidateRecord]) -> Vec<GroupBars>
             })
             .collect()
     };
-    let mut bars = Vec::new();
-    for origin in [Origin::Seed, Origin::Init, Origin::Crossover, Origin::Mutation] {
-        let best = candidates
-            .iter()
-            .filter(|c| c.origin == origin && !c.groups.is_empty())
-            .min_by(|a, b| a.fitness_value(s.fitness).total_cmp(&b.fitness_value(s.fitness)));
-        if let Some(c) = best {
-            bars.push(GroupBars { label: format!("{} ({})", origin_name(origin), c.id), ratios: ratios(&c.groups) });
-        }
-    }
+    let mut bars: Vec<GroupBars> = family_bests(s, candidates)
+        .into_iter()
+        .map(|(origin, c)| GroupBars {
+            label: format!("{} ({})", origin_name(origin), c.id),
+            ratios: ratios(&c.groups),
+        })
+        .collect();
     if !s.best_groups.is_empty() {
         bars.push(GroupBars { label: format!("final best ({})", s.best_id), ratios: ratios(&s.best_groups) });
     }
@@ -181,14 +194,8 @@ fn groups_section(s: &RunSummary, candidates: &[&CandidateRecord]) -> Option<Sec
         std::iter::once(label).chain(names.iter().map(|n| cell(groups, n))).collect()
     };
     let mut rows = vec![row("CVM (reference)".into(), &s.reference_groups)];
-    for origin in [Origin::Seed, Origin::Init, Origin::Crossover, Origin::Mutation] {
-        let best = candidates
-            .iter()
-            .filter(|c| c.origin == origin && !c.groups.is_empty())
-            .min_by(|a, b| a.fitness_value(s.fitness).total_cmp(&b.fitness_value(s.fitness)));
-        if let Some(c) = best {
-            rows.push(row(format!("best {}: {}", origin_name(origin), c.id), &c.groups));
-        }
+    for (origin, c) in family_bests(s, candidates) {
+        rows.push(row(format!("best {}: {}", origin_name(origin), c.id), &c.groups));
     }
     if !s.best_groups.is_empty() {
         rows.push(row(format!("final best: {}", s.best_id), &s.best_groups));
