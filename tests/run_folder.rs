@@ -359,14 +359,16 @@ fn resuming_a_completed_run_changes_nothing_and_restores_lost_files() {
 /// `summary.json` without what differs between runs by nature: the folder and the times.
 fn comparable(run: &Path) -> String {
     let text = std::fs::read_to_string(run.join("summary.json")).unwrap();
-    text.lines()
-        .filter(|l| !l.contains("\"run_dir\"") && !l.contains("\"wall_seconds\""))
-        .collect::<Vec<_>>()
-        .join("\n")
+    let mut s: serde_json::Value = serde_json::from_str(&text).unwrap();
+    // The times, and what is computed from measured speeds (the fitness-speed front), differ by run.
+    for key in ["run_dir", "wall_seconds", "front", "fastest_within_5pct"] {
+        assert!(s.as_object_mut().unwrap().remove(key).is_some(), "summary.json has no {key}");
+    }
+    serde_json::to_string_pretty(&s).unwrap()
 }
 
-/// Issue 16, 7: three uninterrupted runs of one seed with the built-in mock give the same summary,
-/// byte for byte (but the times and folder), and the same code.
+/// Issue 16, 7: three uninterrupted runs of one seed with the built-in mock give the same summary
+/// (but the times, the folder and the speed front, which are measurements), and the same code.
 #[test]
 fn three_runs_of_one_seed_give_identical_summaries() {
     let tmp = tempfile::tempdir().unwrap();
