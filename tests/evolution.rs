@@ -133,8 +133,10 @@ fn twenty_percent_injected_faults_still_complete_the_budget() {
 fn every_fault_type_is_survived_and_counted() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("runs");
+    // The faults are drawn from the requests (the mock is a pure function of them): rates high enough
+    // that each kind is met in ~60 calls whatever the prompts' wording (p(no oversize) = 0.88^60 < 0.1%).
     let faults = "latency_ms = 5\nretry_after_s = 0\nrate_429 = 0.06\nrate_500 = 0.06\nrate_slow = 0.03\nslow_ms = 2500\n\
-                  rate_malformed = 0.06\nrate_reset = 0.06\nrate_empty_choices = 0.06\nrate_oversize = 0.06\nrate_no_code = 0.05";
+                  rate_malformed = 0.06\nrate_reset = 0.06\nrate_empty_choices = 0.06\nrate_oversize = 0.12\nrate_no_code = 0.05";
     let cfg = quickstart(
         tmp.path(),
         &[("latency_ms = 50", faults), ("max_concurrency = 8", "max_concurrency = 8\nrequest_timeout_s = 1.0")],

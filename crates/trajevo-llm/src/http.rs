@@ -170,6 +170,11 @@ impl Http {
         response: &mut reqwest::Response,
         deadline: Instant,
     ) -> Result<Vec<u8>, AttemptError> {
+        // A body declared over the limit is refused before a byte of it is read (a slow link would
+        // otherwise make it a timeout).
+        if let Some(declared) = response.content_length() {
+            self.check_size(usize::try_from(declared).unwrap_or(usize::MAX))?;
+        }
         let mut bytes = Vec::new();
         while let Some(chunk) = self.chunk(response, deadline).await? {
             self.check_size(bytes.len() + chunk.len())?;
