@@ -24,9 +24,27 @@ fn report_export_and_time_on_a_mock_run() {
     let doc = roxmltree::Document::parse_with_options(&html, options)
         .unwrap_or_else(|e| panic!("report.html is not well-formed: {e}"));
     let svgs: Vec<_> = doc.descendants().filter(|n| n.has_tag_name(("http://www.w3.org/2000/svg", "svg"))).collect();
-    assert_eq!(svgs.len(), 2 + 6, "convergence, histogram and six example scenes");
+    assert_eq!(
+        svgs.len(),
+        4 + 6,
+        "per-scene bars, fitness against speed, convergence, histogram and six example scenes"
+    );
     assert!(!html.contains("<script") && !html.contains("src=\"http"), "the report needs no network");
-    let circles = svgs[0].descendants().filter(|n| n.has_tag_name(("http://www.w3.org/2000/svg", "circle"))).count();
+    let titled = |t: &str| {
+        *svgs
+            .iter()
+            .find(|s| {
+                s.children().any(|c| c.has_tag_name(("http://www.w3.org/2000/svg", "title")) && c.text() == Some(t))
+            })
+            .unwrap_or_else(|| panic!("no plot titled {t:?}"))
+    };
+    let convergence = titled("Convergence of J");
+    let speed = titled("Fitness against speed");
+    let dots = speed.descendants().filter(|n| n.has_tag_name(("http://www.w3.org/2000/svg", "circle"))).count();
+    assert!(dots >= 39, "one dot per scored candidate (and rings): {dots}");
+    titled("J relative to CVM per training scene");
+    let circles =
+        convergence.descendants().filter(|n| n.has_tag_name(("http://www.w3.org/2000/svg", "circle"))).count();
     assert!(circles >= 39, "one point per candidate: {circles}");
     for needle in [
         "Held-out test split",
