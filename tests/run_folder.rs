@@ -143,7 +143,7 @@ fn resume_refuses_a_changed_config_or_data_and_allows_it_when_asked() {
 
     // The same benchmark files elsewhere, then with one training file missing, then one changed.
     let data = tmp.path().join("data");
-    for part in ["train", "test"] {
+    for part in ["train", "val", "test"] {
         let from = common::data_dir().join("eth_ucy/zara1").join(part);
         let to = data.join("eth_ucy/zara1").join(part);
         std::fs::create_dir_all(&to).unwrap();
@@ -331,7 +331,11 @@ fn resuming_a_completed_run_changes_nothing_and_restores_lost_files() {
     let faults = "latency_ms = 5\nrate_429 = 0.2\nretry_after_s = 0\nrate_500 = 0.15\nrate_no_code = 0.05";
     let dir = completed_run(
         tmp.path(),
-        &[("latency_ms = 50", faults), ("max_concurrency = 8", "max_concurrency = 8\nmax_retries = 1")],
+        // Failed calls wanted, but not the stop after several in a row (its own test is elsewhere).
+        &[
+            ("latency_ms = 50", faults),
+            ("max_concurrency = 8", "max_concurrency = 8\nmax_retries = 1\nmax_failed_calls_in_row = 1000"),
+        ],
     );
     let s = summary(&dir);
     assert!(s["retries"].as_u64().unwrap() > 0 && s["llm_failed_calls"].as_u64().unwrap() > 0, "{s}");
