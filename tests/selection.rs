@@ -247,7 +247,7 @@ fn front_by_hand(events: &[Value]) -> Vec<(String, f64, f64)> {
 #[test]
 fn a_pareto_run_selects_by_the_speed_front_and_the_report_and_export_show_it() {
     let tmp = tempfile::tempdir().unwrap();
-    let run = mock_run(tmp.path(), &[("validation_top = 5 ", "objective = \"pareto\"\nvalidation_top = 5 ")]);
+    let run = mock_run(tmp.path(), &[("objective = \"j\"  ", "objective = \"pareto\"")]);
     let events = journal(&run);
     let s = summary(&run);
     assert_eq!(s["status"], "completed");
