@@ -19,8 +19,11 @@ if [ $# -eq 0 ]; then
 fi
 for h in "$@"; do [ -f "$h" ] || { echo "latency: no heuristic at $h (set TRAJEVO_RECORDED)" >&2; exit 1; }; done
 scripts/bootstrap
-cargo build --release --quiet --bin trajevo-rs
-bin=target/release/trajevo-rs
+# BIN: a release binary built beforehand (e.g. copied aside while the checkout changes).
+if [ -z "${BIN:-}" ]; then
+  cargo build --release --quiet --bin trajevo-rs
+fi
+bin=${BIN:-target/release/trajevo-rs}
 py=.venv/bin/python
 export TRAJEVO_DATA=$data
 
