@@ -121,6 +121,59 @@ pub struct EvaluatorConfig {
     /// the population it joins. It is journaled as `early_stopped` and never becomes an elite.
     pub early_stop_scenes: Option<usize>,
     pub early_stop_factor: f64,
+    /// Where candidates run: `local` (worker processes on this machine, the default) or `ray` (each
+    /// evaluation a Ray task that runs this binary's sandboxed worker on some node). Written out only
+    /// when not local, so configs and run folders made before backends existed read the same.
+    #[serde(skip_serializing_if = "Backend::is_local")]
+    pub backend: Backend,
+    /// `[evaluator.ray]`: the cluster, for `backend = "ray"`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ray: Option<RayConfig>,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    #[default]
+    Local,
+    Ray,
+}
+
+impl Backend {
+    pub fn is_local(&self) -> bool {
+        *self == Backend::Local
+    }
+}
+
+/// `[evaluator.ray]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RayConfig {
+    /// "auto" (the cluster this machine joined), a head's `host:port`, or a `ray://host:port` client
+    /// address (needs `ray[client]` in the venv).
+    pub address: String,
+    /// CPUs Ray reserves per evaluation task.
+    pub cpus_per_task: f64,
+    /// Evaluations in flight at once; default: the cluster's CPUs / cpus_per_task, read when it connects.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_in_flight: Option<usize>,
+    /// Times Ray reruns a task lost with its node or worker process.
+    pub max_retries: u32,
+    /// The trajevo-rs binary on the nodes; default: this binary's own path (the same checkout on every node).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub binary: Option<PathBuf>,
+}
+
+impl Default for RayConfig {
+    fn default() -> Self {
+        RayConfig {
+            address: defaults::RAY_ADDRESS.into(),
+            cpus_per_task: defaults::RAY_CPUS_PER_TASK,
+            max_in_flight: None,
+            max_retries: defaults::RAY_MAX_RETRIES,
+            binary: None,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -269,6 +322,8 @@ impl Default for EvaluatorConfig {
             cache_dir: None,
             early_stop_scenes: None,
             early_stop_factor: 2.0,
+            backend: Backend::Local,
+            ray: None,
         }
     }
 }
@@ -415,6 +470,34 @@ impl ConfigFile {
                 format!("must be at least 256 (numpy alone needs about that), not {}", v.memory_mb),
             );
         }
+        if let Some(r) = &v.ray {
+            let address = r.address.trim();
+            let host_port = |a: &str| {
+                a.rsplit_once(':')
+                    .is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok_and(|p| p > 0))
+            };
+            let valid = address == "auto"
+                || address.strip_prefix("ray://").is_some_and(host_port)
+                || (!address.contains("://") && host_port(address));
+            if !valid {
+                return bad(
+                    "evaluator.ray.address",
+                    format!("must be \"auto\", a head's host:port or ray://host:port, not {:?}", r.address),
+                );
+            }
+            if !(r.cpus_per_task.is_finite() && r.cpus_per_task > 0.0) {
+                return bad(
+                    "evaluator.ray.cpus_per_task",
+                    format!("must be a positive number, not {}", r.cpus_per_task),
+                );
+            }
+            if r.max_in_flight == Some(0) {
+                return bad(
+                    "evaluator.ray.max_in_flight",
+                    "must be at least 1 (or left out: the cluster's CPUs)".into(),
+                );
+            }
+        }
         let l = &self.llm;
         if matches!(l.provider, Provider::Openai | Provider::Anthropic) {
             if !(l.base_url.starts_with("http://") || l.base_url.starts_with("https://")) {
@@ -508,6 +591,11 @@ impl EvaluatorConfig {
     /// `timeout_s` overrides: see [`EvaluatorConfig::timeout_s`]).
     pub fn time_budget(&self) -> trajevo_types::TimeBudget {
         trajevo_types::TimeBudget::from_secs(self.time_ms_per_scene / 1000.0, self.time_floor_s, self.time_cap_s)
+    }
+
+    /// `[evaluator.ray]`, its defaults where the section is absent.
+    pub fn ray_or_default(&self) -> RayConfig {
+        self.ray.clone().unwrap_or_default()
     }
 }
 
@@ -635,6 +723,35 @@ mod tests {
         assert_eq!((c.evolution.pop_size, c.evolution.init_pop_size, c.mutants()), (10, 8, 5));
         assert_eq!((c.run.budget, c.evaluator.rng_seed, c.llm.temperature), (50, 3, 1.0));
         assert_eq!(c.data.fitness_part, Part::Train);
+    }
+
+    #[test]
+    fn ray_backend_keys_are_checked_and_local_stays_unwritten() {
+        let c = parse("[run]\nsplit = \"eth\"\n").unwrap();
+        assert_eq!(c.evaluator.backend, Backend::Local);
+        assert!(!c.to_toml().contains("backend") && !c.to_toml().contains("[evaluator.ray]"), "{}", c.to_toml());
+        let text = "[run]\nsplit = \"eth\"\n[evaluator]\nbackend = \"ray\"\n[evaluator.ray]\naddress = \"127.0.0.1:6379\"\nmax_in_flight = 4\n";
+        let c = parse(text).unwrap();
+        assert_eq!(c.evaluator.backend, Backend::Ray);
+        let ray = c.evaluator.ray_or_default();
+        assert_eq!((ray.address.as_str(), ray.max_in_flight, ray.cpus_per_task), ("127.0.0.1:6379", Some(4), 1.0));
+        // A resolved config written out reads back the same.
+        assert_eq!(Config::parse(&c.to_toml(), Path::new("c.toml")).unwrap(), c);
+        for (value, key) in [
+            ("address = \"http://h:1\"", "evaluator.ray.address"),
+            ("address = \"headnode\"", "evaluator.ray.address"),
+            ("address = \"ray://h:99999\"", "evaluator.ray.address"),
+            ("cpus_per_task = 0", "evaluator.ray.cpus_per_task"),
+            ("max_in_flight = 0", "evaluator.ray.max_in_flight"),
+        ] {
+            let text = format!("[run]\nsplit = \"eth\"\n[evaluator]\nbackend = \"ray\"\n[evaluator.ray]\n{value}\n");
+            match parse(&text).unwrap_err() {
+                ConfigError::Invalid { key: k, line, .. } => assert_eq!((k.as_str(), line), (key, Some(6)), "{value}"),
+                other => panic!("{value}: {other:?}"),
+            }
+        }
+        assert!(parse("[run]\nsplit = \"eth\"\n[evaluator]\nbackend = \"slurm\"\n").is_err());
+        assert!(parse("[run]\nsplit = \"eth\"\n[evaluator.ray]\nadress = \"auto\"\n").is_err());
     }
 
     #[test]

@@ -27,3 +27,11 @@ pub const ENTRY: &str = "predict_trajectory";
 pub const MAX_CAPTURE_BYTES: usize = 64 << 10;
 /// A candidate's stdout/stderr past this kills it (`output_limit`), bytes.
 pub const MAX_OUTPUT_BYTES: u64 = 8 << 20;
+/// The Ray cluster a `backend = "ray"` evaluator joins (`evaluator.ray.address`): "auto" finds the
+/// cluster this machine belongs to (`ray start` ran here, or `RAY_ADDRESS`).
+pub const RAY_ADDRESS: &str = "auto";
+/// CPUs Ray reserves for each evaluation task (`evaluator.ray.cpus_per_task`): a candidate runs on one
+/// core, as locally.
+pub const RAY_CPUS_PER_TASK: f64 = 1.0;
+/// Times Ray reruns a task whose node or worker process died (`evaluator.ray.max_retries`).
+pub const RAY_MAX_RETRIES: u32 = 3;
