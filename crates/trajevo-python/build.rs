@@ -22,6 +22,9 @@ fn main() {
     let home = ask("import sys; print(sys.base_prefix)");
     println!("cargo:rustc-env=TRAJEVO_BUILD_SITE_PACKAGES={site}");
     println!("cargo:rustc-env=TRAJEVO_BUILD_PYTHONHOME={home}");
+    // The venv's interpreter itself: the Ray bridge (python/trajevo_ray_bridge.py) runs in it.
+    let exe = config.executable().map(|e| e.to_string()).unwrap_or_default();
+    println!("cargo:rustc-env=TRAJEVO_BUILD_PYTHON={exe}");
     println!("cargo:rerun-if-env-changed=PYO3_PYTHON");
     println!("cargo:rerun-if-changed=../../python/trajevo_runner.py");
 }

@@ -47,6 +47,12 @@ pub fn main() -> ExitCode {
     if std::env::args_os().nth(1).is_some_and(|a| a == "__worker") {
         trajevo_python::worker_main();
     }
+    // A Ray task on a node (see trajevo-ray): one evaluation through the local sandboxed worker.
+    match std::env::args_os().nth(1) {
+        Some(a) if a == "__ray-task" => trajevo_ray::task_main(),
+        Some(a) if a == "__ray-probe" => trajevo_ray::probe_main(),
+        _ => {}
+    }
     let cli = Cli::parse();
     let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
         Ok(rt) => rt,

@@ -159,6 +159,11 @@ impl ObsBatch {
         ObsBatch { origins: Some(origins), ..ObsBatch::new(agents, obs) }
     }
 
+    /// Which batch this is (a worker, or a cluster's object store, holds each one once).
+    pub fn id(&self) -> u64 {
+        self.id
+    }
+
     pub fn total_agents(&self) -> usize {
         self.agents.iter().map(|&a| a as usize).sum()
     }

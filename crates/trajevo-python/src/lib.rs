@@ -28,6 +28,10 @@ pub use sandbox::{Protections, probe};
 pub use trajevo_types::TimeBudget;
 pub use worker::worker_main;
 
+/// The Python this crate was built against (the project's `.venv`): where out-of-process Python
+/// helpers, such as the Ray bridge, run.
+pub const BUILD_PYTHON: &str = env!("TRAJEVO_BUILD_PYTHON");
+
 mod child;
 mod executor;
 mod failure;

@@ -297,9 +297,7 @@ async fn execute(
         }
     };
     let ev = &config.evaluator;
-    let workers = ev.workers.unwrap_or_else(super::cores);
-    let mut evaluator =
-        super::build_evaluator(workers, super::TimeLimit::of_config(ev), ev.memory_mb, ev.rng_seed, ev.metric)?;
+    let mut evaluator = super::backend_evaluator(ev).await?;
     if ev.cache {
         let dir = ev.cache_dir.clone().unwrap_or_else(|| config.run.output_dir.join("cache"));
         let cache = trajevo_eval::EvalCache::new(&dir, evaluator.limits())

@@ -147,6 +147,51 @@ pub(crate) fn test_evaluator(seed: u32, metric: trajevo_metrics::MetricMode) -> 
     build_evaluator(cores(), TimeLimit::Budget(TimeBudget::default()), memory_mb, seed, metric)
 }
 
+/// The run's evaluator on `[evaluator] backend`: local workers, or Ray tasks (connected and every node
+/// checked now; a cluster that cannot run candidates is a usage error, exit 2).
+pub(crate) async fn backend_evaluator(
+    ev: &trajevo_config::EvaluatorConfig,
+) -> anyhow::Result<Evaluator<trajevo_ray::AnyExecutor>> {
+    let time = TimeLimit::of_config(ev);
+    let limits = time.apply(Limits { memory_bytes: ev.memory_mb << 20, seed: ev.rng_seed, ..Limits::default() });
+    let executor = match ev.backend {
+        trajevo_config::Backend::Local => {
+            let program = std::env::current_exe().context("cannot locate the trajevo-rs binary to start workers")?;
+            let mut config = ExecutorConfig::new(program);
+            config.workers = ev.workers.unwrap_or_else(cores).max(1);
+            trajevo_ray::AnyExecutor::Local(ForkServer::new(config))
+        }
+        trajevo_config::Backend::Ray => {
+            let ray = ray_executor(&ev.ray_or_default()).await?;
+            let c = ray.cluster();
+            eprintln!(
+                "Ray {}: {} node(s), {} CPUs; {} evaluation(s) in flight",
+                c.ray_version,
+                c.nodes.len(),
+                c.cpus,
+                trajevo_python::CandidateExecutor::workers(&ray)
+            );
+            trajevo_ray::AnyExecutor::Ray(ray)
+        }
+    };
+    Ok(Evaluator::new(executor, limits, ev.metric))
+}
+
+/// Connects to the cluster of `[evaluator.ray]`.
+pub(crate) async fn ray_executor(r: &trajevo_config::RayConfig) -> anyhow::Result<trajevo_ray::RayExecutor> {
+    let binary = match &r.binary {
+        Some(b) => b.clone(),
+        None => std::env::current_exe().context("cannot locate the trajevo-rs binary for the Ray nodes")?,
+    };
+    let options = trajevo_ray::RayOptions {
+        cpus_per_task: r.cpus_per_task,
+        max_in_flight: r.max_in_flight,
+        max_retries: r.max_retries,
+        ..trajevo_ray::RayOptions::new(r.address.clone(), binary)
+    };
+    trajevo_ray::RayExecutor::connect(&options).await.map_err(|e| usage(e.to_string()))
+}
+
 /// An evaluator whose workers are this very binary, started as `__worker`.
 pub(crate) fn build_evaluator(
     workers: usize,

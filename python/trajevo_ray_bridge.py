@@ -1,0 +1,232 @@
+"""The Ray bridge of trajevo-rs: the orchestrator (Rust) starts it from the project's venv when
+`[evaluator] backend = "ray"`, and talks to it over stdin/stdout in the line protocol of
+docs/ray.md. It submits each evaluation as a Ray task and streams the results back, in the order
+they finish.
+
+A task never runs a candidate itself: it runs the project's own binary on its node
+(`trajevo-rs __ray-task`), which evaluates the job through the same sandboxed worker as the local
+backend and prints the outcome and the predictions. The futures never leave the orchestrator.
+
+Only this file imports ray; the local backend never starts it.
+"""
+
+import json
+import os
+import sys
+import threading
+
+# The protocol owns stdout: anything else that prints (Ray, a library) goes to stderr.
+_PROTOCOL = os.fdopen(os.dup(1), "wb", buffering=0)
+os.dup2(2, 1)
+sys.stdout = sys.stderr
+
+_write_lock = threading.Lock()
+
+
+def send(message, payload=b""):
+    if payload:
+        message = dict(message, bytes=len(payload))
+    line = json.dumps(message, separators=(",", ":")).encode() + b"\n"
+    with _write_lock:
+        _PROTOCOL.write(line + payload)
+
+
+def fatal(kind, message):
+    send({"op": "error", "kind": kind, "message": message})
+    sys.exit(2)
+
+
+def read_exact(stream, n):
+    data = stream.read(n)
+    if data is None or len(data) != n:
+        raise EOFError("the orchestrator closed the bridge's input")
+    return data
+
+
+# What a task runs on its node: defined here, shipped to the nodes by value (nothing of this file
+# needs to be installed there).
+def evaluate_on_node(binary, env, job_line, batch):
+    import os
+    import socket
+    import subprocess
+
+    if not (os.path.isfile(binary) and os.access(binary, os.X_OK)):
+        return ("binary_missing", f"{binary} is not an executable file on node {socket.gethostname()}")
+    proc = subprocess.run([binary, "__ray-task"], input=job_line + batch, capture_output=True, env=env)
+    if proc.returncode != 0:
+        tail = proc.stderr.decode(errors="replace")[-2000:].strip()
+        return ("task", f"{binary} __ray-task on {socket.gethostname()} exited with {proc.returncode}: {tail}")
+    return ("ok", proc.stdout)
+
+
+def probe_node(binary, env):
+    import os
+    import socket
+    import subprocess
+
+    host = socket.gethostname()
+    if not (os.path.isfile(binary) and os.access(binary, os.X_OK)):
+        return {"host": host, "error": f"{binary} is not an executable file on node {host}", "missing": True}
+    try:
+        proc = subprocess.run([binary, "__ray-probe"], capture_output=True, env=env, timeout=120)
+    except subprocess.TimeoutExpired:
+        return {"host": host, "error": f"{binary} __ray-probe did not answer within 120 s on {host}"}
+    if proc.returncode != 0:
+        tail = proc.stderr.decode(errors="replace")[-2000:].strip()
+        return {"host": host, "error": f"{binary} __ray-probe exited with {proc.returncode} on {host}: {tail}"}
+    return {"host": host, "worker": json.loads(proc.stdout)}
+
+
+class Bridge:
+    def __init__(self, ray, hello):
+        self.ray = ray
+        self.binary = hello["binary"]
+        self.env = hello["env"]
+        self.options = {
+            "num_cpus": hello["cpus_per_task"],
+            "max_retries": hello["max_retries"],
+            # A candidate's failure is an answer, not an exception; only lost workers and nodes retry.
+            "retry_exceptions": False,
+        }
+        self.evaluate = ray.remote(evaluate_on_node)
+        self.batches = {}
+        self.lock = threading.Condition()
+        self.pending = {}  # ObjectRef -> run id
+        self.by_id = {}  # run id -> ObjectRef
+
+    def nodes(self):
+        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+        probe = self.ray.remote(probe_node)
+        alive = [n for n in self.ray.nodes() if n.get("Alive")]
+        refs = [
+            probe.options(
+                num_cpus=0, scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False)
+            ).remote(self.binary, self.env)
+            for n in alive
+        ]
+        out = []
+        for n, report in zip(alive, self.ray.get(refs)):
+            out.append(
+                dict(
+                    report,
+                    node=n["NodeID"],
+                    address=n.get("NodeManagerAddress", ""),
+                    cpus=n.get("Resources", {}).get("CPU", 0),
+                )
+            )
+        return out
+
+    def submit(self, run_id, batch, job):
+        line = json.dumps(job, separators=(",", ":")).encode() + b"\n"
+        ref = self.evaluate.options(**self.options).remote(self.binary, self.env, line, self.batches[batch])
+        with self.lock:
+            self.pending[ref] = run_id
+            self.by_id[run_id] = ref
+            self.lock.notify()
+
+    def cancel(self, run_id):
+        with self.lock:
+            ref = self.by_id.get(run_id)
+        if ref is not None:
+            # force: the Ray worker is killed, and the node's trajevo-rs with it (it watches its parent).
+            self.ray.cancel(ref, force=True)
+
+    def cancel_all(self):
+        with self.lock:
+            refs = list(self.pending)
+        for ref in refs:
+            try:
+                self.ray.cancel(ref, force=True)
+            except Exception:
+                pass
+
+    def results(self):
+        ray = self.ray
+        while True:
+            with self.lock:
+                while not self.pending:
+                    self.lock.wait()
+                refs = list(self.pending)
+            ready, _ = ray.wait(refs, num_returns=1, timeout=0.5)
+            for ref in ready:
+                with self.lock:
+                    run_id = self.pending.pop(ref)
+                    self.by_id.pop(run_id, None)
+                try:
+                    status, payload = ray.get(ref)
+                except ray.exceptions.TaskCancelledError:
+                    send({"op": "failed", "id": run_id, "kind": "cancelled", "message": "cancelled"})
+                    continue
+                except Exception as e:  # lost beyond its retries, or the cluster went away
+                    message = f"the Ray task failed after its retries: {type(e).__name__}: {e}"
+                    send({"op": "failed", "id": run_id, "kind": "task", "message": message[:4000]})
+                    continue
+                if status == "ok":
+                    send({"op": "done", "id": run_id}, payload)
+                else:
+                    send({"op": "failed", "id": run_id, "kind": status, "message": payload})
+
+
+def main():
+    stdin = sys.stdin.buffer
+    hello = json.loads(stdin.readline())
+    try:
+        import ray
+    except ImportError as e:
+        fatal(
+            "ray_missing",
+            f"ray is not installed in {sys.executable} ({e}): run `TRAJEVO_EXTRAS=ray scripts/bootstrap`, "
+            "or use [evaluator] backend = \"local\"",
+        )
+    address = hello["address"]
+    try:
+        ray.init(address=address, logging_level="ERROR", log_to_driver=False, configure_logging=False)
+    except Exception as e:
+        fatal(
+            "address",
+            f"cannot connect to the Ray cluster at evaluator.ray.address = {address!r}: {type(e).__name__}: {e}"
+            " (start one with `ray start --head`, or give the head's host:port)",
+        )
+    bridge = Bridge(ray, hello)
+    nodes = bridge.nodes()
+    missing = [n for n in nodes if n.get("missing")]
+    if missing:
+        fatal(
+            "binary_missing",
+            "; ".join(n["error"] for n in missing)
+            + ": every node needs the trajevo-rs binary at that path (set evaluator.ray.binary)",
+        )
+    broken = [n for n in nodes if n.get("error")]
+    if broken:
+        fatal("node", "; ".join(n["error"] for n in broken))
+    cpus = ray.cluster_resources().get("CPU", 0)
+    send({"op": "ready", "ray_version": ray.__version__, "cpus": cpus, "nodes": nodes})
+    threading.Thread(target=bridge.results, daemon=True).start()
+    try:
+        while True:
+            line = stdin.readline()
+            if not line:
+                break
+            message = json.loads(line)
+            op = message["op"]
+            if op == "put":
+                data = read_exact(stdin, message["bytes"])
+                bridge.batches[message["batch"]] = ray.put(data)
+            elif op == "run":
+                bridge.submit(message["id"], message["batch"], message["job"])
+            elif op == "cancel":
+                bridge.cancel(message["id"])
+            elif op == "forget":
+                bridge.batches.pop(message["batch"], None)
+            else:
+                raise ValueError(f"unknown op {op!r}")
+    except EOFError:
+        pass
+    # The orchestrator is gone (or done): nothing of it may go on running on the cluster.
+    bridge.cancel_all()
+    os._exit(0)
+
+
+if __name__ == "__main__":
+    main()
