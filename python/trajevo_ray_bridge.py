@@ -22,6 +22,10 @@ sys.stdout = sys.stderr
 
 _write_lock = threading.Lock()
 
+# A head's port must accept within this; ray.init must finish within that.
+CONNECT_TIMEOUT_S = 5
+INIT_TIMEOUT_S = 120
+
 
 def send(message, payload=b""):
     if payload:
@@ -171,6 +175,12 @@ class Bridge:
 def main():
     stdin = sys.stdin.buffer
     hello = json.loads(stdin.readline())
+    address = hello["address"]
+    host = address.removeprefix("ray://").rsplit(":", 1)[0]
+    if host in ("127.0.0.1", "localhost", "::1", "[::1]"):
+        # A head on loopback is a one-machine cluster: keep this driver on loopback too (Ray would
+        # otherwise advertise the machine's outside address).
+        os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     try:
         import ray
     except ImportError as e:
@@ -179,15 +189,36 @@ def main():
             f"ray is not installed in {sys.executable} ({e}): run `TRAJEVO_EXTRAS=ray scripts/bootstrap`, "
             "or use [evaluator] backend = \"local\"",
         )
-    address = hello["address"]
-    try:
-        ray.init(address=address, logging_level="ERROR", log_to_driver=False, configure_logging=False)
-    except Exception as e:
+    hint = " (start one with `ray start --head`, or give the head's host:port)"
+    if address != "auto":
+        # Ray retries a dead address for minutes: a port nobody listens on is said at once.
+        import socket
+
+        port = int(address.rsplit(":", 1)[1])
+        try:
+            socket.create_connection((host.strip("[]"), port), timeout=CONNECT_TIMEOUT_S).close()
+        except OSError as e:
+            fatal("address", f"no Ray head answers at evaluator.ray.address = {address!r}: {e}{hint}")
+    outcome = {}
+
+    def init():
+        try:
+            ray.init(address=address, logging_level="ERROR", log_to_driver=False, configure_logging=False)
+            outcome["ok"] = True
+        except BaseException as e:
+            outcome["error"] = e
+
+    connecting = threading.Thread(target=init, daemon=True)
+    connecting.start()
+    connecting.join(INIT_TIMEOUT_S)
+    if "error" in outcome:
+        e = outcome["error"]
         fatal(
             "address",
-            f"cannot connect to the Ray cluster at evaluator.ray.address = {address!r}: {type(e).__name__}: {e}"
-            " (start one with `ray start --head`, or give the head's host:port)",
+            f"cannot connect to the Ray cluster at evaluator.ray.address = {address!r}: {type(e).__name__}: {e}{hint}",
         )
+    if "ok" not in outcome:
+        fatal("address", f"the Ray cluster at evaluator.ray.address = {address!r} did not answer within {INIT_TIMEOUT_S} s")
     bridge = Bridge(ray, hello)
     nodes = bridge.nodes()
     missing = [n for n in nodes if n.get("missing")]

@@ -134,9 +134,18 @@ impl RayExecutor {
     /// Starts the bridge, connects to the cluster and checks that every node can run candidates
     /// (the binary there starts a sandboxed worker).
     pub async fn connect(options: &RayOptions) -> Result<RayExecutor, RayError> {
+        // From a file of its own (a `ps` shows what it is); Python has read it once it answers.
+        static NEXT: AtomicU64 = AtomicU64::new(0);
+        let script = std::env::temp_dir().join(format!(
+            "trajevo_ray_bridge-{}-{}.py",
+            std::process::id(),
+            NEXT.fetch_add(1, Ordering::Relaxed)
+        ));
+        std::fs::write(&script, BRIDGE_SOURCE)
+            .map_err(|e| RayError::Bridge(format!("cannot write {}: {e}", script.display())))?;
+        let removed = RemoveOnDrop(script.clone());
         let mut cmd = tokio::process::Command::new(&options.python);
-        cmd.arg("-c")
-            .arg(BRIDGE_SOURCE)
+        cmd.arg(&script)
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -200,6 +209,7 @@ impl RayExecutor {
                 _ => RayError::Bridge(message),
             });
         }
+        drop(removed);
         let cluster: ClusterInfo =
             serde_json::from_value(first).map_err(|e| RayError::Bridge(format!("bad ready message {line:?}: {e}")))?;
         let in_flight = options
@@ -268,6 +278,14 @@ impl RayExecutor {
     fn bridge_error(&self, what: &str) -> ExecutorError {
         let tail = self.stderr_tail.lock().expect("tail lock");
         ExecutorError::Worker(format!("the Ray bridge {what}; its last messages: {}", tail.trim()))
+    }
+}
+
+struct RemoveOnDrop(PathBuf);
+
+impl Drop for RemoveOnDrop {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
     }
 }
 

@@ -64,9 +64,11 @@ pub(crate) async fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let seed_code = seed_code(&config)?;
     let (root, fitness, test) = targets(&config)?;
     let manifest = RunManifest::new(&config, &root, &fitness, &test, &seed_code)?;
+    // The backend too (a Ray cluster that cannot run candidates is a config error).
+    let evaluator = super::backend_evaluator(&config.evaluator).await?;
     let run_dir = RunDir::create(&config.run.output_dir, &config.run.name, &config.to_toml(), &manifest, "run")?;
     eprintln!("run folder: {}", run_dir.path.display());
-    execute(config, seed_code, fitness, test, run_dir, stops).await
+    execute(config, seed_code, fitness, test, run_dir, evaluator, stops).await
 }
 
 pub(crate) async fn resume(args: ResumeArgs) -> anyhow::Result<ExitCode> {
@@ -117,9 +119,10 @@ pub(crate) async fn resume(args: ResumeArgs) -> anyhow::Result<ExitCode> {
     for change in &changes {
         eprintln!("going on with a change (journaled): {change}");
     }
+    let evaluator = super::backend_evaluator(&config.evaluator).await?;
     let run_dir = existing.continue_run(&current, &changes, "resume")?;
     eprintln!("resuming {}", run_dir.path.display());
-    execute(config, seed_code, fitness, test, run_dir, stops).await
+    execute(config, seed_code, fitness, test, run_dir, evaluator, stops).await
 }
 
 pub(crate) async fn mock(args: MockArgs) -> anyhow::Result<ExitCode> {
@@ -242,6 +245,7 @@ async fn execute(
     fitness: EvalTarget,
     test: EvalTarget,
     run_dir: RunDir,
+    mut evaluator: trajevo_eval::Evaluator<trajevo_ray::AnyExecutor>,
     mut stops: Stops,
 ) -> anyhow::Result<ExitCode> {
     let llm_config = &config.llm;
@@ -297,7 +301,6 @@ async fn execute(
         }
     };
     let ev = &config.evaluator;
-    let mut evaluator = super::backend_evaluator(ev).await?;
     if ev.cache {
         let dir = ev.cache_dir.clone().unwrap_or_else(|| config.run.output_dir.join("cache"));
         let cache = trajevo_eval::EvalCache::new(&dir, evaluator.limits())
