@@ -443,18 +443,18 @@ impl CandidateExecutor for RayExecutor {
 /// The executor of `[evaluator] backend`: the local fork-server or a Ray cluster.
 pub enum AnyExecutor {
     Local(ForkServer),
-    Ray(RayExecutor),
+    Ray(Box<RayExecutor>),
 }
 
 pub enum AnyPredictions {
-    Local(Predictions),
+    Local(Box<Predictions>),
     Ray(RayPredictions),
 }
 
 impl AsRef<[f32]> for AnyPredictions {
     fn as_ref(&self) -> &[f32] {
         match self {
-            AnyPredictions::Local(p) => p.as_ref(),
+            AnyPredictions::Local(p) => p.as_slice(),
             AnyPredictions::Ray(p) => p.as_ref(),
         }
     }
@@ -479,7 +479,10 @@ impl CandidateExecutor for AnyExecutor {
         match self {
             AnyExecutor::Local(e) => {
                 let x = e.execute(source, batch, limits).await?;
-                Ok(Execution { outcome: x.outcome, predictions: x.predictions.map(AnyPredictions::Local) })
+                Ok(Execution {
+                    outcome: x.outcome,
+                    predictions: x.predictions.map(|p| AnyPredictions::Local(Box::new(p))),
+                })
             }
             AnyExecutor::Ray(e) => {
                 let x = e.execute(source, batch, limits).await?;

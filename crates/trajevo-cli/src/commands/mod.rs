@@ -171,7 +171,7 @@ pub(crate) async fn backend_evaluator(
                 c.cpus,
                 trajevo_python::CandidateExecutor::workers(&ray)
             );
-            trajevo_ray::AnyExecutor::Ray(ray)
+            trajevo_ray::AnyExecutor::Ray(Box::new(ray))
         }
     };
     Ok(Evaluator::new(executor, limits, ev.metric))

@@ -1,0 +1,281 @@
+//! The Ray backend (`[evaluator] backend = "ray"`, crates/trajevo-ray) against a local Ray head that
+//! each test starts on 127.0.0.1 and stops: the same decisions and summary as the local backend, a
+//! killed Ray worker retried without a repeat in the journal, no task left running after the
+//! orchestrator is SIGKILLed (and `resume` finishing that run), and one clear error with exit 2 for
+//! a bad address, a Python without ray and a binary missing on the node.
+//!
+//! Needs ray in the venv (`TRAJEVO_EXTRAS=ray scripts/bootstrap`; CI installs it): fails, never skips,
+//! without it.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+use common::{assert_nothing_repeated, journal, of_kind, quickstart, run_folder, summary};
+
+/// The venv's `ray` command.
+fn ray_command() -> PathBuf {
+    let ray = Path::new(trajevo_python::BUILD_PYTHON).parent().expect("the venv's bin folder").join("ray");
+    assert!(
+        ray.is_file(),
+        "{} not found: the Ray tests need the ray extra in the venv (run `TRAJEVO_EXTRAS=ray scripts/bootstrap`)",
+        ray.display()
+    );
+    ray
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// A Ray head of 2 CPUs on 127.0.0.1 (`ray start --head --block`), stopped by [`RayHead::stop`]:
+/// every process it started is killed by its id, and none may be left.
+struct RayHead {
+    child: Child,
+    address: String,
+    log: PathBuf,
+    _dir: tempfile::TempDir,
+}
+
+impl RayHead {
+    fn start() -> RayHead {
+        // Ray's socket paths must stay short: a folder right under /tmp.
+        let dir = tempfile::Builder::new().prefix("trr").tempdir_in("/tmp").unwrap();
+        let log = dir.path().join("head.log");
+        let port = free_port();
+        let child = Command::new(ray_command())
+            .args(["start", "--head", "--block", "--node-ip-address=127.0.0.1", "--num-cpus=2"])
+            .arg(format!("--port={port}"))
+            .arg(format!("--temp-dir={}", dir.path().join("ray").display()))
+            .args(["--include-dashboard=false", "--disable-usage-stats", "--object-store-memory=100000000"])
+            // A one-machine cluster: Ray advertises loopback, not the machine's outside address.
+            .env("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+            .stdin(Stdio::null())
+            .stdout(std::fs::File::create(&log).unwrap())
+            .stderr(std::fs::File::create(dir.path().join("head.err")).unwrap())
+            .spawn()
+            .unwrap();
+        let mut head = RayHead { child, address: format!("127.0.0.1:{port}"), log, _dir: dir };
+        let started = Instant::now();
+        loop {
+            let text = std::fs::read_to_string(&head.log).unwrap_or_default();
+            if text.contains("Ray runtime started") {
+                break;
+            }
+            let err = std::fs::read_to_string(head.log.with_file_name("head.err")).unwrap_or_default();
+            if let Some(status) = head.child.try_wait().unwrap() {
+                panic!("ray start exited ({status}):\n{text}\n{err}");
+            }
+            // Start-up takes about 5 s here; far longer means Ray cannot start on this machine.
+            assert!(started.elapsed() < Duration::from_secs(180), "the Ray head did not start:\n{text}\n{err}");
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        head
+    }
+
+    /// Every live process the head started (raylet, GCS, workers and what they run).
+    fn processes(&self) -> Vec<(u32, u32, String)> {
+        common::descendants(self.child.id())
+    }
+
+    /// The evaluations running on the cluster now: `trajevo-rs __ray-task` below the head.
+    fn tasks(&self) -> Vec<(u32, u32, String)> {
+        let program = common::worker_program().display().to_string();
+        self.processes().into_iter().filter(|p| p.2.starts_with(&format!("{program} __ray-task"))).collect()
+    }
+
+    fn stop(mut self) {
+        let mut pids: Vec<u32> = self.processes().iter().map(|p| p.0).collect();
+        pids.push(self.child.id());
+        for &pid in &pids {
+            // SAFETY: kill(2) of a process this test started (found below the head it spawned).
+            unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+        }
+        self.child.wait().unwrap();
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while pids.iter().any(|&p| common::alive(p)) && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        let left: Vec<u32> = pids.into_iter().filter(|&p| common::alive(p)).collect();
+        assert!(left.is_empty(), "Ray processes left after the head was stopped: {left:?}");
+    }
+}
+
+/// A small mock run (the quickstart on 20 scenes per file, budget 12) on `backend`.
+fn config(dir: &Path, backend: &str, ray: &str) -> PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    quickstart(
+        dir,
+        &[
+            ("budget = 30 ", "budget = 12 "),
+            ("max_scenes_per_file = 60", "max_scenes_per_file = 20"),
+            ("[evaluator]\n", &format!("[evaluator]\nbackend = \"{backend}\"\n")),
+            ("[llm]\n", &format!("[evaluator.ray]\n{ray}\n\n[llm]\n")),
+        ],
+    )
+}
+
+fn run(cfg: &Path, out: &Path) -> std::process::Output {
+    common::command(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]).output().unwrap()
+}
+
+/// What a run decided: per candidate (by id; the journal's order is the order evaluations finished)
+/// its generation, parents, code and outcome, and the summary's results.
+fn decisions(run: &Path) -> (Vec<Value>, Vec<Value>) {
+    let events = journal(run);
+    let mut candidates: Vec<Value> = of_kind(&events, "candidate")
+        .into_iter()
+        .map(|c| {
+            serde_json::json!([c["id"], c["generation"], c["parents"], c["code_hash"], c["summary"], c["failure"]])
+        })
+        .collect();
+    candidates.sort_by_key(|c| c[0].as_str().unwrap().to_string());
+    let s = summary(run);
+    let results = [
+        "status",
+        "best_id",
+        "best_objective",
+        "best_min_ade",
+        "best_min_fde",
+        "seed_objective",
+        "evaluations",
+        "generations",
+        "test_min_ade",
+        "test_min_fde",
+        "failures_by_kind",
+    ]
+    .iter()
+    .map(|k| serde_json::json!([k, s[*k]]))
+    .collect();
+    (candidates, results)
+}
+
+#[test]
+fn ray_backend_matches_local_survives_a_killed_worker_and_leaves_nothing_running() {
+    let tmp = tempfile::tempdir().unwrap();
+    let head = RayHead::start();
+    let ray = format!("address = \"{}\"", head.address);
+
+    // The reference: the same run on the local backend.
+    let out = tmp.path().join("local");
+    let o = run(&config(&tmp.path().join("l"), "local", &ray), &out);
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    let local = decisions(&run_folder(&out).unwrap());
+    assert!(local.0.len() >= 12, "{:?}", local.0);
+
+    // On Ray: the same decisions, the same figures, bit for bit.
+    let cfg = config(&tmp.path().join("r"), "ray", &ray);
+    let out = tmp.path().join("ray");
+    let o = run(&cfg, &out);
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    assert!(common::stderr(&o).contains("1 node(s), 2 CPUs"), "did it run on Ray? {}", common::stderr(&o));
+    let on_ray = run_folder(&out).unwrap();
+    assert_eq!(decisions(&on_ray), local);
+    assert_nothing_repeated(&journal(&on_ray));
+    assert!(head.tasks().is_empty(), "tasks left after the run: {:?}", head.tasks());
+
+    // A Ray worker killed while it runs an evaluation: Ray retries the task; the run completes with
+    // the same decisions and journals every candidate once.
+    let out = tmp.path().join("killed-worker");
+    let child = common::command(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let worker = wait_for(Duration::from_secs(120), || head.tasks().first().map(|t| t.1))
+        .expect("no evaluation ever ran on the cluster");
+    // SAFETY: kill(2) of a Ray worker of the head this test started.
+    assert_eq!(unsafe { libc::kill(worker as i32, libc::SIGKILL) }, 0, "the Ray worker {worker} was not there to kill");
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    let survived = run_folder(&out).unwrap();
+    assert_eq!(decisions(&survived), local);
+    assert_nothing_repeated(&journal(&survived));
+
+    // The orchestrator SIGKILLed while tasks run: its bridge and every task it submitted end.
+    let out = tmp.path().join("killed-orchestrator");
+    let mut child = common::command(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for(Duration::from_secs(120), || head.tasks().first().cloned()).expect("no evaluation ever ran");
+    let bridge = common::descendants(child.id())
+        .into_iter()
+        .find(|p| p.2.contains("trajevo_ray_bridge"))
+        .expect("the orchestrator runs its Ray bridge");
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let gone = wait_for(Duration::from_secs(60), || {
+        let running: Vec<_> = head.processes().into_iter().filter(|p| p.2.contains("evaluate_on_node")).collect();
+        (head.tasks().is_empty() && running.is_empty() && !common::alive(bridge.0)).then_some(())
+    });
+    assert!(
+        gone.is_some(),
+        "left running after the orchestrator's SIGKILL: tasks {:?}, bridge alive {}",
+        head.tasks(),
+        common::alive(bridge.0)
+    );
+    // ... and `resume` finishes that run on Ray as it would locally.
+    if let Some(killed) = run_folder(&out) {
+        let o = common::command(&["resume", killed.to_str().unwrap()]).output().unwrap();
+        assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+        assert_eq!(decisions(&killed), local);
+        assert_nothing_repeated(&journal(&killed));
+    }
+
+    // A node without the binary: one clear error before any run folder exists, exit 2.
+    let cfg = config(&tmp.path().join("b"), "ray", &format!("{ray}\nbinary = \"/nonexistent/trajevo-rs\""));
+    let out = tmp.path().join("no-binary");
+    let o = run(&cfg, &out);
+    assert_eq!(o.status.code(), Some(2), "{}", common::stderr(&o));
+    let err = common::stderr(&o);
+    assert!(err.contains("/nonexistent/trajevo-rs is not an executable file on node"), "{err}");
+    assert_eq!(err.lines().filter(|l| l.starts_with("error:")).count(), 1, "{err}");
+    assert!(run_folder(&out).is_none(), "a run folder was made for a run that cannot start");
+
+    head.stop();
+}
+
+/// Polls `probe` every 20 ms until it gives something, at most `limit`.
+fn wait_for<T>(limit: Duration, mut probe: impl FnMut() -> Option<T>) -> Option<T> {
+    let deadline = Instant::now() + limit;
+    while Instant::now() < deadline {
+        if let Some(x) = probe() {
+            return Some(x);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    None
+}
+
+#[test]
+fn a_bad_address_or_a_python_without_ray_is_one_clear_error_and_exit_2() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Nothing listens on a port just freed.
+    let cfg = config(&tmp.path().join("a"), "ray", &format!("address = \"127.0.0.1:{}\"", free_port()));
+    let out = tmp.path().join("runs");
+    let o = run(&cfg, &out);
+    assert_eq!(o.status.code(), Some(2), "{}", common::stderr(&o));
+    let err = common::stderr(&o);
+    assert!(err.contains("no Ray head answers at evaluator.ray.address"), "{err}");
+    assert_eq!(err.lines().filter(|l| l.starts_with("error:")).count(), 1, "{err}");
+    assert!(run_folder(&out).is_none());
+
+    // A Python without ray (a venv made here, without the extra).
+    let venv = tmp.path().join("venv");
+    let made = Command::new(trajevo_python::BUILD_PYTHON).args(["-m", "venv", "--without-pip"]).arg(&venv).status();
+    assert!(made.unwrap().success(), "cannot make a venv");
+    let o = common::command(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()])
+        .env("TRAJEVO_RAY_PYTHON", venv.join("bin/python"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", common::stderr(&o));
+    let err = common::stderr(&o);
+    assert!(err.contains("ray is not installed in") && err.contains("TRAJEVO_EXTRAS=ray scripts/bootstrap"), "{err}");
+    assert!(run_folder(&out).is_none());
+}
