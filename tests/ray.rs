@@ -228,6 +228,36 @@ fn ray_backend_matches_local_survives_a_killed_worker_and_leaves_nothing_running
         assert_nothing_repeated(&journal(&killed));
     }
 
+    // `sweep --backend ray`: two runs at once, each evaluating on the cluster; the same tables and
+    // run decisions as the same sweep on the local backend.
+    let sweep = |backend: &str| {
+        let folder = tmp.path().join(format!("sweep-{backend}"));
+        let o = common::command(&["sweep", cfg.to_str().unwrap(), "--splits", "zara1", "--seeds", "0,1"])
+            .args(["--backend", backend, "--output-dir", folder.to_str().unwrap()])
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+        let points: Vec<_> = ["zara1-s0", "zara1-s1"]
+            .iter()
+            .map(|p| {
+                let point = folder.join(p);
+                let recorded = std::fs::read_to_string(point.join("run.toml")).unwrap();
+                assert_eq!(recorded.contains("backend = \"ray\""), backend == "ray", "{recorded}");
+                decisions(&run_folder(&point).unwrap())
+            })
+            .collect();
+        (std::fs::read_to_string(folder.join("tables.md")).unwrap(), points)
+    };
+    assert_eq!(sweep("ray"), sweep("local"));
+
+    // `doctor --config`: the backend, the node, its CPUs and the sandbox layers active there.
+    let o = common::command(&["doctor", "--config", cfg.to_str().unwrap()]).output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    let text = common::stdout(&o);
+    assert!(text.contains("backend     ray ") && text.contains("1 node(s), 2 CPUs"), "{text}");
+    let node = text.lines().find(|l| l.contains("can run candidates")).unwrap_or_else(|| panic!("{text}"));
+    assert!(node.contains("seccomp allow-list") && node.contains("PID namespace") && !node.contains("OFF"), "{node}");
+
     // A node without the binary: one clear error before any run folder exists, exit 2.
     let cfg = config(&tmp.path().join("b"), "ray", &format!("{ray}\nbinary = \"/nonexistent/trajevo-rs\""));
     let out = tmp.path().join("no-binary");

@@ -75,6 +75,10 @@ pub(crate) enum Command {
         data: DataDirArg,
         #[arg(long)]
         json: bool,
+        /// A run config: also show its `[evaluator] backend`, and with `ray` the cluster's nodes, CPUs
+        /// and the sandbox layers active on each node.
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
     },
     /// Download or verify the benchmark data.
     #[command(subcommand)]
@@ -133,6 +137,10 @@ pub(crate) struct SweepArgs {
     /// Also write the tables as CSV to this file.
     #[arg(long, value_name = "FILE")]
     pub csv: Option<PathBuf>,
+    /// Where every run's candidates are evaluated: `local` or `ray` (the config's `[evaluator.ray]`
+    /// cluster); default: the config's `evaluator.backend`.
+    #[arg(long, value_parser = parse_backend)]
+    pub backend: Option<trajevo_config::Backend>,
 }
 
 #[derive(Debug, Args)]
@@ -280,6 +288,14 @@ pub(crate) enum DataCommand {
 
 fn parse_split(s: &str) -> Result<Split, String> {
     s.parse().map_err(|e: trajevo_data::UnknownName| e.to_string())
+}
+
+fn parse_backend(s: &str) -> Result<trajevo_config::Backend, String> {
+    match s {
+        "local" => Ok(trajevo_config::Backend::Local),
+        "ray" => Ok(trajevo_config::Backend::Ray),
+        _ => Err(format!("unknown backend {s:?} (local or ray)")),
+    }
 }
 
 fn parse_part(s: &str) -> Result<Part, String> {

@@ -4,7 +4,16 @@ use trajevo_python::{ExecutorConfig, ForkServer, Limits, SandboxReport, caps, pr
 
 use crate::ExitCode;
 
-pub(crate) async fn run(data_dir: &std::path::Path, as_json: bool) -> anyhow::Result<ExitCode> {
+pub(crate) async fn run(
+    data_dir: &std::path::Path,
+    as_json: bool,
+    config: Option<&std::path::Path>,
+) -> anyhow::Result<ExitCode> {
+    // The backend first: a cluster that cannot be reached is said (exit 2) before anything else runs.
+    let backend = match config {
+        Some(path) => Some(backend(path).await?),
+        None => None,
+    };
     // A real worker: the versions and protections its candidates get, and what a candidate child
     // measured of itself (uid, capabilities, which host paths it can open).
     let program = std::env::current_exe()?;
@@ -71,6 +80,8 @@ pub(crate) async fn run(data_dir: &std::path::Path, as_json: bool) -> anyhow::Re
             "rlimits": rlimits.iter().map(|(k, v)| json!({"limit": k, "value": v})).collect::<Vec<_>>(),
             "data_dir": data_dir.display().to_string(),
             "data": data_state,
+            "backend": backend.as_ref().map(|(name, _)| name.clone()),
+            "cluster": backend.as_ref().and_then(|(_, c)| c.clone()),
         });
         println!("{object}");
     } else {
@@ -102,6 +113,9 @@ pub(crate) async fn run(data_dir: &std::path::Path, as_json: bool) -> anyhow::Re
         }
         println!("  environment          scrubbed: no variables of this process (API keys included) reach candidates");
         println!("\ndata        {} ({data_state})", data_dir.display());
+        if let Some((name, cluster)) = &backend {
+            print_backend(name, cluster.as_ref());
+        }
     }
     Ok(if worker.is_ok() { ExitCode::SUCCESS } else { ExitCode::from(3) })
 }
@@ -129,5 +143,44 @@ fn print_candidate(c: &SandboxReport, data_probe: &std::path::Path) {
         ("the benchmark data", data_probe.display().to_string()),
     ] {
         println!("  {what:<20} {}", if can_read(&path) { "READABLE" } else { "out of reach" });
+    }
+}
+
+/// The config's backend, and with Ray the cluster as its probe saw it (each node started a sandboxed
+/// worker with the binary there).
+async fn backend(path: &std::path::Path) -> anyhow::Result<(String, Option<trajevo_ray::ClusterInfo>)> {
+    let config = trajevo_config::Config::load(path).map_err(|e| crate::exit::usage(e.to_string()))?;
+    match config.evaluator.backend {
+        trajevo_config::Backend::Local => Ok(("local".into(), None)),
+        trajevo_config::Backend::Ray => {
+            let ray = super::ray_executor(&config.evaluator.ray_or_default()).await?;
+            Ok(("ray".into(), Some(ray.cluster().clone())))
+        }
+    }
+}
+
+fn print_backend(name: &str, cluster: Option<&trajevo_ray::ClusterInfo>) {
+    let Some(c) = cluster else {
+        println!("backend     {name} (worker processes on this machine)");
+        return;
+    };
+    println!("backend     ray {}: {} node(s), {} CPUs", c.ray_version, c.nodes.len(), c.cpus);
+    for node in &c.nodes {
+        println!("  node {} ({}, {} CPUs)", node.host, node.address, node.cpus);
+        match &node.worker {
+            Some(w) => {
+                let layers = w.protections.describe();
+                let on: Vec<&str> = layers.iter().filter(|l| l.1).map(|l| l.0.as_str()).collect();
+                let off: Vec<&str> = layers.iter().filter(|l| !l.1).map(|l| l.0.as_str()).collect();
+                println!(
+                    "    can run candidates: python {} with numpy {}; sandbox on: {}{}",
+                    w.python.split_whitespace().next().unwrap_or(""),
+                    w.numpy,
+                    on.join(", "),
+                    if off.is_empty() { String::new() } else { format!("; OFF: {}", off.join(", ")) }
+                );
+            }
+            None => println!("    no sandboxed worker started there"),
+        }
     }
 }

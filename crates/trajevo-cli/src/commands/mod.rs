@@ -31,7 +31,7 @@ pub(crate) async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Analyze(args) => analyze::run(args).await,
         Command::Baselines(args) => baselines::run(args).await,
         Command::Data(cmd) => data::run(cmd).await,
-        Command::Doctor { data, json } => doctor::run(&data_dir(&data), json).await,
+        Command::Doctor { data, json, config } => doctor::run(&data_dir(&data), json, config.as_deref()).await,
         Command::Export { run_dir, out } => export::export(&run_dir, out),
         Command::Report { run_dir, data } => report::run(&run_dir, data).await,
         Command::Sweep(args) => sweep::run(args).await,

@@ -21,7 +21,10 @@ const TABLE_BASELINES: [&str; 3] = ["CVM", "CVM-S", "LinReg"];
 pub(crate) async fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
     // Resolved once: every path in it is absolute, so the run.toml written for each point means the same
     // in the point's folder.
-    let base = Config::load(&args.config).map_err(|e| usage(e.to_string()))?;
+    let mut base = Config::load(&args.config).map_err(|e| usage(e.to_string()))?;
+    if let Some(backend) = args.backend {
+        base.evaluator.backend = backend;
+    }
     if args.splits.contains(&Split::Sdd) {
         return Err(usage("--splits: sdd is never trained on (every sweep tests on it)"));
     }
@@ -37,6 +40,12 @@ pub(crate) async fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
         args.splits.iter().flat_map(|&s| args.seeds.iter().map(move |&seed| (s, seed))).collect();
     let per_run_llm = (base.llm.max_concurrency / args.parallel).max(1);
     let per_run_workers = (super::cores() / args.parallel).max(1);
+    if base.evaluator.backend == trajevo_config::Backend::Ray {
+        // Checked once here (every node can run candidates), not in each point's log.
+        let cluster = super::ray_executor(&base.evaluator.ray_or_default()).await?;
+        let c = cluster.cluster();
+        eprintln!("every run evaluates on Ray {}: {} node(s), {} CPUs", c.ray_version, c.nodes.len(), c.cpus);
+    }
     eprintln!(
         "sweep of {} runs in {} ({} at once); rerun the same command to resume",
         points.len(),
