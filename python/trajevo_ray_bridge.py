@@ -13,6 +13,7 @@ Only this file imports ray; the local backend never starts it.
 import json
 import os
 import sys
+import tempfile
 import threading
 
 # The protocol owns stdout: anything else that prints (Ray, a library) goes to stderr.
@@ -176,6 +177,24 @@ def main():
     stdin = sys.stdin.buffer
     hello = json.loads(stdin.readline())
     address = hello["address"]
+    if address == "auto":
+        # Ray's own "auto" falls back to probing any Ray processes it sees, which can hang for minutes:
+        # only what `ray start` recorded (or $RAY_ADDRESS) counts here.
+        recorded = os.environ.get("RAY_ADDRESS", "").strip()
+        if not recorded:
+            try:
+                with open(os.path.join(tempfile.gettempdir(), "ray", "ray_current_cluster")) as f:
+                    recorded = f.read().strip()
+            except OSError:
+                pass
+        if not recorded:
+            fatal(
+                "address",
+                'evaluator.ray.address = "auto" found no Ray cluster on this machine (no $RAY_ADDRESS, no '
+                "ray_current_cluster file of `ray start`): start one with `ray start --head`, or give the head's "
+                "host:port",
+            )
+        address = recorded
     host = address.removeprefix("ray://").rsplit(":", 1)[0]
     if host in ("127.0.0.1", "localhost", "::1", "[::1]"):
         # A head on loopback is a one-machine cluster: keep this driver on loopback too (Ray would

@@ -296,6 +296,25 @@ fn a_bad_address_or_a_python_without_ray_is_one_clear_error_and_exit_2() {
     assert_eq!(err.lines().filter(|l| l.starts_with("error:")).count(), 1, "{err}");
     assert!(run_folder(&out).is_none());
 
+    // "auto" with no cluster recorded on this machine (an empty temp dir: no `ray start` file there).
+    let cfg_auto = config(&tmp.path().join("auto"), "ray", "address = \"auto\"");
+    let o = common::command(&["run", cfg_auto.to_str().unwrap(), "--output-dir", out.to_str().unwrap()])
+        .env("TMPDIR", tmp.path())
+        .env_remove("RAY_ADDRESS")
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", common::stderr(&o));
+    assert!(common::stderr(&o).contains("found no Ray cluster on this machine"), "{}", common::stderr(&o));
+
+    // The annotated example resolves, on the Ray backend (a dry run connects to nothing).
+    let o = common::trajevo(&["run", "configs/ray.toml", "--dry-run"]);
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    assert!(
+        common::stdout(&o).contains("backend = \"ray\"\n\n[evaluator.ray]\naddress = \"auto\""),
+        "{}",
+        common::stdout(&o)
+    );
+
     // A Python without ray (a venv made here, without the extra).
     let venv = tmp.path().join("venv");
     let made = Command::new(trajevo_python::BUILD_PYTHON).args(["-m", "venv", "--without-pip"]).arg(&venv).status();
