@@ -196,6 +196,22 @@ fn ray_backend_matches_local_survives_a_killed_worker_and_leaves_nothing_running
     assert_eq!(decisions(&survived), local);
     assert_nothing_repeated(&journal(&survived));
 
+    // Ctrl-C (SIGINT) of the orchestrator while tasks run: it stops as locally (130, resumable) and
+    // cancels its tasks.
+    let out = tmp.path().join("interrupted");
+    let child = common::command(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for(Duration::from_secs(120), || head.tasks().first().cloned()).expect("no evaluation ever ran");
+    // SAFETY: kill(2) of the run this test started.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(130), "{}", common::stderr(&o));
+    let gone = wait_for(Duration::from_secs(60), || head.tasks().is_empty().then_some(()));
+    assert!(gone.is_some(), "tasks left running after Ctrl-C: {:?}", head.tasks());
+
     // The orchestrator SIGKILLed while tasks run: its bridge and every task it submitted end.
     let out = tmp.path().join("killed-orchestrator");
     let mut child = common::command(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()])
