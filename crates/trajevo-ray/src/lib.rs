@@ -491,3 +491,29 @@ impl CandidateExecutor for AnyExecutor {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A batch reaches the node as it left: its header line, then every observation's exact bits
+    /// (NaN payloads and signed zeros included: nothing goes through text).
+    #[test]
+    fn a_batch_survives_the_object_store_encoding_bit_for_bit() {
+        let agents = vec![1u32, 2];
+        let mut obs: Vec<f32> = (0..3 * 16).map(|i| i as f32 * 0.1 - 2.0).collect();
+        obs[0] = -0.0;
+        obs[1] = f32::from_bits(0x7fc0_0001);
+        obs[2] = f32::MIN_POSITIVE / 3.0;
+        let batch = ObsBatch::with_origins(agents.clone(), obs.clone(), vec![(0, 0), (0, 10)]);
+        let bytes = encode_batch(&batch);
+        let newline = bytes.iter().position(|&b| b == b'\n').unwrap();
+        let header: NodeBatch = serde_json::from_slice(&bytes[..newline]).unwrap();
+        assert_eq!((header.agents, header.origins, header.floats), (agents, Some(vec![(0, 0), (0, 10)]), 48));
+        let back = decode_f32(&bytes[newline + 1..]);
+        assert_eq!(
+            back.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+            obs.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+        );
+    }
+}
