@@ -95,9 +95,8 @@ class Bridge:
         }
         self.evaluate = ray.remote(evaluate_on_node)
         self.batches = {}
-        self.lock = threading.Condition()
-        self.pending = {}  # ObjectRef -> run id
-        self.by_id = {}  # run id -> ObjectRef
+        self.lock = threading.Lock()
+        self.pending = {}  # run id -> ObjectRef, until it is answered
 
     def nodes(self):
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
@@ -126,51 +125,42 @@ class Bridge:
         line = json.dumps(job, separators=(",", ":")).encode() + b"\n"
         ref = self.evaluate.options(**self.options).remote(self.binary, self.env, line, self.batches[batch])
         with self.lock:
-            self.pending[ref] = run_id
-            self.by_id[run_id] = ref
-            self.lock.notify()
+            self.pending[run_id] = ref
+        # Answered the moment it finishes (no polling), in the order tasks finish.
+        ref.future().add_done_callback(lambda done: self.finish(run_id, done))
+
+    def finish(self, run_id, done):
+        with self.lock:
+            self.pending.pop(run_id, None)
+        try:
+            status, payload = done.result()
+        except Exception as e:
+            if isinstance(e, self.ray.exceptions.TaskCancelledError) or type(e).__name__ == "CancelledError":
+                send({"op": "failed", "id": run_id, "kind": "cancelled", "message": "cancelled"})
+            else:  # lost beyond its retries, or the cluster went away
+                message = f"the Ray task failed after its retries: {type(e).__name__}: {e}"
+                send({"op": "failed", "id": run_id, "kind": "task", "message": message[:4000]})
+            return
+        if status == "ok":
+            send({"op": "done", "id": run_id}, payload)
+        else:
+            send({"op": "failed", "id": run_id, "kind": status, "message": payload})
 
     def cancel(self, run_id):
         with self.lock:
-            ref = self.by_id.get(run_id)
+            ref = self.pending.get(run_id)
         if ref is not None:
             # force: the Ray worker is killed, and the node's trajevo-rs with it (it watches its parent).
             self.ray.cancel(ref, force=True)
 
     def cancel_all(self):
         with self.lock:
-            refs = list(self.pending)
+            refs = list(self.pending.values())
         for ref in refs:
             try:
                 self.ray.cancel(ref, force=True)
             except Exception:
                 pass
-
-    def results(self):
-        ray = self.ray
-        while True:
-            with self.lock:
-                while not self.pending:
-                    self.lock.wait()
-                refs = list(self.pending)
-            ready, _ = ray.wait(refs, num_returns=1, timeout=0.5)
-            for ref in ready:
-                with self.lock:
-                    run_id = self.pending.pop(ref)
-                    self.by_id.pop(run_id, None)
-                try:
-                    status, payload = ray.get(ref)
-                except ray.exceptions.TaskCancelledError:
-                    send({"op": "failed", "id": run_id, "kind": "cancelled", "message": "cancelled"})
-                    continue
-                except Exception as e:  # lost beyond its retries, or the cluster went away
-                    message = f"the Ray task failed after its retries: {type(e).__name__}: {e}"
-                    send({"op": "failed", "id": run_id, "kind": "task", "message": message[:4000]})
-                    continue
-                if status == "ok":
-                    send({"op": "done", "id": run_id}, payload)
-                else:
-                    send({"op": "failed", "id": run_id, "kind": status, "message": payload})
 
 
 def main():
@@ -252,7 +242,6 @@ def main():
         fatal("node", "; ".join(n["error"] for n in broken))
     cpus = ray.cluster_resources().get("CPU", 0)
     send({"op": "ready", "ray_version": ray.__version__, "cpus": cpus, "nodes": nodes})
-    threading.Thread(target=bridge.results, daemon=True).start()
     try:
         while True:
             line = stdin.readline()

@@ -338,15 +338,27 @@ fn encode_batch(batch: &ObsBatch) -> Vec<u8> {
     let header = NodeBatch { agents: batch.agents.clone(), origins: batch.origins.clone(), floats: batch.obs.len() };
     let mut bytes = serde_json::to_vec(&header).expect("batch header serialises");
     bytes.push(b'\n');
-    bytes.reserve(batch.obs.len() * 4);
-    for x in &batch.obs {
-        bytes.extend_from_slice(&x.to_le_bytes());
-    }
+    bytes.extend_from_slice(f32_bytes(&batch.obs));
     bytes
 }
 
+/// float32 little-endian bytes (a whole number of them) as floats: one copy (a candidate's
+/// predictions on a full fitness part are tens of MB).
 pub(crate) fn decode_f32(bytes: &[u8]) -> Vec<f32> {
-    bytes.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect()
+    assert!(cfg!(target_endian = "little"), "the wire format is little-endian, as is every target built here");
+    let n = bytes.len() / 4;
+    let mut out = vec![0f32; n];
+    // SAFETY: `out` holds exactly n * 4 bytes, any bit pattern is a valid f32, and on a little-endian
+    // target the bytes are the floats' own representation.
+    unsafe { std::ptr::copy_nonoverlapping(bytes.as_ptr(), out.as_mut_ptr().cast::<u8>(), n * 4) };
+    out
+}
+
+/// Floats as float32 little-endian bytes, without a copy.
+pub(crate) fn f32_bytes(v: &[f32]) -> &[u8] {
+    assert!(cfg!(target_endian = "little"), "the wire format is little-endian, as is every target built here");
+    // SAFETY: f32 has no padding, any byte is a valid u8, and the length is exact.
+    unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<u8>(), std::mem::size_of_val(v)) }
 }
 
 /// What the node's trajevo-rs needs of this environment (its worker clears the rest).

@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use trajevo_python::{CandidateExecutor, ExecutorConfig, ForkServer, Limits, ObsBatch};
 
-use crate::{NodeBatch, NodeJob, NodeResult, decode_f32};
+use crate::{NodeBatch, NodeJob, NodeResult, decode_f32, f32_bytes};
 
 /// Ends this process when its parent (the Ray worker that runs the task) is gone: a cancelled task,
 /// a killed worker or a lost driver leaves nothing running. The worker it started follows (PDEATHSIG).
@@ -90,14 +90,9 @@ pub fn task_main() -> ! {
     let floats = execution.predictions.as_ref().map_or(0, |p| p.as_ref().len());
     let mut out = serde_json::to_vec(&NodeResult { outcome: execution.outcome, floats }).expect("serialises");
     out.push(b'\n');
-    if let Some(p) = &execution.predictions {
-        out.reserve(floats * 4);
-        for x in p.as_ref() {
-            out.extend_from_slice(&x.to_le_bytes());
-        }
-    }
+    let predictions = execution.predictions.as_ref().map_or(&[][..], |p| f32_bytes(p.as_ref()));
     let mut stdout = std::io::stdout().lock();
-    if let Err(e) = stdout.write_all(&out).and_then(|()| stdout.flush()) {
+    if let Err(e) = stdout.write_all(&out).and_then(|()| stdout.write_all(predictions)).and_then(|()| stdout.flush()) {
         fail(&format!("cannot write the result: {e}"));
     }
     std::process::exit(0)
