@@ -342,10 +342,12 @@ fn encode_batch(batch: &ObsBatch) -> Vec<u8> {
     bytes
 }
 
+// The wire format is little-endian, as is every target this is built for.
+const _: () = assert!(cfg!(target_endian = "little"), "the Ray wire format needs a little-endian target");
+
 /// float32 little-endian bytes (a whole number of them) as floats: one copy (a candidate's
 /// predictions on a full fitness part are tens of MB).
 pub(crate) fn decode_f32(bytes: &[u8]) -> Vec<f32> {
-    assert!(cfg!(target_endian = "little"), "the wire format is little-endian, as is every target built here");
     let n = bytes.len() / 4;
     let mut out = vec![0f32; n];
     // SAFETY: `out` holds exactly n * 4 bytes, any bit pattern is a valid f32, and on a little-endian
@@ -356,7 +358,6 @@ pub(crate) fn decode_f32(bytes: &[u8]) -> Vec<f32> {
 
 /// Floats as float32 little-endian bytes, without a copy.
 pub(crate) fn f32_bytes(v: &[f32]) -> &[u8] {
-    assert!(cfg!(target_endian = "little"), "the wire format is little-endian, as is every target built here");
     // SAFETY: f32 has no padding, any byte is a valid u8, and the length is exact.
     unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<u8>(), std::mem::size_of_val(v)) }
 }
