@@ -9,7 +9,7 @@
 
 pub use config::{
     Backend, CommandConfig, Config, ConfigFile, DataConfig, EvaluatorConfig, EvolutionConfig, LlmConfig, MockConfig,
-    Provider, RayConfig, ReflectorConfig, RunConfig, RunOptions,
+    Objective, Provider, RayConfig, ReflectorConfig, RunConfig, RunOptions, Validation,
 };
 pub use error::ConfigError;
 

@@ -9,7 +9,8 @@ use trajevo_python::Failure;
 use crate::failure::CandidateFailure;
 use crate::status::RunStatus;
 
-use crate::journal::{CandidateRecord, Entry, Event};
+use crate::journal::{CandidateRecord, Entry, Event, value_of};
+use trajevo_types::{Fitness, GroupFigures};
 
 /// `summary.json`: what a run achieved and what it cost, computed from its whole journal (every
 /// invocation), so a resumed run's summary is the one an uninterrupted run would have written.
@@ -71,6 +72,65 @@ pub struct RunSummary {
     /// `run` and `resume` invocations that worked on the run.
     #[serde(default)]
     pub invocations: u32,
+    /// The aggregation selection, CGES and the final pick used (`evolution.fitness`).
+    #[serde(default)]
+    pub fitness: Fitness,
+    /// The best's fitness by that aggregation (`best_objective` is its J).
+    #[serde(default)]
+    pub best_fitness: Option<f64>,
+    /// How the final best was chosen: `validation` or `fitness` (absent before the run ended, and in
+    /// runs made before the final pick was journaled).
+    #[serde(default)]
+    pub final_pick: Option<String>,
+    /// The best's and the reference's (CVM's) figures per scene group of the fitness part.
+    #[serde(default)]
+    pub best_groups: Vec<GroupFigures>,
+    #[serde(default)]
+    pub reference_groups: Vec<GroupFigures>,
+    /// Every scored candidate's J per scene group of the fitness part, by id (groups in the order of
+    /// `reference_groups`).
+    #[serde(default)]
+    pub candidate_groups: BTreeMap<String, Vec<f64>>,
+    /// The candidates the final pick chose from, best fitness first: fitness, validation and test.
+    #[serde(default)]
+    pub finalists: Vec<Finalist>,
+    /// `evolution.objective`: `j`, or `pareto` (selection and CGES by the front of fitness against
+    /// speed).
+    #[serde(default)]
+    pub objective: Option<String>,
+    /// The front of fitness against measured ms per fitness scene over every scored candidate,
+    /// best fitness first, whatever the objective.
+    #[serde(default)]
+    pub front: Vec<SpeedPoint>,
+    /// The fastest candidate whose fitness is within 5% of the best (`pareto::fastest_within`).
+    #[serde(default)]
+    pub fastest_within_5pct: Option<SpeedPoint>,
+}
+
+/// A candidate's fitness and measured speed.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SpeedPoint {
+    pub id: String,
+    pub fitness: f64,
+    pub ms_per_scene: Option<f64>,
+}
+
+/// A finalist's figures in the summary.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Finalist {
+    pub id: String,
+    /// Whether it is the final best.
+    pub picked: bool,
+    /// J on the fitness part, and its fitness by the run's aggregation.
+    pub fitness_objective: Option<f64>,
+    pub fitness: Option<f64>,
+    /// J on the validation part, and the value the pick compared (the run's aggregation there).
+    pub validation_objective: Option<f64>,
+    pub validation: Option<f64>,
+    pub validation_failure: Option<String>,
+    pub test_min_ade: Option<f64>,
+    pub test_min_fde: Option<f64>,
+    pub test_objective: Option<f64>,
 }
 
 /// What the journal does not say, for [`RunSummary::from_entries`].
@@ -91,7 +151,7 @@ impl RunSummary {
         let mut candidates: BTreeMap<&str, &CandidateRecord> = BTreeMap::new();
         let mut order: Vec<&str> = Vec::new();
         let mut llm = BTreeMap::new();
-        let mut last_elitist = None;
+        let (mut last_elitist, mut picked) = (None, None);
         for e in entries {
             match &e.event {
                 Event::Candidate(r) if candidates.insert(&r.id, r).is_none() => order.push(&r.id),
@@ -99,10 +159,11 @@ impl RunSummary {
                     llm.insert(key.as_str(), &e.event);
                 }
                 Event::Generation { best_id: Some(id), .. } => last_elitist = Some(id.as_str()),
+                Event::FinalPick { id, .. } => picked = Some(id.as_str()),
                 _ => {}
             }
         }
-        let best = input.best_id.or(last_elitist).and_then(|id| candidates.get(id).copied()).or_else(|| {
+        let best = input.best_id.or(picked).or(last_elitist).and_then(|id| candidates.get(id).copied()).or_else(|| {
             // Ties go to the earlier candidate, as in the search.
             order.iter().map(|id| candidates[id]).filter(|r| r.summary().is_some()).fold(
                 None,
@@ -158,6 +219,62 @@ impl RunSummary {
             }
         }
         let best_summary = best.and_then(|b| b.summary());
+        let aggregation = input.config.evolution.fitness;
+        let (mut reference_groups, mut final_pick, mut finalist_ids) = (Vec::new(), None, Vec::new());
+        let (mut validations, mut tests) = (BTreeMap::new(), BTreeMap::new());
+        for e in entries {
+            match &e.event {
+                Event::Reference { part, groups, .. } if *part == input.config.data.fitness_part => {
+                    reference_groups = groups.clone()
+                }
+                Event::Validation { id, outcome, fitness, .. } => {
+                    validations.insert(id.as_str(), (outcome, value_of(outcome.summary(), fitness, aggregation)));
+                }
+                Event::FinalPick { rule, finalists, .. } => {
+                    final_pick = Some(rule.clone());
+                    finalist_ids = finalists.clone();
+                }
+                Event::Test { id, outcome, .. } | Event::FinalistTest { id, outcome, .. } => {
+                    tests.insert(id.as_str(), outcome);
+                }
+                _ => {}
+            }
+        }
+        let finalists = finalist_ids
+            .iter()
+            .map(|id| {
+                let record = candidates.get(id.as_str());
+                let val = validations.get(id.as_str());
+                let test = tests.get(id.as_str()).and_then(|t| t.summary());
+                Finalist {
+                    id: id.clone(),
+                    picked: best.is_some_and(|b| b.id == *id),
+                    fitness_objective: record.and_then(|r| r.summary()).map(|s| s.objective),
+                    fitness: record.map(|r| r.fitness_value(aggregation)).filter(|v| v.is_finite()),
+                    validation_objective: val.and_then(|v| v.0.summary()).map(|s| s.objective),
+                    validation: val.map(|v| v.1).filter(|v| v.is_finite()),
+                    validation_failure: val.and_then(|v| v.0.failure()).map(|f| f.to_string()),
+                    test_min_ade: test.map(|t| t.min_ade),
+                    test_min_fde: test.map(|t| t.min_fde),
+                    test_objective: test.map(|t| t.objective),
+                }
+            })
+            .collect();
+        // Scored candidates in journal order, for the front (ties in the front keep that order).
+        let scored: Vec<&CandidateRecord> =
+            order.iter().map(|id| candidates[id]).filter(|r| r.summary().is_some()).collect();
+        let points: Vec<crate::pareto::Point> = scored
+            .iter()
+            .map(|r| crate::pareto::Point { fitness: r.fitness_value(aggregation), ms_per_scene: r.ms_per_scene })
+            .collect();
+        let speed = |i: usize| SpeedPoint {
+            id: scored[i].id.clone(),
+            fitness: points[i].fitness,
+            ms_per_scene: points[i].ms_per_scene,
+        };
+        let mut front: Vec<SpeedPoint> = crate::pareto::front(&points).into_iter().map(speed).collect();
+        front.sort_by(|a, b| a.fitness.total_cmp(&b.fitness).then_with(|| a.id.cmp(&b.id)));
+        let fastest_within_5pct = crate::pareto::fastest_within(&points, 0.05).map(speed);
         RunSummary {
             status: input.status,
             stop_reason: input.stop_reason.clone(),
@@ -194,6 +311,23 @@ impl RunSummary {
             cost_usd,
             wall_seconds: wall_seconds(entries),
             invocations: entries.iter().filter(|e| matches!(e.event, Event::RunStarted { .. })).count() as u32,
+            fitness: aggregation,
+            best_fitness: best.map(|b| b.fitness_value(aggregation)).filter(|v| v.is_finite()),
+            final_pick,
+            best_groups: best.map(|b| b.groups.clone()).unwrap_or_default(),
+            candidate_groups: candidates
+                .values()
+                .filter(|r| r.summary().is_some() && !r.groups.is_empty())
+                .map(|r| (r.id.clone(), r.groups.iter().map(|g| g.objective).collect()))
+                .collect(),
+            reference_groups,
+            finalists,
+            objective: Some(match input.config.evolution.objective {
+                trajevo_config::Objective::J => "j".into(),
+                trajevo_config::Objective::Pareto => "pareto".into(),
+            }),
+            front,
+            fastest_within_5pct,
         }
     }
 
@@ -288,6 +422,8 @@ mod tests {
             queue_seconds: None,
             run_seconds: None,
             ms_per_scene: None,
+            groups: Vec::new(),
+            fitness: Default::default(),
         })
     }
 
@@ -355,6 +491,13 @@ mod tests {
 pub enum EvolveError {
     #[error("the seed heuristic failed, so there is nothing to evolve from: {0}")]
     SeedFailed(CandidateFailure),
+    #[error(
+        "the reference (CVM) failed on the {part} part, so no aggregation relative to it can be computed: {failure}; \
+         check the sandbox with `trajevo-rs doctor`"
+    )]
+    ReferenceFailed { part: trajevo_data::Part, failure: Failure },
+    #[error("evolution.validation is \"val\" but the search was given no validation part; load the val part's scenes")]
+    ValidationMissing,
     /// An I/O error on a file of the run folder (a full disk, a read-only folder).
     #[error("cannot write or read {path}: {error}")]
     Io { path: PathBuf, error: std::io::Error },

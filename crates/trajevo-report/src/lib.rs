@@ -64,6 +64,13 @@ pub struct Report {
     pub figures: Vec<Figure>,
     pub failures: Vec<(String, u64)>,
     pub best_code: String,
+    /// Tables after the test figures: the final pick, the figures per scene group.
+    pub sections: Vec<Section>,
+    /// Every scored candidate's fitness and speed (the plot of fitness against speed).
+    pub speed: Vec<SpeedDot>,
+    /// The training scene groups and each family's best relative to CVM on them (the per-scene plot).
+    pub groups: Vec<String>,
+    pub group_bars: Vec<GroupBars>,
     /// The analysis of `analysis.json`, shown with its label.
     pub analysis: Option<Section>,
 }
@@ -78,6 +85,190 @@ fn color(origin: &str) -> &'static str {
 /// Escapes text for XML.
 pub fn escape(text: &str) -> String {
     text.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+}
+
+/// A plot's frame: the opening `<svg>` with its title, the plot area, and labels on the y axis at
+/// `ticks` (value, its y position), written with `decimals` decimals.
+fn frame(
+    title: &str,
+    (w, h, left, top, bottom): (f64, f64, f64, f64, f64),
+    ticks: &[(f64, f64)],
+    decimals: usize,
+) -> String {
+    let mut s = format!(
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" role="img"><title>{title}</title>"#
+    );
+    let _ = write!(
+        s,
+        r##"<rect x="{left}" y="{top}" width="{}" height="{}" fill="#fafafa" stroke="#cccccc"/>"##,
+        w - left - 20.0,
+        h - top - bottom
+    );
+    for (v, y) in ticks {
+        let _ = write!(
+            s,
+            r##"<text x="{}" y="{}" font-size="11" text-anchor="end" fill="#555555">{v:.decimals$}</text>"##,
+            left - 6.0,
+            y + 4.0
+        );
+    }
+    s
+}
+
+/// One bar group of the per-scene plot: a candidate (a family's best) and its J / CVM's J on each
+/// scene group, in the order of the plot's groups (`None`: no figure there).
+#[derive(Debug, Clone)]
+pub struct GroupBars {
+    pub label: String,
+    pub ratios: Vec<Option<f64>>,
+}
+
+/// J / CVM's J per training scene group for each candidate family's best: bars around the 1.0 line
+/// (CVM), one colour per family, one cluster per group.
+pub fn groups_svg(groups: &[String], bars: &[GroupBars]) -> String {
+    let (w, h, left, top, bottom) = (720.0, 260.0, 60.0, 20.0, 56.0);
+    let values: Vec<f64> =
+        bars.iter().flat_map(|b| b.ratios.iter().flatten().copied()).filter(|v| v.is_finite()).collect();
+    let hi = values.iter().copied().fold(1.2_f64, f64::max) * 1.05;
+    let y = |v: f64| top + (h - top - bottom) * (hi - v) / hi;
+    let cluster = (w - left - 20.0) / groups.len().max(1) as f64;
+    let bar = cluster * 0.8 / bars.len().max(1) as f64;
+    let ticks: Vec<(f64, f64)> = (0..=4).map(|k| hi * k as f64 / 4.0).map(|v| (v, y(v))).collect();
+    let mut s = frame("J relative to CVM per training scene", (w, h, left, top, bottom), &ticks, 2);
+    let _ = write!(
+        s,
+        r##"<line x1="{left}" x2="{}" y1="{:.1}" y2="{:.1}" stroke="#222222" stroke-dasharray="4 3"/>"##,
+        w - 20.0,
+        y(1.0),
+        y(1.0)
+    );
+    let palette = ["#222222", "#1f77b4", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b"];
+    for (gi, g) in groups.iter().enumerate() {
+        let x0 = left + cluster * gi as f64 + cluster * 0.1;
+        let _ = write!(
+            s,
+            r##"<text x="{:.1}" y="{}" font-size="11" text-anchor="middle" fill="#333333">{}</text>"##,
+            x0 + cluster * 0.4,
+            h - bottom + 14.0,
+            escape(g)
+        );
+        for (bi, b) in bars.iter().enumerate() {
+            if let Some(v) = b.ratios.get(gi).copied().flatten().filter(|v| v.is_finite()) {
+                let _ = write!(
+                    s,
+                    r##"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="{}"><title>{}: {} {v:.3} × CVM</title></rect>"##,
+                    x0 + bar * bi as f64,
+                    y(v),
+                    bar * 0.9,
+                    (y(0.0) - y(v)).max(0.0),
+                    palette[bi % palette.len()],
+                    escape(&b.label),
+                    escape(g)
+                );
+            }
+        }
+    }
+    for (bi, b) in bars.iter().enumerate() {
+        let x = left + 150.0 * (bi % 4) as f64;
+        let yy = h - 22.0 + 12.0 * (bi / 4) as f64;
+        let _ = write!(
+            s,
+            r##"<rect x="{x:.1}" y="{:.1}" width="10" height="10" fill="{}"/><text x="{:.1}" y="{yy:.1}" font-size="11" fill="#333333">{}</text>"##,
+            yy - 9.0,
+            palette[bi % palette.len()],
+            x + 14.0,
+            escape(&b.label)
+        );
+    }
+    s.push_str("</svg>");
+    s
+}
+
+/// A scored candidate on the speed plot.
+#[derive(Debug, Clone)]
+pub struct SpeedDot {
+    pub id: String,
+    pub fitness: f64,
+    /// Measured ms per fitness scene.
+    pub ms_per_scene: f64,
+    pub on_front: bool,
+    pub best: bool,
+    /// The fastest within 5% of the best fitness.
+    pub fastest: bool,
+}
+
+/// Fitness against measured ms per scene (log scale): every scored candidate, the front joined by a
+/// line, the best and the fastest within 5% of it marked and named.
+pub fn speed_svg(dots: &[SpeedDot]) -> String {
+    let (w, h, left, top, bottom) = (720.0, 300.0, 60.0, 20.0, 40.0);
+    let finite: Vec<&SpeedDot> =
+        dots.iter().filter(|d| d.fitness.is_finite() && d.ms_per_scene.is_finite() && d.ms_per_scene > 0.0).collect();
+    let range = |v: Vec<f64>, pad: f64| match (v.iter().cloned().reduce(f64::min), v.iter().cloned().reduce(f64::max)) {
+        (Some(lo), Some(hi)) if hi > lo => (lo - (hi - lo) * pad, hi + (hi - lo) * pad),
+        (Some(v), _) => (v - 0.1, v + 0.1),
+        _ => (0.0, 1.0),
+    };
+    let (lo, hi) = range(finite.iter().map(|d| d.fitness).collect(), 0.08);
+    let (xlo, xhi) = range(finite.iter().map(|d| d.ms_per_scene.log10()).collect(), 0.05);
+    let x = |ms: f64| left + (w - left - 20.0) * (ms.log10() - xlo) / (xhi - xlo);
+    let y = |v: f64| top + (h - top - bottom) * (hi - v) / (hi - lo);
+    let ticks: Vec<(f64, f64)> = (0..=4).map(|k| lo + (hi - lo) * k as f64 / 4.0).map(|v| (v, y(v))).collect();
+    let mut s = frame("Fitness against speed", (w, h, left, top, bottom), &ticks, 3);
+    for k in 0..=4 {
+        let ms = 10f64.powf(xlo + (xhi - xlo) * k as f64 / 4.0);
+        let _ = write!(
+            s,
+            r##"<text x="{}" y="{}" font-size="11" text-anchor="middle" fill="#555555">{ms:.2}</text>"##,
+            x(ms),
+            h - bottom + 14.0
+        );
+    }
+    let _ = write!(
+        s,
+        r##"<text x="{}" y="{}" font-size="12" text-anchor="middle" fill="#333333">ms per fitness scene (log scale, measured)</text>"##,
+        (w + left) / 2.0,
+        h - 8.0
+    );
+    let _ = write!(
+        s,
+        r##"<text x="14" y="{}" font-size="12" fill="#333333" transform="rotate(-90 14 {})">fitness (lower is better)</text>"##,
+        h / 2.0 + 50.0,
+        h / 2.0 + 50.0
+    );
+    let mut front: Vec<&&SpeedDot> = finite.iter().filter(|d| d.on_front).collect();
+    front.sort_by(|a, b| a.ms_per_scene.total_cmp(&b.ms_per_scene));
+    let path: Vec<String> = front.iter().map(|d| format!("{:.1},{:.1}", x(d.ms_per_scene), y(d.fitness))).collect();
+    if path.len() > 1 {
+        let _ =
+            write!(s, r##"<polyline points="{}" fill="none" stroke="#d62728" stroke-width="1.5"/>"##, path.join(" "));
+    }
+    for d in &finite {
+        let fill = if d.on_front { "#d62728" } else { "#888888" };
+        let _ = write!(
+            s,
+            r##"<circle cx="{:.1}" cy="{:.1}" r="3.5" fill="{fill}"><title>{}: {:.4}, {:.3} ms/scene</title></circle>"##,
+            x(d.ms_per_scene),
+            y(d.fitness),
+            escape(&d.id),
+            d.fitness,
+            d.ms_per_scene
+        );
+        for (mark, label, dy) in [(d.best, "best", -8.0), (d.fastest, "fastest within 5%", 14.0)] {
+            if mark {
+                let _ = write!(
+                    s,
+                    r##"<circle cx="{:.1}" cy="{:.1}" r="7" fill="none" stroke="#222222"/><text x="{:.1}" y="{:.1}" font-size="11" fill="#222222">{label}: {}</text>"##,
+                    x(d.ms_per_scene),
+                    y(d.fitness),
+                    x(d.ms_per_scene) + 9.0,
+                    y(d.fitness) + dy,
+                    escape(&d.id)
+                );
+            }
+        }
+    }
+    s.push_str("</svg>");
+    s
 }
 
 /// J of every candidate in evaluation order, coloured by operator, with the best-so-far line, CGES picks
@@ -95,24 +286,8 @@ pub fn convergence_svg(points: &[Point]) -> String {
     let n = points.len().max(2) as f64;
     let x = |i: usize| left + (w - left - 20.0) * i as f64 / (n - 1.0);
     let y = |v: f64| top + (h - top - bottom) * (hi - v) / (hi - lo);
-    let mut s = format!(
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" role="img"><title>Convergence of J</title>"#
-    );
-    let _ = write!(
-        s,
-        r##"<rect x="{left}" y="{top}" width="{}" height="{}" fill="#fafafa" stroke="#cccccc"/>"##,
-        w - left - 20.0,
-        h - top - bottom
-    );
-    for k in 0..=4 {
-        let v = lo + (hi - lo) * k as f64 / 4.0;
-        let _ = write!(
-            s,
-            r##"<text x="{}" y="{}" font-size="11" text-anchor="end" fill="#555555">{v:.3}</text>"##,
-            left - 6.0,
-            y(v) + 4.0
-        );
-    }
+    let ticks: Vec<(f64, f64)> = (0..=4).map(|k| lo + (hi - lo) * k as f64 / 4.0).map(|v| (v, y(v))).collect();
+    let mut s = frame("Convergence of J", (w, h, left, top, bottom), &ticks, 3);
     let _ = write!(
         s,
         r##"<text x="{}" y="{}" font-size="12" text-anchor="middle" fill="#333333">candidates in evaluation order</text>"##,
@@ -353,8 +528,19 @@ pre{{background:#f6f6f6;padding:12px;overflow:auto;font-size:12px}}.grid{{displa
         );
     }
     s.push_str("</table>");
+    for t in &r.sections {
+        s.push_str(&section(t));
+    }
     if let Some(a) = &r.analysis {
         s.push_str(&section(a));
+    }
+    if !r.group_bars.is_empty() {
+        s.push_str("\n<h2>Per training scene, relative to CVM</h2><p class=\"legend\">J of each candidate family's best (by the run's fitness) divided by CVM's J on each training scene group; below the dashed line is better than CVM. The held-out scene is none of these.</p>");
+        s.push_str(&groups_svg(&r.groups, &r.group_bars));
+    }
+    if !r.speed.is_empty() {
+        s.push_str("\n<h2>Fitness against speed</h2><p class=\"legend\">red: the front (no other candidate is both better and faster); ringed: the best by fitness and the fastest within 5% of it (<code>trajevo-rs export --fastest-within 5%</code>). Speeds are measured by the worker, outside the candidate, on a shared machine.</p>");
+        s.push_str(&speed_svg(&r.speed));
     }
     s.push_str("\n<h2>Convergence</h2>");
     s.push_str(&convergence_svg(&r.points));

@@ -7,12 +7,12 @@ use std::sync::{Arc, Mutex};
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use tokio::signal::unix::{Signal, SignalKind, signal};
-use trajevo_config::{Config, Provider};
+use trajevo_config::{Config, Provider, Validation};
 use trajevo_data::Part;
 use trajevo_eval::{BASELINES, EvalTarget};
 use trajevo_evolve::{
     AnyLlm, AnyVariation, EvolveError, LlmVariation, OfflineVariation, Progress, RunDir, RunManifest, RunSummary,
-    Search, SearchSetup, fitness_scenes, plan,
+    Search, SearchSetup, fitness_scenes, part_scenes, plan,
 };
 use trajevo_llm::{AnthropicClient, ClientOptions, CommandClient, CostMeter, MockServer, OpenAiClient};
 
@@ -62,13 +62,13 @@ pub(crate) async fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     }
     // Everything that can be checked is checked before the run folder exists.
     let seed_code = seed_code(&config)?;
-    let (root, fitness, test) = targets(&config)?;
-    let manifest = RunManifest::new(&config, &root, &fitness, &test, &seed_code)?;
+    let targets = targets(&config)?;
+    let manifest = targets.manifest(&config, &seed_code)?;
     // The backend too (a Ray cluster that cannot run candidates is a config error).
     let evaluator = super::backend_evaluator(&config.evaluator).await?;
     let run_dir = RunDir::create(&config.run.output_dir, &config.run.name, &config.to_toml(), &manifest, "run")?;
     eprintln!("run folder: {}", run_dir.path.display());
-    execute(config, seed_code, fitness, test, run_dir, evaluator, stops).await
+    execute(config, seed_code, targets, run_dir, evaluator, stops).await
 }
 
 pub(crate) async fn resume(args: ResumeArgs) -> anyhow::Result<ExitCode> {
@@ -94,8 +94,8 @@ pub(crate) async fn resume(args: ResumeArgs) -> anyhow::Result<ExitCode> {
     let config = Config::load_relative_to(&existing.path.join("config.toml"), Path::new(""))
         .map_err(|e| usage(e.to_string()))?;
     let seed_code = seed_code(&config)?;
-    let (root, fitness, test) = targets(&config)?;
-    let current = RunManifest::new(&config, &root, &fitness, &test, &seed_code)?;
+    let targets = targets(&config)?;
+    let current = targets.manifest(&config, &seed_code)?;
     let changes = match &existing.manifest {
         Some(recorded) => {
             let comparison = recorded.compare(&current);
@@ -122,7 +122,7 @@ pub(crate) async fn resume(args: ResumeArgs) -> anyhow::Result<ExitCode> {
     let evaluator = super::backend_evaluator(&config.evaluator).await?;
     let run_dir = existing.continue_run(&current, &changes, "resume")?;
     eprintln!("resuming {}", run_dir.path.display());
-    execute(config, seed_code, fitness, test, run_dir, evaluator, stops).await
+    execute(config, seed_code, targets, run_dir, evaluator, stops).await
 }
 
 pub(crate) async fn mock(args: MockArgs) -> anyhow::Result<ExitCode> {
@@ -196,13 +196,39 @@ fn seed_text(config: &Config) -> anyhow::Result<String> {
     }
 }
 
-/// The data folder, and the run's fitness and test scenes from it.
-fn targets(config: &Config) -> anyhow::Result<(PathBuf, EvalTarget, EvalTarget)> {
+/// The data folder, and the run's scenes from it.
+struct Targets {
+    root: PathBuf,
+    fitness: EvalTarget,
+    test: EvalTarget,
+    /// With `evolution.validation = "val"`.
+    validation: Option<EvalTarget>,
+}
+
+impl Targets {
+    fn manifest(&self, config: &Config, seed_code: &str) -> anyhow::Result<RunManifest> {
+        Ok(RunManifest::new(config, &self.root, &self.fitness, &self.test, self.validation.as_ref(), seed_code)?)
+    }
+}
+
+fn targets(config: &Config) -> anyhow::Result<Targets> {
     let root = super::resolve_data_dir(config.data.dir.clone());
     let split = config.split();
     let fitness = EvalTarget::new(split, config.data.fitness_part, fitness_scenes(config, &root)?);
     let test = EvalTarget::new(split, Part::Test, trajevo_data::load_split(&root, split, Part::Test)?);
-    Ok((root, fitness, test))
+    let validation = match config.evolution.validation {
+        Validation::Val => {
+            let scenes = part_scenes(config, &root, Part::Val).map_err(|e| {
+                usage(format!(
+                    "{e}\nthe final pick scores the top candidates on the {split} val part (evolution.validation = \
+                     \"val\"); provide its files, or set evolution.validation = \"none\" to pick by fitness alone"
+                ))
+            })?;
+            Some(EvalTarget::new(split, Part::Val, scenes))
+        }
+        Validation::None => None,
+    };
+    Ok(Targets { root, fitness, test, validation })
 }
 
 fn dry_run(config: &Config) -> String {
@@ -224,9 +250,18 @@ fn dry_run(config: &Config) -> String {
             if config.llm.api_key_env.is_empty() { "<none>" } else { &config.llm.api_key_env }
         ),
     };
+    let pick = match p.validation_evaluations {
+        0 => format!("the best by {} fitness is the final best", config.evolution.fitness),
+        n => format!(
+            "the top {n} by {} fitness scored on {} val, the best there is the final best (then the others on test, \
+             for the table)",
+            config.evolution.fitness,
+            config.split()
+        ),
+    };
     format!(
-        "{}\n# provider: {provider}\n# budget {} → {} generation(s): {} candidates evaluated on {} {}, {} LLM calls, \
-         the final best scored {} time on {} test\n",
+        "{}\n# provider: {provider}\n# budget {} → {} generation(s): {} candidates evaluated on {} {}, {} LLM calls; \
+         {pick}; the final best scored {} time on {} test\n",
         config.to_toml().trim_end(),
         config.run.budget,
         p.generations,
@@ -242,12 +277,12 @@ fn dry_run(config: &Config) -> String {
 async fn execute(
     config: Config,
     seed_code: String,
-    fitness: EvalTarget,
-    test: EvalTarget,
+    targets: Targets,
     run_dir: RunDir,
     mut evaluator: trajevo_eval::Evaluator<trajevo_ray::AnyExecutor>,
     mut stops: Stops,
 ) -> anyhow::Result<ExitCode> {
+    let Targets { fitness, test, validation, .. } = targets;
     let llm_config = &config.llm;
     let meter = Arc::new(CostMeter::new(
         llm_config.price_input_per_mtok,
@@ -316,6 +351,7 @@ async fn execute(
         evaluator,
         fitness,
         test,
+        validation,
         run: run_dir,
         seed_code,
         progress: progress.clone(),
@@ -460,6 +496,39 @@ fn render_summary(s: &RunSummary) -> String {
         let at = s.test_collision_rate_selected.map(|x| format!(", {:.2}% at the selected sample", 100.0 * x));
         test_more.push_str(&format!("; collisions {:.2}% of (sample, pair)s{}", 100.0 * c, at.unwrap_or_default()));
     }
+    // The final pick: the finalists' fitness, validation and test (the test figures were opened after
+    // the pick), and the best's J per training scene beside CVM's.
+    let mut pick = String::new();
+    if let Some(rule) = &s.final_pick {
+        let what = if rule == "validation" { "best on validation of the top by fitness" } else { "best by fitness" };
+        pick.push_str(&format!("\nfinal pick  {} ({what}; fitness: {})", s.best_id, s.fitness));
+        if s.finalists.len() > 1 {
+            pick.push_str("\n            finalist     fitness J  fitness   val J     val       test J");
+            for f in &s.finalists {
+                pick.push_str(&format!(
+                    "\n          {} {:<12} {:<10} {:<9} {:<9} {:<9} {}",
+                    if f.picked { "*" } else { " " },
+                    f.id,
+                    opt(f.fitness_objective),
+                    opt(f.fitness),
+                    opt(f.validation_objective),
+                    opt(f.validation),
+                    opt(f.test_objective)
+                ));
+            }
+        }
+    }
+    if !s.best_groups.is_empty() {
+        let cells: Vec<String> = s
+            .best_groups
+            .iter()
+            .map(|g| match s.reference_groups.iter().find(|r| r.group == g.group) {
+                Some(r) => format!("{} {:.4} (CVM {:.4})", g.group, g.objective, r.objective),
+                None => format!("{} {:.4}", g.group, g.objective),
+            })
+            .collect();
+        pick.push_str(&format!("\nper scene   J of the best: {}", cells.join(", ")));
+    }
     let estimated = match s.llm_calls_tokens_estimated {
         0 => String::new(),
         n => format!(" (estimated for {n} call(s): no usage reported)"),
@@ -469,7 +538,7 @@ fn render_summary(s: &RunSummary) -> String {
          split       {} held out; fitness on {} ({} scenes), metric {}\n\
          seed J      {}\n\
          best J      {best}\n\
-         test        {test}{test_more}\n\
+         test        {test}{test_more}{pick}\n\
          candidates  {} in {} generation(s); failures: {failures}\n\
          LLM         {} calls ({} failed), {} retries{faults}, {} tokens{estimated}, ${:.4}\n\
          time        {:.1} s\n",
