@@ -37,6 +37,14 @@ pub enum DataError {
     EmptyDir { path: PathBuf },
     #[error(transparent)]
     UnknownName(#[from] trajevo_types::UnknownName),
+    #[error(
+        "the custom dataset has no benchmark folders: its files come from the config's data.train / data.val / data.test"
+    )]
+    CustomSplit,
+    #[error("{path}:{line}: {reason}")]
+    Rejected { path: PathBuf, line: usize, reason: String },
+    #[error("{path}: {message}")]
+    Custom { path: PathBuf, message: String },
     #[error("split sdd has only a test part (it is never trained on), not {0}")]
     SddPart(String),
     #[error("{path}:{line}: bad manifest line (expected `<sha256>  <relative path>`)")]

@@ -143,7 +143,14 @@ mod tests {
             files: files.iter().map(PathBuf::from).collect(),
             scenes: scene_files
                 .iter()
-                .map(|&file| SceneMeta { file, start_frame: 0.0, start_index: 0, agents: 2, agent_offset: 0 })
+                .map(|&file| SceneMeta {
+                    file,
+                    start_frame: 0.0,
+                    start_index: 0,
+                    agents: 2,
+                    agent_offset: 0,
+                    primary: None,
+                })
                 .collect(),
             ..SceneSet::default()
         }

@@ -1,7 +1,7 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use trajevo_types::{FUT_FLOATS, OBS_FLOATS, OBS_LEN, SEQ_LEN};
+use trajevo_types::Shape;
 
 use crate::{DataError, Manifest, Part, Row, Split, parse_file};
 
@@ -23,13 +23,18 @@ pub struct SceneMeta {
     pub agents: u32,
     /// Index of the scene's first agent in the flat buffers.
     pub agent_offset: u32,
+    /// The scene's primary pedestrian, where the format names one (TrajNet++): its first agent.
+    pub primary: Option<f64>,
 }
 
 /// All scenes of a split, in flat buffers: agent `a` (over all scenes) has observations
 /// `obs[a*16 .. a*16+16]` (`[8, 2]`) and future `fut[a*24 .. a*24+24]` (`[12, 2]`), so the whole split's
-/// observations form one contiguous `[agents, 8, 2]` float32 array.
+/// observations form one contiguous `[agents, 8, 2]` float32 array. (The sizes are those of
+/// [`SceneSet::shape`]: 8 and 12 on the benchmark, the config's own lengths on a custom dataset.)
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct SceneSet {
+    /// Observed and predicted frames of every scene of the set.
+    pub shape: Shape,
     pub files: Vec<PathBuf>,
     pub scenes: Vec<SceneMeta>,
     pub obs: Vec<f32>,
@@ -54,15 +59,17 @@ impl SceneSet {
     /// Observations of scene `s`, `[agents, 8, 2]` row-major.
     pub fn obs(&self, s: usize) -> &[f32] {
         let m = self.scenes[s];
-        let start = m.agent_offset as usize * OBS_FLOATS;
-        &self.obs[start..start + m.agents as usize * OBS_FLOATS]
+        let per = self.shape.obs_floats();
+        let start = m.agent_offset as usize * per;
+        &self.obs[start..start + m.agents as usize * per]
     }
 
     /// Ground-truth future of scene `s`, `[agents, 12, 2]` row-major.
     pub fn fut(&self, s: usize) -> &[f32] {
         let m = self.scenes[s];
-        let start = m.agent_offset as usize * FUT_FLOATS;
-        &self.fut[start..start + m.agents as usize * FUT_FLOATS]
+        let per = self.shape.fut_floats();
+        let start = m.agent_offset as usize * per;
+        &self.fut[start..start + m.agents as usize * per]
     }
 
     pub fn agent_counts(&self) -> Vec<u32> {
@@ -75,8 +82,13 @@ impl SceneSet {
         self.scenes.iter().map(|m| (m.file, m.start_index)).collect()
     }
 
-    /// Appends `other`'s files and scenes after this set's.
+    /// Appends `other`'s files and scenes after this set's (of the same shape; an empty set takes
+    /// `other`'s).
     pub fn append(&mut self, other: SceneSet) {
+        if self.scenes.is_empty() && self.files.is_empty() {
+            self.shape = other.shape;
+        }
+        assert_eq!(self.shape, other.shape, "scene sets of one shape only");
         let file_base = self.files.len() as u32;
         let agent_base = self.total_agents() as u32;
         self.files.extend(other.files);
@@ -92,7 +104,7 @@ impl SceneSet {
 
     /// The scenes at `indices` (in that order), as a new set.
     pub fn select(&self, indices: &[usize]) -> SceneSet {
-        let mut out = SceneSet { files: self.files.clone(), ..SceneSet::default() };
+        let mut out = SceneSet { shape: self.shape, files: self.files.clone(), ..SceneSet::default() };
         for &s in indices {
             let m = self.scenes[s];
             out.scenes.push(SceneMeta { agent_offset: out.ped_ids.len() as u32, ..m });
@@ -106,7 +118,7 @@ impl SceneSet {
 }
 
 /// Social-GAN rounds every value to 4 decimals (numpy's `around`: half to even) before float32.
-fn round4(v: f64) -> f32 {
+pub(crate) fn round4(v: f64) -> f32 {
     ((v * 1e4).round_ties_even() / 1e4) as f32
 }
 
@@ -114,6 +126,14 @@ fn round4(v: f64) -> f32 {
 /// consecutive *unique* frame ids stepping by one; the agents of a window are those with a row in all
 /// 20 frames, in ascending id order; a window is kept when it has at least 2 agents.
 pub fn build_scenes(rows: &[Row], path: &Path) -> Result<SceneSet, DataError> {
+    build_windows(rows, path, Shape::ETH_UCY, None)
+}
+
+/// [`build_scenes`] with windows of `shape.seq_len()` frames; with a `frame_step`, a window whose
+/// consecutive frame ids do not differ by exactly that step spans a gap in the recording and is
+/// not kept (without one, as Social-GAN does, any gap counts as one step).
+pub fn build_windows(rows: &[Row], path: &Path, shape: Shape, frame_step: Option<f64>) -> Result<SceneSet, DataError> {
+    let (seq_len, obs_len) = (shape.seq_len(), shape.obs_len);
     let mut frames: Vec<f64> = rows.iter().map(|r| r.frame).collect();
     frames.sort_by(f64::total_cmp);
     frames.dedup();
@@ -139,16 +159,21 @@ pub fn build_scenes(rows: &[Row], path: &Path) -> Result<SceneSet, DataError> {
         list.sort_by(|a, b| a.0.total_cmp(&b.0));
     }
 
-    let mut set = SceneSet { files: vec![path.to_path_buf()], ..SceneSet::default() };
-    if frames.len() < SEQ_LEN {
+    let mut set = SceneSet { shape, files: vec![path.to_path_buf()], ..SceneSet::default() };
+    if frames.len() < seq_len {
         return Ok(set);
     }
-    for start in 0..=frames.len() - SEQ_LEN {
-        let window = &by_frame[start..start + SEQ_LEN];
+    for start in 0..=frames.len() - seq_len {
+        if let Some(step) = frame_step {
+            if frames[start..start + seq_len].windows(2).any(|w| !on_step(w[1] - w[0], step)) {
+                continue;
+            }
+        }
+        let window = &by_frame[start..start + seq_len];
         // Candidates are the first frame's agents; keep those found in every other frame.
         let mut tracks: Vec<(f64, Vec<(f32, f32)>)> = Vec::new();
         'agent: for &(ped, x, y) in &window[0] {
-            let mut track = Vec::with_capacity(SEQ_LEN);
+            let mut track = Vec::with_capacity(seq_len);
             track.push((x, y));
             for frame in &window[1..] {
                 match frame.binary_search_by(|e| e.0.total_cmp(&ped)) {
@@ -167,11 +192,12 @@ pub fn build_scenes(rows: &[Row], path: &Path) -> Result<SceneSet, DataError> {
             start_index: start as u32,
             agents: tracks.len() as u32,
             agent_offset: set.ped_ids.len() as u32,
+            primary: None,
         });
         for (ped, track) in tracks {
             set.ped_ids.push(ped);
             for (t, &(x, y)) in track.iter().enumerate() {
-                let buffer = if t < OBS_LEN { &mut set.obs } else { &mut set.fut };
+                let buffer = if t < obs_len { &mut set.obs } else { &mut set.fut };
                 buffer.push(x);
                 buffer.push(y);
             }
@@ -180,11 +206,17 @@ pub fn build_scenes(rows: &[Row], path: &Path) -> Result<SceneSet, DataError> {
     Ok(set)
 }
 
+/// Two frame ids `difference` apart are one `step` apart (up to float noise in the ids).
+pub(crate) fn on_step(difference: f64, step: f64) -> bool {
+    (difference - step).abs() <= 1e-6 * step.abs().max(1.0)
+}
+
 /// The folder holding a split's part: `eth_ucy/<split>/<part>` or `sdd/test`.
 pub fn split_dir(root: &Path, split: Split, part: Part) -> Result<PathBuf, DataError> {
     match split {
         Split::Sdd if part != Part::Test => Err(DataError::SddPart(part.to_string())),
         Split::Sdd => Ok(root.join("sdd").join("test")),
+        Split::Custom => Err(DataError::CustomSplit),
         _ => Ok(root.join("eth_ucy").join(split.name()).join(part.name())),
     }
 }

@@ -6,14 +6,16 @@
 
 pub use budget::{Limit, PROVEN_HEADROOM, TimeBudget};
 pub use failure::{Failure, FailureKind, Outcome};
+pub use format::{DataFormat, UnknownFormat};
 pub use metric::MetricMode;
 pub use rng::SplitMix64;
-pub use shape::{COORDS, FUT_FLOATS, FUT_LEN, OBS_FLOATS, OBS_LEN, SAMPLES, SEQ_LEN};
+pub use shape::{COORDS, FRAME_RATE, FUT_FLOATS, FUT_LEN, OBS_FLOATS, OBS_LEN, SAMPLES, SEQ_LEN, Shape};
 pub use split::{Part, Split, UnknownName};
 
 pub mod budget;
 pub mod defaults;
 mod failure;
+mod format;
 mod metric;
 pub mod rng;
 pub mod shape;

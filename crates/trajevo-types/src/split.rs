@@ -31,6 +31,9 @@ pub enum Split {
     Zara1,
     Zara2,
     Sdd,
+    /// A dataset of one's own (`[data] dataset = "custom"`): its parts are the config's file lists.
+    /// Not in [`Split::ALL`] (the benchmark's splits), not parsed from a split name.
+    Custom,
 }
 
 impl Split {
@@ -45,6 +48,7 @@ impl Split {
             Split::Zara1 => "zara1",
             Split::Zara2 => "zara2",
             Split::Sdd => "sdd",
+            Split::Custom => "custom",
         }
     }
 
