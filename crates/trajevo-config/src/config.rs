@@ -3,7 +3,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use trajevo_data::{Part, Split};
 use trajevo_metrics::MetricMode;
-use trajevo_types::defaults;
+use trajevo_types::{DataFormat, Shape, defaults};
 
 use crate::ConfigError;
 
@@ -61,15 +61,97 @@ pub struct RunConfig {
     pub split: Split,
 }
 
+/// `[data]`. The keys after `max_scenes_per_file` describe a dataset of one's own and are written
+/// out (in a run folder's config) only when they differ from the benchmark's, so the configs of
+/// runs made before they existed read back the same.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DataConfig {
-    /// Benchmark folder; default: `$TRAJEVO_DATA`, else the checkout's `data/`.
+    /// Benchmark folder; default: `$TRAJEVO_DATA`, else the checkout's `data/`. With
+    /// `dataset = "custom"`: the folder relative `train` / `val` / `test` entries start from
+    /// (default: the config's folder).
     pub dir: Option<PathBuf>,
     /// Which part of the held-out split gives the fitness: `train` (the other four scenes) or `val`.
     pub fitness_part: Part,
     /// Keep at most this many scenes per file (a seeded, deterministic subsample in sorted file order).
     pub max_scenes_per_file: Option<usize>,
+    /// `benchmark` (ETH-UCY leave-one-out, `run.split`) or `custom` (the files below).
+    #[serde(skip_serializing_if = "is_default")]
+    pub dataset: Dataset,
+    /// Files or folders of each part of a custom dataset (a folder gives its files of `format`).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub train: Vec<PathBuf>,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub val: Vec<PathBuf>,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub test: Vec<PathBuf>,
+    /// `social-gan` (`frame ped_id x y`), `trajnet` (TrajNet++ ndjson) or `csv` (`frame,agent,x,y`).
+    #[serde(skip_serializing_if = "is_default")]
+    pub format: DataFormat,
+    /// Frame-id difference between two time steps; a window over a larger difference (a gap) is not
+    /// a scene. Unset: any gap counts as one step (the Social-GAN rule).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub frame_step: Option<f64>,
+    /// Time steps per second (the prompts state the durations from it).
+    #[serde(skip_serializing_if = "is_default_rate")]
+    pub frame_rate: f64,
+    /// Observed and predicted frames per scene.
+    #[serde(skip_serializing_if = "is_default_obs")]
+    pub obs_len: usize,
+    #[serde(skip_serializing_if = "is_default_pred")]
+    pub pred_len: usize,
+    /// The unit of positions after `scale` (the prompts and the report name it).
+    #[serde(skip_serializing_if = "is_default_units")]
+    pub units: String,
+    /// Positions are multiplied by this on reading (0.01 for centimetres to metres, say).
+    #[serde(skip_serializing_if = "is_default_scale")]
+    pub scale: f64,
+}
+
+/// Where a run's scenes come from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Dataset {
+    /// ETH-UCY's leave-one-out splits (`run.split`), from `data.dir`.
+    #[default]
+    Benchmark,
+    /// The files of `data.train` / `data.val` / `data.test`.
+    Custom,
+}
+
+fn is_default<T: Default + PartialEq>(value: &T) -> bool {
+    *value == T::default()
+}
+fn is_default_rate(v: &f64) -> bool {
+    *v == DataConfig::default().frame_rate
+}
+fn is_default_obs(v: &usize) -> bool {
+    *v == DataConfig::default().obs_len
+}
+fn is_default_pred(v: &usize) -> bool {
+    *v == DataConfig::default().pred_len
+}
+fn is_default_units(v: &str) -> bool {
+    v == DataConfig::default().units
+}
+fn is_default_scale(v: &f64) -> bool {
+    *v == DataConfig::default().scale
+}
+
+impl DataConfig {
+    /// The scene shape: `obs_len` observed, `pred_len` predicted frames.
+    pub fn shape(&self) -> Shape {
+        Shape::new(self.obs_len, self.pred_len)
+    }
+
+    /// The entries of a custom dataset's part.
+    pub fn part_entries(&self, part: Part) -> &[PathBuf] {
+        match part {
+            Part::Train => &self.train,
+            Part::Val => &self.val,
+            Part::Test => &self.test,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -234,7 +316,22 @@ impl Default for RunOptions {
 
 impl Default for DataConfig {
     fn default() -> Self {
-        DataConfig { dir: None, fitness_part: Part::Train, max_scenes_per_file: None }
+        DataConfig {
+            dir: None,
+            fitness_part: Part::Train,
+            max_scenes_per_file: None,
+            dataset: Dataset::Benchmark,
+            train: Vec::new(),
+            val: Vec::new(),
+            test: Vec::new(),
+            format: DataFormat::SocialGan,
+            frame_step: None,
+            frame_rate: trajevo_types::FRAME_RATE,
+            obs_len: trajevo_types::OBS_LEN,
+            pred_len: trajevo_types::FUT_LEN,
+            units: "m".into(),
+            scale: 1.0,
+        }
     }
 }
 
@@ -317,14 +414,29 @@ impl ConfigFile {
     /// Every rule a config must satisfy: `Err((key, what is wrong))`.
     pub fn validate(&self) -> Result<(), (String, String)> {
         let bad = |key: &str, message: String| Err((key.to_string(), message));
+        let custom = self.data.dataset == Dataset::Custom;
         match self.run.split {
+            None if custom => {}
             None => {
                 return bad("run.split", "is required: the held-out split (eth, hotel, univ, zara1 or zara2)".into());
             }
             Some(Split::Sdd) => {
                 return bad("run.split", "cannot be sdd: SDD is test-only; hold out an ETH-UCY split".into());
             }
+            Some(Split::Custom) if !custom => {
+                return bad("run.split", "is custom, but data.dataset is not: set data.dataset = \"custom\"".into());
+            }
+            Some(Split::Custom) => {}
+            Some(split) if custom => {
+                return bad(
+                    "run.split",
+                    format!("is {split}, a benchmark split, with data.dataset = \"custom\": leave run.split out"),
+                );
+            }
             Some(_) => {}
+        }
+        if let Err(error) = self.data.validate() {
+            return Err(error);
         }
         if self.run.name.is_empty() || self.run.name.contains('/') {
             return bad("run.name", format!("must be a non-empty name without '/', not {:?}", self.run.name));
@@ -503,6 +615,71 @@ impl ConfigFile {
     }
 }
 
+impl DataConfig {
+    /// The `[data]` rules: `Err((key, what is wrong))`.
+    fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |key: &str, message: String| Err((format!("data.{key}"), message));
+        let custom = self.dataset == Dataset::Custom;
+        if self.obs_len < 2 {
+            return bad("obs_len", format!("must be at least 2 (a velocity needs two frames), not {}", self.obs_len));
+        }
+        if self.pred_len < 1 {
+            return bad("pred_len", "must be at least 1".into());
+        }
+        if !(self.frame_rate.is_finite() && self.frame_rate > 0.0) {
+            return bad(
+                "frame_rate",
+                format!("must be a positive number of frames per second, not {}", self.frame_rate),
+            );
+        }
+        if !(self.scale.is_finite() && self.scale > 0.0) {
+            return bad("scale", format!("must be a positive factor, not {}", self.scale));
+        }
+        if let Some(step) = self.frame_step.filter(|s| !(s.is_finite() && *s > 0.0)) {
+            return bad("frame_step", format!("must be a positive frame-id difference, not {step}"));
+        }
+        if self.units.trim().is_empty() {
+            return bad("units", "must name the unit of positions (m, say)".into());
+        }
+        if !custom {
+            // The benchmark has its own files, format and units: these keys would be ignored.
+            let d = DataConfig::default();
+            for (key, set) in [
+                ("train", !self.train.is_empty()),
+                ("val", !self.val.is_empty()),
+                ("test", !self.test.is_empty()),
+                ("format", self.format != d.format),
+                ("frame_step", self.frame_step.is_some()),
+                ("frame_rate", self.frame_rate != d.frame_rate),
+                ("units", self.units != d.units),
+                ("scale", self.scale != d.scale),
+            ] {
+                if set {
+                    return bad(key, "applies to a dataset of one's own only: set data.dataset = \"custom\"".into());
+                }
+            }
+            return Ok(());
+        }
+        let fitness = self.fitness_part.name();
+        if self.part_entries(self.fitness_part).is_empty() {
+            return bad(
+                fitness,
+                format!(
+                    "is required with data.dataset = \"custom\" and data.fitness_part = \"{fitness}\": a list of files or folders"
+                ),
+            );
+        }
+        if self.test.is_empty() {
+            return bad(
+                "test",
+                "is required with data.dataset = \"custom\": a list of files or folders (scored once, at the end)"
+                    .into(),
+            );
+        }
+        Ok(())
+    }
+}
+
 impl EvaluatorConfig {
     /// The per-scene budget of `time_ms_per_scene`, `time_floor_s` and `time_cap_s` (which an explicit
     /// `timeout_s` overrides: see [`EvaluatorConfig::timeout_s`]).
@@ -567,6 +744,11 @@ impl Config {
         {
             *input = absolute(&config_dir.join(&*input));
         }
+        // A custom dataset's entries start from data.dir when it is set (now absolute).
+        let base = self.data.dir.clone().unwrap_or_else(|| config_dir.to_path_buf());
+        for entry in self.data.train.iter_mut().chain(&mut self.data.val).chain(&mut self.data.test) {
+            *entry = absolute(&base.join(&*entry));
+        }
         self.run.output_dir = absolute(&self.run.output_dir);
         self
     }
@@ -593,8 +775,13 @@ impl TryFrom<ConfigFile> for Config {
 
     fn try_from(file: ConfigFile) -> Result<Config, String> {
         let ConfigFile { run, data, evolution, evaluator, llm } = file;
-        let split =
-            run.split.ok_or("is required: the held-out split (eth, hotel, univ, zara1 or zara2)".to_string())?;
+        let split = match (run.split, data.dataset) {
+            (Some(split), _) => split,
+            (None, Dataset::Custom) => Split::Custom,
+            (None, Dataset::Benchmark) => {
+                return Err("is required: the held-out split (eth, hotel, univ, zara1 or zara2)".to_string());
+            }
+        };
         let run = RunConfig { name: run.name, output_dir: run.output_dir, seed: run.seed, budget: run.budget, split };
         Ok(Config { run, data, evolution, evaluator, llm })
     }
@@ -626,6 +813,57 @@ mod tests {
 
     fn parse(text: &str) -> Result<Config, ConfigError> {
         Config::parse(text, Path::new("c.toml"))
+    }
+
+    /// Issue 14, 5: a dataset of one's own from the config, resolved once, its errors naming the key.
+    #[test]
+    fn a_custom_dataset_resolves_with_its_lengths_and_paths() {
+        let text = "[data]\ndataset = \"custom\"\nformat = \"csv\"\ntrain = [\"own/train\"]\ntest = [\"own/test.csv\"]\n\
+                    obs_len = 6\npred_len = 9\nframe_rate = 10.0\nframe_step = 1\nunits = \"cm\"\nscale = 0.5\n";
+        let c = Config::parse(text, Path::new("/cfg/c.toml")).unwrap();
+        assert_eq!(c.split(), Split::Custom);
+        assert_eq!((c.data.shape(), c.data.format), (Shape::new(6, 9), DataFormat::Csv));
+        assert_eq!(c.data.train, vec![PathBuf::from("/cfg/own/train")]);
+        assert_eq!(c.data.test, vec![PathBuf::from("/cfg/own/test.csv")]);
+        // What a run folder records reads back the same.
+        assert_eq!(Config::parse(&c.to_toml(), Path::new("/elsewhere/config.toml")).unwrap(), c);
+        // data.dir is the base of relative entries.
+        let c = Config::parse(&format!("{text}dir = \"/data\"\n"), Path::new("/cfg/c.toml")).unwrap();
+        assert_eq!(c.data.train, vec![PathBuf::from("/data/own/train")]);
+        // A benchmark config records none of the new keys (old run folders compare equal).
+        let bench = parse("[run]\nsplit = \"eth\"\n").unwrap();
+        assert!(!bench.to_toml().contains("obs_len") && !bench.to_toml().contains("dataset"), "{}", bench.to_toml());
+        assert_eq!(bench.data.shape(), Shape::ETH_UCY);
+    }
+
+    #[test]
+    fn custom_dataset_errors_name_the_key_and_its_line() {
+        let head = "[data]\ndataset = \"custom\"\ntrain = [\"a\"]\ntest = [\"b\"]\n";
+        for (extra, key, word) in [
+            ("obs_len = 1\n", "data.obs_len", "at least 2"),
+            ("pred_len = 0\n", "data.pred_len", "at least 1"),
+            ("frame_rate = 0\n", "data.frame_rate", "positive"),
+            ("scale = -1\n", "data.scale", "positive"),
+            ("frame_step = 0\n", "data.frame_step", "positive"),
+            ("fitness_part = \"val\"\n", "data.val", "required"),
+        ] {
+            let err = parse(&format!("{head}{extra}")).unwrap_err();
+            let msg = err.to_string();
+            assert!(
+                msg.contains(key) && msg.contains(word) && (msg.contains(":5") || key == "data.val"),
+                "{extra}: {msg}"
+            );
+        }
+        let err = parse("[data]\ndataset = \"custom\"\ntrain = [\"a\"]\n").unwrap_err().to_string();
+        assert!(err.contains("data.test") && err.contains("required"), "{err}");
+        let err = parse("[run]\nsplit = \"eth\"\n[data]\ndataset = \"custom\"\ntrain = [\"a\"]\ntest = [\"b\"]\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("run.split") && err.contains("leave run.split out"), "{err}");
+        let err = parse("[run]\nsplit = \"eth\"\n[data]\nformat = \"csv\"\n").unwrap_err().to_string();
+        assert!(err.contains("data.format") && err.contains("dataset = \"custom\""), "{err}");
+        let err = parse("[data]\ndataset = \"custom\"\nformat = \"xml\"\n").unwrap_err().to_string();
+        assert!(err.contains("xml"), "{err}");
     }
 
     #[test]

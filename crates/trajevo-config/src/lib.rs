@@ -8,8 +8,8 @@
 //! once at start-up; a [`ConfigError`] names the file, the key and its line.
 
 pub use config::{
-    CommandConfig, Config, ConfigFile, DataConfig, EvaluatorConfig, EvolutionConfig, LlmConfig, MockConfig, Provider,
-    ReflectorConfig, RunConfig, RunOptions,
+    CommandConfig, Config, ConfigFile, DataConfig, Dataset, EvaluatorConfig, EvolutionConfig, LlmConfig, MockConfig,
+    Provider, ReflectorConfig, RunConfig, RunOptions,
 };
 pub use error::ConfigError;
 

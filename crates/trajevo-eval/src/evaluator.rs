@@ -4,7 +4,7 @@ use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Instant;
 
 use trajevo_data::{Part, SceneSet, Split};
-use trajevo_metrics::{MetricMode, MetricsError, SceneScore, Summary, score_batch};
+use trajevo_metrics::{MetricMode, MetricsError, SceneScore, Summary, score_batch_len};
 use trajevo_python::{CandidateExecutor, ExecutorError, Failure, FailureKind, Limits, ObsBatch, RunOutcome, SAMPLES};
 use trajevo_types::Outcome;
 
@@ -35,7 +35,8 @@ const MIN_SHARD_SCENES: usize = 50;
 impl EvalTarget {
     pub fn new(split: Split, part: Part, scenes: SceneSet) -> EvalTarget {
         let agents = scenes.agent_counts();
-        let batch = Arc::new(ObsBatch::with_origins(agents.clone(), scenes.obs.clone(), scenes.origins()));
+        let batch =
+            Arc::new(ObsBatch::shaped(scenes.shape, agents.clone(), scenes.obs.clone(), Some(scenes.origins())));
         EvalTarget {
             split,
             part,
@@ -60,7 +61,12 @@ impl EvalTarget {
                     .map(|first| {
                         let indices: Vec<usize> = (first..(first + per).min(total)).collect();
                         let scenes = self.scenes.select(&indices);
-                        let batch = ObsBatch::with_origins(scenes.agent_counts(), scenes.obs.clone(), scenes.origins());
+                        let batch = ObsBatch::shaped(
+                            scenes.shape,
+                            scenes.agent_counts(),
+                            scenes.obs.clone(),
+                            Some(scenes.origins()),
+                        );
                         Shard { first, batch: Arc::new(batch), scenes: Arc::new(scenes) }
                     })
                     .collect();
@@ -292,7 +298,8 @@ impl<E: CandidateExecutor> Evaluator<E> {
             // which hands the worker back.
             let scored = tokio::task::spawn_blocking(move || {
                 let agents = scenes.agent_counts();
-                let result = score_batch(predictions.as_ref(), &scenes.fut, &agents, SAMPLES, mode);
+                let fut_len = scenes.shape.fut_len;
+                let result = score_batch_len(predictions.as_ref(), &scenes.fut, &agents, SAMPLES, fut_len, mode);
                 drop(predictions);
                 result
             })

@@ -2,9 +2,9 @@ use ndarray::{ArrayView3, ArrayView4};
 
 use crate::{MetricMode, objective};
 
+use trajevo_types::COORDS;
 /// Predicted steps per agent (re-exported: the crate's own name for it).
 pub use trajevo_types::FUT_LEN;
-use trajevo_types::{COORDS, FUT_FLOATS as TRACK};
 
 /// Two predicted agents closer than this (in the data's units: metres on ETH-UCY) at some step of
 /// one sample collide in that sample (`docs/protocol.md`, Collisions).
@@ -55,23 +55,25 @@ pub enum MetricsError {
     NoSamples,
 }
 
-/// Scores one scene: `pred` `[K, N, 12, 2]` against `gt` `[N, 12, 2]`.
+/// Scores one scene: `pred` `[K, N, T, 2]` against `gt` `[N, T, 2]` (T predicted steps: 12 on
+/// the benchmark, a custom dataset's own `pred_len`).
 pub fn score_scene(pred: ArrayView4<f32>, gt: ArrayView3<f32>, mode: MetricMode) -> Result<SceneScore, MetricsError> {
-    let (k, n) = (pred.shape()[0], gt.shape()[0]);
-    if gt.shape() != [n, FUT_LEN, COORDS] {
-        return Err(MetricsError::Shape { expected: vec![n, FUT_LEN, COORDS], found: gt.shape().to_vec() });
+    let (k, n, t) = (pred.shape()[0], gt.shape()[0], gt.shape()[1]);
+    if t == 0 || gt.shape() != [n, t, COORDS] {
+        return Err(MetricsError::Shape { expected: vec![n, t.max(1), COORDS], found: gt.shape().to_vec() });
     }
-    if pred.shape() != [k, n, FUT_LEN, COORDS] {
-        return Err(MetricsError::Shape { expected: vec![k, n, FUT_LEN, COORDS], found: pred.shape().to_vec() });
+    if pred.shape() != [k, n, t, COORDS] {
+        return Err(MetricsError::Shape { expected: vec![k, n, t, COORDS], found: pred.shape().to_vec() });
     }
     let pred = pred.as_standard_layout();
     let gt = gt.as_standard_layout();
     let (pred, gt) = (pred.as_slice().expect("standard layout"), gt.as_slice().expect("standard layout"));
-    SceneKernel::new(k).score(pred, gt, n, mode).map_err(|e| e.at_scene(0))
+    SceneKernel::new(k, t).score(pred, gt, n, mode).map_err(|e| e.at_scene(0))
 }
 
 /// Scores a batch in the flat layout: scene `s` has `agents[s]` agents; its prediction is the next
 /// `k * agents[s] * 24` floats of `pred` and its truth the next `agents[s] * 24` floats of `gt`.
+/// (The benchmark's 12 predicted steps; [`score_batch_len`] takes any.)
 pub fn score_batch(
     pred: &[f32],
     gt: &[f32],
@@ -79,23 +81,36 @@ pub fn score_batch(
     k: usize,
     mode: MetricMode,
 ) -> Result<Vec<SceneScore>, MetricsError> {
+    score_batch_len(pred, gt, agents, k, FUT_LEN, mode)
+}
+
+/// [`score_batch`] for futures of `fut_len` steps (`agents[s] * fut_len * 2` floats of truth).
+pub fn score_batch_len(
+    pred: &[f32],
+    gt: &[f32],
+    agents: &[u32],
+    k: usize,
+    fut_len: usize,
+    mode: MetricMode,
+) -> Result<Vec<SceneScore>, MetricsError> {
+    let track = fut_len * COORDS;
     let total: usize = agents.iter().map(|&a| a as usize).sum();
-    if gt.len() != total * TRACK {
-        return Err(MetricsError::Shape { expected: vec![total, FUT_LEN, COORDS], found: vec![gt.len()] });
+    if fut_len == 0 || gt.len() != total * track {
+        return Err(MetricsError::Shape { expected: vec![total, fut_len, COORDS], found: vec![gt.len()] });
     }
-    if pred.len() != k * total * TRACK {
-        return Err(MetricsError::Shape { expected: vec![k, total, FUT_LEN, COORDS], found: vec![pred.len()] });
+    if pred.len() != k * total * track {
+        return Err(MetricsError::Shape { expected: vec![k, total, fut_len, COORDS], found: vec![pred.len()] });
     }
-    let mut kernel = SceneKernel::new(k);
+    let mut kernel = SceneKernel::new(k, fut_len);
     let (mut p, mut g) = (0, 0);
     let mut out = Vec::with_capacity(agents.len());
     for (scene, &n) in agents.iter().enumerate() {
         let n = n as usize;
         let score =
-            kernel.score(&pred[p..p + k * n * TRACK], &gt[g..g + n * TRACK], n, mode).map_err(|e| e.at_scene(scene))?;
+            kernel.score(&pred[p..p + k * n * track], &gt[g..g + n * track], n, mode).map_err(|e| e.at_scene(scene))?;
         out.push(score);
-        p += k * n * TRACK;
-        g += n * TRACK;
+        p += k * n * track;
+        g += n * track;
     }
     Ok(out)
 }
@@ -121,6 +136,8 @@ fn sole_winner(values: &[f64], star: usize) -> Option<u32> {
 /// Scratch space reused across the scenes of a batch.
 struct SceneKernel {
     k: usize,
+    /// Predicted steps per agent.
+    fut_len: usize,
     /// `[K, N]`: ADE and FDE of each sample for each agent.
     ade: Vec<f64>,
     fde: Vec<f64>,
@@ -138,9 +155,10 @@ struct SceneKernel {
 }
 
 impl SceneKernel {
-    fn new(k: usize) -> SceneKernel {
+    fn new(k: usize, fut_len: usize) -> SceneKernel {
         SceneKernel {
             k,
+            fut_len,
             ade: Vec::new(),
             fde: Vec::new(),
             mse: Vec::new(),
@@ -154,16 +172,16 @@ impl SceneKernel {
     }
 
     fn score(&mut self, pred: &[f32], gt: &[f32], n: usize, mode: MetricMode) -> Result<SceneScore, MetricsError> {
-        let k = self.k;
+        let (k, track) = (self.k, self.fut_len * COORDS);
         if k == 0 {
             return Err(MetricsError::NoSamples);
         }
         self.ade.clear();
         self.fde.clear();
         self.mse.clear();
-        for (sample, p) in pred.chunks_exact(n * TRACK).enumerate() {
+        for (sample, p) in pred.chunks_exact(n * track).enumerate() {
             let mut squares = 0.0f64;
-            for (agent, (pa, ga)) in p.chunks_exact(TRACK).zip(gt.chunks_exact(TRACK)).enumerate() {
+            for (agent, (pa, ga)) in p.chunks_exact(track).zip(gt.chunks_exact(track)).enumerate() {
                 let mut sum = 0.0f64;
                 let mut last = 0.0f64;
                 for (pt, gt) in pa.chunks_exact(COORDS).zip(ga.chunks_exact(COORDS)) {
@@ -180,10 +198,10 @@ impl SceneKernel {
                     let value = if pa[COORDS * step].is_finite() { pa[COORDS * step + 1] } else { pa[COORDS * step] };
                     return Err(MetricsError::NonFinite { scene: 0, sample, agent, step, value });
                 }
-                self.ade.push(sum / FUT_LEN as f64);
+                self.ade.push(sum / self.fut_len as f64);
                 self.fde.push(last);
             }
-            self.mse.push(squares / (n * TRACK) as f64);
+            self.mse.push(squares / (n * track) as f64);
         }
         let mean = |v: &[f64]| v.iter().sum::<f64>() / n as f64;
         let ade_k: Vec<f64> = self.ade.chunks_exact(n).map(mean).collect();
@@ -233,6 +251,7 @@ impl SceneKernel {
     /// distance, overlap (a pair whose boxes are apart is apart at every step).
     fn count_collisions(&mut self, pred: &[f32], n: usize) {
         let limit = COLLISION_DISTANCE * COLLISION_DISTANCE;
+        let track_len = self.fut_len * COORDS;
         // Grown more than the distance, so that rounding in f32 can only let a pair through to the
         // exact test (in f64), never keep one out.
         let margin = (COLLISION_DISTANCE + 1e-3) as f32;
@@ -240,11 +259,11 @@ impl SceneKernel {
         // min/max instructions, unlike `f32::min`, which must handle NaN.
         let (min, max) = (|a: f32, b: f32| if b < a { b } else { a }, |a: f32, b: f32| if b > a { b } else { a });
         self.collisions.clear();
-        for p in pred.chunks_exact(n * TRACK) {
+        for p in pred.chunks_exact(n * track_len) {
             for v in [&mut self.x0, &mut self.x1, &mut self.y0, &mut self.y1] {
                 v.clear();
             }
-            for track in p.chunks_exact(TRACK) {
+            for track in p.chunks_exact(track_len) {
                 let (mut x0, mut x1, mut y0, mut y1) = (track[0], track[0], track[1], track[1]);
                 for pt in track.chunks_exact(2) {
                     (x0, x1, y0, y1) = (min(x0, pt[0]), max(x1, pt[0]), min(y0, pt[1]), max(y1, pt[1]));
@@ -264,7 +283,7 @@ impl SceneKernel {
             for (at, &i) in self.order.iter().enumerate() {
                 let i = i as usize;
                 let (hi_x, lo_y, hi_y) = (self.x1[i] + margin, self.y0[i] - margin, self.y1[i] + margin);
-                let track_i = &p[i * TRACK..(i + 1) * TRACK];
+                let track_i = &p[i * track_len..(i + 1) * track_len];
                 for &j in &self.order[at + 1..] {
                     let j = j as usize;
                     if self.x0[j] > hi_x {
@@ -273,7 +292,7 @@ impl SceneKernel {
                     if self.y0[j] > hi_y || self.y1[j] < lo_y {
                         continue;
                     }
-                    let track_j = &p[j * TRACK..(j + 1) * TRACK];
+                    let track_j = &p[j * track_len..(j + 1) * track_len];
                     let close = track_i.chunks_exact(2).zip(track_j.chunks_exact(2)).any(|(u, v)| {
                         let (dx, dy) = (v[0] as f64 - u[0] as f64, v[1] as f64 - u[1] as f64);
                         dx * dx + dy * dy < limit
@@ -510,6 +529,22 @@ mod tests {
         let pred = Array4::from_shape_fn((1, 1, FUT_LEN, COORDS), |(_, i, t, c)| gt[[i, t, c]] + [3.0, 4.0][c]);
         let s = score(&pred, &gt, MetricMode::Joint);
         assert_eq!((s.min_ade, s.min_fde), (5.0, 5.0));
+    }
+
+    /// A custom dataset's own prediction length: the step count divides ADE, the last step is FDE,
+    /// in the flat and the ndarray form alike.
+    #[test]
+    fn any_prediction_length_is_scored_with_its_own_steps() {
+        // Error t + 1 along x at step t of 5: ADE = (1 + 2 + 3 + 4 + 5) / 5 = 3, FDE = 5.
+        let gt = Array3::<f32>::zeros((2, 5, COORDS));
+        let pred = Array4::from_shape_fn((1, 2, 5, COORDS), |(_, _, t, c)| if c == 0 { (t + 1) as f32 } else { 0.0 });
+        let s = score_scene(pred.view(), gt.view(), MetricMode::Joint).unwrap();
+        assert_eq!((s.min_ade, s.min_fde), (3.0, 5.0));
+        let flat = score_batch_len(pred.as_slice().unwrap(), gt.as_slice().unwrap(), &[2], 1, 5, MetricMode::Joint);
+        assert_eq!(flat.unwrap()[0], s);
+        // The benchmark's length does not fit these buffers: a shape error, not a silent misreading.
+        let err = score_batch(pred.as_slice().unwrap(), gt.as_slice().unwrap(), &[2], 1, MetricMode::Joint);
+        assert!(matches!(err, Err(MetricsError::Shape { .. })), "{err:?}");
     }
 
     #[test]

@@ -6,7 +6,9 @@
 //! gives a [`SceneScore`] under a [`MetricMode`]; [`Summary::from_scores`] averages them (every scene
 //! weighs the same) and counts which sample index won (the statistics fed back to the LLM).
 
-pub use kernel::{COLLISION_DISTANCE, FUT_LEN, MetricsError, SceneScore, TIE_TOLERANCE, score_batch, score_scene};
+pub use kernel::{
+    COLLISION_DISTANCE, FUT_LEN, MetricsError, SceneScore, TIE_TOLERANCE, score_batch, score_batch_len, score_scene,
+};
 pub use summary::{ADE_WEIGHT, FDE_WEIGHT, Summary, Winners, histogram_text, objective};
 pub use trajevo_types::MetricMode;
 

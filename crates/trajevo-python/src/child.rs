@@ -58,6 +58,9 @@ pub(crate) struct Scratch {
     /// Float offsets of the observations and the predictions in it.
     pub obs_at: usize,
     pub pred_at: usize,
+    /// The scene shape of the dataset being run.
+    pub obs_len: usize,
+    pub fut_len: usize,
 }
 
 /// What a forked child is to do, and with what: the zygote's order, unpacked.
@@ -230,8 +233,8 @@ fn run(py: Python<'_>, runner: &Bound<'_, PyModule>, request: &RunRequest, scrat
                 entry,
                 *seed,
                 *samples,
-                // The scene shape, from the one place it is written (the runner has no copy).
-                (trajevo_types::OBS_LEN, trajevo_types::FUT_LEN, trajevo_types::COORDS),
+                // The scene shape, from the dataset the worker loaded (the runner has no copy).
+                (scratch.obs_len, scratch.fut_len, trajevo_types::COORDS),
                 io,
                 scratch.obs_at,
                 scratch.pred_at,

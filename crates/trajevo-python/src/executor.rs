@@ -22,8 +22,7 @@ use trajevo_types::{TimeBudget, defaults};
 
 /// Samples per prediction (K), re-exported from the shape in trajevo-types.
 pub use trajevo_types::SAMPLES;
-/// Floats per agent in a prediction of one sample (`[FUT_LEN, COORDS]`).
-use trajevo_types::{FUT_FLOATS as TRACK, OBS_FLOATS};
+use trajevo_types::Shape;
 /// Time a worker gets beyond the candidate timeout to report before it is presumed hung.
 const REPLY_GRACE: Duration = Duration::from_secs(10);
 const STARTUP_TIMEOUT: Duration = Duration::from_secs(60);
@@ -139,6 +138,8 @@ impl Limits {
 #[derive(Debug)]
 pub struct ObsBatch {
     id: u64,
+    /// Observed and predicted frames of every scene (the benchmark's 8 and 12 unless shaped).
+    pub shape: Shape,
     pub agents: Vec<u32>,
     pub obs: Vec<f32>,
     pub origins: Option<Vec<(u32, u32)>>,
@@ -148,15 +149,22 @@ static NEXT_BATCH: AtomicU64 = AtomicU64::new(1);
 
 impl ObsBatch {
     pub fn new(agents: Vec<u32>, obs: Vec<f32>) -> ObsBatch {
-        let total: usize = agents.iter().map(|&a| a as usize).sum();
-        assert_eq!(obs.len(), total * OBS_FLOATS, "observations must be [agents, OBS_LEN, COORDS]");
-        ObsBatch { id: NEXT_BATCH.fetch_add(1, Ordering::Relaxed), agents, obs, origins: None }
+        ObsBatch::shaped(Shape::ETH_UCY, agents, obs, None)
     }
 
     /// With each scene's (file, start index among the file's distinct frames).
     pub fn with_origins(agents: Vec<u32>, obs: Vec<f32>, origins: Vec<(u32, u32)>) -> ObsBatch {
-        assert_eq!(origins.len(), agents.len(), "one origin per scene");
-        ObsBatch { origins: Some(origins), ..ObsBatch::new(agents, obs) }
+        ObsBatch::shaped(Shape::ETH_UCY, agents, obs, Some(origins))
+    }
+
+    /// Scenes of `shape` (a custom dataset's lengths): `obs` is `[sum(agents), obs_len, 2]`.
+    pub fn shaped(shape: Shape, agents: Vec<u32>, obs: Vec<f32>, origins: Option<Vec<(u32, u32)>>) -> ObsBatch {
+        let total: usize = agents.iter().map(|&a| a as usize).sum();
+        assert_eq!(obs.len(), total * shape.obs_floats(), "observations must be [agents, obs_len, COORDS]");
+        if let Some(origins) = &origins {
+            assert_eq!(origins.len(), agents.len(), "one origin per scene");
+        }
+        ObsBatch { id: NEXT_BATCH.fetch_add(1, Ordering::Relaxed), shape, agents, obs, origins }
     }
 
     pub fn total_agents(&self) -> usize {
@@ -165,7 +173,7 @@ impl ObsBatch {
 
     /// Floats of a whole prediction: scene after scene, each `[20, agents, 12, 2]`.
     pub fn prediction_len(&self) -> usize {
-        SAMPLES * TRACK * self.total_agents()
+        SAMPLES * self.shape.fut_floats() * self.total_agents()
     }
 }
 
@@ -492,7 +500,7 @@ impl Worker {
         let lost =
             |what: &str, e: std::io::Error| WorkerFault::Lost(format!("the evaluator worker died ({what}: {e})"));
         if let Some(batch) = batch.filter(|b| !self.loaded.contains(&b.id)) {
-            let header = protocol::encode_load_header(batch.id, &batch.agents, batch.origins.as_deref());
+            let header = protocol::encode_load_header(batch.id, batch.shape, &batch.agents, batch.origins.as_deref());
             protocol::write_frame_async(&mut self.stdin, protocol::LOAD, &[&header, protocol::f32_bytes(&batch.obs)])
                 .await
                 .map_err(|e| lost("load", e))?;

@@ -240,12 +240,20 @@ pub(crate) async fn read_frame_async(r: &mut (impl AsyncRead + Unpin)) -> io::Re
     Ok((h[4], payload))
 }
 
-/// LOAD payload: dataset id, scene count n, agents per scene (n × u32), whether origins follow
-/// (u32 0/1), the origins (n × (file, start index)), then the observations as float32. Every field is
-/// 4-byte aligned, so the observations can be read in place.
-pub(crate) fn encode_load_header(id: u64, agents: &[u32], origins: Option<&[(u32, u32)]>) -> Vec<u8> {
-    let mut out = Vec::with_capacity(16 + 12 * agents.len());
+/// LOAD payload: dataset id, the scene shape (observed and predicted frames, u32 each), scene count
+/// n, agents per scene (n × u32), whether origins follow (u32 0/1), the origins (n × (file, start
+/// index)), then the observations as float32. Every field is 4-byte aligned, so the observations can
+/// be read in place.
+pub(crate) fn encode_load_header(
+    id: u64,
+    shape: trajevo_types::Shape,
+    agents: &[u32],
+    origins: Option<&[(u32, u32)]>,
+) -> Vec<u8> {
+    let mut out = Vec::with_capacity(24 + 12 * agents.len());
     out.extend_from_slice(&id.to_le_bytes());
+    out.extend_from_slice(&(shape.obs_len as u32).to_le_bytes());
+    out.extend_from_slice(&(shape.fut_len as u32).to_le_bytes());
     out.extend_from_slice(&(agents.len() as u32).to_le_bytes());
     for a in agents {
         out.extend_from_slice(&a.to_le_bytes());
@@ -262,6 +270,7 @@ pub(crate) fn encode_load_header(id: u64, agents: &[u32], origins: Option<&[(u32
 #[derive(Debug, PartialEq)]
 pub(crate) struct LoadHeader {
     pub id: u64,
+    pub shape: trajevo_types::Shape,
     pub agents: Vec<u32>,
     pub origins: Option<Vec<(u32, u32)>>,
     pub obs_offset: usize,
@@ -273,12 +282,16 @@ pub(crate) fn decode_load(payload: &[u8]) -> io::Result<LoadHeader> {
         Ok(u32::from_le_bytes(payload.get(at..at + 4).ok_or_else(bad)?.try_into().expect("4 bytes")))
     };
     let id = u64::from_le_bytes(payload.get(..8).ok_or_else(bad)?.try_into().expect("8 bytes"));
-    let n = word(8)? as usize;
+    let shape = trajevo_types::Shape::new(word(8)? as usize, word(12)? as usize);
+    if shape.obs_len < 2 || shape.fut_len < 1 {
+        return Err(bad());
+    }
+    let n = word(16)? as usize;
     if n > payload.len() / 4 {
         return Err(bad());
     }
-    let agents: Vec<u32> = (0..n).map(|i| word(12 + 4 * i)).collect::<io::Result<_>>()?;
-    let mut at = 12 + 4 * n;
+    let agents: Vec<u32> = (0..n).map(|i| word(20 + 4 * i)).collect::<io::Result<_>>()?;
+    let mut at = 20 + 4 * n;
     let has_origins = word(at)? == 1;
     at += 4;
     let origins = if has_origins {
@@ -289,10 +302,10 @@ pub(crate) fn decode_load(payload: &[u8]) -> io::Result<LoadHeader> {
         None
     };
     let total: usize = agents.iter().map(|&a| a as usize).sum();
-    if payload.len().checked_sub(at) != Some(total * trajevo_types::OBS_FLOATS * 4) {
+    if payload.len().checked_sub(at) != Some(total * shape.obs_floats() * 4) {
         return Err(bad());
     }
-    Ok(LoadHeader { id, agents, origins, obs_offset: at })
+    Ok(LoadHeader { id, shape, agents, origins, obs_offset: at })
 }
 
 pub(crate) fn f32_bytes(v: &[f32]) -> &[u8] {
@@ -319,10 +332,13 @@ mod tests {
     fn load_round_trips_and_rejects_wrong_sizes() {
         let obs: Vec<f32> = (0..48).map(|i| i as f32 * 0.5).collect();
         for origins in [None, Some(&[(0u32, 3u32), (1, 0)][..])] {
-            let mut payload = encode_load_header(7, &[1, 2], origins);
+            let mut payload = encode_load_header(7, trajevo_types::Shape::ETH_UCY, &[1, 2], origins);
             payload.extend_from_slice(f32_bytes(&obs));
             let header = decode_load(&payload).unwrap();
-            assert_eq!((header.id, header.agents.clone()), (7, vec![1, 2]));
+            assert_eq!(
+                (header.id, header.shape, header.agents.clone()),
+                (7, trajevo_types::Shape::ETH_UCY, vec![1, 2])
+            );
             assert_eq!(header.origins.as_deref(), origins);
             assert_eq!(&payload[header.obs_offset..], f32_bytes(&obs));
             payload.pop();

@@ -7,17 +7,19 @@
 //! and committed (taken out of the child's reach by the worker). Scenes of different files never
 //! share frames and share rounds freely.
 
-/// Frames per window: windows whose start indices differ by less than this share frames.
+/// Frames per window on the benchmark: windows whose start indices differ by less than this share
+/// frames (a custom dataset's window is its own `obs_len + pred_len`).
+#[cfg(test)]
 pub(crate) const WINDOW: u32 = trajevo_types::SEQ_LEN as u32;
 
 /// Rounds of scene indices (each round in ascending scene order). `origins[s]` is scene `s`'s
 /// (file, start index among the file's distinct frames); `None` means unknown, and then every scene
 /// gets its own round, which is always safe.
 ///
-/// Invariant: for scenes `i`, `j` of one file with `0 < start_j - start_i < WINDOW`, `round(i) <
+/// Invariant: for scenes `i`, `j` of one file with `0 < start_j - start_i < window`, `round(i) <
 /// round(j)`. Each scene's round is the smallest that satisfies it, so the count of rounds is the
-/// longest chain of overlapping windows in any file.
-pub(crate) fn rounds(scenes: usize, origins: Option<&[(u32, u32)]>) -> Vec<Vec<u32>> {
+/// longest chain of overlapping windows in any file. `window` is the frames of one scene.
+pub(crate) fn rounds(scenes: usize, origins: Option<&[(u32, u32)]>, window: u32) -> Vec<Vec<u32>> {
     let Some(origins) = origins else {
         return (0..scenes as u32).map(|s| vec![s]).collect();
     };
@@ -31,7 +33,7 @@ pub(crate) fn rounds(scenes: usize, origins: Option<&[(u32, u32)]>) -> Vec<Vec<u
         // Earlier scenes of the same file within the window, walking back in sorted order.
         for &earlier in order[..pos].iter().rev() {
             let (f, st) = origins[earlier as usize];
-            if f != file || start - st >= WINDOW {
+            if f != file || start - st >= window {
                 break;
             }
             // Same start (duplicated origin): treat as overlapping too.
@@ -57,14 +59,14 @@ mod tests {
 
     #[test]
     fn unknown_origins_give_one_scene_per_round() {
-        assert_eq!(rounds(3, None), vec![vec![0], vec![1], vec![2]]);
+        assert_eq!(rounds(3, None, WINDOW), vec![vec![0], vec![1], vec![2]]);
     }
 
     #[test]
     fn overlapping_windows_of_one_file_are_ordered_and_files_share_rounds() {
         // File 0: starts 0, 1, 19, 20, 45; file 1: starts 0, 1.
         let origins = [(0, 0), (0, 1), (0, 19), (0, 20), (0, 45), (1, 0), (1, 1)];
-        let r = rounds(origins.len(), Some(&origins));
+        let r = rounds(origins.len(), Some(&origins), WINDOW);
         // 0 → 1 → 19 (overlaps 1, start 19-1 < 20) → 20 (overlaps 1 and 19); 45 overlaps nothing.
         assert_eq!(round_of(&r, 0), 0);
         assert_eq!(round_of(&r, 1), 1);
@@ -91,7 +93,7 @@ mod tests {
         for _ in 0..50 {
             let n = (next() % 60) as usize + 1;
             let origins: Vec<(u32, u32)> = (0..n).map(|_| ((next() % 3) as u32, (next() % 80) as u32)).collect();
-            let r = rounds(n, Some(&origins));
+            let r = rounds(n, Some(&origins), WINDOW);
             for i in 0..n {
                 for j in 0..n {
                     let ((fi, si), (fj, sj)) = (origins[i], origins[j]);

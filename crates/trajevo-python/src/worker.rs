@@ -27,8 +27,9 @@ use crate::setup::{SETUP_CODES, SetupStep};
 use crate::sys::{self, ExitStatus, OUTPUT_FD};
 use crate::zygote::{self, ScratchLayout};
 use crate::{Failure, FailureKind};
-// Floats per agent: observations `[OBS_LEN, COORDS]` and one sample's prediction `[FUT_LEN, COORDS]`.
-use trajevo_types::{COORDS, FUT_FLOATS as TRACK_FLOATS, FUT_LEN, OBS_FLOATS};
+// Floats per agent come from each dataset's shape: observations `[obs_len, COORDS]` and one
+// sample's prediction `[fut_len, COORDS]`.
+use trajevo_types::{COORDS, Shape};
 
 const RUNNER_SOURCE: &str = include_str!("../../../python/trajevo_runner.py");
 const OFFLINE_SOURCE: &str = include_str!("../../../python/trajevo_offline.py");
@@ -48,6 +49,7 @@ const UNWRITTEN: u32 = 0x7fc0_dead;
 /// so that a child can unmap it whole before any candidate code runs.
 pub(crate) struct Dataset {
     id: u64,
+    shape: Shape,
     region: memmap2::MmapMut,
     obs_offset: usize,
     agents: Vec<u32>,
@@ -156,11 +158,12 @@ fn load(input: &mut File, len: usize) -> io::Result<Dataset> {
     for &a in &header.agents {
         obs_start.push(o);
         pred_start.push(p);
-        o += a as usize * OBS_FLOATS;
-        p += a as usize * TRACK_FLOATS;
+        o += a as usize * header.shape.obs_floats();
+        p += a as usize * header.shape.fut_floats();
     }
     Ok(Dataset {
         id: header.id,
+        shape: header.shape,
         region,
         obs_offset: header.obs_offset,
         agents: header.agents,
@@ -320,7 +323,7 @@ impl Env {
                 .ok_or_else(|| format!("dataset {dataset} is not loaded in this worker"))?;
             let samples = *samples as usize;
             let total_agents: usize = dataset.agents.iter().map(|&a| a as usize).sum();
-            let needed = samples * total_agents * TRACK_FLOATS * 4;
+            let needed = samples * total_agents * dataset.shape.fut_floats() * 4;
             if needed > predictions.len() {
                 return Err(format!(
                     "the predictions need {needed} bytes but the output buffer holds {}; raise the evaluator's output capacity",
@@ -328,7 +331,7 @@ impl Env {
                 ));
             }
             let origins = if *one_scene_per_round { None } else { dataset.origins.as_deref() };
-            let rounds = schedule::rounds(dataset.agents.len(), origins);
+            let rounds = schedule::rounds(dataset.agents.len(), origins, dataset.shape.seq_len() as u32);
             plan = Some(Plan::new(dataset, rounds, samples).map_err(|e| format!("round buffer: {e}"))?);
         }
         self.counter += 1;
@@ -410,8 +413,8 @@ impl<'d> Plan<'d> {
         let max_agents = rounds.iter().map(agents).max().unwrap_or(0);
         // Header: the round's scene count and agents (u32 each), padded to 64 bytes.
         let obs_at = (1 + max_scenes).div_ceil(16) * 16;
-        let pred_at = obs_at + max_agents * OBS_FLOATS;
-        let floats = pred_at + max_agents * samples * TRACK_FLOATS;
+        let pred_at = obs_at + max_agents * dataset.shape.obs_floats();
+        let floats = pred_at + max_agents * samples * dataset.shape.fut_floats();
         let memfd = sys::memfd("trajevo-round", (floats * 4).max(4096) as u64)?;
         // SAFETY: a shared mapping of a memfd this worker created and sized.
         let map = unsafe { memmap2::MmapOptions::new().len((floats * 4).max(4096)).map_mut(&memfd)? };
@@ -419,7 +422,14 @@ impl<'d> Plan<'d> {
     }
 
     fn layout(&self) -> ScratchLayout {
-        ScratchLayout { len: self.map.len(), obs_at: self.obs_at, pred_at: self.pred_at }
+        let shape = self.dataset.shape;
+        ScratchLayout {
+            len: self.map.len(),
+            obs_at: self.obs_at,
+            pred_at: self.pred_at,
+            obs_len: shape.obs_len,
+            fut_len: shape.fut_len,
+        }
     }
 
     fn floats(&mut self) -> &mut [f32] {
@@ -437,16 +447,17 @@ impl<'d> Plan<'d> {
     fn deliver(&mut self, r: usize) {
         let dataset = self.dataset;
         let (obs_at, pred_at, samples, round) = (self.obs_at, self.pred_at, self.samples, self.rounds[r].clone());
+        let (obs_floats, track_floats) = (dataset.shape.obs_floats(), dataset.shape.fut_floats());
         let floats = self.floats();
         let agents: usize = round.iter().map(|&s| dataset.agents[s as usize] as usize).sum();
-        floats[pred_at..pred_at + agents * samples * TRACK_FLOATS].fill(f32::from_bits(UNWRITTEN));
+        floats[pred_at..pred_at + agents * samples * track_floats].fill(f32::from_bits(UNWRITTEN));
         floats[0] = f32::from_bits(round.len() as u32);
         let mut at = obs_at;
         for (i, &s) in round.iter().enumerate() {
             let a = dataset.agents[s as usize];
             floats[1 + i] = f32::from_bits(a);
             let start = dataset.obs_start[s as usize];
-            let n = a as usize * OBS_FLOATS;
+            let n = a as usize * obs_floats;
             floats[at..at + n].copy_from_slice(&dataset.obs()[start..start + n]);
             at += n;
         }
@@ -456,18 +467,19 @@ impl<'d> Plan<'d> {
     /// them: `Err` names the first non-finite value.
     fn commit(&mut self, r: usize, output: &mut [f32]) -> Result<(), Failure> {
         let (dataset, samples, pred_at, round) = (self.dataset, self.samples, self.pred_at, self.rounds[r].clone());
+        let (fut_len, track_floats) = (dataset.shape.fut_len, dataset.shape.fut_floats());
         let floats = self.floats();
         let mut at = pred_at;
         for &s in &round {
             let a = dataset.agents[s as usize] as usize;
-            let n = samples * a * TRACK_FLOATS;
+            let n = samples * a * track_floats;
             let dst_start = dataset.pred_start[s as usize] * samples;
             let dst = &mut output[dst_start..dst_start + n];
             dst.copy_from_slice(&floats[at..at + n]);
             at += n;
             if let Some(i) = dst.iter().position(|v| !v.is_finite()) {
                 let (sample, agent, step, coord) =
-                    (i / (a * TRACK_FLOATS), (i / TRACK_FLOATS) % a, (i / COORDS) % FUT_LEN, i % COORDS);
+                    (i / (a * track_floats), (i / track_floats) % a, (i / COORDS) % fut_len, i % COORDS);
                 if dst[i].to_bits() == UNWRITTEN {
                     return Err(Failure {
                         kind: FailureKind::BadOutput,

@@ -42,6 +42,9 @@ pub(crate) struct ScratchLayout {
     pub len: usize,
     pub obs_at: usize,
     pub pred_at: usize,
+    /// The dataset's observed and predicted frames (the runner's reshapes).
+    pub obs_len: usize,
+    pub fut_len: usize,
 }
 
 /// The zygote's answers: `P` + pid (forked), `X` + wait status + peak RSS (reaped), `E` + message.
@@ -209,7 +212,14 @@ pub(crate) unsafe fn serve(py: Python<'_>, runner: &Bound<'_, PyModule>, base: &
                     if ptr == libc::MAP_FAILED {
                         SetupStep::Fds.exit();
                     }
-                    Scratch { ptr: ptr.cast(), len: layout.len, obs_at: layout.obs_at, pred_at: layout.pred_at }
+                    Scratch {
+                        ptr: ptr.cast(),
+                        len: layout.len,
+                        obs_at: layout.obs_at,
+                        pred_at: layout.pred_at,
+                        obs_len: layout.obs_len,
+                        fut_len: layout.fut_len,
+                    }
                 });
                 let io = child::Fds { go: &fds[0], done: &fds[1], ctl: &fds[2], map: &fds[3], capture: &fds[4] };
                 let order = child::Child {
