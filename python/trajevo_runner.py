@@ -57,9 +57,11 @@ def _describe(value):
     return f"{type(value).__name__} {text}"
 
 
-def load(source, entry=ENTRY):
+def load(source, entry=ENTRY, shape=None):
     """Compiles the candidate in a namespace of its own (own globals, own copy of the builtins) and
-    returns its prediction function."""
+    returns its prediction function. With `shape` (observed, predicted frames, coordinates), the
+    namespace starts with OBS_LEN and PRED_LEN, so that code (the shipped baselines) can follow a
+    dataset's lengths."""
     if source.startswith("\ufeff"):
         source = source[1:]
     try:
@@ -69,6 +71,8 @@ def load(source, entry=ENTRY):
     except (ValueError, TypeError) as err:  # e.g. NUL bytes in the source
         raise _Failure("syntax_error", str(err)) from None
     namespace = {"__builtins__": dict(builtins.__dict__), "__name__": "candidate"}
+    if shape is not None:
+        namespace["OBS_LEN"], namespace["PRED_LEN"] = int(shape[0]), int(shape[1])
     exec(code, namespace)
     fn = namespace.get(entry)
     if callable(fn):
@@ -136,7 +140,7 @@ def run(source, entry, rng_seed, k, shape, io, obs_at, pred_at, go_fd, done_fd, 
     obs_len, fut_len, coords = shape
     obs_floats, fut_floats = obs_len * coords, fut_len * coords
     try:
-        fn = load(source, entry)
+        fn = load(source, entry, shape)
         _send(done_fd, b"R")
         buf = frombuffer(io, dtype=np.float32)
         header = frombuffer(io, dtype=np.uint32)

@@ -269,13 +269,35 @@ pub(crate) enum DataCommand {
         #[arg(long, default_value = crate::commands::data::DEFAULT_BASE_URL)]
         base_url: String,
     },
-    /// Verify a data folder against the checksum manifest and print the scene counts.
+    /// Verify a data folder against the checksum manifest and print the scene counts; with
+    /// --format, read a dataset of one's own (a folder or a file) and say what it holds and what was
+    /// rejected, with file and line.
     Check {
         #[command(flatten)]
         data: DataDirArg,
         #[arg(long)]
         json: bool,
+        /// Check DIR as a dataset of one's own in this format: social-gan, trajnet or csv.
+        #[arg(long, value_parser = parse_format)]
+        format: Option<trajevo_data::DataFormat>,
+        /// Observed frames per scene (with --format).
+        #[arg(long, default_value_t = trajevo_data::OBS_LEN, requires = "format")]
+        obs_len: usize,
+        /// Predicted frames per scene (with --format).
+        #[arg(long, default_value_t = trajevo_data::FUT_LEN, requires = "format")]
+        pred_len: usize,
+        /// Frame-id difference of two time steps (with --format; default: any gap is one step,
+        /// and gaps are reported against the most common step of each file).
+        #[arg(long, requires = "format")]
+        frame_step: Option<f64>,
+        /// Every rejection, not only the first 20 of each file.
+        #[arg(long)]
+        all: bool,
     },
+}
+
+fn parse_format(s: &str) -> Result<trajevo_data::DataFormat, String> {
+    s.parse().map_err(|e: trajevo_types::UnknownFormat| e.to_string())
 }
 
 fn parse_split(s: &str) -> Result<Split, String> {

@@ -435,9 +435,7 @@ impl ConfigFile {
             }
             Some(_) => {}
         }
-        if let Err(error) = self.data.validate() {
-            return Err(error);
-        }
+        self.data.validate()?;
         if self.run.name.is_empty() || self.run.name.contains('/') {
             return bad("run.name", format!("must be a non-empty name without '/', not {:?}", self.run.name));
         }

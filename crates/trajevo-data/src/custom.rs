@@ -556,7 +556,7 @@ mod tests {
         ];
         for (name, format, text, line, word) in cases {
             let path = write(dir.path(), name, text);
-            let err = load_files(&[path.clone()], &spec(format, 2, 2)).unwrap_err();
+            let err = load_files(std::slice::from_ref(&path), &spec(format, 2, 2)).unwrap_err();
             let msg = err.to_string();
             assert!(msg.starts_with(&format!("{}:{line}:", path.display())) && msg.contains(word), "{name}: {msg}");
         }
@@ -587,12 +587,12 @@ mod tests {
         let text = trajnet(&[(0, 7, 0, 40), (1, 3, 20, 60), (2, 3, 0, 50)], 8, &[3, 5, 7]);
         let path = write(dir.path(), "t.ndjson", &text);
         let spec = CustomSpec { frame_step: Some(10.0), ..spec(DataFormat::Trajnet, 2, 3) };
-        let checks = check_files(&[path.clone()], &spec).unwrap();
+        let checks = check_files(std::slice::from_ref(&path), &spec).unwrap();
         assert_eq!((checks[0].rows, checks[0].agents, checks[0].scenes), (24, 3, 2));
         assert_eq!(checks[0].rejected.len(), 1, "{:?}", checks[0].rejected);
         assert_eq!(checks[0].rejected[0].line, 3);
         assert!(checks[0].rejected[0].reason.contains("6 frames"), "{:?}", checks[0].rejected);
-        let err = load_files(&[path.clone()], &spec).unwrap_err().to_string();
+        let err = load_files(std::slice::from_ref(&path), &spec).unwrap_err().to_string();
         assert!(err.starts_with(&format!("{}:3:", path.display())), "{err}");
 
         let path = write(dir.path(), "u.ndjson", &trajnet(&[(0, 7, 0, 40), (1, 3, 20, 60)], 8, &[3, 5, 7]));

@@ -15,7 +15,7 @@
 //! variation a config picks. [`fitness`] holds the
 //! aggregations of per-scene-group figures ([`Fitness`]).
 
-pub use data::fitness_scenes;
+pub use data::{fitness_scenes, part_scenes};
 pub use extract::{code_hash, extract_code};
 pub use failure::{CandidateFailure, CandidateFailureKind};
 pub use fitness::{Fitness, FitnessError, GroupFigures};

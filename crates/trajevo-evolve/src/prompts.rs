@@ -78,11 +78,40 @@ fn messages(user: String) -> Vec<Message> {
 pub struct Task {
     /// `evaluator.rng_seed`: what `np.random.seed` is called with before each scene.
     pub rng_seed: u64,
+    /// Observed and predicted frames per scene (`data.obs_len`, `data.pred_len`).
+    pub shape: trajevo_data::Shape,
+    /// Frames per second (`data.frame_rate`).
+    pub frame_rate: f64,
+    /// The unit of positions (`data.units`; `m` is said as metres).
+    pub units: String,
 }
 
 impl Task {
+    /// The benchmark's task: 8 observed and 12 predicted frames at 2.5 fps, in metres.
+    #[cfg(test)]
+    pub fn eth_ucy(rng_seed: u64) -> Task {
+        Task { rng_seed, shape: trajevo_data::Shape::ETH_UCY, frame_rate: trajevo_types::FRAME_RATE, units: "m".into() }
+    }
+
     pub fn render(&self) -> String {
-        fill(TASK.trim(), &[("rng_seed", &self.rng_seed.to_string())])
+        // Durations as a person writes them: 3.2, 4.8, 1, 0.25.
+        let seconds = |frames: usize| {
+            let text = format!("{:.2}", frames as f64 / self.frame_rate);
+            text.trim_end_matches('0').trim_end_matches('.').to_string()
+        };
+        let units = if self.units == "m" { "metres".to_string() } else { self.units.clone() };
+        fill(
+            TASK.trim(),
+            &[
+                ("rng_seed", &self.rng_seed.to_string()),
+                ("obs_len", &self.shape.obs_len.to_string()),
+                ("pred_len", &self.shape.fut_len.to_string()),
+                ("obs_seconds", &seconds(self.shape.obs_len)),
+                ("pred_seconds", &seconds(self.shape.fut_len)),
+                ("frame_rate", &format!("{}", self.frame_rate)),
+                ("units", &units),
+            ],
+        )
     }
 }
 
@@ -335,6 +364,29 @@ mod tests {
     use super::*;
     use trajevo_metrics::MetricMode;
 
+    /// Issue 14, 5: the task states the dataset's real lengths, durations, rate and units.
+    #[test]
+    fn the_task_states_the_real_lengths_and_rate() {
+        let eth = Task::eth_ucy(3).render();
+        for want in [
+            "observed for 8 frames\n(3.2 s at 2.5 frames per second); predict their next 12 frames (4.8 s)",
+            "shape [N, 8, 2], absolute positions in metres",
+            "shape [20, N, 12, 2]",
+        ] {
+            assert!(eth.contains(want), "{want:?} not in:\n{eth}");
+        }
+        let own = Task { rng_seed: 3, shape: trajevo_data::Shape::new(5, 7), frame_rate: 10.0, units: "cm".into() };
+        let own = own.render();
+        for want in [
+            "observed for 5 frames\n(0.5 s at 10 frames per second); predict their next 7 frames (0.7 s)",
+            "shape [N, 5, 2], absolute positions in cm",
+            "shape [20, N, 7, 2]",
+        ] {
+            assert!(own.contains(want), "{want:?} not in:\n{own}");
+        }
+        assert!(!own.contains("12") && !own.contains('{'), "{own}");
+    }
+
     #[test]
     fn the_time_budget_is_stated_in_the_models_terms() {
         let line = time_budget(200.0, &[3, 1, 89, 7, 7]);
@@ -343,7 +395,7 @@ mod tests {
             "Time limit: 200 ms per scene on one CPU core, for scenes of 1 to 89 pedestrians (typically 7); code \
              over it is killed and scores nothing."
         );
-        let (task, ctx) = (Task { rng_seed: 3 }, Context::default());
+        let (task, ctx) = (Task::eth_ucy(3), Context::default());
         let m = with_time_budget(init(&task, "def predict_trajectory(t): pass", "s", ("CVM", "c"), &ctx), Some(&line));
         assert!(m[0].content.ends_with(&line), "{}", m[0].content);
         let m = with_time_budget(init(&task, "x", "s", ("CVM", "c"), &ctx), None);
@@ -384,7 +436,7 @@ mod tests {
             better_code: "B",
             better_stats: "bs",
         };
-        let task = Task { rng_seed: 3 };
+        let task = Task::eth_ucy(3);
         let ctx = Context {
             slot: 1,
             seed: Some(Mark { id: "seed".into(), objective: 0.9 }),

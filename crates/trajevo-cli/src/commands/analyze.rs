@@ -192,7 +192,7 @@ pub(crate) async fn run(args: AnalyzeArgs) -> anyhow::Result<ExitCode> {
         sources.push(code);
     }
 
-    let root = super::resolve_data_dir(args.data.data_dir.clone().or(config.data.dir.clone()));
+    let root = super::data_root(&config, args.data.data_dir.clone());
     let split = config.split();
     let fitness_set = fitness_scenes(&config, &root)?;
     let whole = EvalTarget::new(split, config.data.fitness_part, fitness_set.clone());
@@ -202,7 +202,7 @@ pub(crate) async fn run(args: AnalyzeArgs) -> anyhow::Result<ExitCode> {
         .iter()
         .map(|g| EvalTarget::new(split, config.data.fitness_part, fitness_set.select(&g.scenes)))
         .collect();
-    let test = EvalTarget::new(split, Part::Test, trajevo_data::load_split(&root, split, Part::Test)?);
+    let test = EvalTarget::new(split, Part::Test, trajevo_evolve::part_scenes(&config, &root, Part::Test)?);
     let ev = &config.evaluator;
     let time = super::TimeLimit::from_flags(args.time_ms_per_scene, args.timeout_s, ev.time_budget(), ev.timeout_s)?;
     let evaluator = super::build_evaluator(super::cores(), time, ev.memory_mb, ev.rng_seed, ev.metric)?;

@@ -1,6 +1,6 @@
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
-use trajevo_data::{FetchEvent, FileStatus, Manifest, Split};
+use trajevo_data::{CustomSpec, FetchEvent, FileStatus, Manifest, Shape, Split};
 
 use crate::ExitCode;
 use crate::cli::DataCommand;
@@ -12,7 +12,11 @@ pub(crate) const DEFAULT_BASE_URL: &str = "https://raw.githubusercontent.com/ai4
 pub(crate) async fn run(cmd: DataCommand) -> anyhow::Result<ExitCode> {
     match cmd {
         DataCommand::Fetch { data, base_url } => fetch(&super::data_dir(&data), &base_url).await,
-        DataCommand::Check { data, json } => check(&super::data_dir(&data), json),
+        DataCommand::Check { data, json, format: Some(format), obs_len, pred_len, frame_step, all } => {
+            let spec = CustomSpec { format, shape: Shape::new(obs_len, pred_len), frame_step, scale: 1.0 };
+            check_custom(&super::data_dir(&data), &spec, json, all)
+        }
+        DataCommand::Check { data, json, .. } => check(&super::data_dir(&data), json),
     }
 }
 
@@ -104,6 +108,87 @@ fn check(root: &std::path::Path, as_json: bool) -> anyhow::Result<ExitCode> {
             "{} of {} files are missing or wrong; run `trajevo-rs data fetch` to repair",
             bad.len(),
             statuses.len()
+        )))
+    }
+}
+
+/// Rejections shown per file unless `--all`.
+const SHOWN: usize = 20;
+
+/// `data check --format F`: what each file of a dataset of one's own holds, and what was rejected.
+/// Gaps only shorten the scenes; malformed rows, NaN and duplicates would stop a run (which reads
+/// the same files strictly), so they make the exit status a failure.
+fn check_custom(root: &std::path::Path, spec: &CustomSpec, as_json: bool, all: bool) -> anyhow::Result<ExitCode> {
+    if spec.shape.obs_len < 2 || spec.shape.fut_len < 1 {
+        return Err(usage("--obs-len must be at least 2 and --pred-len at least 1".to_string()));
+    }
+    let checks = trajevo_data::check_files(&[root.to_path_buf()], spec)?;
+    let fatal = |r: &trajevo_data::Rejection| !r.reason.starts_with("gap");
+    let failing = checks.iter().filter(|c| c.error.is_some() || c.rejected.iter().any(fatal)).count();
+    let (scenes, agents): (usize, usize) = checks.iter().fold((0, 0), |(s, a), c| (s + c.scenes, a + c.scene_agents));
+    if as_json {
+        let files: Vec<_> = checks
+            .iter()
+            .map(|c| {
+                let rejected: Vec<_> = c.rejected.iter().map(|r| json!({"line": r.line, "reason": r.reason})).collect();
+                json!({
+                    "path": c.path.display().to_string(), "rows": c.rows, "agents": c.agents, "scenes": c.scenes,
+                    "scene_agents": c.scene_agents, "rejected": rejected,
+                    "error": c.error.as_ref().map(|e| e.to_string()),
+                })
+            })
+            .collect();
+        println!(
+            "{}",
+            json!({
+                "data_dir": root.display().to_string(), "format": spec.format.name(),
+                "obs_len": spec.shape.obs_len, "pred_len": spec.shape.fut_len, "frame_step": spec.frame_step,
+                "scenes": scenes, "agents": agents, "files": files,
+            })
+        );
+    } else {
+        println!(
+            "{}: {} {} file(s), scenes of {} observed + {} predicted frames{}",
+            root.display(),
+            checks.len(),
+            spec.format,
+            spec.shape.obs_len,
+            spec.shape.fut_len,
+            spec.frame_step.map(|s| format!(", frame step {s}")).unwrap_or_default()
+        );
+        println!("{:>7} {:>7} {:>7} {:>9} {:>9}  file", "rows", "agents", "scenes", "in scenes", "rejected");
+        for c in &checks {
+            println!(
+                "{:>7} {:>7} {:>7} {:>9} {:>9}  {}",
+                c.rows,
+                c.agents,
+                c.scenes,
+                c.scene_agents,
+                c.rejected.len(),
+                c.path.display()
+            );
+        }
+        for c in &checks {
+            if let Some(e) = &c.error {
+                println!("  error: {e}");
+            }
+            let shown = if all { c.rejected.len() } else { SHOWN.min(c.rejected.len()) };
+            for r in &c.rejected[..shown] {
+                println!("  {}:{}: {}", c.path.display(), r.line, r.reason);
+            }
+            if shown < c.rejected.len() {
+                println!("  ... and {} more in {} (--all lists them)", c.rejected.len() - shown, c.path.display());
+            }
+        }
+        println!("total: {scenes} scenes, {agents} agents in scenes");
+    }
+    if failing == 0 {
+        Ok(ExitCode::SUCCESS)
+    } else {
+        Err(usage(format!(
+            "{failing} of {} file(s) have malformed, non-finite or duplicate rows (listed above with their lines), \
+             which stop a run: fix or delete those lines",
+            checks.len()
         )))
     }
 }

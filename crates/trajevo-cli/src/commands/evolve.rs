@@ -195,10 +195,10 @@ fn seed_text(config: &Config) -> anyhow::Result<String> {
 
 /// The data folder, and the run's fitness and test scenes from it.
 fn targets(config: &Config) -> anyhow::Result<(PathBuf, EvalTarget, EvalTarget)> {
-    let root = super::resolve_data_dir(config.data.dir.clone());
+    let root = super::data_root(config, None);
     let split = config.split();
     let fitness = EvalTarget::new(split, config.data.fitness_part, fitness_scenes(config, &root)?);
-    let test = EvalTarget::new(split, Part::Test, trajevo_data::load_split(&root, split, Part::Test)?);
+    let test = EvalTarget::new(split, Part::Test, trajevo_evolve::part_scenes(config, &root, Part::Test)?);
     Ok((root, fitness, test))
 }
 

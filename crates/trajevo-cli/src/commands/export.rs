@@ -7,7 +7,7 @@ use serde_json::json;
 use trajevo_data::{Part, Split};
 use trajevo_eval::{EvalTarget, Evaluator};
 use trajevo_python::{ExecutorConfig, ForkServer, Limits};
-use trajevo_types::{COORDS, FUT_LEN, OBS_LEN, SAMPLES};
+use trajevo_types::{COORDS, SAMPLES};
 
 use crate::ExitCode;
 use crate::exit::{CANDIDATE_FAILED, usage};
@@ -18,6 +18,8 @@ pub(crate) fn export(run_dir: &Path, out: Option<PathBuf>) -> anyhow::Result<Exi
     let summary = super::finished_summary(&record)?;
     let code = super::best_code(&record)?;
     let rng_seed = record.config.evaluator.rng_seed;
+    let data = &record.config.data;
+    let (obs_len, fut_len, units) = (data.obs_len, data.pred_len, data.units.as_str());
     let f = |v: Option<f64>| v.map(|v| format!("{v:.4}")).unwrap_or_else(|| "not measured".into());
     let header = format!(
         "\"\"\"Trajectory-prediction heuristic evolved by trajevo-rs {version}.\n\n\
@@ -26,8 +28,8 @@ pub(crate) fn export(run_dir: &Path, out: Option<PathBuf>) -> anyhow::Result<Exi
          Fitness:   {split} {part}, {scenes} scenes, metric {metric}: J {j}, minADE {ade}, minFDE {fde}\n\
          Test:      {split} test: minADE {tade}, minFDE {tfde} (scored once, at the end of the run)\n\
          Seed J:    {seed_j} (the heuristic the search started from)\n\
-         Protocol:  predict_trajectory(trajectory [N, {OBS_LEN}, {COORDS}] float32, absolute positions in metres)\n\
-         \x20          -> [{SAMPLES}, N, {FUT_LEN}, {COORDS}]: {SAMPLES} futures of the whole scene; numpy's global RNG was reset with\n\
+         Protocol:  predict_trajectory(trajectory [N, {obs_len}, {COORDS}] float32, absolute positions ({units}))\n\
+         \x20          -> [{SAMPLES}, N, {fut_len}, {COORDS}]: {SAMPLES} futures of the whole scene; numpy's global RNG was reset with\n\
          \x20          np.random.seed({rng_seed}) before every scene; joint best-of-{SAMPLES}, J = 0.6 minADE + 0.4 minFDE.\n\n\
          Usage:     from <this module> import predict_trajectory\n\"\"\"\n\n",
         version = env!("CARGO_PKG_VERSION"),

@@ -65,6 +65,16 @@ pub(crate) fn data_dir(arg: &DataDirArg) -> PathBuf {
     resolve_data_dir(arg.data_dir.clone())
 }
 
+/// The folder a run's data is read from and its files are named relative to (in the manifest):
+/// the benchmark folder, or, on a custom dataset (whose entries are absolute once resolved),
+/// `data.dir` when set, else `/`.
+pub(crate) fn data_root(config: &trajevo_config::Config, explicit: Option<PathBuf>) -> PathBuf {
+    match config.data.dataset {
+        trajevo_config::Dataset::Benchmark => resolve_data_dir(explicit.or(config.data.dir.clone())),
+        trajevo_config::Dataset::Custom => config.data.dir.clone().unwrap_or_else(|| PathBuf::from("/")),
+    }
+}
+
 pub(crate) fn resolve_data_dir(explicit: Option<PathBuf>) -> PathBuf {
     explicit.or_else(|| std::env::var_os("TRAJEVO_DATA").map(PathBuf::from)).unwrap_or_else(|| {
         let checkout = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).ancestors().nth(2).expect("crates/<name>");

@@ -7,10 +7,10 @@ use anyhow::Context;
 use trajevo_data::{Part, SceneSet};
 use trajevo_eval::{BASELINES, EvalTarget};
 use trajevo_evolve::{CandidateRecord, Origin};
-use trajevo_metrics::{MetricMode, score_batch};
+use trajevo_metrics::{MetricMode, score_batch_len};
 use trajevo_python::{CandidateExecutor, Limits, ObsBatch};
 use trajevo_report::{Figure, Point, Report, SceneView, render};
-use trajevo_types::{COORDS, FUT_FLOATS, FUT_LEN, OBS_FLOATS, OBS_LEN, SAMPLES};
+use trajevo_types::{COORDS, SAMPLES};
 
 use crate::ExitCode;
 use crate::cli::DataDirArg;
@@ -50,9 +50,9 @@ pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<Exit
     };
 
     // The held-out test split: baselines next to the best, and example scenes.
-    let root = super::resolve_data_dir(data.data_dir.or(config.data.dir.clone()));
+    let root = super::data_root(config, data.data_dir);
     let split = summary.split;
-    let test = trajevo_data::load_split(&root, split, Part::Test)?;
+    let test = trajevo_evolve::part_scenes(config, &root, Part::Test)?;
     // The baselines under the run's own metric, so that the rows of the table compare.
     let evaluator = super::test_evaluator(config.evaluator.rng_seed, config.evaluator.metric)?;
     let target = EvalTarget::new(split, Part::Test, test.clone());
@@ -148,12 +148,13 @@ fn example_scenes(set: &SceneSet) -> Vec<(usize, &'static str)> {
     let mut straight = Vec::new();
     let mut turning = Vec::new();
     let mut close = Vec::new();
+    let (obs_floats, fut_floats) = (set.shape.obs_floats(), set.shape.fut_floats());
     for s in 0..set.len() {
         let (obs, fut, n) = (set.obs(s), set.fut(s), set.scenes[s].agents as usize);
         let mut turn = 0.0f32;
         let mut speed = 0.0f32;
         for a in 0..n {
-            let (o, f) = (&obs[a * OBS_FLOATS..(a + 1) * OBS_FLOATS], &fut[a * FUT_FLOATS..(a + 1) * FUT_FLOATS]);
+            let (o, f) = (&obs[a * obs_floats..(a + 1) * obs_floats], &fut[a * fut_floats..(a + 1) * fut_floats]);
             // The last step of the observation, and of the future.
             let step = |track: &[f32]| {
                 let n = track.len();
@@ -170,7 +171,7 @@ fn example_scenes(set: &SceneSet) -> Vec<(usize, &'static str)> {
         let mut nearest = f32::MAX;
         for a in 0..n {
             for b in a + 1..n {
-                let last = |agent: usize| &obs[(agent + 1) * OBS_FLOATS - COORDS..(agent + 1) * OBS_FLOATS];
+                let last = |agent: usize| &obs[(agent + 1) * obs_floats - COORDS..(agent + 1) * obs_floats];
                 let (pa, pb) = (last(a), last(b));
                 nearest = nearest.min((pa[0] - pb[0]).hypot(pa[1] - pb[1]));
             }
@@ -202,7 +203,8 @@ async fn predict(
 ) -> anyhow::Result<Vec<SceneView>> {
     let indices: Vec<usize> = chosen.iter().map(|c| c.0).collect();
     let picked = set.select(&indices);
-    let batch = Arc::new(ObsBatch::with_origins(picked.agent_counts(), picked.obs.clone(), picked.origins()));
+    let batch =
+        Arc::new(ObsBatch::shaped(picked.shape, picked.agent_counts(), picked.obs.clone(), Some(picked.origins())));
     // The evaluator's limits (its per-scene budget) for these few scenes.
     let limits = Limits { seed, ..evaluator.limits().for_scenes(indices.len()) };
     let execution = evaluator.executor().execute(code, &batch, &limits).await?;
@@ -210,7 +212,8 @@ async fn predict(
         anyhow::bail!("the best heuristic failed on the example scenes: {:?}", execution.outcome.failure);
     };
     let flat = predictions.as_slice();
-    let scores = score_batch(flat, &picked.fut, &picked.agent_counts(), SAMPLES, MetricMode::Joint)?;
+    let (obs_len, fut_len, fut_floats) = (picked.shape.obs_len, picked.shape.fut_len, picked.shape.fut_floats());
+    let scores = score_batch_len(flat, &picked.fut, &picked.agent_counts(), SAMPLES, fut_len, MetricMode::Joint)?;
     let points = |v: &[f32], steps: usize, n: usize| -> Vec<Vec<(f32, f32)>> {
         let at = |a: usize, t: usize| (a * steps + t) * COORDS;
         (0..n).map(|a| (0..steps).map(|t| (v[at(a, t)], v[at(a, t) + 1])).collect()).collect()
@@ -219,14 +222,14 @@ async fn predict(
     let mut at = 0;
     for (i, &(s, label)) in chosen.iter().enumerate() {
         let n = picked.scenes[i].agents as usize;
-        let block = &flat[at..at + SAMPLES * n * FUT_FLOATS];
-        at += SAMPLES * n * FUT_FLOATS;
+        let block = &flat[at..at + SAMPLES * n * fut_floats];
+        at += SAMPLES * n * fut_floats;
         views.push(SceneView {
             title: format!("{label}: scene {s}, {n} agents, minADE {:.2} m", scores[i].min_ade),
-            observed: points(picked.obs(i), OBS_LEN, n),
-            future: points(picked.fut(i), FUT_LEN, n),
+            observed: points(picked.obs(i), obs_len, n),
+            future: points(picked.fut(i), fut_len, n),
             predictions: (0..SAMPLES)
-                .map(|k| points(&block[k * n * FUT_FLOATS..(k + 1) * n * FUT_FLOATS], FUT_LEN, n))
+                .map(|k| points(&block[k * n * fut_floats..(k + 1) * n * fut_floats], fut_len, n))
                 .collect(),
             best_sample: scores[i].best_index as usize,
         });

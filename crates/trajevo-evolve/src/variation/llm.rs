@@ -17,7 +17,8 @@ pub struct LlmVariation<L> {
     reflector_temperature: Option<f64>,
     reflection_max_words: usize,
     long_term_max_words: usize,
-    task: Task,
+    // Boxed: it keeps `AnyVariation`'s variants of similar size.
+    task: Box<Task>,
     /// The system prompt's time-budget line ([`prompts::time_budget`]).
     time_budget: Option<String>,
 }
@@ -34,7 +35,12 @@ impl<L: LlmClient> LlmVariation<L> {
             reflector_temperature: llm.reflector.as_ref().and_then(|r| r.temperature),
             reflection_max_words: config.evolution.reflection_max_words,
             long_term_max_words: config.evolution.long_term_max_words,
-            task: Task { rng_seed: u64::from(config.evaluator.rng_seed) },
+            task: Box::new(Task {
+                rng_seed: u64::from(config.evaluator.rng_seed),
+                shape: config.data.shape(),
+                frame_rate: config.data.frame_rate,
+                units: config.data.units.clone(),
+            }),
             time_budget: None,
         }
     }
