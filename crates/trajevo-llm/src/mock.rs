@@ -223,7 +223,7 @@ async fn chat(State(state): State<Arc<MockState>>, headers: HeaderMap, body: Str
     let content = if rng.unit() < c.rate_no_code && !hints_wanted {
         "I would improve the heuristic by considering the social context of each pedestrian.".to_string()
     } else {
-        answer(hints_wanted, &mut rng)
+        answer(hints_wanted, &mut rng, &Lengths::of(&prompt))
     };
     let prompt_tokens = (prompt.len() / 4) as u64;
     shape.answer(content, prompt_tokens)
@@ -425,18 +425,36 @@ fn wants_hints(prompt: &str, label: Option<&str>) -> bool {
 }
 
 /// Hints for a reflection, else a heuristic.
-fn answer(hints_wanted: bool, rng: &mut Rng) -> String {
+fn answer(hints_wanted: bool, rng: &mut Rng, lengths: &Lengths) -> String {
     if hints_wanted {
         hints(rng)
     } else {
-        format!("Here is an improved heuristic.\n\n```python\n{}```\n", heuristic(rng))
+        format!("Here is an improved heuristic.\n\n```python\n{}```\n", heuristic(rng, lengths))
+    }
+}
+
+/// The observed and predicted frames a prompt states (`observed for 8 frames`, `predict their next
+/// 12 frames`), as a model would read them; the benchmark's 8 and 12 when it states none.
+struct Lengths {
+    obs: usize,
+    pred: usize,
+}
+
+impl Lengths {
+    fn of(prompt: &str) -> Lengths {
+        let after = |marker: &str| -> Option<usize> {
+            let rest = &prompt[prompt.find(marker)? + marker.len()..];
+            rest.split_whitespace().next()?.parse().ok()
+        };
+        Lengths { obs: after("observed for ").unwrap_or(8), pred: after("predict their next ").unwrap_or(12) }
     }
 }
 
 /// The mock's answer to a prompt of the call `key`, without the server (for `trajevo-rs mock-answer`
 /// and the command provider's example script): a function of its arguments.
 pub fn mock_answer(prompt: &str, key: &str, seed: u64) -> String {
-    answer(wants_hints(prompt, None), &mut Rng::new(seed ^ fnv(&[key.as_bytes(), prompt.as_bytes()]), 0))
+    let mut rng = Rng::new(seed ^ fnv(&[key.as_bytes(), prompt.as_bytes()]), 0);
+    answer(wants_hints(prompt, None), &mut rng, &Lengths::of(prompt))
 }
 
 const HINTS: &[&str] = &[
@@ -454,9 +472,11 @@ fn hints(rng: &mut Rng) -> String {
     format!("1. {}\n2. {}", HINTS[a], HINTS[b])
 }
 
-/// A valid heuristic from the strategy pool, with random constants.
-fn heuristic(rng: &mut Rng) -> String {
-    let k = 1 + rng.pick(4);
+/// A valid heuristic from the strategy pool, with random constants, for scenes of `lengths`.
+fn heuristic(rng: &mut Rng, lengths: &Lengths) -> String {
+    // Velocity over the last k steps: at most what the observation has.
+    let k = (1 + rng.pick(4)).min(lengths.obs.max(2) - 1);
+    let end = lengths.pred + 1;
     match rng.pick(4) {
         0 => {
             let (lo, hi, damp) = (rng.range(0.6, 0.95), rng.range(1.0, 1.3), rng.range(0.9, 1.0));
@@ -468,7 +488,7 @@ def predict_trajectory(trajectory: np.ndarray) -> np.ndarray:
     """Velocity averaged over the last {k} steps, 20 speed scales, damped over the horizon."""
     v = (trajectory[:, -1] - trajectory[:, -1 - {k}]) / {k}
     scales = np.linspace({lo:.3}, {hi:.3}, 20)
-    steps = np.cumsum({damp:.3} ** np.arange(1, 13))
+    steps = np.cumsum({damp:.3} ** np.arange(1, {end}))
     start = trajectory[:, -1][None, :, None, :]
     return start + scales[:, None, None, None] * v[None, :, None, :] * steps[None, None, :, None]
 "#
@@ -488,7 +508,7 @@ def predict_trajectory(trajectory: np.ndarray) -> np.ndarray:
     angles = angles[order]
     c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
     rotated = np.stack([c * v[None, :, 0] - s * v[None, :, 1], s * v[None, :, 0] + c * v[None, :, 1]], axis=-1)
-    steps = np.arange(1, 13)[None, None, :, None]
+    steps = np.arange(1, {end})[None, None, :, None]
     return trajectory[:, -1][None, :, None, :] + rotated[:, :, None, :] * steps
 "#
             )
@@ -507,7 +527,7 @@ def predict_trajectory(trajectory: np.ndarray) -> np.ndarray:
     c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
     rotated = np.stack([c * v[None, :, 0] - s * v[None, :, 1], s * v[None, :, 0] + c * v[None, :, 1]], axis=-1)
     rotated = rotated * scales[:, None, None]
-    steps = np.arange(1, 13)[None, None, :, None]
+    steps = np.arange(1, {end})[None, None, :, None]
     return trajectory[:, -1][None, :, None, :] + rotated[:, :, None, :] * steps
 "#
             )
@@ -525,7 +545,7 @@ def predict_trajectory(trajectory: np.ndarray) -> np.ndarray:
     angles[0] = 0.0
     c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
     rotated = np.stack([c * v[None, :, 0] + s * v[None, :, 1], -s * v[None, :, 0] + c * v[None, :, 1]], axis=-1)
-    steps = np.arange(1, 13)[None, None, :, None]
+    steps = np.arange(1, {end})[None, None, :, None]
     return trajectory[:, -1][None, :, None, :] + rotated[:, :, None, :] * steps
 "#
             )
