@@ -1,0 +1,186 @@
+//! Issue 14, points 5 and 6: datasets of one's own. The synthetic data of
+//! `scripts/make-synthetic-data` (constant acceleration along an axis: CVM's error at the h-th
+//! predicted step is exactly ACCEL * h (h + 1) / 2) in each format the config can name; CVM scores the
+//! known figure on each; a whole `run` (mock LLM) completes on each with 5 observed and 7 predicted
+//! frames; `data check` and a run name the file and line of malformed data.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::Arc;
+use std::time::Duration;
+
+use common::{journal, of_kind, run_folder, summary};
+use trajevo_config::Config;
+use trajevo_data::{Part, Shape, Split};
+use trajevo_eval::{BASELINES, EvalTarget, Status};
+
+/// The generator's acceleration (units per step²); the lengths its TrajNet++ scenes are cut for.
+const ACCEL: f64 = 0.02;
+const OBS: usize = 5;
+const PRED: usize = 7;
+
+/// CVM's minADE and minFDE on the synthetic data, over `pred` predicted steps.
+fn cvm_expected(pred: usize) -> (f64, f64) {
+    let p = pred as f64;
+    (ACCEL * (p + 1.0) * (p + 2.0) / 6.0, ACCEL * p * (p + 1.0) / 2.0)
+}
+
+/// Runs the project's generator into a fresh folder. Fails (never skips) without python3.
+fn synthetic() -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scripts/make-synthetic-data");
+    let o = Command::new("python3")
+        .arg(&script)
+        .arg(dir.path())
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run python3 {}: {e}; python3 is required", script.display()));
+    assert!(o.status.success(), "{}: {}", script.display(), String::from_utf8_lossy(&o.stderr));
+    dir
+}
+
+/// The `[data]` of a custom dataset of `format` under `root`, with its own scale and frame step.
+fn data_section(root: &Path, format: &str, obs: usize, pred: usize) -> String {
+    let (step, scale) = match format {
+        "csv" => (1, 0.01), // centimetres, frame ids 1 apart
+        _ => (10, 1.0),
+    };
+    let dir = root.join(format);
+    format!(
+        "[data]\ndataset = \"custom\"\nformat = \"{format}\"\ndir = \"{}\"\ntrain = [\"train\"]\nval = [\"val\"]\n\
+         test = [\"test\"]\nobs_len = {obs}\npred_len = {pred}\nframe_step = {step}\nframe_rate = 5.0\nscale = {scale}\n",
+        dir.display()
+    )
+}
+
+const FORMATS: [&str; 3] = ["social-gan", "trajnet", "csv"];
+
+#[tokio::test]
+async fn cvm_scores_the_known_figure_on_each_format() {
+    let data = synthetic();
+    let evaluator = Arc::new(common::evaluator(1, Duration::from_secs(60)));
+    let cvm = BASELINES.iter().find(|b| b.name == "CVM").unwrap().source;
+    // TrajNet++ scenes are fixed in the file (cut for 5 + 7); the other formats take any lengths.
+    let mut cases: Vec<(&str, usize, usize)> = FORMATS.iter().map(|&f| (f, OBS, PRED)).collect();
+    cases.extend([("social-gan", 3, 9), ("csv", 8, 12)]);
+    for (format, obs, pred) in cases {
+        let text = format!("{}\n[run]\nname = \"t\"\n", data_section(data.path(), format, obs, pred));
+        let config = Config::parse(&text, &data.path().join("c.toml")).unwrap();
+        let set = trajevo_evolve::part_scenes(&config, Path::new("/"), Part::Test).unwrap();
+        assert_eq!(set.shape, Shape::new(obs, pred), "{format}");
+        assert!(set.len() >= 20, "{format}: only {} scenes", set.len());
+        if format == "trajnet" {
+            assert!(set.scenes.iter().all(|m| m.primary.is_some()), "every TrajNet++ scene records its primary");
+        }
+        let target = EvalTarget::new(Split::Custom, Part::Test, set);
+        let report = evaluator.evaluate(cvm, &target).await.unwrap();
+        assert_eq!(report.status(), Status::Ok, "{format}: {:?}", report.failure());
+        let s = report.summary().unwrap();
+        let (ade, fde) = cvm_expected(pred);
+        // Exact up to float32 positions of magnitude < 100 (about 1e-5).
+        assert!(
+            (s.min_ade - ade).abs() < 2e-5 && (s.min_fde - fde).abs() < 2e-5,
+            "{format} {obs}+{pred}: CVM {:.6}/{:.6}, expected {ade:.6}/{fde:.6}",
+            s.min_ade,
+            s.min_fde
+        );
+    }
+}
+
+fn config_file(dir: &Path, data: &Path, format: &str) -> PathBuf {
+    let text = format!(
+        "[run]\nname = \"own\"\nbudget = 8\n{}\n[evolution]\npop_size = 4\ninit_pop_size = 3\n\
+         [evaluator]\ncache = false\nworkers = 1\n[llm]\nprovider = \"mock\"\n[llm.mock]\nlatency_ms = 0\n",
+        data_section(data, format, OBS, PRED)
+    );
+    let path = dir.join(format!("{format}.toml"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// Issue 14, 6: a whole run on each format, with 5 observed and 7 predicted frames.
+#[test]
+fn a_whole_run_completes_on_each_format_with_its_own_lengths() {
+    let data = synthetic();
+    for format in FORMATS {
+        let tmp = tempfile::tempdir().unwrap();
+        let out = tmp.path().join("runs");
+        let cfg = config_file(tmp.path(), data.path(), format);
+        let o = common::trajevo(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]);
+        let text = format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+        assert_eq!(o.status.code(), Some(0), "{format}: {text}");
+        let run = run_folder(&out).unwrap();
+        let s = summary(&run);
+        assert_eq!(s["status"], "completed", "{format}: {s}");
+        assert_eq!(s["split"], "custom");
+        // The seed (CVM) scores the known figure on the fitness scenes.
+        let (ade, fde) = cvm_expected(PRED);
+        let seed_j = s["seed_objective"].as_f64().unwrap();
+        assert!((seed_j - (0.6 * ade + 0.4 * fde)).abs() < 2e-5, "{format}: seed J {seed_j}");
+        assert!(s["test_min_ade"].as_f64().is_some(), "{format}: {s}");
+        let events = journal(&run);
+        // The mock's heuristics follow the lengths the prompts state: candidates score.
+        let scored = of_kind(&events, "candidate").iter().filter(|c| c["summary"].is_object()).count();
+        assert!(scored >= 3, "{format}: {scored} candidates scored");
+        let prompts: Vec<String> = of_kind(&events, "llm")
+            .iter()
+            .filter_map(|e| e["prompt"].as_array())
+            .flat_map(|m| m.iter().filter_map(|x| x["content"].as_str().map(str::to_string)))
+            .collect();
+        let stated = "observed for 5 frames\n(1 s at 5 frames per second); predict their next 7 frames (1.4 s)";
+        assert!(prompts.iter().any(|p| p.contains(stated)), "{format}: no prompt states the lengths");
+        assert!(prompts.iter().all(|p| !p.contains("[N, 8, 2]")), "{format}: a prompt states the benchmark's shape");
+        // The manifest checksums the custom files, as it does the benchmark's.
+        let manifest: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(run.join("manifest.json")).unwrap()).unwrap();
+        let files = manifest["data"]["files"].as_object().unwrap();
+        assert_eq!(files.len(), 4, "{format}: {files:?}");
+        let (name, sha) = files.iter().next().unwrap();
+        let path = data.path().join(format).join(name);
+        assert_eq!(sha.as_str(), trajevo_data::sha256_file(&path).unwrap().as_deref(), "{format}: {name}");
+    }
+}
+
+/// Issue 14, 5: malformed custom data gets file-and-line errors, from `data check` and from a run.
+#[test]
+fn malformed_custom_data_is_named_by_file_and_line() {
+    let data = synthetic();
+    let bad = data.path().join("csv/test/walk3.csv");
+    let mut lines: Vec<String> = std::fs::read_to_string(&bad).unwrap().lines().map(str::to_string).collect();
+    lines[9] = "2,4,nan,17.0000".into();
+    lines[20] = lines[19].clone();
+    lines.remove(30);
+    std::fs::write(&bad, lines.join("\n") + "\n").unwrap();
+    let dir = data.path().join("csv/test");
+    let o = common::trajevo(&[
+        "data",
+        "check",
+        "--data-dir",
+        dir.to_str().unwrap(),
+        "--format",
+        "csv",
+        "--obs-len",
+        "5",
+        "--pred-len",
+        "7",
+        "--frame-step",
+        "1",
+    ]);
+    let out = common::stdout(&o);
+    assert_ne!(o.status.code(), Some(0), "{out}");
+    let at = |line: usize| format!("{}:{line}: ", bad.display());
+    assert!(out.contains(&format!("{}y is not finite", at(10))), "{out}");
+    assert!(out.contains(&format!("{}duplicate", at(21))), "{out}");
+    assert!(out.contains("gap: agent"), "{out}");
+    assert!(common::stderr(&o).contains("stop a run"), "{}", common::stderr(&o));
+    // The clean file is listed with its scenes.
+    assert!(out.contains("walk4.csv") && out.contains("total: "), "{out}");
+
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config_file(tmp.path(), data.path(), "csv");
+    let o = common::trajevo(&["run", cfg.to_str().unwrap(), "--output-dir", tmp.path().join("runs").to_str().unwrap()]);
+    assert_ne!(o.status.code(), Some(0));
+    let err = common::stderr(&o);
+    assert!(err.contains(&format!("{}y is not finite", at(10))), "{err}");
+}
