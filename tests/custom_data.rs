@@ -139,6 +139,14 @@ fn a_whole_run_completes_on_each_format_with_its_own_lengths() {
         let (name, sha) = files.iter().next().unwrap();
         let path = data.path().join(format).join(name);
         assert_eq!(sha.as_str(), trajevo_data::sha256_file(&path).unwrap().as_deref(), "{format}: {name}");
+        // The report draws the custom test scenes and states their durations.
+        if format == "csv" {
+            let o = common::trajevo(&["report", run.to_str().unwrap()]);
+            assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+            let html = std::fs::read_to_string(run.join("report.html")).unwrap();
+            assert!(html.contains("green: observed 1 s; dashed: true future 1.4 s"), "legend");
+            assert!(html.contains("5 observed + 7 predicted frames at 5 frames per second"), "facts");
+        }
     }
 }
 

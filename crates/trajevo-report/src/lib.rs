@@ -27,6 +27,8 @@ pub struct SceneView {
     pub predictions: Vec<Vec<Vec<(f32, f32)>>>,
     /// The sample with the lowest ADE.
     pub best_sample: usize,
+    /// The unit of positions (`m` on the benchmark).
+    pub units: String,
 }
 
 /// A row of the figures table.
@@ -66,6 +68,8 @@ pub struct Report {
     pub best_code: String,
     /// The analysis of `analysis.json`, shown with its label.
     pub analysis: Option<Section>,
+    /// Seconds observed and predicted per scene (3.2 and 4.8 on the benchmark).
+    pub horizon_s: (f64, f64),
 }
 
 const COLORS: [(&str, &str); 4] =
@@ -315,7 +319,13 @@ pub fn scene_svg(scene: &SceneView) -> String {
         }
     }
     let _ = write!(s, r##"<text x="6" y="16" font-size="12" fill="#333333">{}</text>"##, escape(&scene.title));
-    let _ = write!(s, r##"<text x="6" y="{}" font-size="10" fill="#777777">{:.1} m across</text>"##, size - 6.0, span);
+    let _ = write!(
+        s,
+        r##"<text x="6" y="{}" font-size="10" fill="#777777">{:.1} {} across</text>"##,
+        size - 6.0,
+        span,
+        escape(&scene.units)
+    );
     s.push_str("</svg>");
     s
 }
@@ -360,7 +370,11 @@ pre{{background:#f6f6f6;padding:12px;overflow:auto;font-size:12px}}.grid{{displa
     s.push_str(&convergence_svg(&r.points));
     s.push_str("\n<h2>Which of the 20 samples win</h2>");
     s.push_str(&histogram_svg(&r.best_counts, &r.seed_counts));
-    s.push_str("\n<h2>Example scenes from the held-out split</h2><p class=\"legend\">green: observed 3.2 s; dashed: true future 4.8 s; faint blue: the 20 predictions; red: the prediction with the lowest ADE.</p><div class=\"grid\">");
+    let _ = write!(
+        s,
+        "\n<h2>Example scenes from the held-out split</h2><p class=\"legend\">green: observed {} s; dashed: true future {} s; faint blue: the 20 predictions; red: the prediction with the lowest ADE.</p><div class=\"grid\">",
+        r.horizon_s.0, r.horizon_s.1
+    );
     for scene in &r.scenes {
         s.push_str(&scene_svg(scene));
     }

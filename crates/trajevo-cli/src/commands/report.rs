@@ -81,7 +81,8 @@ pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<Exit
         }
     }
     let chosen = example_scenes(&test);
-    let scenes = predict(&evaluator, &best_code, &test, &chosen, config.evaluator.rng_seed).await?;
+    let units = config.data.units.as_str();
+    let scenes = predict(&evaluator, &best_code, &test, &chosen, config.evaluator.rng_seed, units).await?;
 
     let mut failures: Vec<(String, u64)> = summary.failures_by_kind.iter().map(|(k, v)| (k.clone(), *v)).collect();
     failures.sort();
@@ -127,6 +128,13 @@ pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<Exit
                 },
             ),
             ("wall time".into(), format!("{:.1} s", summary.wall_seconds)),
+            (
+                "scenes".into(),
+                format!(
+                    "{} observed + {} predicted frames at {} frames per second, positions in {units}",
+                    config.data.obs_len, config.data.pred_len, config.data.frame_rate
+                ),
+            ),
         ],
         points,
         best_counts: counts(&summary.best_id),
@@ -136,6 +144,10 @@ pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<Exit
         failures,
         best_code,
         analysis: super::analyze::Analysis::load(run_dir)?.map(|a| super::analyze::section(&a)),
+        horizon_s: (
+            config.data.obs_len as f64 / config.data.frame_rate,
+            config.data.pred_len as f64 / config.data.frame_rate,
+        ),
     };
     let out = run_dir.join("report.html");
     std::fs::write(&out, render(&report)).with_context(|| format!("cannot write {}", out.display()))?;
@@ -200,6 +212,7 @@ async fn predict(
     set: &SceneSet,
     chosen: &[(usize, &'static str)],
     seed: u32,
+    units: &str,
 ) -> anyhow::Result<Vec<SceneView>> {
     let indices: Vec<usize> = chosen.iter().map(|c| c.0).collect();
     let picked = set.select(&indices);
@@ -225,13 +238,14 @@ async fn predict(
         let block = &flat[at..at + SAMPLES * n * fut_floats];
         at += SAMPLES * n * fut_floats;
         views.push(SceneView {
-            title: format!("{label}: scene {s}, {n} agents, minADE {:.2} m", scores[i].min_ade),
+            title: format!("{label}: scene {s}, {n} agents, minADE {:.2} {units}", scores[i].min_ade),
             observed: points(picked.obs(i), obs_len, n),
             future: points(picked.fut(i), fut_len, n),
             predictions: (0..SAMPLES)
                 .map(|k| points(&block[k * n * fut_floats..(k + 1) * n * fut_floats], fut_len, n))
                 .collect(),
             best_sample: scores[i].best_index as usize,
+            units: units.to_string(),
         });
     }
     Ok(views)
