@@ -114,12 +114,15 @@ fn read_file(path: &Path, spec: &CustomSpec) -> Result<(SceneSet, Vec<Rejection>
         row.y *= spec.scale;
     }
     let mut rejected = std::mem::take(&mut parsed.rejected);
-    rejected.extend(duplicates(&parsed.rows));
-    rejected.sort_by_key(|r| r.line);
-    if rejected.iter().any(|r| r.reason.starts_with("duplicate")) {
-        // The scenes are not cut from ambiguous rows; the rejections say where.
-        return Ok((SceneSet { shape: spec.shape, files: vec![path.to_path_buf()], ..SceneSet::default() }, rejected));
+    let repeated = duplicates(&parsed.rows);
+    if !repeated.is_empty() {
+        // The first row of each (frame, agent) stays, so that `data check` can still count the
+        // scenes; a load fails on the rejection anyway.
+        let lines: std::collections::HashSet<usize> = repeated.iter().map(|r| r.line).collect();
+        parsed.rows.retain(|r| !lines.contains(&r.line));
     }
+    rejected.extend(repeated);
+    rejected.sort_by_key(|r| r.line);
     let scenes = match spec.format {
         DataFormat::Trajnet => {
             let (set, dropped) = trajnet_scenes(&parsed, path, spec);
