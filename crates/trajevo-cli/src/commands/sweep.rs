@@ -22,6 +22,12 @@ pub(crate) async fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
     // Resolved once: every path in it is absolute, so the run.toml written for each point means the same
     // in the point's folder.
     let base = Config::load(&args.config).map_err(|e| usage(e.to_string()))?;
+    if base.data.dataset == trajevo_config::Dataset::Custom {
+        return Err(usage(
+            "a sweep holds out each ETH-UCY split in turn; a custom dataset (data.dataset = \"custom\") has its own \
+             parts: run it with `trajevo-rs run`, once per run.seed",
+        ));
+    }
     if args.splits.contains(&Split::Sdd) {
         return Err(usage("--splits: sdd is never trained on (every sweep tests on it)"));
     }
