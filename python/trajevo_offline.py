@@ -10,7 +10,8 @@ executed); results are re-emitted by replacing number tokens in place, then chec
 
 Eligible constants: floats, and integers that are not structural. Integers inside brackets (indices,
 slices: `t[:, -2]`) and the values 0, 1, 2, 3, 8, 12, 13, 20 (the 8 observed and 12 predicted steps, the
-20 samples, coordinate axes) are left alone, so shapes stay valid.
+20 samples, coordinate axes) are left alone, so shapes stay valid. A request with `lengths` [obs, pred]
+(a custom dataset's) protects obs, pred, pred + 1 and obs + pred instead of 8, 12, 13 and 20's lengths.
 """
 
 import ast
@@ -28,7 +29,7 @@ def _tokens(source):
     return list(tokenize.generate_tokens(io.StringIO(source).readline))
 
 
-def _eligible(tokens):
+def _eligible(tokens, structural):
     depth = 0
     out = []
     for i, tok in enumerate(tokens):
@@ -42,7 +43,7 @@ def _eligible(tokens):
             value = ast.literal_eval(tok.string)
         except (ValueError, SyntaxError):
             continue
-        if isinstance(value, int) and (depth > 0 or value in STRUCTURAL):
+        if isinstance(value, int) and (depth > 0 or value in structural):
             continue
         out.append((i, value))
     return out
@@ -66,10 +67,10 @@ def _format(old, new):
     return repr(float(f"{new:.6g}"))
 
 
-def mutate(source, seed, sigma=0.3, fraction=0.5):
+def mutate(source, seed, sigma=0.3, fraction=0.5, structural=STRUCTURAL):
     rng = random.Random(seed)
     tokens = _tokens(source)
-    eligible = _eligible(tokens)
+    eligible = _eligible(tokens, structural)
     if not eligible:
         return source
     chosen = [e for e in eligible if rng.random() < fraction] or [rng.choice(eligible)]
@@ -86,10 +87,10 @@ def _skeleton(tokens):
     return [(t.type, "#" if t.type == tokenize.NUMBER else t.string) for t in tokens if t.type not in SKIP]
 
 
-def crossover(worse, better, seed):
+def crossover(worse, better, seed, structural=STRUCTURAL):
     a, b = _tokens(worse), _tokens(better)
     if _skeleton(a) != _skeleton(b):
-        return mutate(better, seed)
+        return mutate(better, seed, structural=structural)
     rng = random.Random(seed)
     numbers_a = [i for i, t in enumerate(a) if t.type == tokenize.NUMBER]
     numbers_b = [i for i, t in enumerate(b) if t.type == tokenize.NUMBER]
@@ -99,17 +100,21 @@ def crossover(worse, better, seed):
             replacements[ib] = a[ia].string
     result = _replace(better, b, replacements)
     ast.parse(result)
-    return result if result != better else mutate(better, seed)
+    return result if result != better else mutate(better, seed, structural=structural)
 
 
 def transform(request_json):
     """{"op": "mutate"|"crossover", "sources": [...], "seed": int} -> JSON {"ok", "source"|"message"}."""
     request = json.loads(request_json)
+    structural = STRUCTURAL
+    if request.get("lengths"):
+        obs, pred = (int(v) for v in request["lengths"])
+        structural = {0, 1, 2, 3, 20, obs, pred, pred + 1, obs + pred}
     try:
         if request["op"] == "mutate":
-            source = mutate(request["sources"][0], request["seed"])
+            source = mutate(request["sources"][0], request["seed"], structural=structural)
         else:
-            source = crossover(request["sources"][0], request["sources"][1], request["seed"])
+            source = crossover(request["sources"][0], request["sources"][1], request["seed"], structural)
         return json.dumps({"ok": True, "source": source, "scenes_done": 0})
     except Exception as err:
         return json.dumps({"ok": False, "kind": "python_error", "message": f"{type(err).__name__}: {err}"})

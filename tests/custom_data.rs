@@ -192,3 +192,34 @@ fn malformed_custom_data_is_named_by_file_and_line() {
     let err = common::stderr(&o);
     assert!(err.contains(&format!("{}y is not finite", at(10))), "{err}");
 }
+
+/// The offline control keeps a custom dataset's lengths structural: with `lengths` [6, 9], the integers
+/// 6, 9, 10 (pred + 1) and 15 (obs + pred) are never perturbed; without, 10 and 15 are fair game
+/// (which shows the check can fail).
+#[test]
+fn the_offline_control_keeps_custom_lengths_structural() {
+    let python = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("python");
+    let script = r#"
+import json, sys
+sys.path.insert(0, sys.argv[1])
+import trajevo_offline
+source = "def f(t):\n    a = 6\n    b = 9\n    c = 10\n    d = 15\n    e = 7\n    return a + b + c + d + e\n"
+for lengths in ([6, 9], None):
+    changed = set()
+    for seed in range(40):
+        request = {"op": "mutate", "sources": [source], "seed": seed}
+        if lengths:
+            request["lengths"] = lengths
+        out = json.loads(trajevo_offline.transform(json.dumps(request)))
+        assert out["ok"], out
+        for line, new in zip(source.splitlines(), out["source"].splitlines()):
+            if line != new:
+                changed.add(line.split("=")[0].strip())
+    print(",".join(sorted(changed)))
+"#;
+    let o = Command::new("python3").arg("-c").arg(script).arg(&python).output().expect("python3 is required");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = String::from_utf8_lossy(&o.stdout);
+    let lines: Vec<&str> = out.lines().collect();
+    assert_eq!(lines, ["e", "a,b,c,d,e"], "changed names with lengths [6, 9], then without");
+}

@@ -45,6 +45,10 @@ pub struct TransformRequest {
     /// One source for a mutation; the worse then the better parent for a crossover.
     pub sources: Vec<String>,
     pub seed: u64,
+    /// Observed and predicted frames of a custom dataset: the integers that are lengths stay
+    /// structural (not perturbed). `None`: the benchmark's 8 and 12.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lengths: Option<(usize, usize)>,
 }
 
 /// The offline control's operators.

@@ -292,7 +292,8 @@ async fn execute(
             let mut transforms = trajevo_python::ExecutorConfig::new(std::env::current_exe()?);
             transforms.workers = 1;
             let offline =
-                OfflineVariation::new(trajevo_python::ForkServer::new(transforms), config.run.seed, &llm_config.model);
+                OfflineVariation::new(trajevo_python::ForkServer::new(transforms), config.run.seed, &llm_config.model)
+                    .with_shape(config.data.shape());
             (None, AnyVariation::Offline(offline))
         }
     };

@@ -18,11 +18,19 @@ pub struct OfflineVariation {
     seed: u64,
     /// The configured model's name, journaled with each call as an LLM's would be.
     model: String,
+    /// A custom dataset's (observed, predicted) frames, kept from perturbation.
+    lengths: Option<(usize, usize)>,
 }
 
 impl OfflineVariation {
     pub fn new(executor: ForkServer, seed: u64, model: impl Into<String>) -> OfflineVariation {
-        OfflineVariation { executor, seed, model: model.into() }
+        OfflineVariation { executor, seed, model: model.into(), lengths: None }
+    }
+
+    /// Scenes of `shape` (a custom dataset's lengths): its lengths are structural constants too.
+    pub fn with_shape(mut self, shape: trajevo_data::Shape) -> OfflineVariation {
+        self.lengths = (shape != trajevo_data::Shape::ETH_UCY).then_some((shape.obs_len, shape.fut_len));
+        self
     }
 
     /// A call's own number: from its key (`init/3`, `g2/mutate/1`), so that a run is the same whatever
@@ -39,7 +47,7 @@ impl OfflineVariation {
     async fn transform(&self, key: &str, op: TransformOp, sources: Vec<String>, what: String) -> Asked {
         let started = Instant::now();
         let seed = self.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ OfflineVariation::call_number(key);
-        let request = TransformRequest { op, sources, seed };
+        let request = TransformRequest { op, sources, seed, lengths: self.lengths };
         let reply = match self.executor.transform(&request, Duration::from_secs(10)).await {
             Ok(text) => Ok(Reply::Made { text, latency_s: started.elapsed().as_secs_f64() }),
             Err(e) => Err(LlmError::Exhausted {
