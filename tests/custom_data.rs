@@ -223,3 +223,32 @@ for lengths in ([6, 9], None):
     let lines: Vec<&str> = out.lines().collect();
     assert_eq!(lines, ["e", "a,b,c,d,e"], "changed names with lengths [6, 9], then without");
 }
+
+/// `eval --config` scores a heuristic on a custom dataset's part, with its lengths.
+#[test]
+fn eval_scores_on_a_config_s_custom_dataset() {
+    let data = synthetic();
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config_file(tmp.path(), data.path(), "trajnet");
+    let cvm = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("python/baselines/cvm.py");
+    for part in ["train", "test"] {
+        let o = common::trajevo(&[
+            "eval",
+            "--heuristic",
+            cvm.to_str().unwrap(),
+            "--config",
+            cfg.to_str().unwrap(),
+            "--part",
+            part,
+            "--workers",
+            "1",
+            "--json",
+        ]);
+        assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+        let v: serde_json::Value = serde_json::from_str(&common::stdout(&o)).unwrap();
+        let (ade, fde) = cvm_expected(PRED);
+        assert_eq!((v["split"].as_str(), v["part"].as_str()), (Some("custom"), Some(part)));
+        assert!((v["min_ade"].as_f64().unwrap() - ade).abs() < 2e-5, "{v}");
+        assert!((v["min_fde"].as_f64().unwrap() - fde).abs() < 2e-5, "{v}");
+    }
+}

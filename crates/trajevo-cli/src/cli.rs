@@ -231,11 +231,16 @@ pub(crate) struct EvaluatorArgs {
 
 #[derive(Debug, Args)]
 pub(crate) struct EvalArgs {
-    /// The heuristic: a Python file defining predict_trajectory(trajectory) -> [20, N, 12, 2].
+    /// The heuristic: a Python file defining predict_trajectory(trajectory) -> [20, N, 12, 2] (12: the
+    /// predicted frames; a custom dataset's pred_len with --config).
     #[arg(long, value_name = "FILE")]
     pub heuristic: PathBuf,
-    #[arg(long, value_parser = parse_split)]
-    pub split: Split,
+    #[arg(long, value_parser = parse_split, required_unless_present = "config", conflicts_with = "config")]
+    pub split: Option<Split>,
+    /// Score on the data of this run config instead of a benchmark split: a custom dataset's
+    /// data.train / data.val / data.test (by --part) with its lengths, or the config's run.split.
+    #[arg(long, value_name = "CONFIG")]
+    pub config: Option<PathBuf>,
     #[arg(long, default_value = "test", value_parser = parse_part)]
     pub part: Part,
     #[command(flatten)]

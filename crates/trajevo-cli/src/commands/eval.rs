@@ -10,9 +10,19 @@ use crate::render;
 pub(crate) async fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
     let source = std::fs::read_to_string(&args.heuristic)
         .map_err(|e| usage(format!("cannot read heuristic {}: {e}", args.heuristic.display())))?;
-    let root = super::data_dir(&args.evaluator.data);
-    let scenes = trajevo_data::load_split(&root, args.split, args.part)?;
-    let target = EvalTarget::new(args.split, args.part, scenes);
+    let (split, scenes) = match (&args.config, args.split) {
+        (Some(path), _) => {
+            let config = trajevo_config::Config::load(path).map_err(|e| usage(e.to_string()))?;
+            let root = super::data_root(&config, args.evaluator.data.data_dir.clone());
+            (config.split(), trajevo_evolve::part_scenes(&config, &root, args.part)?)
+        }
+        (None, Some(split)) => {
+            let root = super::data_dir(&args.evaluator.data);
+            (split, trajevo_data::load_split(&root, split, args.part)?)
+        }
+        (None, None) => return Err(usage("--split or --config is required")),
+    };
+    let target = EvalTarget::new(split, args.part, scenes);
     // Every core: the candidate's scenes are split across the workers (same figures as one).
     let evaluator = super::evaluator(&args.evaluator, usize::MAX)?;
     let report = evaluator.evaluate(&source, &target).await.context("evaluation failed")?;
