@@ -327,9 +327,9 @@ fn trajnet_scenes(parsed: &Parsed, path: &Path, spec: &CustomSpec) -> (SceneSet,
     let mut frames: Vec<f64> = parsed.rows.iter().map(|r| r.frame).collect();
     frames.sort_by(f64::total_cmp);
     frames.dedup();
-    let mut by_frame: BTreeMap<u64, HashMap<u64, (f32, f32)>> = BTreeMap::new();
+    let mut by_frame: HashMap<u64, HashMap<u64, (f32, f32)>> = HashMap::new();
     for r in &parsed.rows {
-        by_frame.entry(frame_key(r.frame)).or_default().insert(r.ped.to_bits(), (round4(r.x), round4(r.y)));
+        by_frame.entry(r.frame.to_bits()).or_default().insert(r.ped.to_bits(), (round4(r.x), round4(r.y)));
     }
     for scene in &parsed.scenes {
         let lo = frames.partition_point(|&f| f < scene.start);
@@ -352,7 +352,7 @@ fn trajnet_scenes(parsed: &Parsed, path: &Path, spec: &CustomSpec) -> (SceneSet,
                 continue;
             }
         }
-        let maps: Vec<&HashMap<u64, (f32, f32)>> = window.iter().map(|f| &by_frame[&frame_key(*f)]).collect();
+        let maps: Vec<&HashMap<u64, (f32, f32)>> = window.iter().map(|f| &by_frame[&f.to_bits()]).collect();
         let in_all = |ped: f64| maps.iter().all(|m| m.contains_key(&ped.to_bits()));
         if !in_all(scene.primary) {
             rejected.push(reject(format!("its primary pedestrian {} is missing in some of its frames", scene.primary)));
@@ -381,11 +381,6 @@ fn trajnet_scenes(parsed: &Parsed, path: &Path, spec: &CustomSpec) -> (SceneSet,
         }
     }
     (set, rejected)
-}
-
-fn frame_key(frame: f64) -> u64 {
-    // Ordered bits of a finite frame id (BTreeMap order is not needed, only the lookup).
-    frame.to_bits()
 }
 
 /// What `data check` found in one file.
