@@ -67,7 +67,7 @@ async fn cvm_scores_the_known_figure_on_each_format() {
     for (format, obs, pred) in cases {
         let text = format!("{}\n[run]\nname = \"t\"\n", data_section(data.path(), format, obs, pred));
         let config = Config::parse(&text, &data.path().join("c.toml")).unwrap();
-        let set = trajevo_evolve::part_scenes(&config, Path::new("/"), Part::Test).unwrap();
+        let set = trajevo_evolve::load_part(&config, Path::new("/"), Part::Test).unwrap();
         assert_eq!(set.shape, Shape::new(obs, pred), "{format}");
         assert!(set.len() >= 20, "{format}: only {} scenes", set.len());
         if format == "trajnet" {

@@ -3,7 +3,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use trajevo_data::{Part, Split};
 use trajevo_metrics::MetricMode;
-use trajevo_types::{DataFormat, Shape, defaults};
+use trajevo_types::{DataFormat, Fitness, Shape, defaults};
 
 use crate::ConfigError;
 
@@ -171,6 +171,36 @@ pub struct EvolutionConfig {
     pub long_term_max_words: usize,
     /// The seed heuristic (a Python file); default: the constant-velocity baseline.
     pub seed_heuristic: Option<PathBuf>,
+    /// How a candidate's figures per scene group become the fitness that selection, CGES and the
+    /// final pick compare: `pooled` (J over all fitness windows, the published fitness), `macro`,
+    /// `relative`, `worst` or `upper` (`docs/method.md`, "Fitness aggregations").
+    pub fitness: Fitness,
+    /// The final pick: `val` scores the top `validation_top` candidates by fitness on the training
+    /// scenes' `val` files, which the search never used, and keeps the best there; `none` keeps the
+    /// best by fitness (the published protocol, whose fitness part is `val` itself).
+    pub validation: Validation,
+    pub validation_top: usize,
+    /// What selection and CGES rank by: `j` (the fitness alone) or `pareto` (the front of fitness
+    /// against measured ms per scene first, then fitness; `docs/method.md`, "Speed as an objective").
+    pub objective: Objective,
+}
+
+/// `evolution.objective`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Objective {
+    J,
+    Pareto,
+}
+
+/// How the final best is chosen (`evolution.validation`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Validation {
+    /// The best on the validation part among the top candidates by fitness.
+    Val,
+    /// The best by fitness.
+    None,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -347,6 +377,10 @@ impl Default for EvolutionConfig {
             reflection_max_words: 200,
             long_term_max_words: 300,
             seed_heuristic: None,
+            fitness: Fitness::Pooled,
+            validation: Validation::Val,
+            validation_top: 5,
+            objective: Objective::J,
         }
     }
 }
@@ -436,6 +470,14 @@ impl ConfigFile {
             Some(_) => {}
         }
         self.data.validate()?;
+        if custom && self.evolution.validation == Validation::Val && self.data.val.is_empty() {
+            return bad(
+                "data.val",
+                "is required with data.dataset = \"custom\" and evolution.validation = \"val\" (the default: the final \
+                 pick scores the top candidates on it); list its files or folders, or set evolution.validation = \"none\""
+                    .into(),
+            );
+        }
         if self.run.name.is_empty() || self.run.name.contains('/') {
             return bad("run.name", format!("must be a non-empty name without '/', not {:?}", self.run.name));
         }
@@ -478,6 +520,17 @@ impl ConfigFile {
                 "data.fitness_part",
                 "cannot be test: the test part is scored once, at the end (use train or val)".into(),
             );
+        }
+        if e.validation == Validation::Val && self.data.fitness_part == Part::Val {
+            return bad(
+                "evolution.validation",
+                "cannot be \"val\" when data.fitness_part is val: the validation part would be the fitness part; \
+                 set evolution.validation = \"none\" (the published protocol) or data.fitness_part = \"train\""
+                    .into(),
+            );
+        }
+        if e.validation_top == 0 {
+            return bad("evolution.validation_top", "must be at least 1".into());
         }
         if self.data.max_scenes_per_file == Some(0) {
             return bad("data.max_scenes_per_file", "must be at least 1 (or left out for all scenes)".into());
@@ -816,7 +869,7 @@ mod tests {
     /// Issue 14, 5: a dataset of one's own from the config, resolved once, its errors naming the key.
     #[test]
     fn a_custom_dataset_resolves_with_its_lengths_and_paths() {
-        let text = "[data]\ndataset = \"custom\"\nformat = \"csv\"\ntrain = [\"own/train\"]\ntest = [\"own/test.csv\"]\n\
+        let text = "[data]\ndataset = \"custom\"\nformat = \"csv\"\ntrain = [\"own/train\"]\nval = [\"own/val\"]\ntest = [\"own/test.csv\"]\n\
                     obs_len = 6\npred_len = 9\nframe_rate = 10.0\nframe_step = 1\nunits = \"cm\"\nscale = 0.5\n";
         let c = Config::parse(text, Path::new("/cfg/c.toml")).unwrap();
         assert_eq!(c.split(), Split::Custom);
@@ -854,6 +907,10 @@ mod tests {
         }
         let err = parse("[data]\ndataset = \"custom\"\ntrain = [\"a\"]\n").unwrap_err().to_string();
         assert!(err.contains("data.test") && err.contains("required"), "{err}");
+        // The final pick's validation part (evolution.validation = "val", the default) is required too.
+        let err = parse(head).unwrap_err().to_string();
+        assert!(err.contains("data.val") && err.contains("evolution.validation"), "{err}");
+        assert!(parse(&format!("{head}[evolution]\nvalidation = \"none\"\n")).is_ok());
         let err = parse("[run]\nsplit = \"eth\"\n[data]\ndataset = \"custom\"\ntrain = [\"a\"]\ntest = [\"b\"]\n")
             .unwrap_err()
             .to_string();
@@ -905,6 +962,8 @@ mod tests {
             // 1 + init_pop_size (8) = 9 leaves no room for a generation.
             ("[run]\nsplit = \"eth\"\nbudget = 9\n", "run.budget"),
             ("[run]\nsplit = \"eth\"\n[data]\nfitness_part = \"test\"\n", "data.fitness_part"),
+            ("[run]\nsplit = \"eth\"\n[data]\nfitness_part = \"val\"\n", "evolution.validation"),
+            ("[run]\nsplit = \"eth\"\n[evolution]\nvalidation_top = 0\n", "evolution.validation_top"),
             ("[run]\nsplit = \"eth\"\n[llm]\ntemperature = 3.0\n", "llm.temperature"),
             ("[run]\nsplit = \"eth\"\n[llm]\nbase_url = \"api.openai.com\"\n", "llm.base_url"),
             ("[run]\nsplit = \"eth\"\n[llm.mock]\nrate_429 = 2\n", "llm.mock.rate_429"),

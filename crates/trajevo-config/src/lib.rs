@@ -9,7 +9,7 @@
 
 pub use config::{
     CommandConfig, Config, ConfigFile, DataConfig, Dataset, EvaluatorConfig, EvolutionConfig, LlmConfig, MockConfig,
-    Provider, ReflectorConfig, RunConfig, RunOptions,
+    Objective, Provider, ReflectorConfig, RunConfig, RunOptions, Validation,
 };
 pub use error::ConfigError;
 

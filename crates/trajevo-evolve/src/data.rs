@@ -8,7 +8,7 @@ use crate::Rng;
 /// All scenes of a run's `part`: the held-out split's on the benchmark (from `root`), the files of
 /// `data.train` / `data.val` / `data.test` on a custom dataset (read by its format, lengths,
 /// frame step and scale).
-pub fn part_scenes(config: &Config, root: &Path, part: Part) -> Result<SceneSet, trajevo_data::DataError> {
+pub fn load_part(config: &Config, root: &Path, part: Part) -> Result<SceneSet, trajevo_data::DataError> {
     let data = &config.data;
     match data.dataset {
         Dataset::Benchmark => load_split(root, config.split(), part),
@@ -37,7 +37,13 @@ pub fn part_scenes(config: &Config, root: &Path, part: Part) -> Result<SceneSet,
 /// `data.max_scenes_per_file` scenes per file, drawn with a seeded shuffle per file (sorted file order),
 /// kept in their original order.
 pub fn fitness_scenes(config: &Config, root: &Path) -> Result<SceneSet, trajevo_data::DataError> {
-    let all = part_scenes(config, root, config.data.fitness_part)?;
+    part_scenes(config, root, config.data.fitness_part)
+}
+
+/// The held-out split's `part` (the fitness part, or the validation part) with the subsample of
+/// `data.max_scenes_per_file` that [`fitness_scenes`] describes.
+pub fn part_scenes(config: &Config, root: &Path, part: Part) -> Result<SceneSet, trajevo_data::DataError> {
+    let all = load_part(config, root, part)?;
     let Some(cap) = config.data.max_scenes_per_file else { return Ok(all) };
     let mut picked = Vec::new();
     for file in 0..all.files.len() as u32 {

@@ -14,7 +14,7 @@ pub(crate) async fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
         (Some(path), _) => {
             let config = trajevo_config::Config::load(path).map_err(|e| usage(e.to_string()))?;
             let root = super::data_root(&config, args.evaluator.data.data_dir.clone());
-            (config.split(), trajevo_evolve::part_scenes(&config, &root, args.part)?)
+            (config.split(), trajevo_evolve::load_part(&config, &root, args.part)?)
         }
         (None, Some(split)) => {
             let root = super::data_dir(&args.evaluator.data);

@@ -6,10 +6,10 @@ use std::sync::Arc;
 use anyhow::Context;
 use trajevo_data::{Part, SceneSet};
 use trajevo_eval::{BASELINES, EvalTarget};
-use trajevo_evolve::{CandidateRecord, Origin};
+use trajevo_evolve::{CandidateRecord, GroupFigures, Origin, RunSummary};
 use trajevo_metrics::{MetricMode, score_batch_len};
 use trajevo_python::{CandidateExecutor, Limits, ObsBatch};
-use trajevo_report::{Figure, Point, Report, SceneView, render};
+use trajevo_report::{Figure, GroupBars, Point, Report, SceneView, Section, SpeedDot, render};
 use trajevo_types::{COORDS, SAMPLES};
 
 use crate::ExitCode;
@@ -23,6 +23,189 @@ fn origin_name(origin: Origin) -> String {
 /// A J, or "-" when there is none yet.
 fn j(value: Option<f64>) -> String {
     value.map_or("-".into(), |v| format!("{v:.4}"))
+}
+
+/// Every scored candidate's J per training scene group, best fitness first.
+fn every_candidate_section(s: &RunSummary, candidates: &[&CandidateRecord]) -> Option<Section> {
+    if s.reference_groups.is_empty() {
+        return None;
+    }
+    let mut scored: Vec<&&CandidateRecord> = candidates.iter().filter(|c| !c.groups.is_empty()).collect();
+    scored.sort_by(|a, b| {
+        a.fitness_value(s.fitness).total_cmp(&b.fitness_value(s.fitness)).then_with(|| a.id.cmp(&b.id))
+    });
+    let rows = scored
+        .iter()
+        .map(|c| {
+            let mut row = vec![c.id.clone(), origin_name(c.origin), format!("{:.4}", c.fitness_value(s.fitness))];
+            row.extend(s.reference_groups.iter().map(|r| {
+                c.groups.iter().find(|g| g.group == r.group).map_or("-".into(), |g| format!("{:.4}", g.objective))
+            }));
+            row
+        })
+        .collect();
+    let headers = ["candidate".to_string(), "origin".into(), format!("fitness ({})", s.fitness)]
+        .into_iter()
+        .chain(s.reference_groups.iter().map(|g| format!("{} J (CVM {:.4})", g.group, g.objective)))
+        .collect();
+    Some(Section {
+        title: "Every candidate per training scene".into(),
+        note: "J on each scene group of the fitness part, from the same evaluation as its fitness; best fitness first."
+            .into(),
+        headers,
+        rows,
+    })
+}
+
+/// Each candidate family's best by the run's fitness (and the final best): J / CVM's J per group.
+fn group_bars(s: &RunSummary, candidates: &[&CandidateRecord]) -> Vec<GroupBars> {
+    let ratios = |groups: &[GroupFigures]| -> Vec<Option<f64>> {
+        s.reference_groups
+            .iter()
+            .map(|r| {
+                groups
+                    .iter()
+                    .find(|g| g.group == r.group)
+                    .filter(|_| r.objective > 0.0)
+                    .map(|g| g.objective / r.objective)
+            })
+            .collect()
+    };
+    let mut bars = Vec::new();
+    for origin in [Origin::Seed, Origin::Init, Origin::Crossover, Origin::Mutation] {
+        let best = candidates
+            .iter()
+            .filter(|c| c.origin == origin && !c.groups.is_empty())
+            .min_by(|a, b| a.fitness_value(s.fitness).total_cmp(&b.fitness_value(s.fitness)));
+        if let Some(c) = best {
+            bars.push(GroupBars { label: format!("{} ({})", origin_name(origin), c.id), ratios: ratios(&c.groups) });
+        }
+    }
+    if !s.best_groups.is_empty() {
+        bars.push(GroupBars { label: format!("final best ({})", s.best_id), ratios: ratios(&s.best_groups) });
+    }
+    bars
+}
+
+/// Every scored candidate with a measured speed, the front, the best by fitness and the fastest
+/// within 5% of it marked (from the summary, which computes them from the journal).
+fn speed_dots(s: &RunSummary, candidates: &[&CandidateRecord]) -> Vec<SpeedDot> {
+    let best = s.front.first().map(|p| p.id.as_str());
+    candidates
+        .iter()
+        .filter(|c| c.summary().is_some())
+        .filter_map(|c| {
+            Some(SpeedDot {
+                id: c.id.clone(),
+                fitness: c.fitness_value(s.fitness),
+                ms_per_scene: c.ms_per_scene?,
+                on_front: s.front.iter().any(|p| p.id == c.id),
+                best: best == Some(c.id.as_str()),
+                fastest: s.fastest_within_5pct.as_ref().is_some_and(|p| p.id == c.id),
+            })
+        })
+        .collect()
+}
+
+/// The finalists of the final pick: fitness, validation and test, the pick marked.
+fn final_pick_section(s: &RunSummary) -> Option<Section> {
+    let rule = s.final_pick.as_deref()?;
+    let rows = s
+        .finalists
+        .iter()
+        .map(|f| {
+            vec![
+                f.id.clone(),
+                if f.picked { "final best".into() } else { String::new() },
+                j(f.fitness_objective),
+                j(f.fitness),
+                match &f.validation_failure {
+                    Some(e) => format!("failed: {e}"),
+                    None => j(f.validation_objective),
+                },
+                j(f.validation),
+                match (f.test_min_ade, f.test_min_fde) {
+                    (Some(a), Some(b)) => format!("{a:.4} / {b:.4}"),
+                    _ => "-".into(),
+                },
+                j(f.test_objective),
+            ]
+        })
+        .collect();
+    let how = if rule == "validation" {
+        "the finalist of lowest validation value (the training scenes' val files, which no search decision saw)"
+    } else {
+        "the best by fitness (evolution.validation = \"none\")"
+    };
+    Some(Section {
+        title: "Final pick: fitness, validation and test".into(),
+        note: format!(
+            "Fitness aggregation: {}. The final best is {how}; it was journaled before the test part was opened. The \
+             other finalists' test figures are shown for comparison only: no decision used them.",
+            s.fitness
+        ),
+        headers: [
+            "candidate",
+            "",
+            "fitness J",
+            &format!("fitness ({})", s.fitness),
+            "validation J",
+            "validation value",
+            "test minADE / minFDE",
+            "test J",
+        ]
+        .map(String::from)
+        .to_vec(),
+        rows,
+    })
+}
+
+/// J on each training scene group: CVM, the best of each candidate family by the run's fitness, and
+/// the final best, each with its ratio to CVM.
+fn groups_section(s: &RunSummary, candidates: &[&CandidateRecord]) -> Option<Section> {
+    if s.reference_groups.is_empty() {
+        return None;
+    }
+    let cell = |groups: &[GroupFigures], name: &str| -> String {
+        let reference = s.reference_groups.iter().find(|r| r.group == name);
+        match (groups.iter().find(|g| g.group == name), reference) {
+            (Some(g), Some(r)) if r.objective > 0.0 => {
+                format!("{:.4} ({:.2}×)", g.objective, g.objective / r.objective)
+            }
+            (Some(g), _) => format!("{:.4}", g.objective),
+            _ => "-".into(),
+        }
+    };
+    let names: Vec<&str> = s.reference_groups.iter().map(|g| g.group.as_str()).collect();
+    let row = |label: String, groups: &[GroupFigures]| -> Vec<String> {
+        std::iter::once(label).chain(names.iter().map(|n| cell(groups, n))).collect()
+    };
+    let mut rows = vec![row("CVM (reference)".into(), &s.reference_groups)];
+    for origin in [Origin::Seed, Origin::Init, Origin::Crossover, Origin::Mutation] {
+        let best = candidates
+            .iter()
+            .filter(|c| c.origin == origin && !c.groups.is_empty())
+            .min_by(|a, b| a.fitness_value(s.fitness).total_cmp(&b.fitness_value(s.fitness)));
+        if let Some(c) = best {
+            rows.push(row(format!("best {}: {}", origin_name(origin), c.id), &c.groups));
+        }
+    }
+    if !s.best_groups.is_empty() {
+        rows.push(row(format!("final best: {}", s.best_id), &s.best_groups));
+    }
+    let headers = std::iter::once("candidate".to_string())
+        .chain(s.reference_groups.iter().map(|g| format!("{} ({} scenes)", g.group, g.scenes)))
+        .collect();
+    Some(Section {
+        title: "Per training scene: J and its ratio to CVM".into(),
+        note: format!(
+            "The fitness part by scene group (the recording a data file belongs to). The held-out scene, {}, is in none \
+             of them: a heuristic that is much worse than CVM on one of these may be worse on it too.",
+            s.split
+        ),
+        headers,
+        rows,
+    })
 }
 
 pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<ExitCode> {
@@ -52,7 +235,7 @@ pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<Exit
     // The held-out test split: baselines next to the best, and example scenes.
     let root = super::data_root(config, data.data_dir);
     let split = summary.split;
-    let test = trajevo_evolve::part_scenes(config, &root, Part::Test)?;
+    let test = trajevo_evolve::load_part(config, &root, Part::Test)?;
     // The baselines under the run's own metric, so that the rows of the table compare.
     let evaluator = super::test_evaluator(config.evaluator.rng_seed, config.evaluator.metric)?;
     let target = EvalTarget::new(split, Part::Test, test.clone());
@@ -143,6 +326,17 @@ pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<Exit
         figures,
         failures,
         best_code,
+        sections: [
+            final_pick_section(summary),
+            groups_section(summary, &candidates),
+            every_candidate_section(summary, &candidates),
+        ]
+        .into_iter()
+        .flatten()
+        .collect(),
+        speed: speed_dots(summary, &candidates),
+        groups: summary.reference_groups.iter().map(|g| g.group.clone()).collect(),
+        group_bars: group_bars(summary, &candidates),
         analysis: super::analyze::Analysis::load(run_dir)?.map(|a| super::analyze::section(&a)),
         horizon_s: (
             config.data.obs_len as f64 / config.data.frame_rate,
