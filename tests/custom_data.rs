@@ -60,7 +60,7 @@ const FORMATS: [&str; 3] = ["social-gan", "trajnet", "csv"];
 async fn cvm_scores_the_known_figure_on_each_format() {
     let data = synthetic();
     let evaluator = Arc::new(common::evaluator(1, Duration::from_secs(60)));
-    let cvm = BASELINES.iter().find(|b| b.name == "CVM").unwrap().source;
+    let cvm = BASELINES.iter().find(|b| b.name == "CVM").unwrap();
     // TrajNet++ scenes are fixed in the file (cut for 5 + 7); the other formats take any lengths.
     let mut cases: Vec<(&str, usize, usize)> = FORMATS.iter().map(|&f| (f, OBS, PRED)).collect();
     cases.extend([("social-gan", 3, 9), ("csv", 8, 12)]);
@@ -74,10 +74,16 @@ async fn cvm_scores_the_known_figure_on_each_format() {
             assert!(set.scenes.iter().all(|m| m.primary.is_some()), "every TrajNet++ scene records its primary");
         }
         let target = EvalTarget::new(Split::Custom, Part::Test, set);
-        let report = evaluator.evaluate(cvm, &target).await.unwrap();
+        let report = evaluator.evaluate(&cvm.source_for(Shape::new(obs, pred)), &target).await.unwrap();
         assert_eq!(report.status(), Status::Ok, "{format}: {:?}", report.failure());
         let s = report.summary().unwrap();
         let (ade, fde) = cvm_expected(pred);
+        // Every shipped baseline runs on these lengths (its length literals are the shape's), given
+        // the observed frames it reads (SocialForce averages the last 3 displacements: 4 frames).
+        for b in BASELINES.iter().filter(|b| b.name != "CVM" && (obs >= 4 || b.name != "SocialForce")) {
+            let r = evaluator.evaluate(&b.source_for(Shape::new(obs, pred)), &target).await.unwrap();
+            assert_eq!(r.status(), Status::Ok, "{} on {format} {obs}+{pred}: {:?}", b.name, r.failure());
+        }
         // Exact up to float32 positions of magnitude < 100 (about 1e-5).
         assert!(
             (s.min_ade - ade).abs() < 2e-5 && (s.min_fde - fde).abs() < 2e-5,
@@ -230,7 +236,9 @@ fn eval_scores_on_a_config_s_custom_dataset() {
     let data = synthetic();
     let tmp = tempfile::tempdir().unwrap();
     let cfg = config_file(tmp.path(), data.path(), "trajnet");
-    let cvm = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("python/baselines/cvm.py");
+    let cvm = tmp.path().join("cvm.py");
+    let source = BASELINES.iter().find(|b| b.name == "CVM").unwrap().source_for(Shape::new(OBS, PRED));
+    std::fs::write(&cvm, source.as_ref()).unwrap();
     for part in ["train", "test"] {
         let o = common::trajevo(&[
             "eval",

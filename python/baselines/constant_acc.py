@@ -8,10 +8,6 @@ baseline is far worse than CVM (the published table shows the same).
 
 import numpy as np
 
-# Predicted steps: the evaluator's runner defines PRED_LEN before this module runs (12 on ETH-UCY,
-# a custom dataset's own length); 12 when the module is imported on its own.
-PRED_LEN = globals().get("PRED_LEN", 12)
-
 
 def _rotate(vectors: np.ndarray, theta: float) -> np.ndarray:
     c, s = np.cos(theta), np.sin(theta)
@@ -22,7 +18,7 @@ def predict_trajectory(trajectory: np.ndarray) -> np.ndarray:
     p5, p6, p7 = trajectory[:, -3], trajectory[:, -2], trajectory[:, -1]
     velocity = p7 - p6
     acceleration = (p7 - p6) - (p6 - p5)
-    t = np.arange(1, PRED_LEN + 1, dtype=np.float64)[None, :, None]
+    t = np.arange(1, 13, dtype=np.float64)[None, :, None]
     samples = []
     for _ in range(20):
         theta = np.deg2rad(np.random.normal(0, 25))

@@ -8,10 +8,6 @@ the heading rotated by -theta_k, theta_k ~ N(0, 25 degrees) (as in CVM-S).
 
 import numpy as np
 
-# Predicted steps: the evaluator's runner defines PRED_LEN before this module runs (12 on ETH-UCY,
-# a custom dataset's own length); 12 when the module is imported on its own.
-PRED_LEN = globals().get("PRED_LEN", 12)
-
 
 def predict_trajectory(trajectory: np.ndarray) -> np.ndarray:
     d_prev = trajectory[:, -2] - trajectory[:, -3]
@@ -21,7 +17,7 @@ def predict_trajectory(trajectory: np.ndarray) -> np.ndarray:
     heading = np.arctan2(d_last[:, 1], d_last[:, 0])
     turn = np.arctan2(d_prev[:, 0] * d_last[:, 1] - d_prev[:, 1] * d_last[:, 0], (d_prev * d_last).sum(-1))
     turn = np.where(len_prev * len_last > 1e-9, turn, 0.0)
-    steps = np.arange(1, PRED_LEN + 1, dtype=np.float64)[:, None]  # [PRED_LEN, 1]
+    steps = np.arange(1, 13, dtype=np.float64)[:, None]  # [12, 1]
     lengths = np.maximum(len_last[None, :] + (len_last - len_prev)[None, :] * steps, 0.0)  # [12, N]
     samples = []
     for _ in range(20):

@@ -7,10 +7,6 @@ starts from the heading rotated by -theta_k, theta_k ~ N(0, 25 degrees) (as in C
 
 import numpy as np
 
-# Predicted steps: the evaluator's runner defines PRED_LEN before this module runs (12 on ETH-UCY,
-# a custom dataset's own length); 12 when the module is imported on its own.
-PRED_LEN = globals().get("PRED_LEN", 12)
-
 
 def predict_trajectory(trajectory: np.ndarray) -> np.ndarray:
     d_prev = trajectory[:, -2] - trajectory[:, -3]
@@ -20,7 +16,7 @@ def predict_trajectory(trajectory: np.ndarray) -> np.ndarray:
     turn = np.arctan2(d_prev[:, 0] * d_last[:, 1] - d_prev[:, 1] * d_last[:, 0], (d_prev * d_last).sum(-1))
     # A stationary agent has no heading change to speak of.
     turn = np.where(np.hypot(d_prev[:, 0], d_prev[:, 1]) * speed > 1e-9, turn, 0.0)
-    steps = np.arange(1, PRED_LEN + 1, dtype=np.float64)[:, None]  # [PRED_LEN, 1]
+    steps = np.arange(1, 13, dtype=np.float64)[:, None]  # [12, 1]
     samples = []
     for _ in range(20):
         theta = np.deg2rad(np.random.normal(0, 25))

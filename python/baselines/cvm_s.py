@@ -8,15 +8,11 @@ for every scene (this is the reference protocol).
 
 import numpy as np
 
-# Predicted steps: the evaluator's runner defines PRED_LEN before this module runs (12 on ETH-UCY,
-# a custom dataset's own length); 12 when the module is imported on its own.
-PRED_LEN = globals().get("PRED_LEN", 12)
-
 
 def predict_trajectory(trajectory: np.ndarray) -> np.ndarray:
     last = trajectory[:, -1].astype(np.float32)  # [N, 2]
     velocity = (last - trajectory[:, -2]).astype(np.float32)  # [N, 2]
-    steps = np.arange(1, PRED_LEN + 1, dtype=np.float32)[None, :, None]  # [1, PRED_LEN, 1]
+    steps = np.arange(1, 13, dtype=np.float32)[None, :, None]  # [1, 12, 1]
     samples = []
     for _ in range(20):
         theta = np.deg2rad(np.random.normal(0, 25))

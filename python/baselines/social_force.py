@@ -10,10 +10,6 @@ sample order and RNG use follow the reference protocol.
 
 import numpy as np
 
-# Predicted steps: the evaluator's runner defines PRED_LEN before this module runs (12 on ETH-UCY,
-# a custom dataset's own length); 12 when the module is imported on its own.
-PRED_LEN = globals().get("PRED_LEN", 12)
-
 DT = 0.4  # seconds per step (2.5 fps)
 TAU = 0.5  # relaxation time, s
 A = 2.0  # repulsion strength, m/s^2
@@ -30,12 +26,12 @@ def _rotate(vectors: np.ndarray, theta: np.ndarray) -> np.ndarray:
 
 
 def _simulate(start: np.ndarray, velocity: np.ndarray, desired: np.ndarray) -> np.ndarray:
-    """All K samples at once: start [N, 2], velocity and desired [K, N, 2] -> [K, N, PRED_LEN, 2]."""
+    """All K samples at once: start [N, 2], velocity and desired [K, N, 2] -> [K, N, 12, 2]."""
     k, n = velocity.shape[:2]
     position, v = np.broadcast_to(start, (k, n, 2)).copy(), velocity.copy()
-    out = np.empty((PRED_LEN, k, n, 2))
+    out = np.empty((12, k, n, 2))
     not_self = 1.0 - np.eye(n)
-    for step in range(PRED_LEN):
+    for step in range(12):
         force = (desired - v) / TAU
         if n > 1:
             diff = position[:, :, None, :] - position[:, None, :, :]  # [K, N, N, 2], from j to i

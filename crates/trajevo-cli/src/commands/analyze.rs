@@ -199,7 +199,8 @@ pub(crate) async fn run(args: AnalyzeArgs) -> anyhow::Result<ExitCode> {
         test.scenes.len()
     );
 
-    let cvm = BASELINES.iter().find(|b| b.name == "CVM").expect("CVM ships").source;
+    let cvm = BASELINES.iter().find(|b| b.name == "CVM").expect("CVM ships").source_for(fitness_set.shape);
+    let cvm = cvm.as_ref();
     let names: Vec<&str> = groups.iter().map(|g| g.name.as_str()).collect();
     let reference = score(&evaluator, cvm, &names, &targets, &test).await?;
     let mut reference = row("CVM", None, reference);

@@ -189,7 +189,13 @@ fn seed_text(config: &Config) -> anyhow::Result<String> {
     match &config.evolution.seed_heuristic {
         Some(path) => std::fs::read_to_string(path)
             .map_err(|e| usage(format!("cannot read evolution.seed_heuristic {}: {e}", path.display()))),
-        None => Ok(BASELINES.iter().find(|b| b.name == "CVM").expect("CVM ships").source.to_string()),
+        // CVM, with the run's lengths (the shipped text itself on the benchmark).
+        None => Ok(BASELINES
+            .iter()
+            .find(|b| b.name == "CVM")
+            .expect("CVM ships")
+            .source_for(config.data.shape())
+            .into_owned()),
     }
 }
 

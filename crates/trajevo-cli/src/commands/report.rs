@@ -259,7 +259,8 @@ pub(crate) async fn run(run_dir: &Path, data: DataDirArg) -> anyhow::Result<Exit
     }
     for name in ["CVM", "CVM-S", "LinReg"] {
         let baseline = BASELINES.iter().find(|b| b.name == name).expect("shipped");
-        if let Some(s) = evaluator.evaluate(baseline.source, &target).await?.outcome.into_summary() {
+        let source = baseline.source_for(test.shape);
+        if let Some(s) = evaluator.evaluate(&source, &target).await?.outcome.into_summary() {
             figures.push(Figure {
                 name: name.into(),
                 min_ade: s.min_ade,

@@ -101,7 +101,8 @@ impl<E: CandidateExecutor> Scorer<E> {
         replay: &Replay,
         target: &EvalTarget,
     ) -> Result<ReferenceRecord, EvolveError> {
-        let code = BASELINES.iter().find(|b| b.name == REFERENCE).expect("CVM ships").source;
+        let code = BASELINES.iter().find(|b| b.name == REFERENCE).expect("CVM ships").source_for(target.scenes.shape);
+        let code = code.as_ref();
         let (hash, scenes) = (code_hash(code), target.fingerprint());
         let journaled =
             replay.references.get(&target.part).filter(|r| r.code_hash == hash && r.scenes == scenes).cloned();

@@ -94,16 +94,17 @@ fn parents<'a>(pair: &'a Pair<'a>, worse_stats: &'a str, better_stats: &'a str) 
 }
 
 /// The shipped baseline init slot `slot` is shown: in turn, every baseline but the seed itself.
-fn init_baseline(seed_code: &str, slot: usize) -> (&'static str, &'static str) {
-    let pool: Vec<_> = BASELINES.iter().filter(|b| b.source.trim() != seed_code.trim()).collect();
+/// (Its source as for the run's scene `shape`.)
+fn init_baseline(seed_code: &str, slot: usize, shape: trajevo_data::Shape) -> (&'static str, String) {
+    let pool: Vec<_> = BASELINES.iter().filter(|b| b.source_for(shape).trim() != seed_code.trim()).collect();
     let b = pool[slot % pool.len()];
-    (b.name, b.source)
+    (b.name, b.source_for(shape).into_owned())
 }
 
 impl<L: LlmClient> Variation for LlmVariation<L> {
     async fn initial(&self, key: &str, seed: &Parent<'_>, ctx: &Context) -> Asked {
-        let baseline = init_baseline(seed.code, ctx.slot);
-        let messages = prompts::init(&self.task, seed.code, &stats(seed, ctx), baseline, ctx);
+        let (name, code) = init_baseline(seed.code, ctx.slot, self.task.shape);
+        let messages = prompts::init(&self.task, seed.code, &stats(seed, ctx), (name, &code), ctx);
         self.ask(key, Operator::Init, messages).await
     }
 

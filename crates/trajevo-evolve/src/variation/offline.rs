@@ -77,7 +77,8 @@ impl Variation for OfflineVariation {
         let pool: Vec<_> = BASELINES.iter().filter(|b| b.name != "CVM").collect();
         let base = pool[OfflineVariation::call_number(key) as usize % pool.len()];
         let what = format!("mutate the {} baseline", base.name);
-        self.transform(key, TransformOp::Mutate, vec![base.source.to_string()], what).await
+        let shape = self.lengths.map_or(trajevo_data::Shape::ETH_UCY, |(o, p)| trajevo_data::Shape::new(o, p));
+        self.transform(key, TransformOp::Mutate, vec![base.source_for(shape).into_owned()], what).await
     }
 
     async fn reflect(&self, _key: &str, pair: &Pair<'_>, _ctx: &Context) -> Asked {
