@@ -15,7 +15,7 @@
 //! variation a config picks. [`fitness`] (from trajevo-types) holds
 //! the aggregations of per-scene-group figures ([`Fitness`]).
 
-pub use data::{fitness_scenes, part_scenes};
+pub use data::{fitness_scenes, load_part, part_scenes};
 pub use extract::{LEGACY_HASH_LEN, code_hash, extract_code, is_hash_of, legacy_code_hash};
 pub use failure::{CandidateFailure, CandidateFailureKind};
 pub use journal::{

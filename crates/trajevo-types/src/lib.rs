@@ -7,15 +7,17 @@
 pub use budget::{Limit, PROVEN_HEADROOM, TimeBudget};
 pub use failure::{Failure, FailureKind, Outcome};
 pub use fitness::{Fitness, FitnessError, GroupFigures};
+pub use format::{DataFormat, UnknownFormat};
 pub use metric::MetricMode;
 pub use rng::SplitMix64;
-pub use shape::{COORDS, FUT_FLOATS, FUT_LEN, OBS_FLOATS, OBS_LEN, SAMPLES, SEQ_LEN};
+pub use shape::{COORDS, FRAME_RATE, FUT_FLOATS, FUT_LEN, OBS_FLOATS, OBS_LEN, SAMPLES, SEQ_LEN, Shape};
 pub use split::{Part, Split, UnknownName};
 
 pub mod budget;
 pub mod defaults;
 mod failure;
 pub mod fitness;
+mod format;
 mod metric;
 pub mod rng;
 pub mod shape;

@@ -173,7 +173,7 @@ pub(crate) async fn run(args: AnalyzeArgs) -> anyhow::Result<ExitCode> {
         sources.push(code);
     }
 
-    let root = super::resolve_data_dir(args.data.data_dir.clone().or(config.data.dir.clone()));
+    let root = super::data_root(&config, args.data.data_dir.clone());
     let split = config.split();
     let fitness_set = fitness_scenes(&config, &root)?;
     let whole = EvalTarget::new(split, config.data.fitness_part, fitness_set.clone());
@@ -183,7 +183,7 @@ pub(crate) async fn run(args: AnalyzeArgs) -> anyhow::Result<ExitCode> {
         .iter()
         .map(|g| EvalTarget::new(split, config.data.fitness_part, fitness_set.select(&g.scenes)))
         .collect();
-    let test = EvalTarget::new(split, Part::Test, trajevo_data::load_split(&root, split, Part::Test)?);
+    let test = EvalTarget::new(split, Part::Test, trajevo_evolve::load_part(&config, &root, Part::Test)?);
     let ev = &config.evaluator;
     let time = super::TimeLimit::from_flags(args.time_ms_per_scene, args.timeout_s, ev.time_budget(), ev.timeout_s)?;
     let evaluator = super::build_evaluator(super::cores(), time, ev.memory_mb, ev.rng_seed, ev.metric)?;
@@ -199,7 +199,8 @@ pub(crate) async fn run(args: AnalyzeArgs) -> anyhow::Result<ExitCode> {
         test.scenes.len()
     );
 
-    let cvm = BASELINES.iter().find(|b| b.name == "CVM").expect("CVM ships").source;
+    let cvm = BASELINES.iter().find(|b| b.name == "CVM").expect("CVM ships").source_for(fitness_set.shape);
+    let cvm = cvm.as_ref();
     let names: Vec<&str> = groups.iter().map(|g| g.name.as_str()).collect();
     let reference = score(&evaluator, cvm, &names, &targets, &test).await?;
     let mut reference = row("CVM", None, reference);

@@ -192,7 +192,13 @@ fn seed_text(config: &Config) -> anyhow::Result<String> {
     match &config.evolution.seed_heuristic {
         Some(path) => std::fs::read_to_string(path)
             .map_err(|e| usage(format!("cannot read evolution.seed_heuristic {}: {e}", path.display()))),
-        None => Ok(BASELINES.iter().find(|b| b.name == "CVM").expect("CVM ships").source.to_string()),
+        // CVM, with the run's lengths (the shipped text itself on the benchmark).
+        None => Ok(BASELINES
+            .iter()
+            .find(|b| b.name == "CVM")
+            .expect("CVM ships")
+            .source_for(config.data.shape())
+            .into_owned()),
     }
 }
 
@@ -212,10 +218,10 @@ impl Targets {
 }
 
 fn targets(config: &Config) -> anyhow::Result<Targets> {
-    let root = super::resolve_data_dir(config.data.dir.clone());
+    let root = super::data_root(config, None);
     let split = config.split();
     let fitness = EvalTarget::new(split, config.data.fitness_part, fitness_scenes(config, &root)?);
-    let test = EvalTarget::new(split, Part::Test, trajevo_data::load_split(&root, split, Part::Test)?);
+    let test = EvalTarget::new(split, Part::Test, trajevo_evolve::load_part(config, &root, Part::Test)?);
     let validation = match config.evolution.validation {
         Validation::Val => {
             let scenes = part_scenes(config, &root, Part::Val).map_err(|e| {
@@ -331,7 +337,8 @@ async fn execute(
             let mut transforms = trajevo_python::ExecutorConfig::new(std::env::current_exe()?);
             transforms.workers = 1;
             let offline =
-                OfflineVariation::new(trajevo_python::ForkServer::new(transforms), config.run.seed, &llm_config.model);
+                OfflineVariation::new(trajevo_python::ForkServer::new(transforms), config.run.seed, &llm_config.model)
+                    .with_shape(config.data.shape());
             (None, AnyVariation::Offline(offline))
         }
     };
