@@ -72,3 +72,39 @@ async fn output_is_captured_and_reseeding_makes_random_candidates_deterministic(
     assert!(a.output.starts_with("hello from the candidate\n"), "{:?}", a.output);
     assert_eq!(a.output_bytes, 25 * target.scenes.len() as u64);
 }
+
+/// A checkout under the host's `/tmp` has its venv there: the interpreter's paths under `/tmp` must
+/// stay importable inside the sandbox (whose own `/tmp` is a private tmpfs), and read-only. Here a
+/// package folder under `/tmp` on the worker's PYTHONPATH stands for that venv; the candidate imports
+/// it lazily (as `import numpy.ma` inside a function does) and cannot write beside it.
+#[tokio::test]
+async fn interpreter_paths_under_the_hosts_tmp_stay_importable_and_read_only() {
+    let dir = tempfile::Builder::new().prefix("trajevo-pypath").tempdir_in("/tmp").unwrap();
+    std::fs::write(dir.path().join("late_probe_mod.py"), "OFFSET = 0.0\n").unwrap();
+    let site = std::fs::read_dir(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/lib"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path().join("site-packages"))
+        .find(|p| p.is_dir())
+        .expect("the venv's site-packages (run scripts/bootstrap)");
+    let mut config = trajevo_python::ExecutorConfig::new(common::worker_program());
+    config.workers = 1;
+    config.python_path = Some(format!("{}:{}", site.display(), dir.path().display()).into());
+    let evaluator = trajevo_eval::Evaluator::new(
+        trajevo_python::ForkServer::new(config),
+        trajevo_python::Limits { timeout: TIMEOUT * 10, budget: None, ..trajevo_python::Limits::default() },
+        trajevo_metrics::MetricMode::Joint,
+    );
+    let root = common::data_dir();
+    let target = EvalTarget::new(Split::Eth, Part::Test, load_split(&root, Split::Eth, Part::Test).unwrap());
+    let code = format!(
+        "import numpy as np\ndef predict_trajectory(t):\n    import late_probe_mod\n    try:\n        \
+         open({:?} + '/written', 'w')\n        wrote = True\n    except OSError:\n        wrote = False\n    \
+         last = t[:, -1:, :] + late_probe_mod.OFFSET + (np.nan if wrote else 0.0)\n    \
+         return np.broadcast_to(last[None], (20, len(t), 12, 2)).copy()\n",
+        dir.path().display().to_string()
+    );
+    let report = evaluator.evaluate(&code, &target).await.unwrap();
+    assert_eq!(report.status(), Status::Ok, "{:?}", report.failure());
+    assert!(!dir.path().join("written").exists());
+}
