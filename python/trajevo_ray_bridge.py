@@ -64,6 +64,68 @@ def evaluate_on_node(binary, env, job_line, batch):
     return ("ok", proc.stdout)
 
 
+# A sweep point's whole run on its node (`trajevo-rs run|resume ...`), its evaluations local to that
+# node. The folder must be the orchestrator's own (a shared filesystem): the token file proves it.
+def run_point_on_node(binary, env, argv, folder, token):
+    import ctypes
+    import json
+    import os
+    import signal
+    import socket
+    import subprocess
+
+    import ray
+
+    host = socket.gethostname()
+    if not (os.path.isfile(binary) and os.access(binary, os.X_OK)):
+        return {"kind": "binary_missing", "message": f"{binary} is not an executable file on node {host}"}
+    try:
+        with open(os.path.join(folder, ".ray-token")) as f:
+            seen = f.read()
+    except OSError:
+        seen = None
+    if seen != token:
+        return {
+            "kind": "not_shared",
+            "message": f"node {host} does not see the sweep folder {folder} (a point runs in place: the sweep "
+            "folder must be on a filesystem every node shares)",
+        }
+    libc = ctypes.CDLL(None, use_errno=True)
+
+    def die_with_this_worker():
+        # PR_SET_PDEATHSIG: a cancelled task (its worker killed) or a dead driver ends the run too.
+        libc.prctl(1, signal.SIGKILL)
+
+    context = ray.get_runtime_context()
+    log_path = os.path.join(folder, "log.txt")
+    with open(log_path, "wb") as log:
+        proc = subprocess.Popen(
+            [binary] + argv,
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env=env,
+            cwd=folder,
+            preexec_fn=die_with_this_worker,
+        )
+        where = {
+            "task": context.get_task_id(),
+            "node": context.get_node_id(),
+            "host": host,
+            "worker_pid": os.getpid(),
+            "run_pid": proc.pid,
+            "argv": argv,
+        }
+        # What ran where, for the user (and the tests): written by the task, beside the run.
+        with open(os.path.join(folder, "ray-task.json"), "w") as f:
+            json.dump(where, f)
+        code = proc.wait()
+    with open(log_path, "rb") as f:
+        f.seek(max(0, os.path.getsize(log_path) - 2000))
+        tail = f.read().decode(errors="replace").strip()
+    return dict(where, kind="exited", code=code, tail=tail)
+
+
 def probe_node(binary, env):
     import os
     import socket
@@ -94,6 +156,10 @@ class Bridge:
             "retry_exceptions": False,
         }
         self.evaluate = ray.remote(evaluate_on_node)
+        # A point is never rerun by Ray: a rerun of the sweep resumes it from its journal instead.
+        self.point = ray.remote(run_point_on_node).options(
+            num_cpus=hello["cpus_per_task"], max_retries=0, retry_exceptions=False
+        )
         self.batches = {}
         self.lock = threading.Lock()
         self.pending = {}  # run id -> ObjectRef, until it is answered
@@ -145,6 +211,33 @@ class Bridge:
             send({"op": "done", "id": run_id}, payload)
         else:
             send({"op": "failed", "id": run_id, "kind": status, "message": payload})
+
+    def submit_point(self, run_id, message):
+        ref = self.point.remote(self.binary, message["env"], message["argv"], message["folder"], message["token"])
+        with self.lock:
+            self.pending[run_id] = ref
+        print(f"point task {run_id} submitted: {' '.join(message['argv'])}", file=sys.stderr, flush=True)
+        ref.future().add_done_callback(lambda done: self.finish_point(run_id, done))
+
+    def finish_point(self, run_id, done):
+        with self.lock:
+            self.pending.pop(run_id, None)
+        try:
+            answer = done.result()
+        except Exception as e:
+            cancelled = isinstance(e, self.ray.exceptions.TaskCancelledError) or type(e).__name__ == "CancelledError"
+            kind = "cancelled" if cancelled else "task"
+            send({"op": "failed", "id": run_id, "kind": kind, "message": f"{type(e).__name__}: {e}"[:4000]})
+            return
+        if answer["kind"] != "exited":
+            send({"op": "failed", "id": run_id, "kind": answer["kind"], "message": answer["message"]})
+            return
+        print(
+            f"point task {run_id} ({answer['task']}) exited with {answer['code']} on node {answer['host']}",
+            file=sys.stderr,
+            flush=True,
+        )
+        send(dict(answer, op="exited", id=run_id))
 
     def cancel(self, run_id):
         with self.lock:
@@ -254,6 +347,8 @@ def main():
                 bridge.batches[message["batch"]] = ray.put(data)
             elif op == "run":
                 bridge.submit(message["id"], message["batch"], message["job"])
+            elif op == "point":
+                bridge.submit_point(message["id"], message)
             elif op == "cancel":
                 bridge.cancel(message["id"])
             elif op == "forget":

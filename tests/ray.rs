@@ -244,28 +244,6 @@ fn ray_backend_matches_local_survives_a_killed_worker_and_leaves_nothing_running
         assert_nothing_repeated(&journal(&killed));
     }
 
-    // `sweep --backend ray`: two runs at once, each evaluating on the cluster; the same tables and
-    // run decisions as the same sweep on the local backend.
-    let sweep = |backend: &str| {
-        let folder = tmp.path().join(format!("sweep-{backend}"));
-        let o = common::command(&["sweep", cfg.to_str().unwrap(), "--splits", "zara1", "--seeds", "0,1"])
-            .args(["--backend", backend, "--output-dir", folder.to_str().unwrap()])
-            .output()
-            .unwrap();
-        assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
-        let points: Vec<_> = ["zara1-s0", "zara1-s1"]
-            .iter()
-            .map(|p| {
-                let point = folder.join(p);
-                let recorded = std::fs::read_to_string(point.join("run.toml")).unwrap();
-                assert_eq!(recorded.contains("backend = \"ray\""), backend == "ray", "{recorded}");
-                decisions(&run_folder(&point).unwrap())
-            })
-            .collect();
-        (std::fs::read_to_string(folder.join("tables.md")).unwrap(), points)
-    };
-    assert_eq!(sweep("ray"), sweep("local"));
-
     // `doctor --config`: the backend, the node, its CPUs and the sandbox layers active there.
     let o = common::command(&["doctor", "--config", cfg.to_str().unwrap()]).output().unwrap();
     assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
@@ -284,6 +262,121 @@ fn ray_backend_matches_local_survives_a_killed_worker_and_leaves_nothing_running
     assert_eq!(err.lines().filter(|l| l.starts_with("error:")).count(), 1, "{err}");
     assert!(run_folder(&out).is_none(), "a run folder was made for a run that cannot start");
 
+    head.stop();
+}
+
+/// A sweep's results: its tables and each point's run decisions.
+fn sweep_results(folder: &Path, points: &[&str]) -> (String, Vec<(Vec<Value>, Vec<Value>)>) {
+    let decided = points.iter().map(|p| decisions(&run_folder(&folder.join(p)).unwrap())).collect();
+    (std::fs::read_to_string(folder.join("tables.md")).unwrap(), decided)
+}
+
+/// `trajevo-rs run` processes of sweep points below the Ray head (started by a Ray worker).
+fn point_runs(head: &RayHead) -> Vec<(u32, u32, String)> {
+    let program = common::worker_program().display().to_string();
+    head.processes()
+        .into_iter()
+        .filter(|p| p.2.starts_with(&format!("{program} run ")) || p.2.starts_with(&format!("{program} resume ")))
+        .collect()
+}
+
+/// `sweep --backend ray`: each split x seed point's whole run is one Ray task (the run is a process
+/// below the Ray head, not below the sweep, and the task's own record matches the run's journal),
+/// its evaluations local to its node (its run.toml says backend = "local"); the same tables and
+/// decisions as the local sweep; a rerun starts no task; a SIGKILLed sweep leaves no point running,
+/// and its rerun resumes the killed points to the same results.
+#[test]
+fn sweep_points_run_as_ray_tasks_with_the_local_sweeps_results() {
+    let tmp = tempfile::tempdir().unwrap();
+    let head = RayHead::start();
+    let cfg = config(&tmp.path().join("c"), "local", &format!("address = \"{}\"", head.address));
+    let points = ["eth-s0", "zara1-s0"];
+    let sweep = |backend: &str, folder: &Path| {
+        let mut c = common::command(&["sweep", cfg.to_str().unwrap(), "--splits", "zara1,eth", "--seeds", "0"]);
+        c.args(["--backend", backend, "--output-dir", folder.to_str().unwrap()]);
+        c.stdout(Stdio::piped()).stderr(Stdio::piped());
+        c
+    };
+
+    let local = tmp.path().join("sweep-local");
+    let o = sweep("local", &local).output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    let reference = sweep_results(&local, &points);
+
+    let folder = tmp.path().join("sweep-ray");
+    let child = sweep("ray", &folder).spawn().unwrap();
+    let sweep_pid = child.id();
+    let seen = wait_for(Duration::from_secs(120), || point_runs(&head).first().cloned());
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    let err = common::stderr(&o);
+    assert!(err.contains("every run is a task on Ray") && err.contains("1 node(s), 2 CPUs"), "{err}");
+    let (_, _, cmd) = seen.expect("no point's run ever ran below the Ray head");
+    assert!(cmd.contains("/run.toml --output-dir "), "{cmd}");
+    assert_eq!(sweep_results(&folder, &points), reference);
+    for p in points {
+        let point = folder.join(p);
+        let recorded = std::fs::read_to_string(point.join("run.toml")).unwrap();
+        // The default backend, local, is the one a config leaves out.
+        assert!(!recorded.contains("backend = "), "a point's run would submit tasks itself: {recorded}");
+        let task: Value = serde_json::from_str(&std::fs::read_to_string(point.join("ray-task.json")).unwrap()).unwrap();
+        let events = journal(&run_folder(&point).unwrap());
+        let started = of_kind(&events, "run_started");
+        assert_eq!(started.len(), 1, "{started:?}");
+        assert_eq!(started[0]["pid"], task["run_pid"], "the run the task started is not the run that journaled");
+        assert_ne!(task["run_pid"], serde_json::json!(sweep_pid));
+        assert_eq!(task["argv"][0], "run");
+        let (split, seed) = p.split_once("-s").unwrap();
+        let line = format!(
+            "{split} seed {seed}: Ray task {} on node {} exited with exit status: 0",
+            task["task"].as_str().unwrap(),
+            task["host"].as_str().unwrap()
+        );
+        assert!(err.contains(&line), "no progress line {line:?}: {err}");
+    }
+    assert!(point_runs(&head).is_empty() && head.tasks().is_empty(), "left running: {:?}", head.processes());
+
+    // Rerun: every point is finished, so no task starts (the task's record stays) and the tables stay.
+    let before: Vec<String> =
+        points.iter().map(|p| std::fs::read_to_string(folder.join(p).join("ray-task.json")).unwrap()).collect();
+    let o = sweep("ray", &folder).output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    assert!(!common::stderr(&o).contains("Ray task"), "{}", common::stderr(&o));
+    let after: Vec<String> =
+        points.iter().map(|p| std::fs::read_to_string(folder.join(p).join("ray-task.json")).unwrap()).collect();
+    assert_eq!(after, before);
+    assert_eq!(sweep_results(&folder, &points), reference);
+
+    // The sweep SIGKILLed while its points run: no point's run goes on below the head, and the
+    // rerun resumes the killed points (a `resume` task) to the local sweep's results.
+    let killed = tmp.path().join("sweep-killed");
+    let mut child = sweep("ray", &killed).spawn().unwrap();
+    wait_for(Duration::from_secs(120), || {
+        // Killed once a run has journaled something: that point is then resumed, not started again.
+        points
+            .iter()
+            .any(|p| run_folder(&killed.join(p)).is_some_and(|r| r.join("events.jsonl").is_file()))
+            .then_some(())
+    })
+    .expect("no point's run folder ever appeared");
+    assert!(!point_runs(&head).is_empty(), "no point ran below the head");
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let gone =
+        wait_for(Duration::from_secs(60), || (point_runs(&head).is_empty() && head.tasks().is_empty()).then_some(()));
+    assert!(gone.is_some(), "left running after the sweep's SIGKILL: {:?}", point_runs(&head));
+    let o = sweep("ray", &killed).output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    let resumed = points.iter().filter(|p| {
+        let task: Value =
+            serde_json::from_str(&std::fs::read_to_string(killed.join(p).join("ray-task.json")).unwrap()).unwrap();
+        task["argv"][0] == "resume"
+    });
+    assert!(resumed.count() >= 1, "no killed point was resumed: {}", common::stderr(&o));
+    assert_eq!(sweep_results(&killed, &points), reference);
+    for p in points {
+        assert_nothing_repeated(&journal(&run_folder(&killed.join(p)).unwrap()));
+    }
     head.stop();
 }
 

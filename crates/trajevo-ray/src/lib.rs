@@ -103,11 +103,15 @@ struct Header {
     kind: String,
     #[serde(default)]
     message: String,
+    /// An `exited` point: the rest of its line.
+    #[serde(flatten)]
+    rest: serde_json::Map<String, serde_json::Value>,
 }
 
 /// What the bridge answered for one run.
 enum Reply {
     Done(Vec<u8>),
+    Exited(serde_json::Map<String, serde_json::Value>),
     Failed { kind: String, message: String },
 }
 
@@ -242,6 +246,7 @@ impl RayExecutor {
                 }
                 let reply = match header.op.as_str() {
                     "done" => Reply::Done(payload),
+                    "exited" => Reply::Exited(header.rest),
                     _ => Reply::Failed { kind: header.kind, message: header.message },
                 };
                 if let Some(tx) = readers.lock().expect("waiting lock").remove(&header.id) {
@@ -286,6 +291,81 @@ struct RemoveOnDrop(PathBuf);
 impl Drop for RemoveOnDrop {
     fn drop(&mut self) {
         let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+/// A sweep point's run, as its Ray task answered: where it ran and how it exited.
+#[derive(Debug, Clone, Deserialize)]
+pub struct PointExit {
+    /// The run's exit code (`None`: it was ended by a signal; Python reports that as a negative code).
+    pub code: Option<i32>,
+    pub host: String,
+    pub node: String,
+    /// Ray's id of the task.
+    pub task: String,
+    /// The last lines of the run's log.
+    pub tail: String,
+}
+
+/// Why a sweep point's task gave no exit code.
+#[derive(Debug, thiserror::Error)]
+#[error("the point's Ray task failed ({kind}): {message}")]
+pub struct PointError {
+    /// `binary_missing`, `not_shared` (the node does not see the sweep folder), `task`, `cancelled`, `bridge`.
+    pub kind: String,
+    pub message: String,
+}
+
+impl RayExecutor {
+    /// Runs `binary argv..` (a whole `trajevo-rs run` or `resume`) as one Ray task, in `folder`, which
+    /// the node must see at the same path (the task checks a token the orchestrator writes there). Its
+    /// log goes to `folder/log.txt`, and `folder/ray-task.json` says where it ran. Waits for one of
+    /// the executor's permits (`max_in_flight`). Dropped before the answer, the task is cancelled
+    /// and the run with it.
+    pub async fn run_point(
+        &self,
+        argv: &[String],
+        folder: &std::path::Path,
+        env: HashMap<String, String>,
+    ) -> Result<PointExit, PointError> {
+        let _permit = self.permits.acquire().await.expect("semaphore never closed");
+        let id = self.next.fetch_add(1, Ordering::Relaxed);
+        let token = format!("{}-{id}-{:?}", std::process::id(), std::time::SystemTime::now());
+        std::fs::write(folder.join(".ray-token"), &token).map_err(|e| PointError {
+            kind: "bridge".into(),
+            message: format!("cannot write {}: {e}", folder.join(".ray-token").display()),
+        })?;
+        let mut node_env = node_env();
+        node_env.extend(env);
+        let (tx, rx) = oneshot::channel();
+        self.waiting.lock().expect("waiting lock").insert(id, tx);
+        let mut guard = CancelOnDrop { executor: self, id, armed: true };
+        self.send(
+            serde_json::json!({"op": "point", "id": id, "argv": argv, "folder": folder, "token": token, "env": node_env}),
+            &[],
+        );
+        let reply = rx.await;
+        guard.armed = false;
+        let _ = std::fs::remove_file(folder.join(".ray-token"));
+        match reply {
+            Ok(Reply::Exited(fields)) => {
+                let mut exit: PointExit = serde_json::from_value(serde_json::Value::Object(fields))
+                    .map_err(|e| PointError { kind: "bridge".into(), message: format!("a point's answer: {e}") })?;
+                exit.code = exit.code.filter(|&c| c >= 0);
+                Ok(exit)
+            }
+            Ok(Reply::Failed { kind, message }) => Err(PointError { kind, message }),
+            Ok(Reply::Done(_)) => {
+                Err(PointError { kind: "bridge".into(), message: "answered a point as an evaluation".into() })
+            }
+            Err(_) => Err(PointError {
+                kind: "bridge".into(),
+                message: format!(
+                    "the Ray bridge exited while the point ran; its last messages: {}",
+                    self.stderr_tail.lock().expect("tail lock").trim()
+                ),
+            }),
+        }
     }
 }
 
@@ -425,6 +505,9 @@ impl CandidateExecutor for RayExecutor {
         guard.armed = false;
         let payload = match reply {
             Ok(Reply::Done(payload)) => payload,
+            Ok(Reply::Exited(_)) => {
+                return Err(ExecutorError::Worker("a node answered an evaluation as a point".into()));
+            }
             Ok(Reply::Failed { kind, message }) => {
                 return Err(ExecutorError::Worker(format!("Ray task ({kind}): {message}")));
             }

@@ -46,12 +46,23 @@ pub(crate) async fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
         args.splits.iter().flat_map(|&s| args.seeds.iter().map(move |&seed| (s, seed))).collect();
     let per_run_llm = (base.llm.max_concurrency / args.parallel).max(1);
     let per_run_workers = (super::cores() / args.parallel).max(1);
-    if base.evaluator.backend == trajevo_config::Backend::Ray {
-        // Checked once here (every node can run candidates), not in each point's log.
+    // On Ray each point's whole run is one task, its evaluations local to the node that runs it (its
+    // run.toml says backend = "local": a task never submits tasks of its own).
+    let cluster = if base.evaluator.backend == trajevo_config::Backend::Ray {
         let cluster = super::ray_executor(&base.evaluator.ray_or_default()).await?;
         let c = cluster.cluster();
-        eprintln!("every run evaluates on Ray {}: {} node(s), {} CPUs", c.ray_version, c.nodes.len(), c.cpus);
-    }
+        eprintln!(
+            "every run is a task on Ray {}: {} node(s), {} CPUs, {} point(s) at once",
+            c.ray_version,
+            c.nodes.len(),
+            c.cpus,
+            args.parallel.min(trajevo_python::CandidateExecutor::workers(&cluster))
+        );
+        base.evaluator.backend = trajevo_config::Backend::Local;
+        Some(cluster)
+    } else {
+        None
+    };
     eprintln!(
         "sweep of {} runs in {} ({} at once); rerun the same command to resume",
         points.len(),
@@ -60,9 +71,9 @@ pub(crate) async fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
     );
 
     let jobs = points.iter().map(|&(split, seed)| {
-        let (base, folder) = (base.clone(), folder.clone());
+        let (base, folder, cluster) = (base.clone(), folder.clone(), cluster.as_ref());
         async move {
-            let result = one_run(base, &folder, split, seed, per_run_llm, per_run_workers).await;
+            let result = one_run(base, &folder, split, seed, per_run_llm, per_run_workers, cluster).await;
             match &result {
                 Ok(s) => eprintln!(
                     "  {split} seed {seed}: {} (best J {})",
@@ -145,6 +156,7 @@ async fn one_run(
     seed: u64,
     llm: usize,
     workers: usize,
+    cluster: Option<&trajevo_ray::RayExecutor>,
 ) -> anyhow::Result<RunSummary> {
     let point = folder.join(format!("{split}-s{seed}"));
     std::fs::create_dir_all(&point)?;
@@ -154,12 +166,11 @@ async fn one_run(
             return Ok(record.summary.expect("a finished run has a summary"));
         }
     }
-    let exe = std::env::current_exe()?;
-    let log = std::fs::File::create(point.join("log.txt"))?;
-    let mut cmd = tokio::process::Command::new(exe);
+    // The same decision locally and on Ray: resume the point's run folder, else start its run.
+    let mut argv: Vec<std::ffi::OsString> = Vec::new();
     match &existing {
         Some(run) => {
-            cmd.arg("resume").arg(run);
+            argv.extend(["resume".into(), run.into()]);
         }
         None => {
             config.run.split = split;
@@ -170,17 +181,57 @@ async fn one_run(
             config.evaluator.workers = Some(workers);
             let cfg = point.join("run.toml");
             std::fs::write(&cfg, config.to_toml())?;
-            cmd.arg("run").arg(&cfg).arg("--output-dir").arg(&point);
+            argv.extend(["run".into(), cfg.into(), "--output-dir".into(), point.clone().into()]);
         }
     }
-    let status = cmd.stdout(log.try_clone()?).stderr(log).kill_on_drop(true).status().await?;
-    let run = run_folder(&point)?.context("no run folder")?;
+    let (success, status) = match cluster {
+        None => {
+            let log = std::fs::File::create(point.join("log.txt"))?;
+            let status = tokio::process::Command::new(std::env::current_exe()?)
+                .args(&argv)
+                .stdout(log.try_clone()?)
+                .stderr(log)
+                .kill_on_drop(true)
+                .status()
+                .await?;
+            (status.success(), status.to_string())
+        }
+        Some(cluster) => {
+            let argv: Vec<String> = argv.iter().map(|a| a.to_string_lossy().into_owned()).collect();
+            let exit = cluster.run_point(&argv, &point, point_env(&config)).await.with_context(|| {
+                format!(
+                    "{split} seed {seed} on Ray; the point's log (if it started): {}",
+                    point.join("log.txt").display()
+                )
+            })?;
+            let status = match exit.code {
+                Some(code) => format!("exit status: {code}"),
+                None => "a signal".to_string(),
+            };
+            eprintln!("  {split} seed {seed}: Ray task {} on node {} exited with {status}", exit.task, exit.host);
+            if exit.code != Some(0) && !exit.tail.is_empty() {
+                eprintln!("    its log ends: {}", render::one_line(exit.tail.lines().last().unwrap_or_default()));
+            }
+            (exit.code == Some(0), status)
+        }
+    };
+    let run = run_folder(&point)?.with_context(|| format!("no run folder (the run exited with {status})"))?;
     // A best that failed its test part is a result too (without test figures); a rerun tries again.
-    let record = RunRecord::load(&run).ok().filter(|r| status.success() || r.test_failed());
+    let record = RunRecord::load(&run).ok().filter(|r| success || r.test_failed());
     match record.and_then(|r| r.summary) {
         Some(summary) => Ok(summary),
         _ => anyhow::bail!("the run exited with {status}; see {}", point.join("log.txt").display()),
     }
+}
+
+/// What a point's run needs of this environment on its node: the data folder and the LLM key
+/// (`trajevo-ray` adds PATH, LANG and the Python settings).
+fn point_env(config: &Config) -> std::collections::HashMap<String, String> {
+    std::env::vars()
+        .filter(|(k, _)| {
+            k.starts_with("TRAJEVO_") || (!config.llm.api_key_env.is_empty() && *k == config.llm.api_key_env)
+        })
+        .collect()
 }
 
 /// The run folder of a sweep point (not the cache, nor a hidden folder a `run` was killed making).
