@@ -265,8 +265,10 @@ fn ray_backend_matches_local_survives_a_killed_worker_and_leaves_nothing_running
     head.stop();
 }
 
+type Decisions = (Vec<Value>, Vec<Value>);
+
 /// A sweep's results: its tables and each point's run decisions.
-fn sweep_results(folder: &Path, points: &[&str]) -> (String, Vec<(Vec<Value>, Vec<Value>)>) {
+fn sweep_results(folder: &Path, points: &[&str]) -> (String, Vec<Decisions>) {
     let decided = points.iter().map(|p| decisions(&run_folder(&folder.join(p)).unwrap())).collect();
     (std::fs::read_to_string(folder.join("tables.md")).unwrap(), decided)
 }
