@@ -379,6 +379,19 @@ fn sweep_points_run_as_ray_tasks_with_the_local_sweeps_results() {
     for p in points {
         assert_nothing_repeated(&journal(&run_folder(&killed.join(p)).unwrap()));
     }
+
+    // A point whose run fails on its node (here: a run folder that cannot be resumed) is reported
+    // with its exit code and the end of its log, and the sweep fails.
+    let broken = tmp.path().join("sweep-broken");
+    std::fs::create_dir_all(broken.join("eth-s0/run")).unwrap();
+    std::fs::write(broken.join("eth-s0/run/config.toml"), "not = [a config").unwrap();
+    let o = sweep("ray", &broken).output().unwrap();
+    let err = common::stderr(&o);
+    assert_ne!(o.status.code(), Some(0), "{err}");
+    let line = err.lines().find(|l| l.contains("eth seed 0: Ray task")).unwrap_or_else(|| panic!("{err}"));
+    assert!(line.ends_with("exited with exit status: 2"), "{line}");
+    assert!(err.contains("its log ends: ") && err.contains("config.toml"), "{err}");
+    assert!(point_runs(&head).is_empty(), "left running: {:?}", point_runs(&head));
     head.stop();
 }
 

@@ -210,7 +210,10 @@ async fn one_run(
             };
             eprintln!("  {split} seed {seed}: Ray task {} on node {} exited with {status}", exit.task, exit.host);
             if exit.code != Some(0) && !exit.tail.is_empty() {
-                eprintln!("    its log ends: {}", render::one_line(exit.tail.lines().last().unwrap_or_default()));
+                // The run's own error (which may span lines), else its last line.
+                let from = exit.tail.rfind("error:").or_else(|| exit.tail.rfind('\n').map(|i| i + 1)).unwrap_or(0);
+                let said: String = render::one_line(&exit.tail[from..]).chars().take(600).collect();
+                eprintln!("    its log ends: {said}");
             }
             (exit.code == Some(0), status)
         }
