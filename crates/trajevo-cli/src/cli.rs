@@ -141,8 +141,9 @@ pub(crate) struct SweepArgs {
     /// Also write the tables as CSV to this file.
     #[arg(long, value_name = "FILE")]
     pub csv: Option<PathBuf>,
-    /// Where every run's candidates are evaluated: `local` or `ray` (the config's `[evaluator.ray]`
-    /// cluster); default: the config's `evaluator.backend`.
+    /// Where the points run: `local` (here, as child processes) or `ray` (each point's whole run one
+    /// task on the config's `[evaluator.ray]` cluster, its evaluations on that node); default: the
+    /// config's `evaluator.backend`.
     #[arg(long, value_parser = parse_backend)]
     pub backend: Option<trajevo_config::Backend>,
 }
