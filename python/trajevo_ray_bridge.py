@@ -66,30 +66,39 @@ def evaluate_on_node(binary, env, job_line, batch):
 
 # A sweep point's whole run on its node (`trajevo-rs run|resume ...`), its evaluations local to that
 # node. The folder must be the orchestrator's own (a shared filesystem): the token file proves it.
-def run_point_on_node(binary, env, argv, folder, token):
+def run_point_on_node(binary, env, argv, folder, token, packed=None):
     import ctypes
+    import io
     import json
     import os
+    import shutil
     import signal
     import socket
     import subprocess
+    import tarfile
+    import tempfile
 
     import ray
 
     host = socket.gethostname()
     if not (os.path.isfile(binary) and os.access(binary, os.X_OK)):
         return {"kind": "binary_missing", "message": f"{binary} is not an executable file on node {host}"}
-    try:
-        with open(os.path.join(folder, ".ray-token")) as f:
-            seen = f.read()
-    except OSError:
-        seen = None
-    if seen != token:
-        return {
-            "kind": "not_shared",
-            "message": f"node {host} does not see the sweep folder {folder} (a point runs in place: the sweep "
-            "folder must be on a filesystem every node shares)",
-        }
+    if packed is None:
+        try:
+            with open(os.path.join(folder, ".ray-token")) as f:
+                seen = f.read()
+        except OSError:
+            seen = None
+        if seen != token:
+            return {"kind": "not_shared", "message": f"node {host} does not see the sweep folder {folder}"}
+        work = folder
+    else:
+        # No shared folder: the point's folder came packed; it runs in a folder of this node's own,
+        # every path of the argv moved there, and goes back packed.
+        work = tempfile.mkdtemp(prefix="trajevo-point-")
+        with tarfile.open(fileobj=io.BytesIO(packed)) as tar:
+            tar.extractall(work, filter="data")
+        argv = [work + a[len(folder) :] if a == folder or a.startswith(folder + "/") else a for a in argv]
     libc = ctypes.CDLL(None, use_errno=True)
 
     def die_with_this_worker():
@@ -97,7 +106,7 @@ def run_point_on_node(binary, env, argv, folder, token):
         libc.prctl(1, signal.SIGKILL)
 
     context = ray.get_runtime_context()
-    log_path = os.path.join(folder, "log.txt")
+    log_path = os.path.join(work, "log.txt")
     with open(log_path, "wb") as log:
         proc = subprocess.Popen(
             [binary] + argv,
@@ -105,7 +114,7 @@ def run_point_on_node(binary, env, argv, folder, token):
             stdout=log,
             stderr=subprocess.STDOUT,
             env=env,
-            cwd=folder,
+            cwd=work,
             preexec_fn=die_with_this_worker,
         )
         where = {
@@ -115,15 +124,24 @@ def run_point_on_node(binary, env, argv, folder, token):
             "worker_pid": os.getpid(),
             "run_pid": proc.pid,
             "argv": argv,
+            "packed": packed is not None,
+            "work": work,
         }
         # What ran where, for the user (and the tests): written by the task, beside the run.
-        with open(os.path.join(folder, "ray-task.json"), "w") as f:
+        with open(os.path.join(work, "ray-task.json"), "w") as f:
             json.dump(where, f)
         code = proc.wait()
     with open(log_path, "rb") as f:
         f.seek(max(0, os.path.getsize(log_path) - 2000))
         tail = f.read().decode(errors="replace").strip()
-    return dict(where, kind="exited", code=code, tail=tail)
+    answer = dict(where, kind="exited", code=code, tail=tail)
+    if packed is not None:
+        out = io.BytesIO()
+        with tarfile.open(fileobj=out, mode="w") as tar:
+            tar.add(work, arcname=".")
+        shutil.rmtree(work, ignore_errors=True)
+        answer["packed"] = out.getvalue()
+    return answer
 
 
 def probe_node(binary, env):
@@ -163,6 +181,7 @@ class Bridge:
         self.batches = {}
         self.lock = threading.Lock()
         self.pending = {}  # run id -> ObjectRef, until it is answered
+        self.cancelled = set()
 
     def nodes(self):
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
@@ -212,14 +231,26 @@ class Bridge:
         else:
             send({"op": "failed", "id": run_id, "kind": status, "message": payload})
 
-    def submit_point(self, run_id, message):
-        ref = self.point.remote(self.binary, message["env"], message["argv"], message["folder"], message["token"])
+    def submit_point(self, run_id, message, pack=False):
+        packed = None
+        if pack or os.environ.get("TRAJEVO_RAY_PACK_POINTS") == "1":
+            # This bridge runs beside the sweep folder: the point's folder goes into the object store.
+            import io
+            import tarfile
+
+            out = io.BytesIO()
+            with tarfile.open(fileobj=out, mode="w") as tar:
+                tar.add(message["folder"], arcname=".")
+            packed = self.ray.put(out.getvalue())
+        args = (self.binary, message["env"], message["argv"], message["folder"], message["token"], packed)
+        ref = self.point.remote(*args)
         with self.lock:
             self.pending[run_id] = ref
-        print(f"point task {run_id} submitted: {' '.join(message['argv'])}", file=sys.stderr, flush=True)
-        ref.future().add_done_callback(lambda done: self.finish_point(run_id, done))
+        how = "packed" if packed is not None else "in place"
+        print(f"point task {run_id} submitted ({how}): {' '.join(message['argv'])}", file=sys.stderr, flush=True)
+        ref.future().add_done_callback(lambda done: self.finish_point(run_id, done, message, packed is not None))
 
-    def finish_point(self, run_id, done):
+    def finish_point(self, run_id, done, message, was_packed):
         with self.lock:
             self.pending.pop(run_id, None)
         try:
@@ -229,9 +260,24 @@ class Bridge:
             kind = "cancelled" if cancelled else "task"
             send({"op": "failed", "id": run_id, "kind": kind, "message": f"{type(e).__name__}: {e}"[:4000]})
             return
+        if answer["kind"] == "not_shared" and not was_packed:
+            # The node does not see the sweep folder: the point goes to it packed instead.
+            with self.lock:
+                cancelled = run_id in self.cancelled
+            if not cancelled:
+                self.submit_point(run_id, message, pack=True)
+                return
         if answer["kind"] != "exited":
             send({"op": "failed", "id": run_id, "kind": answer["kind"], "message": answer["message"]})
             return
+        packed = answer.pop("packed")
+        if was_packed:
+            import io
+            import tarfile
+
+            # Gathered into the sweep folder, where a shared folder would have had it.
+            with tarfile.open(fileobj=io.BytesIO(packed)) as tar:
+                tar.extractall(message["folder"], filter="data")
         print(
             f"point task {run_id} ({answer['task']}) exited with {answer['code']} on node {answer['host']}",
             file=sys.stderr,
@@ -241,6 +287,7 @@ class Bridge:
 
     def cancel(self, run_id):
         with self.lock:
+            self.cancelled.add(run_id)
             ref = self.pending.get(run_id)
         if ref is not None:
             # force: the Ray worker is killed, and the node's trajevo-rs with it (it watches its parent).

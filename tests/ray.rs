@@ -349,6 +349,27 @@ fn sweep_points_run_as_ray_tasks_with_the_local_sweeps_results() {
     assert_eq!(after, before);
     assert_eq!(sweep_results(&folder, &points), reference);
 
+    // No shared folder (forced): each point's folder goes packed through the object store, runs in a
+    // folder of the node's own and is unpacked into the sweep folder, with the same results.
+    let packed = tmp.path().join("sweep-packed");
+    let o = sweep("ray", &packed).env("TRAJEVO_RAY_PACK_POINTS", "1").output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    assert_eq!(sweep_results(&packed, &points), reference);
+    for p in points {
+        let point = packed.join(p);
+        let task: Value = serde_json::from_str(&std::fs::read_to_string(point.join("ray-task.json")).unwrap()).unwrap();
+        let work = task["work"].as_str().unwrap();
+        assert_eq!(task["packed"], true, "{task}");
+        assert!(
+            !Path::new(work).starts_with(&packed) && !Path::new(work).exists(),
+            "{work}: not the node's own, or left"
+        );
+        // The run wrote its summary where it ran.
+        let run_dir = summary(&run_folder(&point).unwrap())["run_dir"].as_str().unwrap().to_string();
+        assert!(run_dir.starts_with(work), "it did not run in {work}: {run_dir}");
+        assert!(!point.join(".ray-token").exists());
+    }
+
     // The sweep SIGKILLed while its points run: no point's run goes on below the head, and the
     // rerun resumes the killed points (a `resume` task) to the local sweep's results.
     let killed = tmp.path().join("sweep-killed");

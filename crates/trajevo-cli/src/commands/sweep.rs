@@ -161,9 +161,9 @@ async fn one_run(
     let point = folder.join(format!("{split}-s{seed}"));
     std::fs::create_dir_all(&point)?;
     let existing = run_folder(&point)?;
-    if let Some(record) = existing.as_deref().and_then(|run| RunRecord::load(run).ok()) {
-        if record.is_finished() {
-            return Ok(record.summary.expect("a finished run has a summary"));
+    if let Some(run) = existing.as_deref() {
+        if let Some(record) = RunRecord::load(run).ok().filter(|r| r.is_finished()) {
+            return Ok(here(record.summary.expect("a finished run has a summary"), run));
         }
     }
     // The same decision locally and on Ray: resume the point's run folder, else start its run.
@@ -222,9 +222,16 @@ async fn one_run(
     // A best that failed its test part is a result too (without test figures); a rerun tries again.
     let record = RunRecord::load(&run).ok().filter(|r| success || r.test_failed());
     match record.and_then(|r| r.summary) {
-        Some(summary) => Ok(summary),
+        Some(summary) => Ok(here(summary, &run)),
         _ => anyhow::bail!("the run exited with {status}; see {}", point.join("log.txt").display()),
     }
+}
+
+/// A point's summary with its run folder as this machine sees it (a run packed to a node without the
+/// shared folder recorded that node's path).
+fn here(mut summary: RunSummary, run: &Path) -> RunSummary {
+    summary.run_dir = run.display().to_string();
+    summary
 }
 
 /// What a point's run needs of this environment on its node: the data folder and the LLM key
