@@ -317,9 +317,10 @@ pub struct PointError {
 }
 
 impl RayExecutor {
-    /// Runs `binary argv..` (a whole `trajevo-rs run` or `resume`) as one Ray task, in `folder`, which
-    /// the node must see at the same path (the task checks a token the orchestrator writes there). Its
-    /// log goes to `folder/log.txt`, and `folder/ray-task.json` says where it ran. Waits for one of
+    /// Runs `binary argv..` (a whole `trajevo-rs run` or `resume`) as one Ray task, in `folder` when
+    /// the node sees it at the same path (the task checks a token written there), else packed through
+    /// the object store and unpacked back into `folder` by the bridge. Its log goes to
+    /// `folder/log.txt`, and `folder/ray-task.json` says where it ran. Waits for one of
     /// the executor's permits (`max_in_flight`). Dropped before the answer, the task is cancelled
     /// and the run with it.
     pub async fn run_point(
