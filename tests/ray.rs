@@ -282,6 +282,13 @@ fn point_runs(head: &RayHead) -> Vec<(u32, u32, String)> {
         .collect()
 }
 
+/// Any process on this machine whose command line names `folder` (a point's run, wherever it was
+/// reparented to: an orphan leaves the Ray head's tree).
+fn runs_in(folder: &Path) -> Vec<(u32, u32, String)> {
+    let name = folder.display().to_string();
+    common::descendants(1).into_iter().filter(|p| p.2.contains(&name)).collect()
+}
+
 /// `sweep --backend ray`: each split x seed point's whole run is one Ray task (the run is a process
 /// below the Ray head, not below the sweep, and the task's own record matches the run's journal),
 /// its evaluations local to its node (its run.toml says backend = "local"); the same tables and
@@ -386,8 +393,13 @@ fn sweep_points_run_as_ray_tasks_with_the_local_sweeps_results() {
     child.kill().unwrap();
     child.wait().unwrap();
     let gone =
-        wait_for(Duration::from_secs(60), || (point_runs(&head).is_empty() && head.tasks().is_empty()).then_some(()));
-    assert!(gone.is_some(), "left running after the sweep's SIGKILL: {:?}", point_runs(&head));
+        wait_for(Duration::from_secs(60), || (runs_in(&killed).is_empty() && head.tasks().is_empty()).then_some(()));
+    assert!(gone.is_some(), "left running after the sweep's SIGKILL: {:?}", runs_in(&killed));
+    // ... and none ran to its end after the sweep was gone (a run that outlived it would have).
+    for p in points {
+        let finished = run_folder(&killed.join(p)).is_some_and(|r| r.join("summary.json").exists());
+        assert!(!finished, "{p} ran on after the sweep's SIGKILL");
+    }
     let o = sweep("ray", &killed).output().unwrap();
     assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
     let resumed = points.iter().filter(|p| {
@@ -399,6 +411,24 @@ fn sweep_points_run_as_ray_tasks_with_the_local_sweeps_results() {
     assert_eq!(sweep_results(&killed, &points), reference);
     for p in points {
         assert_nothing_repeated(&journal(&run_folder(&killed.join(p)).unwrap()));
+    }
+
+    // Ctrl-C (SIGINT) of the sweep while its points run: nothing of it goes on below the head either.
+    let interrupted = tmp.path().join("sweep-interrupted");
+    let child = sweep("ray", &interrupted).spawn().unwrap();
+    wait_for(Duration::from_secs(120), || (!point_runs(&head).is_empty()).then_some(())).expect("no point ever ran");
+    // SAFETY: kill(2) of the sweep this test started.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let o = child.wait_with_output().unwrap();
+    assert_ne!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    let gone = wait_for(Duration::from_secs(60), || {
+        (runs_in(&interrupted).is_empty() && head.tasks().is_empty()).then_some(())
+    });
+    assert!(gone.is_some(), "left running after the sweep's Ctrl-C: {:?}", runs_in(&interrupted));
+    // ... and none ran to its end after the sweep was gone (a run that outlived it would have).
+    for p in points {
+        let finished = run_folder(&interrupted.join(p)).is_some_and(|r| r.join("summary.json").exists());
+        assert!(!finished, "{p} ran on after the sweep's Ctrl-C");
     }
 
     // A point whose run fails on its node (here: a run folder that cannot be resumed) is reported
