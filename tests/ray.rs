@@ -2,7 +2,8 @@
 //! each test starts on 127.0.0.1 and stops: the same decisions and summary as the local backend, a
 //! killed Ray worker retried without a repeat in the journal, no task left running after the
 //! orchestrator is SIGKILLed (and `resume` finishing that run), and one clear error with exit 2 for
-//! a bad address, a Python without ray and a binary missing on the node.
+//! a bad address, a Python without ray and a binary missing on the node; and `sweep --backend ray`,
+//! each point's run one Ray task (in place, or packed), with the local sweep's results.
 //!
 //! Needs ray in the venv (`TRAJEVO_EXTRAS=ray scripts/bootstrap`; CI installs it): fails, never skips,
 //! without it.
