@@ -2,7 +2,8 @@
 //! each test starts on 127.0.0.1 and stops: the same decisions and summary as the local backend, a
 //! killed Ray worker retried without a repeat in the journal, no task left running after the
 //! orchestrator is SIGKILLed (and `resume` finishing that run), and one clear error with exit 2 for
-//! a bad address, a Python without ray and a binary missing on the node.
+//! a bad address, a Python without ray and a binary missing on the node; and `sweep --backend ray`,
+//! each point's run one Ray task (in place, or packed), with the local sweep's results.
 //!
 //! Needs ray in the venv (`TRAJEVO_EXTRAS=ray scripts/bootstrap`; CI installs it): fails, never skips,
 //! without it.
@@ -244,28 +245,6 @@ fn ray_backend_matches_local_survives_a_killed_worker_and_leaves_nothing_running
         assert_nothing_repeated(&journal(&killed));
     }
 
-    // `sweep --backend ray`: two runs at once, each evaluating on the cluster; the same tables and
-    // run decisions as the same sweep on the local backend.
-    let sweep = |backend: &str| {
-        let folder = tmp.path().join(format!("sweep-{backend}"));
-        let o = common::command(&["sweep", cfg.to_str().unwrap(), "--splits", "zara1", "--seeds", "0,1"])
-            .args(["--backend", backend, "--output-dir", folder.to_str().unwrap()])
-            .output()
-            .unwrap();
-        assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
-        let points: Vec<_> = ["zara1-s0", "zara1-s1"]
-            .iter()
-            .map(|p| {
-                let point = folder.join(p);
-                let recorded = std::fs::read_to_string(point.join("run.toml")).unwrap();
-                assert_eq!(recorded.contains("backend = \"ray\""), backend == "ray", "{recorded}");
-                decisions(&run_folder(&point).unwrap())
-            })
-            .collect();
-        (std::fs::read_to_string(folder.join("tables.md")).unwrap(), points)
-    };
-    assert_eq!(sweep("ray"), sweep("local"));
-
     // `doctor --config`: the backend, the node, its CPUs and the sandbox layers active there.
     let o = common::command(&["doctor", "--config", cfg.to_str().unwrap()]).output().unwrap();
     assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
@@ -284,6 +263,187 @@ fn ray_backend_matches_local_survives_a_killed_worker_and_leaves_nothing_running
     assert_eq!(err.lines().filter(|l| l.starts_with("error:")).count(), 1, "{err}");
     assert!(run_folder(&out).is_none(), "a run folder was made for a run that cannot start");
 
+    head.stop();
+}
+
+type Decisions = (Vec<Value>, Vec<Value>);
+
+/// A sweep's results: its tables and each point's run decisions.
+fn sweep_results(folder: &Path, points: &[&str]) -> (String, Vec<Decisions>) {
+    let decided = points.iter().map(|p| decisions(&run_folder(&folder.join(p)).unwrap())).collect();
+    (std::fs::read_to_string(folder.join("tables.md")).unwrap(), decided)
+}
+
+/// `trajevo-rs run` processes of sweep points below the Ray head (started by a Ray worker).
+fn point_runs(head: &RayHead) -> Vec<(u32, u32, String)> {
+    let program = common::worker_program().display().to_string();
+    head.processes()
+        .into_iter()
+        .filter(|p| p.2.starts_with(&format!("{program} run ")) || p.2.starts_with(&format!("{program} resume ")))
+        .collect()
+}
+
+/// Any process on this machine whose command line names `folder` (a point's run, wherever it was
+/// reparented to: an orphan leaves the Ray head's tree).
+fn runs_in(folder: &Path) -> Vec<(u32, u32, String)> {
+    let name = folder.display().to_string();
+    common::descendants(1).into_iter().filter(|p| p.2.contains(&name)).collect()
+}
+
+/// `sweep --backend ray`: each split x seed point's whole run is one Ray task (the run is a process
+/// below the Ray head, not below the sweep, and the task's own record matches the run's journal),
+/// its evaluations local to its node (its run.toml says backend = "local"); the same tables and
+/// decisions as the local sweep; a rerun starts no task; a SIGKILLed sweep leaves no point running,
+/// and its rerun resumes the killed points to the same results.
+#[test]
+fn sweep_points_run_as_ray_tasks_with_the_local_sweeps_results() {
+    let tmp = tempfile::tempdir().unwrap();
+    let head = RayHead::start();
+    let cfg = config(&tmp.path().join("c"), "local", &format!("address = \"{}\"", head.address));
+    let points = ["eth-s0", "zara1-s0"];
+    let sweep = |backend: &str, folder: &Path| {
+        let mut c = common::command(&["sweep", cfg.to_str().unwrap(), "--splits", "zara1,eth", "--seeds", "0"]);
+        c.args(["--backend", backend, "--output-dir", folder.to_str().unwrap()]);
+        c.stdout(Stdio::piped()).stderr(Stdio::piped());
+        c
+    };
+
+    let local = tmp.path().join("sweep-local");
+    let o = sweep("local", &local).output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    let reference = sweep_results(&local, &points);
+
+    let folder = tmp.path().join("sweep-ray");
+    let child = sweep("ray", &folder).spawn().unwrap();
+    let sweep_pid = child.id();
+    let seen = wait_for(Duration::from_secs(120), || point_runs(&head).first().cloned());
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    let err = common::stderr(&o);
+    assert!(err.contains("every run is a task on Ray") && err.contains("1 node(s), 2 CPUs"), "{err}");
+    let (_, _, cmd) = seen.expect("no point's run ever ran below the Ray head");
+    assert!(cmd.contains("/run.toml --output-dir "), "{cmd}");
+    assert_eq!(sweep_results(&folder, &points), reference);
+    for p in points {
+        let point = folder.join(p);
+        let recorded = std::fs::read_to_string(point.join("run.toml")).unwrap();
+        // The default backend, local, is the one a config leaves out.
+        assert!(!recorded.contains("backend = "), "a point's run would submit tasks itself: {recorded}");
+        let task: Value = serde_json::from_str(&std::fs::read_to_string(point.join("ray-task.json")).unwrap()).unwrap();
+        let events = journal(&run_folder(&point).unwrap());
+        let started = of_kind(&events, "run_started");
+        assert_eq!(started.len(), 1, "{started:?}");
+        assert_eq!(started[0]["pid"], task["run_pid"], "the run the task started is not the run that journaled");
+        assert_ne!(task["run_pid"], serde_json::json!(sweep_pid));
+        assert_eq!(task["argv"][0], "run");
+        let (split, seed) = p.split_once("-s").unwrap();
+        let line = format!(
+            "{split} seed {seed}: Ray task {} on node {} exited with exit status: 0",
+            task["task"].as_str().unwrap(),
+            task["host"].as_str().unwrap()
+        );
+        assert!(err.contains(&line), "no progress line {line:?}: {err}");
+    }
+    assert!(point_runs(&head).is_empty() && head.tasks().is_empty(), "left running: {:?}", head.processes());
+
+    // Rerun: every point is finished, so no task starts (the task's record stays) and the tables stay.
+    let before: Vec<String> =
+        points.iter().map(|p| std::fs::read_to_string(folder.join(p).join("ray-task.json")).unwrap()).collect();
+    let o = sweep("ray", &folder).output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    assert!(!common::stderr(&o).contains("Ray task"), "{}", common::stderr(&o));
+    let after: Vec<String> =
+        points.iter().map(|p| std::fs::read_to_string(folder.join(p).join("ray-task.json")).unwrap()).collect();
+    assert_eq!(after, before);
+    assert_eq!(sweep_results(&folder, &points), reference);
+
+    // No shared folder (forced): each point's folder goes packed through the object store, runs in a
+    // folder of the node's own and is unpacked into the sweep folder, with the same results.
+    let packed = tmp.path().join("sweep-packed");
+    let o = sweep("ray", &packed).env("TRAJEVO_RAY_PACK_POINTS", "1").output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    assert_eq!(sweep_results(&packed, &points), reference);
+    for p in points {
+        let point = packed.join(p);
+        let task: Value = serde_json::from_str(&std::fs::read_to_string(point.join("ray-task.json")).unwrap()).unwrap();
+        let work = task["work"].as_str().unwrap();
+        assert_eq!(task["packed"], true, "{task}");
+        assert!(
+            !Path::new(work).starts_with(&packed) && !Path::new(work).exists(),
+            "{work}: not the node's own, or left"
+        );
+        // The run wrote its summary where it ran.
+        let run_dir = summary(&run_folder(&point).unwrap())["run_dir"].as_str().unwrap().to_string();
+        assert!(run_dir.starts_with(work), "it did not run in {work}: {run_dir}");
+        assert!(!point.join(".ray-token").exists());
+    }
+
+    // The sweep SIGKILLed while its points run: no point's run goes on below the head, and the
+    // rerun resumes the killed points (a `resume` task) to the local sweep's results.
+    let killed = tmp.path().join("sweep-killed");
+    let mut child = sweep("ray", &killed).spawn().unwrap();
+    wait_for(Duration::from_secs(120), || {
+        // Killed once a run has journaled something: that point is then resumed, not started again.
+        points
+            .iter()
+            .any(|p| run_folder(&killed.join(p)).is_some_and(|r| r.join("events.jsonl").is_file()))
+            .then_some(())
+    })
+    .expect("no point's run folder ever appeared");
+    assert!(!point_runs(&head).is_empty(), "no point ran below the head");
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let gone =
+        wait_for(Duration::from_secs(60), || (runs_in(&killed).is_empty() && head.tasks().is_empty()).then_some(()));
+    assert!(gone.is_some(), "left running after the sweep's SIGKILL: {:?}", runs_in(&killed));
+    // ... and none ran to its end after the sweep was gone (a run that outlived it would have).
+    for p in points {
+        let finished = run_folder(&killed.join(p)).is_some_and(|r| r.join("summary.json").exists());
+        assert!(!finished, "{p} ran on after the sweep's SIGKILL");
+    }
+    let o = sweep("ray", &killed).output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    let resumed = points.iter().filter(|p| {
+        let task: Value =
+            serde_json::from_str(&std::fs::read_to_string(killed.join(p).join("ray-task.json")).unwrap()).unwrap();
+        task["argv"][0] == "resume"
+    });
+    assert!(resumed.count() >= 1, "no killed point was resumed: {}", common::stderr(&o));
+    assert_eq!(sweep_results(&killed, &points), reference);
+    for p in points {
+        assert_nothing_repeated(&journal(&run_folder(&killed.join(p)).unwrap()));
+    }
+
+    // Ctrl-C (SIGINT) of the sweep while its points run: nothing of it goes on below the head either.
+    let interrupted = tmp.path().join("sweep-interrupted");
+    let child = sweep("ray", &interrupted).spawn().unwrap();
+    wait_for(Duration::from_secs(120), || (!point_runs(&head).is_empty()).then_some(())).expect("no point ever ran");
+    // SAFETY: kill(2) of the sweep this test started.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let o = child.wait_with_output().unwrap();
+    assert_ne!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    let gone = wait_for(Duration::from_secs(60), || {
+        (runs_in(&interrupted).is_empty() && head.tasks().is_empty()).then_some(())
+    });
+    assert!(gone.is_some(), "left running after the sweep's Ctrl-C: {:?}", runs_in(&interrupted));
+    // ... and none ran to its end after the sweep was gone (a run that outlived it would have).
+    for p in points {
+        let finished = run_folder(&interrupted.join(p)).is_some_and(|r| r.join("summary.json").exists());
+        assert!(!finished, "{p} ran on after the sweep's Ctrl-C");
+    }
+
+    // A point whose run fails on its node (here: a run folder that cannot be resumed) is reported
+    // with its exit code and the end of its log, and the sweep fails.
+    let broken = tmp.path().join("sweep-broken");
+    std::fs::create_dir_all(broken.join("eth-s0/run")).unwrap();
+    std::fs::write(broken.join("eth-s0/run/config.toml"), "not = [a config").unwrap();
+    let o = sweep("ray", &broken).output().unwrap();
+    let err = common::stderr(&o);
+    assert_ne!(o.status.code(), Some(0), "{err}");
+    let line = err.lines().find(|l| l.contains("eth seed 0: Ray task")).unwrap_or_else(|| panic!("{err}"));
+    assert!(line.ends_with("exited with exit status: 2"), "{line}");
+    assert!(err.contains("its log ends: ") && err.contains("config.toml"), "{err}");
+    assert!(point_runs(&head).is_empty(), "left running: {:?}", point_runs(&head));
     head.stop();
 }
 
