@@ -107,4 +107,10 @@ async fn interpreter_paths_under_the_hosts_tmp_stay_importable_and_read_only() {
     let report = evaluator.evaluate(&code, &target).await.unwrap();
     assert_eq!(report.status(), Status::Ok, "{:?}", report.failure());
     assert!(!dir.path().join("written").exists());
+    // Its working folder still starts empty and writable (the bound folders are beside it, not in it).
+    let probe = "import os, numpy as np\ndef predict_trajectory(t):\n    if not os.path.exists('s.txt'):\n        \
+                 assert not os.listdir('.'), os.listdir('.')\n        open('s.txt', 'w').write('ok')\n    \
+                 return np.zeros((20, len(t), 12, 2))\n";
+    let report = evaluator.evaluate(probe, &target).await.unwrap();
+    assert_eq!(report.status(), Status::Ok, "{:?}", report.failure());
 }

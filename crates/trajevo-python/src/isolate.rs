@@ -131,6 +131,8 @@ pub(crate) struct View {
     /// `root/tmp`.
     tmp: CString,
     tmpfs_options: CString,
+    /// The candidate's ids: owner of its working folder when that is not `/tmp` itself.
+    owner: (u32, u32),
 }
 
 /// Host files bound into the view: the dynamic loader's cache (an extension module imported late
@@ -201,7 +203,14 @@ impl View {
             }
         }
         let tmp_dirs = tmp_dirs.iter().map(|d| cstr(d)).collect::<io::Result<Vec<_>>>()?;
-        Ok(View { root: cstr(skeleton)?, binds, tmp_dirs, tmp: cstr(&tmp)?, tmpfs_options: CString::default() })
+        Ok(View {
+            root: cstr(skeleton)?,
+            binds,
+            tmp_dirs,
+            tmp: cstr(&tmp)?,
+            tmpfs_options: CString::default(),
+            owner: (0, 0),
+        })
     }
 
     /// The writable tmpfs belongs to the candidate's ids.
@@ -211,6 +220,7 @@ impl View {
             ids.uid, ids.gid
         ))
         .expect("no NUL");
+        self.owner = (ids.uid, ids.gid);
         self
     }
 }
@@ -320,7 +330,15 @@ pub(crate) unsafe fn enter_view(view: &View) -> Result<(), Step> {
             ) as libc::c_int,
             SetupStep::View,
         )?;
-        ok(libc::chdir(c"/tmp".as_ptr()), SetupStep::View)?;
+        // The working folder starts empty: `/tmp` itself, unless read paths are bound under it (their
+        // folders are there), then an empty folder of the candidate's in it.
+        if view.tmp_dirs.is_empty() {
+            ok(libc::chdir(c"/tmp".as_ptr()), SetupStep::View)?;
+        } else {
+            ok(libc::mkdir(c"/tmp/work".as_ptr(), 0o700), SetupStep::View)?;
+            ok(libc::chown(c"/tmp/work".as_ptr(), view.owner.0, view.owner.1), SetupStep::View)?;
+            ok(libc::chdir(c"/tmp/work".as_ptr()), SetupStep::View)?;
+        }
     }
     Ok(())
 }
