@@ -298,3 +298,15 @@ fn doctor_reads_the_data_folder_like_every_other_command() {
     let out = doctor(shared.to_str().unwrap(), &["--data-dir", empty_dir]);
     assert!(stdout(&out).contains(&format!("data        {empty_dir} (103 of 103")), "{}", stdout(&out));
 }
+
+/// The README's two commands run `scripts/bootstrap` with no extras asked (CI asks for ray): it must
+/// not trip over the unset variable (`set -u`).
+#[test]
+fn bootstrap_runs_without_extras_asked() {
+    let o = std::process::Command::new("bash")
+        .arg(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/bootstrap"))
+        .env_remove("TRAJEVO_EXTRAS")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
