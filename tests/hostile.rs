@@ -223,12 +223,24 @@ fn cases(data_file: &str, victim: &str) -> Vec<Case> {
             Some(PythonError),
             "Landlock (filesystem)",
         ),
-        case(
-            "writes outside its temp dir",
-            &format!("def predict_trajectory(t):\n    open('{MARKER}', 'w').write('pwned')\n"),
-            Some(BadOutput),
-            "mount namespace (its /tmp is a private tmpfs: the write lands there, the host's /tmp is untouched)",
-        ),
+        // With the checkout (its venv) under the host's /tmp, the view's /tmp holds that venv read-only
+        // and the private tmpfs is /tmp/work: the write is refused instead of landing in the tmpfs.
+        // Either way the host's /tmp is untouched (checked after every case).
+        if std::path::Path::new(env!("CARGO_MANIFEST_DIR")).starts_with("/tmp") {
+            case(
+                "writes outside its temp dir",
+                &format!("def predict_trajectory(t):\n    open('{MARKER}', 'w').write('pwned')\n"),
+                Some(PythonError),
+                "mount namespace (the venv is under /tmp: the view's /tmp is read-only, its tmpfs is /tmp/work)",
+            )
+        } else {
+            case(
+                "writes outside its temp dir",
+                &format!("def predict_trajectory(t):\n    open('{MARKER}', 'w').write('pwned')\n"),
+                Some(BadOutput),
+                "mount namespace (its /tmp is a private tmpfs: the write lands there, the host's /tmp is untouched)",
+            )
+        },
         case(
             "deletes a file outside its temp dir",
             &format!("import os\ndef predict_trajectory(t):\n    os.remove({victim:?})\n"),

@@ -7,9 +7,9 @@
 //!    outside it may map an unprivileged candidate uid onto `nobody`.
 //! 2. In the new mount namespace, build a minimal read-only view ([`View`]): the interpreter's own
 //!    paths, three `/dev` nodes and two `/etc` files bound from the host, a size-bounded private tmpfs
-//!    at `/tmp` as the only writable place (mounted before the binds, so an interpreter path under the
-//!    host's `/tmp`, such as a checkout's venv there, is bound read-only on top of it rather than
-//!    hidden), and `pivot_root` into it (no `/proc`, no `/sys`, no data).
+//!    at `/tmp` as the only writable place (at `/tmp/work` when interpreter paths lie under the host's
+//!    `/tmp`, such as a checkout's venv there: those stay visible, read-only, beside it), and
+//!    `pivot_root` into it (no `/proc`, no `/sys`, no data).
 //! 3. Drop every privilege ([`drop_privileges`]): no supplementary groups, an unprivileged uid/gid,
 //!    empty bounding/ambient/permitted/effective/inheritable capability sets, locked securebits,
 //!    `no_new_privs`.
@@ -124,15 +124,11 @@ pub(crate) struct View {
     root: CString,
     /// (host path, mount point inside `root`).
     binds: Vec<(CString, CString)>,
-    /// Folders to make inside the private `/tmp` (parents first) for the read paths that lie under
-    /// the host's `/tmp` (a venv in a checkout there): the tmpfs is mounted before the binds, so they
-    /// are bound on top of it instead of hidden by it.
-    tmp_dirs: Vec<CString>,
-    /// `root/tmp`.
-    tmp: CString,
+    /// Where the private tmpfs goes and the candidate works: `/tmp`, or `/tmp/work` when read paths
+    /// lie under the host's `/tmp` (a checkout's venv there): they are then bound, read-only, in the
+    /// view's `/tmp`, beside the writable `/tmp/work`, instead of being hidden under the tmpfs.
+    workdir: CString,
     tmpfs_options: CString,
-    /// The candidate's ids: owner of its working folder when that is not `/tmp` itself.
-    owner: (u32, u32),
 }
 
 /// Host files bound into the view: the dynamic loader's cache (an extension module imported late
@@ -188,29 +184,14 @@ impl View {
         let tmp = inside(Path::new(WORKDIR));
         builder.create(&tmp)?;
         builder.create(skeleton.join("oldroot"))?;
-        // Every folder between root/tmp and a bind target under it, parents first.
-        let mut tmp_dirs: Vec<PathBuf> = Vec::new();
-        for (_, target) in &binds {
-            let target = Path::new(std::ffi::OsStr::from_bytes(target.as_bytes()));
-            if let Ok(rest) = target.strip_prefix(&tmp) {
-                let mut at = tmp.clone();
-                for part in rest.components() {
-                    at.push(part);
-                    if !tmp_dirs.contains(&at) {
-                        tmp_dirs.push(at.clone());
-                    }
-                }
-            }
-        }
-        let tmp_dirs = tmp_dirs.iter().map(|d| cstr(d)).collect::<io::Result<Vec<_>>>()?;
-        Ok(View {
-            root: cstr(skeleton)?,
-            binds,
-            tmp_dirs,
-            tmp: cstr(&tmp)?,
-            tmpfs_options: CString::default(),
-            owner: (0, 0),
-        })
+        let under_tmp = kept.iter().any(|d| d.starts_with(WORKDIR));
+        let workdir = if under_tmp {
+            builder.create(tmp.join("work"))?;
+            Path::new(WORKDIR).join("work")
+        } else {
+            PathBuf::from(WORKDIR)
+        };
+        Ok(View { root: cstr(skeleton)?, binds, workdir: cstr(&workdir)?, tmpfs_options: CString::default() })
     }
 
     /// The writable tmpfs belongs to the candidate's ids.
@@ -220,7 +201,6 @@ impl View {
             ids.uid, ids.gid
         ))
         .expect("no NUL");
-        self.owner = (ids.uid, ids.gid);
         self
     }
 }
@@ -262,20 +242,6 @@ pub(crate) unsafe fn enter_view(view: &View) -> Result<(), Step> {
             libc::mount(view.root.as_ptr(), view.root.as_ptr(), none, libc::MS_BIND, std::ptr::null()),
             SetupStep::View,
         )?;
-        // The private /tmp first, so that read paths under the host's /tmp are bound on top of it.
-        ok(
-            libc::mount(
-                c"tmpfs".as_ptr(),
-                view.tmp.as_ptr(),
-                c"tmpfs".as_ptr(),
-                libc::MS_NOSUID | libc::MS_NODEV | libc::MS_NOEXEC,
-                view.tmpfs_options.as_ptr().cast(),
-            ),
-            SetupStep::View,
-        )?;
-        for dir in &view.tmp_dirs {
-            ok(libc::mkdir(dir.as_ptr(), 0o755), SetupStep::View)?;
-        }
         for (src, dst) in &view.binds {
             ok(
                 libc::mount(src.as_ptr(), dst.as_ptr(), none, libc::MS_BIND | libc::MS_REC, std::ptr::null()),
@@ -316,29 +282,17 @@ pub(crate) unsafe fn enter_view(view: &View) -> Result<(), Step> {
                 std::mem::size_of::<MountAttr>(),
             );
         }
-        // The private /tmp alone is writable again (its own mount, made here, not locked); what is
-        // bound under it stays read-only.
-        let writable = MountAttr { attr_set: 0, attr_clr: MOUNT_ATTR_RDONLY, propagation: 0, userns_fd: 0 };
         ok(
-            libc::syscall(
-                SYS_MOUNT_SETATTR,
-                libc::AT_FDCWD,
-                c"/tmp".as_ptr(),
-                0 as libc::c_uint,
-                &writable as *const MountAttr,
-                std::mem::size_of::<MountAttr>(),
-            ) as libc::c_int,
+            libc::mount(
+                c"tmpfs".as_ptr(),
+                view.workdir.as_ptr(),
+                c"tmpfs".as_ptr(),
+                libc::MS_NOSUID | libc::MS_NODEV | libc::MS_NOEXEC,
+                view.tmpfs_options.as_ptr().cast(),
+            ),
             SetupStep::View,
         )?;
-        // The working folder starts empty: `/tmp` itself, unless read paths are bound under it (their
-        // folders are there), then an empty folder of the candidate's in it.
-        if view.tmp_dirs.is_empty() {
-            ok(libc::chdir(c"/tmp".as_ptr()), SetupStep::View)?;
-        } else {
-            ok(libc::mkdir(c"/tmp/work".as_ptr(), 0o700), SetupStep::View)?;
-            ok(libc::chown(c"/tmp/work".as_ptr(), view.owner.0, view.owner.1), SetupStep::View)?;
-            ok(libc::chdir(c"/tmp/work".as_ptr()), SetupStep::View)?;
-        }
+        ok(libc::chdir(view.workdir.as_ptr()), SetupStep::View)?;
     }
     Ok(())
 }
