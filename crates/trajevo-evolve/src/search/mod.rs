@@ -332,12 +332,13 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
         // The held-out test part, once, for the final best; not after an LLM error (the run is to be
         // fixed, or waited for, and resumed, and will be tested then). A failed test is the run's
         // failure, and a resume tries it again.
-        let best = if status.is_llm_stop() { elitist } else { self.final_pick(elitist).await? };
+        let (best, others) =
+            if status.is_llm_stop() { (elitist, Vec::new()) } else { self.final_pick(elitist).await? };
         if !status.is_llm_stop() {
             if self.test_best(&best).await?.is_some() {
                 status = RunStatus::TestFailed;
             }
-            self.test_finalists(&best).await?;
+            self.test_finalists(&others).await?;
         }
         if let Some(code) = &best.code {
             self.run.write_file("best.py", code.as_bytes())?;
@@ -546,7 +547,8 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
     /// The final best, journaled before the test part is opened: with a validation part, the
     /// finalist of lowest validation value by the run's aggregation (ties: the better by fitness;
     /// the elitist when none scored there); without, the elitist.
-    async fn final_pick(&self, elitist: Individual) -> Result<Individual, EvolveError> {
+    /// Returns it and the other finalists.
+    async fn final_pick(&self, elitist: Individual) -> Result<(Individual, Vec<Individual>), EvolveError> {
         let aggregation = self.config.evolution.fitness;
         let Some(val) = &self.validation else {
             self.journal_walk(&Event::FinalPick {
@@ -555,7 +557,7 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
                 finalists: vec![elitist.record.id.clone()],
                 values: vec![Some(elitist.fitness())],
             })?;
-            return Ok(elitist);
+            return Ok((elitist, Vec::new()));
         };
         let finalists = self.finalists(&elitist);
         (self.progress)(Progress::Phase {
@@ -583,7 +585,9 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
             finalists: finalists.iter().map(|f| f.record.id.clone()).collect(),
             values: values.iter().map(|v| v.is_finite().then_some(*v)).collect(),
         })?;
-        Ok(finalists[picked].clone())
+        let mut finalists = finalists;
+        let best = finalists.remove(picked);
+        Ok((best, finalists))
     }
 
     /// A finalist on the validation part: journaled, or scored (with the budget its fitness speed
@@ -622,22 +626,15 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
         Ok(record)
     }
 
-    /// The other finalists on the test part, for the summary and the report, after the final pick
-    /// and its test (no decision reads them); each once.
-    async fn test_finalists(&self, best: &Individual) -> Result<(), EvolveError> {
-        let Some(Event::FinalPick { finalists, .. }) = self.run.entries().iter().rev().find_map(|e| match &e.event {
-            e @ Event::FinalPick { .. } => Some(e.clone()),
-            _ => None,
-        }) else {
-            return Ok(());
-        };
+    /// The other finalists (as `final_pick` returned them) on the test part, for the summary and the
+    /// report, after the final pick and its test (no decision reads them); each once.
+    async fn test_finalists(&self, finalists: &[Individual]) -> Result<(), EvolveError> {
         let scenes = self.test.fingerprint();
-        let all = self.tally().all.clone();
         let others: Vec<&Individual> = finalists
             .iter()
-            .filter(|id| **id != best.record.id)
-            .filter(|id| self.replay.finalist_tests.get(*id).is_none_or(|t| t.scenes.as_deref() != Some(&scenes)))
-            .filter_map(|id| all.iter().find(|i| i.record.id == *id))
+            .filter(|i| {
+                self.replay.finalist_tests.get(&i.record.id).is_none_or(|t| t.scenes.as_deref() != Some(&scenes))
+            })
             .collect();
         if others.is_empty() {
             return Ok(());
