@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use trajevo_python::{CandidateExecutor, ExecutorConfig, ForkServer, Limits, ObsBatch};
 
-use crate::{NodeBatch, NodeJob, NodeResult, decode_f32, f32_bytes};
+use crate::wire::{NodeBatch, NodeJob, NodeResult, decode_f32, f32_bytes};
 
 /// Ends this process when its parent (the Ray worker that runs the task) is gone: a cancelled task,
 /// a killed worker or a lost driver leaves nothing running. The worker it started follows (PDEATHSIG).
