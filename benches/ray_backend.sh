@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The Ray backend against the local one on this machine: a local Ray head of N CPUs (default 2) on
-# 127.0.0.1, then the same mock runs on `backend = "local"` and `backend = "ray"`, alternating, each
-# REPS times (default 2). Cache off, mock latency 5 ms, so the evaluations are most of the wall time.
+# 127.0.0.1, then the same mock runs on `backend = "local"`, on `backend = "ray"` with warm workers
+# (actors, the default: "ray") and with a task per evaluation (`warm_workers = false`: "ray-cold"),
+# in turn, each REPS times (default 2). Cache off, mock latency 5 ms, so the evaluations are most of the wall time.
 # Prints per run: backend, scenes per candidate, evaluations, wall seconds, candidates per second; and
 # checks that both backends made the same decisions (best J and test figures).
 #
@@ -12,61 +13,25 @@
 # ids at the end.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bin=${BIN:-target/release/trajevo-rs}
-[ -x "$bin" ] || { echo "build it first: cargo build --release (or BIN=target/debug/trajevo-rs)" >&2; exit 2; }
-ray=.venv/bin/ray
-[ -x "$ray" ] || { echo "no $ray: run TRAJEVO_EXTRAS=ray scripts/bootstrap" >&2; exit 2; }
-cpus=${CPUS:-2}
 reps=${REPS:-2}
 scenes=${SCENES:-60}
 budget=${BUDGET:-30}
-work=$(mktemp -d /tmp/trb.XXXXXX)
-port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+. benches/ray_head.sh
 
-RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 setsid "$ray" start --head --block --node-ip-address=127.0.0.1 \
-    --port="$port" --num-cpus="$cpus" --include-dashboard=false --disable-usage-stats \
-    --temp-dir="$work/ray" --object-store-memory=200000000 >"$work/head.log" 2>&1 &
-head=$!
-stop() {
-    # Every process below the head (raylet, GCS, the workers in groups of their own), by its id.
-    local pids
-    pids=$(python3 - "$head" <<'PY'
-import os, sys
-parent = {}
-for p in filter(str.isdigit, os.listdir("/proc")):
-    try:
-        parent[int(p)] = int(open(f"/proc/{p}/stat").read().rsplit(")", 1)[1].split()[1])
-    except OSError:
-        pass
-tree, frontier = [], [int(sys.argv[1])]
-while frontier:
-    q = frontier.pop()
-    kids = [p for p, pp in parent.items() if pp == q]
-    tree += kids
-    frontier += kids
-print(" ".join(map(str, tree)))
-PY
-)
-    kill -KILL $pids "$head" 2>/dev/null || true
-    wait "$head" 2>/dev/null || true
-    rm -rf "$work"
-}
-trap stop EXIT
-for _ in $(seq 1 300); do grep -q "Ray runtime started" "$work/head.log" && break; sleep 0.2; done
-grep -q "Ray runtime started" "$work/head.log" || { cat "$work/head.log" >&2; exit 1; }
-
-config() { # backend -> config file
-    local file="$work/$1.toml" limit="max_scenes_per_file = $scenes"
+config() { # local | ray | ray-cold -> config file
+    local file="$work/$1.toml" limit="max_scenes_per_file = $scenes" backend=${1%-cold} warm=true
     [ "$scenes" = all ] && limit=""
+    [ "$1" = ray-cold ] && warm=false
     sed -e "s/^budget = 30 /budget = $budget /" -e "s/^max_scenes_per_file = 60.*/$limit/" \
         -e 's/^cache = true .*/cache = false/' -e 's/^latency_ms = 50/latency_ms = 5/' \
-        -e "s/^\[evaluator\]$/[evaluator]\nbackend = \"$1\"/" \
-        -e "s/^\[llm\]$/[evaluator.ray]\naddress = \"127.0.0.1:$port\"\n\n[llm]/" configs/quickstart.toml >"$file"
+        -e "s/^\[evaluator\]$/[evaluator]\nbackend = \"$backend\"/" \
+        -e "s/^\[llm\]$/[evaluator.ray]\naddress = \"127.0.0.1:$port\"\nwarm_workers = $warm\n\n[llm]/" \
+        configs/quickstart.toml >"$file"
     echo "$file"
 }
 printf '| backend | fitness scenes | evaluations | wall s | candidates/s | best J | test minADE/minFDE |\n|---|---|---|---|---|---|---|\n'
 for rep in $(seq 1 "$reps"); do
-    for backend in local ray; do
+    for backend in local ray ray-cold; do
         out="$work/out-$backend-$rep"
         "$bin" run "$(config "$backend")" --output-dir "$out" >/dev/null 2>"$work/err" || { cat "$work/err" >&2; exit 1; }
         python3 - "$backend" "$out" <<'PY'
@@ -75,6 +40,10 @@ backend, out = sys.argv[1:]
 s = json.load(open(glob.glob(out + "/quickstart-*/summary.json")[0]))
 print(f"| {backend} | {s['fitness_scenes']} | {s['evaluations']} | {s['wall_seconds']:.1f} | "
       f"{s['evaluations'] / s['wall_seconds']:.2f} | {s['best_objective']:.4f} | {s['test_min_ade']:.4f}/{s['test_min_fde']:.4f} |")
+print(repr((s["best_objective"], s["test_min_ade"], s["test_min_fde"], s["evaluations"])), file=open(out + "/../figures", "a"))
 PY
     done
 done
+# Every run, on either backend, must have found the same best with the same test figures, to the bit.
+[ "$(sort -u "$work/figures" | wc -l)" = 1 ] || { echo "the backends decided differently:" >&2; cat "$work/figures" >&2; exit 1; }
+echo "same decisions on every backend: yes"

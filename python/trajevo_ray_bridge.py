@@ -10,8 +10,10 @@ backend and prints the outcome and the predictions. The futures never leave the 
 Only this file imports ray; the local backend never starts it.
 """
 
+import collections
 import json
 import os
+import signal
 import sys
 import tempfile
 import threading
@@ -26,6 +28,8 @@ _write_lock = threading.Lock()
 # A head's port must accept within this; ray.init must finish within that.
 CONNECT_TIMEOUT_S = 5
 INIT_TIMEOUT_S = 120
+# Closing the Ray session at the end must finish within this.
+CLOSE_TIMEOUT_S = 10
 
 
 def send(message, payload=b""):
@@ -62,6 +66,90 @@ def evaluate_on_node(binary, env, job_line, batch):
         tail = proc.stderr.decode(errors="replace")[-2000:].strip()
         return ("task", f"{binary} __ray-task on {socket.gethostname()} exited with {proc.returncode}: {tail}")
     return ("ok", proc.stdout)
+
+
+class NodeWorker:
+    """A warm evaluator on its node, for `warm_workers`: it keeps `trajevo-rs __ray-serve` (a
+    sandboxed worker started once) and hands it one job after another. Shipped by value, like the
+    task functions. A lost actor is restarted by Ray and its call retried; a cancelled call kills
+    the worker (the next call starts a new one)."""
+
+    def __init__(self, binary, env):
+        import threading
+
+        self.binary, self.env = binary, env
+        self.proc = None
+        self.err = None
+        self.current = None
+        self.killed = False
+        self.lock = threading.Lock()
+
+    def _start(self):
+        import os
+        import socket
+        import subprocess
+        import tempfile
+
+        host = socket.gethostname()
+        if not (os.path.isfile(self.binary) and os.access(self.binary, os.X_OK)):
+            return ("binary_missing", f"{self.binary} is not an executable file on node {host}")
+        self.err = tempfile.TemporaryFile()
+        self.proc = subprocess.Popen(
+            [self.binary, "__ray-serve"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=self.err,
+            env=self.env,
+        )
+        if not self.proc.stdout.readline():
+            return self._lost("did not start")
+        return None
+
+    def _lost(self, what):
+        import socket
+
+        proc, self.proc = self.proc, None
+        proc.kill()
+        code = proc.wait()
+        self.err.seek(0)
+        tail = self.err.read()[-2000:].decode(errors="replace").strip()
+        return ("task", f"{self.binary} __ray-serve on {socket.gethostname()} {what} (exit {code}): {tail}")
+
+    def evaluate(self, run_id, job_line, batch):
+        with self.lock:
+            self.current, self.killed = run_id, False
+        try:
+            if self.proc is None:
+                failed = self._start()
+                if failed:
+                    return failed
+            try:
+                self.proc.stdin.write(job_line + batch)
+                self.proc.stdin.flush()
+                header = self.proc.stdout.readline()
+                floats = json.loads(header)["floats"] if header else None
+                body = self.proc.stdout.read(floats * 4) if floats else b""
+                if header and len(body) == (floats or 0) * 4:
+                    return ("ok", header + body)
+            except (OSError, ValueError):
+                pass
+            with self.lock:
+                killed = self.killed
+            if killed:
+                self._lost("was cancelled")
+                return ("cancelled", "cancelled")
+            return self._lost("exited during a job")
+        finally:
+            with self.lock:
+                self.current = None
+
+    def cancel(self, run_id):
+        with self.lock:
+            if self.current != run_id or self.proc is None:
+                return False
+            self.killed = True
+            self.proc.kill()
+        return True
 
 
 # A sweep point's whole run on its node (`trajevo-rs run|resume ...`), its evaluations local to that
@@ -182,6 +270,14 @@ class Bridge:
         self.lock = threading.Lock()
         self.pending = {}  # run id -> ObjectRef, until it is answered
         self.cancelled = set()
+        self.warm = hello["warm_workers"]
+        self.max_in_flight = hello.get("max_in_flight")
+        self.slots = 1
+        # Warm workers: made at the first evaluation (a sweep, whose points are tasks, makes none).
+        self.actors = None
+        self.idle = []
+        self.queued = collections.deque()  # (run id, batch, job) waiting for an idle actor
+        self.running = {}  # run id -> the actor it runs on
 
     def nodes(self):
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
@@ -207,12 +303,54 @@ class Bridge:
         return out
 
     def submit(self, run_id, batch, job):
+        if self.warm:
+            with self.lock:
+                if self.actors is None:
+                    self.start_actors()
+                if not self.idle:
+                    self.queued.append((run_id, batch, job))
+                    return
+                actor = self.idle.pop()
+            self.dispatch(actor, run_id, batch, job)
+            return
         line = json.dumps(job, separators=(",", ":")).encode() + b"\n"
         ref = self.evaluate.options(**self.options).remote(self.binary, self.env, line, self.batches[batch])
         with self.lock:
             self.pending[run_id] = ref
         # Answered the moment it finishes (no polling), in the order tasks finish.
         ref.future().add_done_callback(lambda done: self.finish(run_id, done))
+
+    def start_actors(self):
+        # One actor per slot, each holding its CPUs for the whole run. A lost actor (its worker
+        # process or node) is restarted without limit; each call on it is retried max_retries times.
+        # Two threads: `cancel` must get in while `evaluate` runs.
+        worker = self.ray.remote(NodeWorker).options(
+            num_cpus=self.options["num_cpus"],
+            max_restarts=-1,
+            max_task_retries=self.options["max_retries"],
+            max_concurrency=2,
+        )
+        self.actors = [worker.remote(self.binary, self.env) for _ in range(self.slots)]
+        self.idle = list(self.actors)
+
+    def dispatch(self, actor, run_id, batch, job):
+        line = json.dumps(job, separators=(",", ":")).encode() + b"\n"
+        ref = actor.evaluate.remote(run_id, line, self.batches[batch])
+        with self.lock:
+            self.pending[run_id] = ref
+            self.running[run_id] = actor
+        ref.future().add_done_callback(lambda done: self.finished_on(actor, run_id, done))
+
+    def finished_on(self, actor, run_id, done):
+        # The actor takes the next queued job before this answer is sent.
+        with self.lock:
+            self.running.pop(run_id, None)
+            following = self.queued.popleft() if self.queued else None
+            if following is None:
+                self.idle.append(actor)
+        if following is not None:
+            self.dispatch(actor, *following)
+        self.finish(run_id, done)
 
     def finish(self, run_id, done):
         with self.lock:
@@ -289,13 +427,31 @@ class Bridge:
         with self.lock:
             self.cancelled.add(run_id)
             ref = self.pending.get(run_id)
+            actor = self.running.get(run_id)
+            waiting = [q for q in self.queued if q[0] == run_id]
+            for q in waiting:
+                self.queued.remove(q)
+        if waiting:
+            send({"op": "failed", "id": run_id, "kind": "cancelled", "message": "cancelled"})
+            return
+        if actor is not None:
+            # An actor's call cannot be force-cancelled: the actor kills its worker itself.
+            actor.cancel.remote(run_id)
+            return
         if ref is not None:
             # force: the Ray worker is killed, and the node's trajevo-rs with it (it watches its parent).
             self.ray.cancel(ref, force=True)
 
     def cancel_all(self):
         with self.lock:
-            refs = list(self.pending.values())
+            refs = [ref for run_id, ref in self.pending.items() if run_id not in self.running]
+            actors = list(self.actors or [])
+        for actor in actors:
+            # Its worker (and the candidate it runs) dies with it.
+            try:
+                self.ray.kill(actor, no_restart=True)
+            except Exception:
+                pass
         for ref in refs:
             try:
                 self.ray.cancel(ref, force=True)
@@ -381,7 +537,11 @@ def main():
     if broken:
         fatal("node", "; ".join(n["error"] for n in broken))
     cpus = ray.cluster_resources().get("CPU", 0)
-    send({"op": "ready", "ray_version": ray.__version__, "cpus": cpus, "nodes": nodes})
+    bridge.slots = bridge.max_in_flight or max(1, int(cpus // hello["cpus_per_task"]))
+    # SIGTERM is the orchestrator's "done" when it cannot close this input first (it exits, and this
+    # bridge dies with it, only once this has ended).
+    signal.signal(signal.SIGTERM, lambda *_: close(ray, bridge))
+    send({"op": "ready", "ray_version": ray.__version__, "cpus": cpus, "slots": bridge.slots, "nodes": nodes})
     try:
         while True:
             line = stdin.readline()
@@ -404,8 +564,24 @@ def main():
                 raise ValueError(f"unknown op {op!r}")
     except EOFError:
         pass
-    # The orchestrator is gone (or done): nothing of it may go on running on the cluster.
+    close(ray, bridge)
+
+
+def close(ray, bridge):
+    """The orchestrator is gone (or done): nothing of it may go on running on the cluster. Its actors
+    are killed, its tasks cancelled, and the session is closed (a Ray Client's server then frees the
+    session's actors at once instead of after its reconnect grace)."""
     bridge.cancel_all()
+    done = threading.Event()
+
+    def shutdown():
+        try:
+            ray.shutdown()
+        finally:
+            done.set()
+
+    threading.Thread(target=shutdown, daemon=True).start()
+    done.wait(CLOSE_TIMEOUT_S)
     os._exit(0)
 
 

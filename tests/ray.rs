@@ -17,6 +17,7 @@ use std::time::{Duration, Instant};
 use serde_json::Value;
 
 use common::{assert_nothing_repeated, journal, of_kind, quickstart, run_folder, summary};
+use trajevo_ray::SERVE_BUSY;
 
 /// The venv's `ray` command.
 fn ray_command() -> PathBuf {
@@ -29,74 +30,147 @@ fn ray_command() -> PathBuf {
     ray
 }
 
+/// Waits for `ray start --block` to say it started (its log), failing with its words if it exits.
+fn wait_started(child: &mut Child, log: &Path, err: &Path) {
+    let started = Instant::now();
+    loop {
+        let text = std::fs::read_to_string(log).unwrap_or_default();
+        if text.contains("Ray runtime started") || text.contains("will now block forever") {
+            return;
+        }
+        let err = std::fs::read_to_string(err).unwrap_or_default();
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("ray start exited ({status}):\n{text}\n{err}");
+        }
+        // Start-up takes about 5 s here; far longer means Ray cannot start on this machine.
+        assert!(started.elapsed() < Duration::from_secs(180), "Ray did not start:\n{text}\n{err}");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
-/// A Ray head of 2 CPUs on 127.0.0.1 (`ray start --head --block`), stopped by [`RayHead::stop`]:
-/// every process it started is killed by its id, and none may be left.
+/// A Ray head on 127.0.0.1 (`ray start --head --block`), stopped by [`RayHead::stop`]: every
+/// process it (or a node added to it) started is killed by its id, and none may be left.
 struct RayHead {
     child: Child,
     address: String,
+    /// The Ray Client server's port (`ray://127.0.0.1:PORT`).
+    client_port: u16,
     log: PathBuf,
-    _dir: tempfile::TempDir,
+    /// Nodes added by [`RayHead::add_node_without`].
+    nodes: Vec<Child>,
+    dir: tempfile::TempDir,
 }
 
 impl RayHead {
+    /// A one-machine cluster of 2 CPUs, on loopback only.
     fn start() -> RayHead {
+        RayHead::start_on("127.0.0.1", 2)
+    }
+
+    /// A head of `cpus` CPUs that listens at `ip`. On 127.0.0.1 it is a one-machine cluster (Ray
+    /// refuses other nodes there); on another loopback address (127.0.0.2) nodes may join it.
+    fn start_on(ip: &str, cpus: u32) -> RayHead {
         // Ray's socket paths must stay short: a folder right under /tmp.
         let dir = tempfile::Builder::new().prefix("trr").tempdir_in("/tmp").unwrap();
         let log = dir.path().join("head.log");
         let port = free_port();
-        let child = Command::new(ray_command())
-            .args(["start", "--head", "--block", "--node-ip-address=127.0.0.1", "--num-cpus=2"])
+        let client_port = free_port();
+        let mut command = Command::new(ray_command());
+        command
+            .args(["start", "--head", "--block", &format!("--node-ip-address={ip}"), &format!("--num-cpus={cpus}")])
             .arg(format!("--port={port}"))
+            .arg(format!("--ray-client-server-port={client_port}"))
             .arg(format!("--temp-dir={}", dir.path().join("ray").display()))
             .args(["--include-dashboard=false", "--disable-usage-stats", "--object-store-memory=100000000"])
-            // A one-machine cluster: Ray advertises loopback, not the machine's outside address.
-            .env("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
             .stdin(Stdio::null())
             .stdout(std::fs::File::create(&log).unwrap())
-            .stderr(std::fs::File::create(dir.path().join("head.err")).unwrap())
-            .spawn()
-            .unwrap();
-        let mut head = RayHead { child, address: format!("127.0.0.1:{port}"), log, _dir: dir };
-        let started = Instant::now();
-        loop {
-            let text = std::fs::read_to_string(&head.log).unwrap_or_default();
-            if text.contains("Ray runtime started") {
-                break;
-            }
-            let err = std::fs::read_to_string(head.log.with_file_name("head.err")).unwrap_or_default();
-            if let Some(status) = head.child.try_wait().unwrap() {
-                panic!("ray start exited ({status}):\n{text}\n{err}");
-            }
-            // Start-up takes about 5 s here; far longer means Ray cannot start on this machine.
-            assert!(started.elapsed() < Duration::from_secs(180), "the Ray head did not start:\n{text}\n{err}");
-            std::thread::sleep(Duration::from_millis(200));
+            .stderr(std::fs::File::create(dir.path().join("head.err")).unwrap());
+        if ip == "127.0.0.1" {
+            // A one-machine cluster: Ray advertises loopback, not the machine's outside address.
+            command.env("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0");
         }
+        let child = command.spawn().unwrap();
+        let mut head = RayHead { child, address: format!("{ip}:{port}"), client_port, log, nodes: Vec::new(), dir };
+        wait_started(&mut head.child, &head.log, &head.log.with_file_name("head.err"));
         head
     }
 
-    /// Every live process the head started (raylet, GCS, workers and what they run).
-    fn processes(&self) -> Vec<(u32, u32, String)> {
-        common::descendants(self.child.id())
+    /// A second node of 2 CPUs on this machine that does not see `hidden` (its own mount namespace,
+    /// an empty tmpfs over that folder): a node without the sweep folder. Returns once the head
+    /// counts it.
+    fn add_node_without(&mut self, hidden: &Path) {
+        let log = self.dir.path().join(format!("node{}.log", self.nodes.len()));
+        let ip = self.address.rsplit_once(':').unwrap().0;
+        let script = format!(
+            "mount -t tmpfs none '{}' && exec '{}' start --block --address={} --node-ip-address={ip} --num-cpus=2 \
+             --disable-usage-stats --object-store-memory=100000000",
+            hidden.display(),
+            ray_command().display(),
+            self.address
+        );
+        let mut child = Command::new("unshare")
+            .args(["--user", "--map-root-user", "--mount", "sh", "-c", &script])
+            .stdin(Stdio::null())
+            .stdout(std::fs::File::create(&log).unwrap())
+            .stderr(std::fs::File::create(log.with_extension("err")).unwrap())
+            .spawn()
+            .expect("unshare (util-linux) runs the second node in a mount namespace of its own");
+        wait_started(&mut child, &log, &log.with_extension("err"));
+        self.nodes.push(child);
+        let expected = self.nodes.len() + 1;
+        let counted = wait_for(Duration::from_secs(60), || {
+            let o = Command::new(ray_command()).args(["status", "--address", &self.address]).output().ok()?;
+            let text = String::from_utf8_lossy(&o.stdout).to_string();
+            let active = text.split("Pending:").next().unwrap_or("").matches(" node_").count();
+            (active == expected).then_some(())
+        });
+        assert!(counted.is_some(), "the head never counted {expected} nodes");
     }
 
-    /// The evaluations running on the cluster now: `trajevo-rs __ray-task` below the head.
+    /// Every live process the head (and its added nodes) started: raylet, GCS, workers and what they run.
+    fn processes(&self) -> Vec<(u32, u32, String)> {
+        let mut all = common::descendants(self.child.id());
+        for node in &self.nodes {
+            all.extend(common::descendants(node.id()));
+        }
+        all
+    }
+
+    /// What evaluates on the cluster now: `trajevo-rs __ray-task` (a task's evaluation) and
+    /// `trajevo-rs __ray-serve` (an actor's warm worker) below the head.
     fn tasks(&self) -> Vec<(u32, u32, String)> {
         let program = common::worker_program().display().to_string();
-        self.processes().into_iter().filter(|p| p.2.starts_with(&format!("{program} __ray-task"))).collect()
+        let task = format!("{program} __ray-task");
+        let serve = format!("{program} __ray-serve");
+        self.processes().into_iter().filter(|p| p.2.starts_with(&task) || p.2.starts_with(&serve)).collect()
+    }
+
+    /// Warm workers in the middle of a job (they name themselves so: /proc/PID/comm).
+    fn busy_warm_workers(&self) -> Vec<(u32, u32, String)> {
+        let serve = format!("{} __ray-serve", common::worker_program().display());
+        self.processes()
+            .into_iter()
+            .filter(|p| p.2.starts_with(&serve))
+            .filter(|p| std::fs::read_to_string(format!("/proc/{}/comm", p.0)).unwrap_or_default().trim() == SERVE_BUSY)
+            .collect()
     }
 
     fn stop(mut self) {
         let mut pids: Vec<u32> = self.processes().iter().map(|p| p.0).collect();
         pids.push(self.child.id());
+        pids.extend(self.nodes.iter().map(|n| n.id()));
         for &pid in &pids {
             // SAFETY: kill(2) of a process this test started (found below the head it spawned).
             unsafe { libc::kill(pid as i32, libc::SIGKILL) };
         }
         self.child.wait().unwrap();
+        for node in &mut self.nodes {
+            node.wait().unwrap();
+        }
         let deadline = Instant::now() + Duration::from_secs(30);
         while pids.iter().any(|&p| common::alive(p)) && Instant::now() < deadline {
             std::thread::sleep(Duration::from_millis(100));
@@ -168,7 +242,7 @@ fn ray_backend_matches_local_survives_a_killed_worker_and_leaves_nothing_running
     let local = decisions(&run_folder(&out).unwrap());
     assert!(local.0.len() >= 12, "{:?}", local.0);
 
-    // On Ray: the same decisions, the same figures, bit for bit.
+    // On Ray (warm workers, the default): the same decisions, the same figures, bit for bit.
     let cfg = config(&tmp.path().join("r"), "ray", &ray);
     let out = tmp.path().join("ray");
     let o = run(&cfg, &out);
@@ -177,25 +251,46 @@ fn ray_backend_matches_local_survives_a_killed_worker_and_leaves_nothing_running
     let on_ray = run_folder(&out).unwrap();
     assert_eq!(decisions(&on_ray), local);
     assert_nothing_repeated(&journal(&on_ray));
-    assert!(head.tasks().is_empty(), "tasks left after the run: {:?}", head.tasks());
+    assert!(head.tasks().is_empty(), "evaluations left after the run: {:?}", head.tasks());
 
-    // A Ray worker killed while it runs an evaluation: Ray retries the task; the run completes with
-    // the same decisions and journals every candidate once.
-    let out = tmp.path().join("killed-worker");
-    let child = common::command(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let worker = wait_for(Duration::from_secs(120), || head.tasks().first().map(|t| t.1))
-        .expect("no evaluation ever ran on the cluster");
-    // SAFETY: kill(2) of a Ray worker of the head this test started.
-    assert_eq!(unsafe { libc::kill(worker as i32, libc::SIGKILL) }, 0, "the Ray worker {worker} was not there to kill");
-    let o = child.wait_with_output().unwrap();
-    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
-    let survived = run_folder(&out).unwrap();
-    assert_eq!(decisions(&survived), local);
-    assert_nothing_repeated(&journal(&survived));
+    // A task per evaluation (warm_workers = false), and a Ray Client address (ray://): the same.
+    let cold = format!("{ray}\nwarm_workers = false");
+    let cfg_cold = config(&tmp.path().join("cold"), "ray", &cold);
+    let client = format!("address = \"ray://127.0.0.1:{}\"", head.client_port);
+    for (what, cfg) in [("cold", cfg_cold.clone()), ("client", config(&tmp.path().join("client"), "ray", &client))] {
+        let out = tmp.path().join(what);
+        let o = run(&cfg, &out);
+        assert_eq!(o.status.code(), Some(0), "{what}: {}", common::stderr(&o));
+        assert!(common::stderr(&o).contains("1 node(s), 2 CPUs"), "{what}: {}", common::stderr(&o));
+        let done = run_folder(&out).unwrap();
+        assert_eq!(decisions(&done), local, "{what}");
+        assert_nothing_repeated(&journal(&done));
+        assert!(head.tasks().is_empty(), "{what}: evaluations left after the run: {:?}", head.tasks());
+    }
+
+    // A Ray worker killed while it evaluates, with warm workers (the actor's process, parent of a
+    // busy `__ray-serve`) and with a task per evaluation (the parent of `__ray-task`): Ray restarts
+    // the actor or reruns the task; the run completes with the same decisions and journals every
+    // candidate once.
+    for (what, cfg) in [("warm", &cfg), ("cold", &cfg_cold)] {
+        let out = tmp.path().join(format!("killed-worker-{what}"));
+        let child = common::command(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let busy = || if what == "warm" { head.busy_warm_workers() } else { head.tasks() };
+        let worker = wait_for(Duration::from_secs(120), || busy().first().map(|t| t.1))
+            .unwrap_or_else(|| panic!("{what}: no evaluation ever ran on the cluster"));
+        // SAFETY: kill(2) of a Ray worker of the head this test started.
+        assert_eq!(unsafe { libc::kill(worker as i32, libc::SIGKILL) }, 0, "{what}: the Ray worker {worker} was gone");
+        let o = child.wait_with_output().unwrap();
+        assert_eq!(o.status.code(), Some(0), "{what}: {}", common::stderr(&o));
+        let survived = run_folder(&out).unwrap();
+        assert_eq!(decisions(&survived), local, "{what}");
+        assert_nothing_repeated(&journal(&survived));
+        assert!(!common::alive(worker), "{what}: the killed worker lives");
+    }
 
     // Ctrl-C (SIGINT) of the orchestrator while tasks run: it stops as locally (130, resumable) and
     // cancels its tasks.
@@ -503,4 +598,109 @@ fn a_bad_address_or_a_python_without_ray_is_one_clear_error_and_exit_2() {
     let err = common::stderr(&o);
     assert!(err.contains("ray is not installed in") && err.contains("TRAJEVO_EXTRAS=ray scripts/bootstrap"), "{err}");
     assert!(run_folder(&out).is_none());
+}
+
+/// A sweep point on a node that does not see the sweep folder (a second node in a mount namespace of
+/// its own, and a head without CPUs, so every point goes there): its task finds no token, the
+/// bridge sends the point again packed through the object store, and it comes back unpacked into
+/// the sweep folder, with the local sweep's results. Nothing is forced.
+#[test]
+fn a_sweep_point_on_a_node_without_the_sweep_folder_goes_packed_with_the_local_results() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut head = RayHead::start_on("127.0.0.2", 0);
+    head.add_node_without(tmp.path());
+    let cfg = config(&tmp.path().join("c"), "local", &format!("address = \"{}\"", head.address));
+    let sweep = |backend: &str, folder: &Path| {
+        let mut c = common::command(&["sweep", cfg.to_str().unwrap(), "--splits", "zara1", "--seeds", "0"]);
+        c.args(["--backend", backend, "--output-dir", folder.to_str().unwrap()]).env_remove("TRAJEVO_RAY_PACK_POINTS");
+        c.output().unwrap()
+    };
+    let local = tmp.path().join("sweep-local");
+    let o = sweep("local", &local);
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    let reference = sweep_results(&local, &["zara1-s0"]);
+
+    let folder = tmp.path().join("sweep-ray");
+    let o = sweep("ray", &folder);
+    assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));
+    assert!(common::stderr(&o).contains("2 node(s), 2 CPUs"), "{}", common::stderr(&o));
+    assert_eq!(sweep_results(&folder, &["zara1-s0"]), reference);
+    let point = folder.join("zara1-s0");
+    let task: Value = serde_json::from_str(&std::fs::read_to_string(point.join("ray-task.json")).unwrap()).unwrap();
+    assert_eq!(task["packed"], true, "the node saw the folder? {task}");
+    let work = task["work"].as_str().unwrap();
+    assert!(!Path::new(work).starts_with(tmp.path()), "{work}");
+    let run_dir = summary(&run_folder(&point).unwrap())["run_dir"].as_str().unwrap().to_string();
+    assert!(run_dir.starts_with(work), "it did not run in the node's own folder {work}: {run_dir}");
+    assert!(!point.join(".ray-token").exists());
+    head.stop();
+}
+
+/// A node's trajevo-rs (`__ray-task`, and an actor's `__ray-serve`) ends with the Ray worker process
+/// that started it, and the candidate it runs with it: a killed worker or a cancelled task leaves
+/// nothing running, whatever Ray's own clean-up does. Here the "worker" is a Python process that
+/// starts the command, hands it an endless candidate and is SIGKILLed. No Ray needed.
+#[test]
+fn a_nodes_evaluation_ends_with_the_process_that_started_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let job = serde_json::json!({
+        "source": "def predict_trajectory(*args, **kwargs):\n    while True:\n        pass\n",
+        "timeout_ms": 600_000, "timeout_note": null, "memory_bytes": 1u64 << 30, "max_capture_bytes": 65536,
+        "max_output_bytes": 1u64 << 20, "seed": 3, "entry": "predict_trajectory", "time_scenes": false, "batch": 1,
+    });
+    let mut bytes =
+        format!("{job}\n{}\n", serde_json::json!({"agents": [1], "origins": null, "floats": 16})).into_bytes();
+    bytes.extend_from_slice(&[0u8; 64]);
+    let job_file = tmp.path().join("job.bin");
+    std::fs::write(&job_file, &bytes).unwrap();
+    let parent_script = r#"
+import subprocess, sys
+binary, mode, job = sys.argv[1:]
+p = subprocess.Popen([binary, mode], stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+print(p.pid, flush=True)
+if mode == "__ray-serve":
+    assert p.stdout.readline().startswith(b'{"ready"')
+p.stdin.write(open(job, "rb").read())
+p.stdin.flush()
+print("sent", flush=True)
+sys.stdin.read()
+"#;
+    for mode in ["__ray-task", "__ray-serve"] {
+        let mut parent = Command::new(trajevo_python::BUILD_PYTHON)
+            .args(["-c", parent_script])
+            .arg(common::worker_program())
+            .args([mode, job_file.to_str().unwrap()])
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .env("TRAJEVO_DATA", common::data_dir())
+            .spawn()
+            .unwrap();
+        let mut lines = std::io::BufRead::lines(std::io::BufReader::new(parent.stdout.take().unwrap()));
+        let node: u32 = lines.next().unwrap().unwrap().parse().unwrap();
+        assert_eq!(lines.next().unwrap().unwrap(), "sent", "{mode}");
+        // The candidate runs once the sandboxed worker has forked it (a process two levels down).
+        let running = wait_for(Duration::from_secs(60), || {
+            let below = common::descendants(node);
+            (below.len() >= 2).then_some(below)
+        })
+        .unwrap_or_else(|| panic!("{mode}: the candidate never ran"));
+        if mode == "__ray-serve" {
+            let comm = std::fs::read_to_string(format!("/proc/{node}/comm")).unwrap();
+            assert_eq!(comm.trim(), SERVE_BUSY, "{mode}");
+        }
+        parent.kill().unwrap();
+        parent.wait().unwrap();
+        let gone = wait_for(Duration::from_secs(15), || {
+            (!common::alive(node) && running.iter().all(|p| !common::alive(p.0))).then_some(())
+        });
+        let left: Vec<_> = running.iter().filter(|p| common::alive(p.0)).collect();
+        if gone.is_none() {
+            // Killed before the test fails: a leftover would hold the harness's output open.
+            for pid in std::iter::once(node).chain(running.iter().map(|p| p.0)) {
+                // SAFETY: kill(2) of processes this test started.
+                unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+            }
+        }
+        assert!(gone.is_some(), "{mode}: left running after its parent died: node {} {left:?}", common::alive(node));
+    }
 }

@@ -51,6 +51,7 @@ pub fn main() -> ExitCode {
     match std::env::args_os().nth(1) {
         Some(a) if a == "__ray-task" => trajevo_ray::task_main(),
         Some(a) if a == "__ray-probe" => trajevo_ray::probe_main(),
+        Some(a) if a == "__ray-serve" => trajevo_ray::serve_main(),
         _ => {}
     }
     let cli = Cli::parse();

@@ -271,6 +271,9 @@ pub struct RayConfig {
     pub max_in_flight: Option<usize>,
     /// Times Ray reruns a task lost with its node or worker process.
     pub max_retries: u32,
+    /// Evaluations go to Ray actors that keep a sandboxed worker warm on their node; `false`: each
+    /// evaluation is a Ray task that starts its own worker.
+    pub warm_workers: bool,
     /// The trajevo-rs binary on the nodes; default: this binary's own path (the same checkout on every node).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub binary: Option<PathBuf>,
@@ -283,6 +286,7 @@ impl Default for RayConfig {
             cpus_per_task: defaults::RAY_CPUS_PER_TASK,
             max_in_flight: None,
             max_retries: defaults::RAY_MAX_RETRIES,
+            warm_workers: defaults::RAY_WARM_WORKERS,
             binary: None,
         }
     }

@@ -281,6 +281,11 @@ impl ForkServer {
         self.pool.config.workers.max(1)
     }
 
+    /// Bytes of predictions a job may give (each worker's output buffer).
+    pub fn output_capacity(&self) -> u64 {
+        self.pool.config.output_capacity
+    }
+
     /// Starts every worker now (instead of on first use) and returns their versions.
     pub async fn warm_up(&self) -> Result<WorkerInfo, ExecutorError> {
         let mut info = None;

@@ -24,6 +24,9 @@ pub struct RayOptions {
     /// `None`: the cluster's CPUs / `cpus_per_task`.
     pub max_in_flight: Option<usize>,
     pub max_retries: u32,
+    /// Evaluations go to a pool of Ray actors, each keeping a sandboxed worker warm on its node
+    /// (`__ray-serve`); `false`: each evaluation is a task that starts its own (`__ray-task`).
+    pub warm_workers: bool,
     /// The trajevo-rs binary on the nodes.
     pub binary: PathBuf,
     /// The Python the bridge runs in: `$TRAJEVO_RAY_PYTHON`, else the venv this binary was built with.
@@ -40,6 +43,7 @@ impl RayOptions {
             cpus_per_task: trajevo_types::defaults::RAY_CPUS_PER_TASK,
             max_in_flight: None,
             max_retries: trajevo_types::defaults::RAY_MAX_RETRIES,
+            warm_workers: trajevo_types::defaults::RAY_WARM_WORKERS,
             binary,
             python,
         }
@@ -79,6 +83,9 @@ pub struct NodeInfo {
 pub struct ClusterInfo {
     pub ray_version: String,
     pub cpus: f64,
+    /// Evaluations in flight at once: `max_in_flight`, else the cluster's CPUs / `cpus_per_task`
+    /// (with warm workers, the size of the actor pool).
+    pub slots: usize,
     pub nodes: Vec<NodeInfo>,
 }
 
@@ -117,9 +124,9 @@ pub struct RayExecutor {
     in_flight: usize,
     next: AtomicU64,
     cluster: ClusterInfo,
-    /// The bridge: when the executor is dropped its input closes, and it cancels its tasks and exits
-    /// (when this process dies, PDEATHSIG ends it and Ray ends the tasks of its dead driver).
-    _bridge: tokio::process::Child,
+    /// The bridge: when the executor is dropped it is told to end its actors and tasks, and waited
+    /// for (when this process dies, PDEATHSIG ends it and Ray ends what its dead driver owned).
+    bridge: tokio::process::Child,
     /// The bridge's last words, for errors.
     stderr_tail: Arc<Mutex<String>>,
 }
@@ -175,6 +182,8 @@ impl RayExecutor {
             "address": options.address,
             "cpus_per_task": options.cpus_per_task,
             "max_retries": options.max_retries,
+            "max_in_flight": options.max_in_flight,
+            "warm_workers": options.warm_workers,
             "binary": options.binary,
             "env": node_env(),
         });
@@ -206,10 +215,7 @@ impl RayExecutor {
         drop(removed);
         let cluster: ClusterInfo =
             serde_json::from_value(first).map_err(|e| RayError::Bridge(format!("bad ready message {line:?}: {e}")))?;
-        let in_flight = options
-            .max_in_flight
-            .unwrap_or_else(|| (cluster.cpus / options.cpus_per_task).floor().max(1.0) as usize)
-            .max(1);
+        let in_flight = cluster.slots.max(1);
 
         let (to_bridge, mut outbox) = mpsc::unbounded_channel::<Vec<u8>>();
         tokio::spawn(async move {
@@ -254,7 +260,7 @@ impl RayExecutor {
             in_flight,
             next: AtomicU64::new(1),
             cluster,
-            _bridge: child,
+            bridge: child,
             stderr_tail,
         })
     }
@@ -273,6 +279,27 @@ impl RayExecutor {
     fn bridge_error(&self, what: &str) -> ExecutorError {
         let tail = self.stderr_tail.lock().expect("tail lock");
         ExecutorError::Worker(format!("the Ray bridge {what}; its last messages: {}", tail.trim()))
+    }
+}
+
+/// How long the end of a run waits for the bridge to end its actors and tasks and exit.
+const BRIDGE_CLOSE: std::time::Duration = std::time::Duration::from_secs(20);
+
+impl Drop for RayExecutor {
+    /// The bridge kills its actors, cancels its tasks and closes its Ray session on SIGTERM. This
+    /// process waits for that (the bridge dies with it), so a finished or stopped run leaves nothing
+    /// on the cluster. Blocking, but only at the end of a run.
+    fn drop(&mut self) {
+        let Some(pid) = self.bridge.id() else { return };
+        // SAFETY: kill(2) of the bridge this executor started and has not reaped.
+        unsafe { libc::kill(pid as i32, libc::SIGTERM) };
+        let deadline = Instant::now() + BRIDGE_CLOSE;
+        while Instant::now() < deadline {
+            match self.bridge.try_wait() {
+                Ok(None) => std::thread::sleep(std::time::Duration::from_millis(20)),
+                Ok(Some(_)) | Err(_) => return,
+            }
+        }
     }
 }
 
@@ -432,6 +459,7 @@ impl CandidateExecutor for RayExecutor {
             seed: limits.seed,
             entry: limits.entry.clone(),
             time_scenes: limits.time_scenes,
+            batch: Some(batch.id()),
         };
         let mut guard = CancelOnDrop { executor: self, id, armed: true };
         self.send(serde_json::json!({"op": "run", "id": id, "batch": batch.id(), "job": job}), &[]);

@@ -17,6 +17,9 @@ pub(crate) struct NodeJob {
     pub seed: u32,
     pub entry: String,
     pub time_scenes: bool,
+    /// The orchestrator's id of the batch that follows: a warm worker keeps it decoded.
+    #[serde(default)]
+    pub batch: Option<u64>,
 }
 
 /// A batch as the object store holds it: this header line, then the observations as float32 LE.

@@ -35,3 +35,6 @@ pub const RAY_ADDRESS: &str = "auto";
 pub const RAY_CPUS_PER_TASK: f64 = 1.0;
 /// Times Ray reruns a task whose node or worker process died (`evaluator.ray.max_retries`).
 pub const RAY_MAX_RETRIES: u32 = 3;
+/// Ray evaluations go to actors that keep a sandboxed worker warm on their node
+/// (`evaluator.ray.warm_workers`): no worker start-up per evaluation.
+pub const RAY_WARM_WORKERS: bool = true;

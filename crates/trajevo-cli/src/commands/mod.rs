@@ -197,6 +197,7 @@ pub(crate) async fn ray_executor(r: &trajevo_config::RayConfig) -> anyhow::Resul
         cpus_per_task: r.cpus_per_task,
         max_in_flight: r.max_in_flight,
         max_retries: r.max_retries,
+        warm_workers: r.warm_workers,
         ..trajevo_ray::RayOptions::new(r.address.clone(), binary)
     };
     trajevo_ray::RayExecutor::connect(&options).await.map_err(|e| usage(e.to_string()))
