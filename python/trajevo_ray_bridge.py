@@ -13,6 +13,7 @@ Only this file imports ray; the local backend never starts it.
 import collections
 import json
 import os
+import queue
 import signal
 import sys
 import tempfile
@@ -32,12 +33,18 @@ INIT_TIMEOUT_S = 120
 CLOSE_TIMEOUT_S = 10
 
 
-def send(message, payload=b""):
-    if payload:
-        message = dict(message, bytes=len(payload))
+def send(message, *payload):
+    """One protocol message; `payload`: byte buffers that follow it (written as they are, no copy)."""
+    size = sum(memoryview(p).nbytes for p in payload)
+    if size:
+        message = dict(message, bytes=size)
     line = json.dumps(message, separators=(",", ":")).encode() + b"\n"
     with _write_lock:
-        _PROTOCOL.write(line + payload)
+        for part in (line, *payload):
+            view = memoryview(part).cast("B")
+            while view:
+                # A raw write to a pipe may take only part of a large buffer.
+                view = view[_PROTOCOL.write(view) :]
 
 
 def fatal(kind, message):
@@ -72,7 +79,10 @@ class NodeWorker:
     """A warm evaluator on its node, for `warm_workers`: it keeps `trajevo-rs __ray-serve` (a
     sandboxed worker started once) and hands it one job after another. Shipped by value, like the
     task functions. A lost actor is restarted by Ray and its call retried; a cancelled call kills
-    the worker (the next call starts a new one)."""
+    the worker (the next call starts a new one).
+
+    Answers ("ok", header, body): body is a uint8 numpy array, so Ray keeps the predictions in its
+    object store without a pickle copy and the driver reads them in place."""
 
     def __init__(self, binary, env):
         import threading
@@ -82,7 +92,11 @@ class NodeWorker:
         self.err = None
         self.current = None
         self.killed = False
-        self.lock = threading.Lock()
+        self.cancel_first = set()  # ids cancelled before their call began here
+        self.lock = threading.Lock()  # the state above; `cancel` takes only this
+        # One job at a time on the worker's pipes, even if Ray delivers a call twice (at-least-once
+        # retries) or while a lost call still runs: two jobs must never interleave on one worker.
+        self.one_job = threading.Lock()
 
     def _start(self):
         import os
@@ -94,61 +108,91 @@ class NodeWorker:
         if not (os.path.isfile(self.binary) and os.access(self.binary, os.X_OK)):
             return ("binary_missing", f"{self.binary} is not an executable file on node {host}")
         self.err = tempfile.TemporaryFile()
-        self.proc = subprocess.Popen(
+        proc = subprocess.Popen(
             [self.binary, "__ray-serve"],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=self.err,
             env=self.env,
         )
-        if not self.proc.stdout.readline():
+        with self.lock:
+            self.proc = proc
+            killed = self.killed
+        if killed:
+            proc.kill()
+        if not proc.stdout.readline():
             return self._lost("did not start")
         return None
 
     def _lost(self, what):
         import socket
 
-        proc, self.proc = self.proc, None
+        with self.lock:
+            proc, self.proc = self.proc, None
         proc.kill()
         code = proc.wait()
         self.err.seek(0)
         tail = self.err.read()[-2000:].decode(errors="replace").strip()
         return ("task", f"{self.binary} __ray-serve on {socket.gethostname()} {what} (exit {code}): {tail}")
 
+    def _read_exact(self, n):
+        import numpy
+
+        body = numpy.empty(n, dtype=numpy.uint8)
+        view, got = memoryview(body), 0
+        while got < n:
+            k = self.proc.stdout.readinto(view[got:])
+            if not k:
+                return None
+            got += k
+        return body
+
     def evaluate(self, run_id, job_line, batch):
-        with self.lock:
-            self.current, self.killed = run_id, False
-        try:
-            if self.proc is None:
-                failed = self._start()
-                if failed:
-                    return failed
+        with self.one_job:
+            with self.lock:
+                if run_id in self.cancel_first:
+                    self.cancel_first.discard(run_id)
+                    return ("cancelled", "cancelled")
+                self.current, self.killed = run_id, False
+                stale = self.proc is not None and self.proc.poll() is not None
             try:
-                self.proc.stdin.write(job_line + batch)
-                self.proc.stdin.flush()
-                header = self.proc.stdout.readline()
-                floats = json.loads(header)["floats"] if header else None
-                body = self.proc.stdout.read(floats * 4) if floats else b""
-                if header and len(body) == (floats or 0) * 4:
-                    return ("ok", header + body)
-            except (OSError, ValueError):
-                pass
-            with self.lock:
-                killed = self.killed
-            if killed:
-                self._lost("was cancelled")
-                return ("cancelled", "cancelled")
-            return self._lost("exited during a job")
-        finally:
-            with self.lock:
-                self.current = None
+                if stale:
+                    # Killed between jobs (a late cancel, the OOM killer): not this job's fault.
+                    self._lost("had exited")
+                if self.proc is None:
+                    failed = self._start()
+                    if failed:
+                        return self._cancelled_or(failed)
+                try:
+                    self.proc.stdin.write(job_line)
+                    self.proc.stdin.write(batch)
+                    self.proc.stdin.flush()
+                    header = self.proc.stdout.readline()
+                    floats = json.loads(header)["floats"] if header else None
+                    body = self._read_exact(floats * 4) if isinstance(floats, int) and floats >= 0 else None
+                    if body is not None:
+                        return ("ok", header, body)
+                except Exception:
+                    pass
+                # Whatever was left half-read on the pipes goes with this worker.
+                return self._cancelled_or(self._lost("exited during a job"))
+            finally:
+                with self.lock:
+                    self.current = None
+
+    def _cancelled_or(self, failed):
+        with self.lock:
+            return ("cancelled", "cancelled") if self.killed else failed
 
     def cancel(self, run_id):
         with self.lock:
-            if self.current != run_id or self.proc is None:
+            if self.current != run_id:
+                # Not begun here yet (or already answered: then the id is never asked for again).
+                self.cancel_first.add(run_id)
                 return False
             self.killed = True
-            self.proc.kill()
+            if self.proc is not None:
+                self.proc.kill()
         return True
 
 
@@ -274,10 +318,27 @@ class Bridge:
         self.max_in_flight = hello.get("max_in_flight")
         self.slots = 1
         # Warm workers: made at the first evaluation (a sweep, whose points are tasks, makes none).
+        # An actor takes jobs once Ray has placed and started it.
         self.actors = None
         self.idle = []
         self.queued = collections.deque()  # (run id, batch, job) waiting for an idle actor
         self.running = {}  # run id -> the actor it runs on
+        # Ray calls that a finished future asks for run here, never in the callback: under a ray://
+        # client the callback runs on the thread that delivers every reply, so a call there would
+        # wait for itself.
+        self.actions = queue.Queue()
+        threading.Thread(target=self.act, daemon=True).start()
+
+    def later(self, fn, *args):
+        self.actions.put((fn, args))
+
+    def act(self):
+        while True:
+            fn, args = self.actions.get()
+            try:
+                fn(*args)
+            except Exception as e:  # a bug here must not stop every later answer
+                print(f"bridge: {fn.__name__} failed: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
 
     def nodes(self):
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
@@ -307,18 +368,15 @@ class Bridge:
             with self.lock:
                 if self.actors is None:
                     self.start_actors()
-                if not self.idle:
-                    self.queued.append((run_id, batch, job))
-                    return
-                actor = self.idle.pop()
-            self.dispatch(actor, run_id, batch, job)
+                self.queued.append((run_id, batch, job))
+            self.pump()
             return
         line = json.dumps(job, separators=(",", ":")).encode() + b"\n"
         ref = self.evaluate.options(**self.options).remote(self.binary, self.env, line, self.batches[batch])
         with self.lock:
             self.pending[run_id] = ref
         # Answered the moment it finishes (no polling), in the order tasks finish.
-        ref.future().add_done_callback(lambda done: self.finish(run_id, done))
+        ref.future().add_done_callback(lambda done: self.later(self.finish, run_id, done))
 
     def start_actors(self):
         # One actor per slot, each holding its CPUs for the whole run. A lost actor (its worker
@@ -331,32 +389,58 @@ class Bridge:
             max_concurrency=2,
         )
         self.actors = [worker.remote(self.binary, self.env) for _ in range(self.slots)]
-        self.idle = list(self.actors)
+        for actor in self.actors:
+            ready = actor.__ray_ready__.remote().future()
+            ready.add_done_callback(lambda done, actor=actor: self.later(self.placed, actor, done))
 
-    def dispatch(self, actor, run_id, batch, job):
-        line = json.dumps(job, separators=(",", ":")).encode() + b"\n"
-        ref = actor.evaluate.remote(run_id, line, self.batches[batch])
+    def placed(self, actor, done):
+        try:
+            done.result()
+        except Exception as e:
+            print(f"bridge: a warm worker did not start: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
+            return
         with self.lock:
-            self.pending[run_id] = ref
-            self.running[run_id] = actor
-        ref.future().add_done_callback(lambda done: self.finished_on(actor, run_id, done))
+            self.idle.append(actor)
+        self.pump()
+
+    def pump(self):
+        """Hands queued jobs to idle actors (a cancelled job is answered instead)."""
+        while True:
+            with self.lock:
+                if not (self.idle and self.queued):
+                    return
+                run_id, batch, job = self.queued.popleft()
+                if run_id in self.cancelled:
+                    actor = None
+                else:
+                    actor = self.idle.pop()
+                    # Registered before the call is made: a cancel from now on reaches the actor.
+                    self.running[run_id] = actor
+            if actor is None:
+                send({"op": "failed", "id": run_id, "kind": "cancelled", "message": "cancelled"})
+                continue
+            line = json.dumps(job, separators=(",", ":")).encode() + b"\n"
+            ref = actor.evaluate.remote(run_id, line, self.batches[batch])
+            with self.lock:
+                self.pending[run_id] = ref
+            ref.future().add_done_callback(lambda done, a=actor, r=run_id: self.later(self.finished_on, a, r, done))
 
     def finished_on(self, actor, run_id, done):
-        # The actor takes the next queued job before this answer is sent.
         with self.lock:
             self.running.pop(run_id, None)
-            following = self.queued.popleft() if self.queued else None
-            if following is None:
-                self.idle.append(actor)
-        if following is not None:
-            self.dispatch(actor, *following)
-        self.finish(run_id, done)
+            # Restarted by Ray if it was lost: it goes on taking jobs.
+            self.idle.append(actor)
+        try:
+            self.finish(run_id, done)
+        finally:
+            self.pump()
 
     def finish(self, run_id, done):
         with self.lock:
             self.pending.pop(run_id, None)
         try:
-            status, payload = done.result()
+            answer = done.result()
+            status = answer[0]
         except Exception as e:
             if isinstance(e, self.ray.exceptions.TaskCancelledError) or type(e).__name__ == "CancelledError":
                 send({"op": "failed", "id": run_id, "kind": "cancelled", "message": "cancelled"})
@@ -365,9 +449,10 @@ class Bridge:
                 send({"op": "failed", "id": run_id, "kind": "task", "message": message[:4000]})
             return
         if status == "ok":
-            send({"op": "done", "id": run_id}, payload)
+            # A warm worker's answer is (header, predictions); a task's, its whole stdout.
+            send({"op": "done", "id": run_id}, *answer[1:])
         else:
-            send({"op": "failed", "id": run_id, "kind": status, "message": payload})
+            send({"op": "failed", "id": run_id, "kind": status, "message": answer[1]})
 
     def submit_point(self, run_id, message, pack=False):
         packed = None
@@ -386,7 +471,9 @@ class Bridge:
             self.pending[run_id] = ref
         how = "packed" if packed is not None else "in place"
         print(f"point task {run_id} submitted ({how}): {' '.join(message['argv'])}", file=sys.stderr, flush=True)
-        ref.future().add_done_callback(lambda done: self.finish_point(run_id, done, message, packed is not None))
+        ref.future().add_done_callback(
+            lambda done: self.later(self.finish_point, run_id, done, message, packed is not None)
+        )
 
     def finish_point(self, run_id, done, message, was_packed):
         with self.lock:
@@ -403,7 +490,7 @@ class Bridge:
             with self.lock:
                 cancelled = run_id in self.cancelled
             if not cancelled:
-                self.submit_point(run_id, message, pack=True)
+                self.later(self.submit_point, run_id, message, True)
                 return
         if answer["kind"] != "exited":
             send({"op": "failed", "id": run_id, "kind": answer["kind"], "message": answer["message"]})
@@ -537,10 +624,22 @@ def main():
     if broken:
         fatal("node", "; ".join(n["error"] for n in broken))
     cpus = ray.cluster_resources().get("CPU", 0)
-    bridge.slots = bridge.max_in_flight or max(1, int(cpus // hello["cpus_per_task"]))
+    # What fits: a task (or an actor) takes cpus_per_task of one node.
+    fits = sum(int(n["cpus"] // hello["cpus_per_task"]) for n in nodes)
+    if fits == 0:
+        fatal(
+            "node",
+            f"no node has evaluator.ray.cpus_per_task = {hello['cpus_per_task']} CPUs "
+            f"(nodes: {', '.join(str(n['cpus']) for n in nodes)} CPUs): lower cpus_per_task or add a node",
+        )
+    bridge.slots = bridge.max_in_flight or fits
+    if bridge.warm and bridge.slots > fits:
+        # Warm workers hold their CPUs for the run: an actor that does not fit would never start.
+        print(f"bridge: max_in_flight = {bridge.slots} is more than the {fits} warm workers that fit", file=sys.stderr)
+        bridge.slots = fits
     # SIGTERM is the orchestrator's "done" when it cannot close this input first (it exits, and this
     # bridge dies with it, only once this has ended).
-    signal.signal(signal.SIGTERM, lambda *_: close(ray, bridge))
+    signal.signal(signal.SIGTERM, lambda *_: threading.Thread(target=close, args=(ray, bridge), daemon=True).start())
     send({"op": "ready", "ray_version": ray.__version__, "cpus": cpus, "slots": bridge.slots, "nodes": nodes})
     try:
         while True:
@@ -567,20 +666,26 @@ def main():
     close(ray, bridge)
 
 
+_closing = threading.Lock()
+
+
 def close(ray, bridge):
     """The orchestrator is gone (or done): nothing of it may go on running on the cluster. Its actors
     are killed, its tasks cancelled, and the session is closed (a Ray Client's server then frees the
-    session's actors at once instead of after its reconnect grace)."""
-    bridge.cancel_all()
+    session's actors at once instead of after its reconnect grace). All within CLOSE_TIMEOUT_S, on a
+    thread of its own (a lock the caller holds cannot stall it), then the process exits."""
+    if not _closing.acquire(blocking=False):
+        return  # already closing
     done = threading.Event()
 
-    def shutdown():
+    def work():
         try:
+            bridge.cancel_all()
             ray.shutdown()
         finally:
             done.set()
 
-    threading.Thread(target=shutdown, daemon=True).start()
+    threading.Thread(target=work, daemon=True).start()
     done.wait(CLOSE_TIMEOUT_S)
     os._exit(0)
 

@@ -11,7 +11,7 @@ use std::process::Command;
 use std::sync::Arc;
 use std::time::Duration;
 
-use common::{journal, of_kind, run_folder, summary};
+use common::{data_section, journal, of_kind, run_folder, summary, synthetic};
 use trajevo_config::Config;
 use trajevo_data::{Part, Shape, Split};
 use trajevo_eval::{BASELINES, EvalTarget, Status};
@@ -25,33 +25,6 @@ const PRED: usize = 7;
 fn cvm_expected(pred: usize) -> (f64, f64) {
     let p = pred as f64;
     (ACCEL * (p + 1.0) * (p + 2.0) / 6.0, ACCEL * p * (p + 1.0) / 2.0)
-}
-
-/// Runs the project's generator into a fresh folder. Fails (never skips) without python3.
-fn synthetic() -> tempfile::TempDir {
-    let dir = tempfile::tempdir().unwrap();
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scripts/make-synthetic-data");
-    let o = Command::new("python3")
-        .arg(&script)
-        .arg(dir.path())
-        .output()
-        .unwrap_or_else(|e| panic!("cannot run python3 {}: {e}; python3 is required", script.display()));
-    assert!(o.status.success(), "{}: {}", script.display(), String::from_utf8_lossy(&o.stderr));
-    dir
-}
-
-/// The `[data]` of a custom dataset of `format` under `root`, with its own scale and frame step.
-fn data_section(root: &Path, format: &str, obs: usize, pred: usize) -> String {
-    let (step, scale) = match format {
-        "csv" => (1, 0.01), // centimetres, frame ids 1 apart
-        _ => (10, 1.0),
-    };
-    let dir = root.join(format);
-    format!(
-        "[data]\ndataset = \"custom\"\nformat = \"{format}\"\ndir = \"{}\"\ntrain = [\"train\"]\nval = [\"val\"]\n\
-         test = [\"test\"]\nobs_len = {obs}\npred_len = {pred}\nframe_step = {step}\nframe_rate = 5.0\nscale = {scale}\n",
-        dir.display()
-    )
 }
 
 const FORMATS: [&str; 3] = ["social-gan", "trajnet", "csv"];

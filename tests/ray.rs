@@ -268,6 +268,28 @@ fn ray_backend_matches_local_survives_a_killed_worker_and_leaves_nothing_running
         assert!(head.tasks().is_empty(), "{what}: evaluations left after the run: {:?}", head.tasks());
     }
 
+    // A dataset of one's own with 5 observed and 7 predicted frames: its lengths travel with each
+    // batch to the nodes, and the Ray run decides as the local one.
+    let data = common::synthetic();
+    let own = |backend: &str| {
+        let dir = tmp.path().join(format!("own-{backend}"));
+        std::fs::create_dir_all(&dir).unwrap();
+        let text = format!(
+            "[run]\nname = \"own\"\nbudget = 8\n{}\n[evolution]\npop_size = 4\ninit_pop_size = 3\n[evaluator]\n\
+             backend = \"{backend}\"\ncache = false\n[evaluator.ray]\n{ray}\n[llm]\nprovider = \"mock\"\n\
+             [llm.mock]\nlatency_ms = 0\n",
+            common::data_section(data.path(), "csv", 5, 7)
+        );
+        let cfg = dir.join("own.toml");
+        std::fs::write(&cfg, text).unwrap();
+        let o = run(&cfg, &dir.join("runs"));
+        assert_eq!(o.status.code(), Some(0), "{backend}: {}", common::stderr(&o));
+        decisions(&run_folder(&dir.join("runs")).unwrap())
+    };
+    let own_local = own("local");
+    assert!(own_local.0.iter().filter(|c| c[4].is_object()).count() >= 3, "{:?}", own_local.0);
+    assert_eq!(own("ray"), own_local);
+
     // A Ray worker killed while it evaluates, with warm workers (the actor's process, parent of a
     // busy `__ray-serve`) and with a task per evaluation (the parent of `__ray-task`): Ray restarts
     // the actor or reruns the task; the run completes with the same decisions and journals every
@@ -648,8 +670,11 @@ fn a_nodes_evaluation_ends_with_the_process_that_started_it() {
         "timeout_ms": 600_000, "timeout_note": null, "memory_bytes": 1u64 << 30, "max_capture_bytes": 65536,
         "max_output_bytes": 1u64 << 20, "seed": 3, "entry": "predict_trajectory", "time_scenes": false, "batch": 1,
     });
-    let mut bytes =
-        format!("{job}\n{}\n", serde_json::json!({"agents": [1], "origins": null, "floats": 16})).into_bytes();
+    let mut bytes = format!(
+        "{job}\n{}\n",
+        serde_json::json!({"shape": {"obs_len": 8, "fut_len": 12}, "agents": [1], "origins": null, "floats": 16})
+    )
+    .into_bytes();
     bytes.extend_from_slice(&[0u8; 64]);
     let job_file = tmp.path().join("job.bin");
     std::fs::write(&job_file, &bytes).unwrap();

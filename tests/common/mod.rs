@@ -215,3 +215,31 @@ pub fn alive(pid: u32) -> bool {
         .and_then(|s| s.rfind(')').map(|i| s[i + 2..].starts_with(|c| c != 'Z')))
         .unwrap_or(false)
 }
+
+/// Runs the project's `scripts/make-synthetic-data` into a fresh folder (constant acceleration: see
+/// tests/custom_data.rs). Fails (never skips) without python3.
+pub fn synthetic() -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scripts/make-synthetic-data");
+    let o = Command::new("python3")
+        .arg(&script)
+        .arg(dir.path())
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run python3 {}: {e}; python3 is required", script.display()));
+    assert!(o.status.success(), "{}: {}", script.display(), String::from_utf8_lossy(&o.stderr));
+    dir
+}
+
+/// The `[data]` of a custom dataset of `format` under `root`, with its own scale and frame step.
+pub fn data_section(root: &Path, format: &str, obs: usize, pred: usize) -> String {
+    let (step, scale) = match format {
+        "csv" => (1, 0.01), // centimetres, frame ids 1 apart
+        _ => (10, 1.0),
+    };
+    let dir = root.join(format);
+    format!(
+        "[data]\ndataset = \"custom\"\nformat = \"{format}\"\ndir = \"{}\"\ntrain = [\"train\"]\nval = [\"val\"]\n\
+         test = [\"test\"]\nobs_len = {obs}\npred_len = {pred}\nframe_step = {step}\nframe_rate = 5.0\nscale = {scale}\n",
+        dir.display()
+    )
+}

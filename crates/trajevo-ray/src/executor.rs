@@ -122,6 +122,7 @@ pub struct RayExecutor {
     stored: Mutex<HashSet<u64>>,
     permits: Arc<Semaphore>,
     in_flight: usize,
+    max_retries: u32,
     next: AtomicU64,
     cluster: ClusterInfo,
     /// The bridge: when the executor is dropped it is told to end its actors and tasks, and waited
@@ -150,7 +151,10 @@ impl RayExecutor {
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
-            .env("PYTHONNOUSERSITE", "1");
+            .env("PYTHONNOUSERSITE", "1")
+            // Its own process group: a terminal's Ctrl-C reaches the run, which stops and then ends
+            // the bridge in order, not the bridge first.
+            .process_group(0);
         // SAFETY: only async-signal-safe calls between fork and exec.
         unsafe {
             cmd.pre_exec(|| {
@@ -258,6 +262,7 @@ impl RayExecutor {
             stored: Mutex::default(),
             permits: Arc::new(Semaphore::new(in_flight)),
             in_flight,
+            max_retries: options.max_retries,
             next: AtomicU64::new(1),
             cluster,
             bridge: child,
@@ -282,6 +287,9 @@ impl RayExecutor {
     }
 }
 
+/// Beyond an evaluation's own timeouts, what Ray may take to schedule it and start its worker.
+const RAY_GRACE: std::time::Duration = std::time::Duration::from_secs(120);
+
 /// How long the end of a run waits for the bridge to end its actors and tasks and exit.
 const BRIDGE_CLOSE: std::time::Duration = std::time::Duration::from_secs(20);
 
@@ -300,6 +308,8 @@ impl Drop for RayExecutor {
                 Ok(Some(_)) | Err(_) => return,
             }
         }
+        // Hung: it must not hold the cluster's CPUs for as long as this process lives.
+        let _ = self.bridge.start_kill();
     }
 }
 
@@ -463,7 +473,19 @@ impl CandidateExecutor for RayExecutor {
         };
         let mut guard = CancelOnDrop { executor: self, id, armed: true };
         self.send(serde_json::json!({"op": "run", "id": id, "batch": batch.id(), "job": job}), &[]);
-        let reply = rx.await;
+        // Ray reruns a lost evaluation up to max_retries times, each within its timeout; beyond
+        // that (a restarted actor with no room on any node, a cluster that stopped answering) the
+        // run stops with a message instead of waiting forever.
+        let patience = limits.timeout * (self.max_retries + 1) + RAY_GRACE;
+        let Ok(reply) = tokio::time::timeout(patience, rx).await else {
+            return Err(ExecutorError::Worker(format!(
+                "the Ray cluster gave no answer within {:.0} s (the timeout, its {} retries and {} s to \
+                 schedule and start); has a node gone with no room left for its work? `ray status` shows it",
+                patience.as_secs_f64(),
+                self.max_retries,
+                RAY_GRACE.as_secs()
+            )));
+        };
         guard.armed = false;
         let payload = match reply {
             Ok(Reply::Done(payload)) => payload,

@@ -77,13 +77,17 @@ fn read_job(input: &mut impl BufRead) -> Option<(NodeJob, NodeBatch, Vec<u8>)> {
     Some((job, header, obs))
 }
 
-fn batch_of(header: NodeBatch, obs: &[u8]) -> Arc<ObsBatch> {
-    let obs = decode_f32(obs);
-    Arc::new(match header.origins {
-        Some(origins) if origins.len() == header.agents.len() => ObsBatch::with_origins(header.agents, obs, origins),
-        Some(_) => fail("one origin per scene is needed"),
-        None => ObsBatch::new(header.agents, obs),
-    })
+/// The batch a job line announced, checked against its own header (a malformed one ends this
+/// process with a message, never a panic).
+pub(crate) fn batch_of(header: NodeBatch, obs: &[u8]) -> Arc<ObsBatch> {
+    let total: usize = header.agents.iter().map(|&a| a as usize).sum();
+    if header.floats != total * header.shape.obs_floats() {
+        fail(&format!("{} observation floats for {total} agents of shape {:?}", header.floats, header.shape));
+    }
+    if header.origins.as_ref().is_some_and(|o| o.len() != header.agents.len()) {
+        fail("one origin per scene is needed");
+    }
+    Arc::new(ObsBatch::shaped(header.shape, header.agents, decode_f32(obs), header.origins))
 }
 
 fn limits_of(job: &NodeJob) -> Limits {

@@ -4,6 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 use trajevo_python::{ObsBatch, RunOutcome};
+use trajevo_types::Shape;
 
 /// The job a node runs, as `__ray-task` reads it (its first line).
 #[derive(Debug, Serialize, Deserialize)]
@@ -25,6 +26,8 @@ pub(crate) struct NodeJob {
 /// A batch as the object store holds it: this header line, then the observations as float32 LE.
 #[derive(Debug, Serialize, Deserialize)]
 pub(crate) struct NodeBatch {
+    /// Observed and predicted frames per scene (a custom dataset's, or the benchmark's 8 and 12).
+    pub shape: Shape,
     pub agents: Vec<u32>,
     pub origins: Option<Vec<(u32, u32)>>,
     pub floats: usize,
@@ -38,7 +41,12 @@ pub(crate) struct NodeResult {
 }
 
 pub(crate) fn encode_batch(batch: &ObsBatch) -> Vec<u8> {
-    let header = NodeBatch { agents: batch.agents.clone(), origins: batch.origins.clone(), floats: batch.obs.len() };
+    let header = NodeBatch {
+        shape: batch.shape,
+        agents: batch.agents.clone(),
+        origins: batch.origins.clone(),
+        floats: batch.obs.len(),
+    };
     let mut bytes = serde_json::to_vec(&header).expect("batch header serialises");
     bytes.push(b'\n');
     bytes.extend_from_slice(f32_bytes(&batch.obs));
@@ -82,11 +90,25 @@ mod tests {
         let bytes = encode_batch(&batch);
         let newline = bytes.iter().position(|&b| b == b'\n').unwrap();
         let header: NodeBatch = serde_json::from_slice(&bytes[..newline]).unwrap();
+        assert_eq!(header.shape, Shape::ETH_UCY);
         assert_eq!((header.agents, header.origins, header.floats), (agents, Some(vec![(0, 0), (0, 10)]), 48));
         let back = decode_f32(&bytes[newline + 1..]);
         assert_eq!(
             back.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
             obs.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
         );
+    }
+
+    /// A custom dataset's lengths reach the node with the batch: its predictions are sized by them.
+    #[test]
+    fn a_custom_shape_travels_with_its_batch() {
+        let shape = Shape::new(5, 7);
+        let batch = ObsBatch::shaped(shape, vec![2], vec![0.5; 2 * 5 * 2], None);
+        let bytes = encode_batch(&batch);
+        let newline = bytes.iter().position(|&b| b == b'\n').unwrap();
+        let header: NodeBatch = serde_json::from_slice(&bytes[..newline]).unwrap();
+        let back = crate::node::batch_of(header, &bytes[newline + 1..]);
+        assert_eq!((back.shape, back.prediction_len()), (shape, batch.prediction_len()));
+        assert_ne!(back.prediction_len(), ObsBatch::new(vec![2], vec![0.5; 2 * 8 * 2]).prediction_len());
     }
 }
