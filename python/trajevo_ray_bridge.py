@@ -18,6 +18,7 @@ import signal
 import sys
 import tempfile
 import threading
+import time
 
 # The protocol owns stdout: anything else that prints (Ray, a library) goes to stderr.
 _PROTOCOL = os.fdopen(os.dup(1), "wb", buffering=0)
@@ -29,6 +30,8 @@ _write_lock = threading.Lock()
 # A head's port must accept within this; ray.init must finish within that.
 CONNECT_TIMEOUT_S = 5
 INIT_TIMEOUT_S = 120
+# Sessions a ray:// address gets to start (its server may fail to start one under load).
+CLIENT_SESSION_TRIES = 3
 # Closing the Ray session at the end must finish within this.
 CLOSE_TIMEOUT_S = 10
 
@@ -594,16 +597,29 @@ def main():
     outcome = {}
 
     def init():
-        try:
-            ray.init(address=address, logging_level="ERROR", log_to_driver=False, configure_logging=False)
-            outcome["ok"] = True
-        except BaseException as e:
-            outcome["error"] = e
+        # A Ray Client server starts a server process per session, and that start can fail under
+        # load ("Starting Ray client server failed"): a new session is tried, twice at most.
+        for attempt in range(CLIENT_SESSION_TRIES):
+            try:
+                ray.init(address=address, logging_level="ERROR", log_to_driver=False, configure_logging=False)
+                outcome["ok"] = True
+                return
+            except BaseException as e:
+                outcome["error"] = e
+                transient = address.startswith("ray://") and "Starting Ray client server failed" in str(e)
+                if not transient or attempt + 1 == CLIENT_SESSION_TRIES:
+                    return
+                print(f"bridge: the Ray Client session did not start ({e}); trying again", file=sys.stderr, flush=True)
+                try:
+                    ray.shutdown()
+                except BaseException:
+                    pass
+                time.sleep(2)
 
     connecting = threading.Thread(target=init, daemon=True)
     connecting.start()
     connecting.join(INIT_TIMEOUT_S)
-    if "error" in outcome:
+    if "ok" not in outcome and "error" in outcome:
         e = outcome["error"]
         fatal(
             "address",

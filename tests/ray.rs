@@ -149,6 +149,22 @@ impl RayHead {
         self.processes().into_iter().filter(|p| p.2.starts_with(&task) || p.2.starts_with(&serve)).collect()
     }
 
+    /// What the head's Ray Client server logged (for a failed `ray://` run).
+    fn client_logs(&self) -> String {
+        let logs = self.dir.path().join("ray/session_latest/logs");
+        let mut text = String::new();
+        for entry in std::fs::read_dir(&logs).into_iter().flatten().flatten() {
+            let name = entry.file_name().to_string_lossy().to_string();
+            if name.starts_with("ray_client_server") && name.ends_with(".err") {
+                let body = std::fs::read_to_string(entry.path()).unwrap_or_default();
+                let cut =
+                    (body.len().saturating_sub(3000)..body.len()).find(|&i| body.is_char_boundary(i)).unwrap_or(0);
+                text.push_str(&format!("--- {name}\n{}\n", &body[cut..]));
+            }
+        }
+        text
+    }
+
     /// Warm workers in the middle of a job (they name themselves so: /proc/PID/comm).
     fn busy_warm_workers(&self) -> Vec<(u32, u32, String)> {
         let serve = format!("{} __ray-serve", common::worker_program().display());
@@ -253,15 +269,29 @@ fn ray_backend_matches_local_survives_a_killed_worker_and_leaves_nothing_running
     assert_nothing_repeated(&journal(&on_ray));
     assert!(head.tasks().is_empty(), "evaluations left after the run: {:?}", head.tasks());
 
-    // A task per evaluation (warm_workers = false), and a Ray Client address (ray://): the same.
+    // A task per evaluation (warm_workers = false), a Ray Client address (ray://), and more warm
+    // workers asked for than fit (an actor that fits nowhere would never start, and its jobs would
+    // wait forever): the same, the last with the 2 that fit.
     let cold = format!("{ray}\nwarm_workers = false");
     let cfg_cold = config(&tmp.path().join("cold"), "ray", &cold);
     let client = format!("address = \"ray://127.0.0.1:{}\"", head.client_port);
-    for (what, cfg) in [("cold", cfg_cold.clone()), ("client", config(&tmp.path().join("client"), "ray", &client))] {
+    let too_many = format!("{ray}\nmax_in_flight = 5");
+    for (what, cfg) in [
+        ("cold", cfg_cold.clone()),
+        ("client", config(&tmp.path().join("client"), "ray", &client)),
+        ("too-many", config(&tmp.path().join("too-many"), "ray", &too_many)),
+    ] {
         let out = tmp.path().join(what);
         let o = run(&cfg, &out);
-        assert_eq!(o.status.code(), Some(0), "{what}: {}", common::stderr(&o));
-        assert!(common::stderr(&o).contains("1 node(s), 2 CPUs"), "{what}: {}", common::stderr(&o));
+        assert_eq!(
+            o.status.code(),
+            Some(0),
+            "{what}: {}\nthe head's client server logs:\n{}",
+            common::stderr(&o),
+            head.client_logs()
+        );
+        let line = "1 node(s), 2 CPUs; 2 evaluation(s) in flight";
+        assert!(common::stderr(&o).contains(line), "{what}: {}", common::stderr(&o));
         let done = run_folder(&out).unwrap();
         assert_eq!(decisions(&done), local, "{what}");
         assert_nothing_repeated(&journal(&done));
