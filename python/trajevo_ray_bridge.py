@@ -553,13 +553,22 @@ def main():
     stdin = sys.stdin.buffer
     hello = json.loads(stdin.readline())
     address = hello["address"]
+    # How the messages name the address: the config's key, or where "auto" found it.
+    source = f"evaluator.ray.address = {address!r}"
+    start = (
+        "start one (on this machine: `RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 .venv/bin/ray start --head "
+        "--node-ip-address=127.0.0.1`)"
+    )
     if address == "auto":
         # Ray's own "auto" falls back to probing any Ray processes it sees, which can hang for minutes:
         # only what `ray start` recorded (or $RAY_ADDRESS) counts here.
         recorded = os.environ.get("RAY_ADDRESS", "").strip()
+        source = f'$RAY_ADDRESS = {recorded!r} (evaluator.ray.address = "auto")'
         if not recorded:
+            recorded_file = os.path.join(tempfile.gettempdir(), "ray", "ray_current_cluster")
+            source = f'{recorded_file} (evaluator.ray.address = "auto")'
             try:
-                with open(os.path.join(tempfile.gettempdir(), "ray", "ray_current_cluster")) as f:
+                with open(recorded_file) as f:
                     recorded = f.read().strip()
             except OSError:
                 pass
@@ -567,10 +576,12 @@ def main():
             fatal(
                 "address",
                 'evaluator.ray.address = "auto" found no Ray cluster on this machine (no $RAY_ADDRESS, no '
-                "ray_current_cluster file of `ray start`): start one with `ray start --head`, or give the head's "
-                "host:port",
+                f"ray_current_cluster file of `ray start`): {start}, or give the head's host:port",
             )
         address = recorded
+        host_port = address.removeprefix("ray://").rsplit(":", 1)
+        if len(host_port) != 2 or not host_port[0] or not host_port[1].isdigit():
+            fatal("address", f"{source} is not a head's host:port or a ray://host:port client address")
     host = address.removeprefix("ray://").rsplit(":", 1)[0]
     if host in ("127.0.0.1", "localhost", "::1", "[::1]"):
         # A head on loopback is a one-machine cluster: keep this driver on loopback too (Ray would
@@ -578,13 +589,26 @@ def main():
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     try:
         import ray
+
+        if getattr(ray, "__file__", None) is None:
+            # A folder named ray on the path (Ray's own /tmp/ray is one) is not the package.
+            raise ImportError(f"no ray package, only a folder named ray: {list(ray.__path__)}")
     except ImportError as e:
         fatal(
             "ray_missing",
             f"ray is not installed in {sys.executable} ({e}): run `TRAJEVO_EXTRAS=ray scripts/bootstrap`, "
             "or use [evaluator] backend = \"local\"",
         )
-    hint = " (start one with `ray start --head`, or give the head's host:port)"
+    if address.startswith("ray://"):
+        hint = (
+            " (a ray:// address names the head's Ray Client server, `ray start --ray-client-server-port`, "
+            "10001 by default; a head's own GCS port, 6379 by default, goes without ray://)"
+        )
+    else:
+        hint = (
+            f" ({start}, or give the head's GCS address as host:port, `ray start --port`, 6379 by default; "
+            "its Ray Client server, 10001 by default, goes as ray://host:port)"
+        )
     if address != "auto":
         # Ray retries a dead address for minutes: a port nobody listens on is said at once.
         import socket
@@ -593,7 +617,7 @@ def main():
         try:
             socket.create_connection((host.strip("[]"), port), timeout=CONNECT_TIMEOUT_S).close()
         except OSError as e:
-            fatal("address", f"no Ray head answers at evaluator.ray.address = {address!r}: {e}{hint}")
+            fatal("address", f"no Ray head answers at {source}: {e}{hint}")
     outcome = {}
 
     def init():
@@ -623,10 +647,11 @@ def main():
         e = outcome["error"]
         fatal(
             "address",
-            f"cannot connect to the Ray cluster at evaluator.ray.address = {address!r}: {type(e).__name__}: {e}{hint}",
+            f"cannot connect to the Ray cluster at {source}: {type(e).__name__}: {e}; something answers on that "
+            f"port, but not as expected{hint}",
         )
     if "ok" not in outcome:
-        fatal("address", f"the Ray cluster at evaluator.ray.address = {address!r} did not answer within {INIT_TIMEOUT_S} s")
+        fatal("address", f"the Ray cluster at {source} did not answer within {INIT_TIMEOUT_S} s{hint}")
     bridge = Bridge(ray, hello)
     nodes = bridge.nodes()
     missing = [n for n in nodes if n.get("missing")]

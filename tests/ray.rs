@@ -629,6 +629,27 @@ fn a_bad_address_or_a_python_without_ray_is_one_clear_error_and_exit_2() {
     assert_eq!(o.status.code(), Some(2), "{}", common::stderr(&o));
     assert!(common::stderr(&o).contains("found no Ray cluster on this machine"), "{}", common::stderr(&o));
 
+    // "auto" with a $RAY_ADDRESS that is not host:port: said as such, naming where it came from.
+    let o = common::command(&["run", cfg_auto.to_str().unwrap(), "--output-dir", out.to_str().unwrap()])
+        .env("RAY_ADDRESS", "notahost")
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", common::stderr(&o));
+    let err = common::stderr(&o);
+    assert!(err.contains("$RAY_ADDRESS = 'notahost'") && err.contains("is not a head's host:port"), "{err}");
+    assert!(!err.contains("Traceback"), "{err}");
+    assert!(run_folder(&out).is_none());
+
+    // A sweep on Ray that cannot reach its cluster: one error, exit 2, and no sweep folder.
+    let folder = tmp.path().join("sweep-unreachable");
+    let o = common::command(&["sweep", cfg.to_str().unwrap(), "--splits", "zara1", "--seeds", "0"])
+        .args(["--backend", "ray", "--output-dir", folder.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", common::stderr(&o));
+    assert!(common::stderr(&o).contains("no Ray head answers"), "{}", common::stderr(&o));
+    assert!(!folder.exists(), "a sweep that could not start made {}", folder.display());
+
     // The annotated example resolves, on the Ray backend (a dry run connects to nothing).
     let o = common::trajevo(&["run", "configs/ray.toml", "--dry-run"]);
     assert_eq!(o.status.code(), Some(0), "{}", common::stderr(&o));

@@ -147,7 +147,10 @@ impl RayExecutor {
             .map_err(|e| RayError::Bridge(format!("cannot write {}: {e}", script.display())))?;
         let removed = RemoveOnDrop(script.clone());
         let mut cmd = tokio::process::Command::new(&options.python);
-        cmd.arg(&script)
+        // -I: not the script's folder (the temp dir, where Ray keeps /tmp/ray) on the path, nor the
+        // user's Python settings; the venv's own packages only.
+        cmd.arg("-I")
+            .arg(&script)
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())

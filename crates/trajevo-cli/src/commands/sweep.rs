@@ -39,9 +39,6 @@ pub(crate) async fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
     }
     let folder =
         args.output_dir.clone().unwrap_or_else(|| base.run.output_dir.join(format!("sweep-{}", base.run.name)));
-    std::fs::create_dir_all(&folder).with_context(|| format!("cannot create {}", folder.display()))?;
-    // One sweep per folder at a time (each run also locks its own folder).
-    let _lock = trajevo_evolve::FolderLock::acquire(&folder, "sweep")?;
     let points: Vec<(Split, u64)> =
         args.splits.iter().flat_map(|&s| args.seeds.iter().map(move |&seed| (s, seed))).collect();
     let per_run_llm = (base.llm.max_concurrency / args.parallel).max(1);
@@ -63,11 +60,15 @@ pub(crate) async fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
     } else {
         None
     };
+    // Made (and locked) once the cluster answered: a sweep that cannot start leaves no folder.
+    std::fs::create_dir_all(&folder).with_context(|| format!("cannot create {}", folder.display()))?;
+    // One sweep per folder at a time (each run also locks its own folder).
+    let _lock = trajevo_evolve::FolderLock::acquire(&folder, "sweep")?;
     eprintln!(
-        "sweep of {} runs in {} ({} at once); rerun the same command to resume",
+        "sweep of {} run(s) in {} (at most {} at once); rerun the same command to resume",
         points.len(),
         folder.display(),
-        args.parallel
+        args.parallel.min(points.len())
     );
 
     let jobs = points.iter().map(|&(split, seed)| {
