@@ -1,6 +1,7 @@
 //! [`RayExecutor`]: evaluations and sweep points as Ray tasks, through the Python bridge.
 
 use std::collections::{HashMap, HashSet};
+use std::os::fd::{AsRawFd, FromRawFd};
 use std::path::PathBuf;
 use std::process::Stdio;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -136,21 +137,16 @@ impl RayExecutor {
     /// Starts the bridge, connects to the cluster and checks that every node can run candidates
     /// (the binary there starts a sandboxed worker).
     pub async fn connect(options: &RayOptions) -> Result<RayExecutor, RayError> {
-        // From a file of its own (a `ps` shows what it is); Python has read it once it answers.
-        static NEXT: AtomicU64 = AtomicU64::new(0);
-        let script = std::env::temp_dir().join(format!(
-            "trajevo_ray_bridge-{}-{}.py",
-            std::process::id(),
-            NEXT.fetch_add(1, Ordering::Relaxed)
-        ));
-        std::fs::write(&script, BRIDGE_SOURCE)
-            .map_err(|e| RayError::Bridge(format!("cannot write {}: {e}", script.display())))?;
-        let removed = RemoveOnDrop(script.clone());
+        // The source in a memfd the bridge inherits and opens as /proc/self/fd/N: no file that a
+        // process killed mid-connect would leave behind. Its name stays on the command line for `ps`.
+        let source = bridge_source().map_err(|e| RayError::Bridge(format!("cannot hold the bridge's source: {e}")))?;
+        let script = format!("/proc/self/fd/{}", source.as_raw_fd());
         let mut cmd = tokio::process::Command::new(&options.python);
-        // -I: not the script's folder (the temp dir, where Ray keeps /tmp/ray) on the path, nor the
-        // user's Python settings; the venv's own packages only.
+        // -I: not the script's folder (/proc/self/fd; earlier a temp dir, where Ray keeps /tmp/ray) on
+        // the path, nor the user's Python settings; the venv's own packages only.
         cmd.arg("-I")
             .arg(&script)
+            .arg("trajevo_ray_bridge")
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -167,6 +163,8 @@ impl RayExecutor {
             });
         }
         let mut child = cmd.spawn().map_err(|source| RayError::Spawn { python: options.python.clone(), source })?;
+        // The bridge holds its own copy (it reads the source before it answers).
+        drop(source);
         let mut stdin = child.stdin.take().expect("piped");
         let mut stdout = BufReader::new(child.stdout.take().expect("piped"));
         let stderr_tail = Arc::new(Mutex::new(String::new()));
@@ -219,7 +217,6 @@ impl RayExecutor {
                 _ => RayError::Bridge(message),
             });
         }
-        drop(removed);
         let cluster: ClusterInfo =
             serde_json::from_value(first).map_err(|e| RayError::Bridge(format!("bad ready message {line:?}: {e}")))?;
         let in_flight = cluster.slots.max(1);
@@ -316,12 +313,18 @@ impl Drop for RayExecutor {
     }
 }
 
-struct RemoveOnDrop(PathBuf);
-
-impl Drop for RemoveOnDrop {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.0);
+/// A memfd holding the bridge's source, without close-on-exec: the bridge inherits it.
+fn bridge_source() -> std::io::Result<std::fs::File> {
+    use std::io::Write;
+    // SAFETY: a NUL-terminated name; flags 0 (no MFD_CLOEXEC, on purpose).
+    let fd = unsafe { libc::memfd_create(c"trajevo_ray_bridge.py".as_ptr(), 0) };
+    if fd < 0 {
+        return Err(std::io::Error::last_os_error());
     }
+    // SAFETY: a fresh descriptor that nothing else owns.
+    let mut file = unsafe { std::fs::File::from_raw_fd(fd) };
+    file.write_all(BRIDGE_SOURCE.as_bytes())?;
+    Ok(file)
 }
 
 /// A sweep point's run, as its Ray task answered: where it ran and how it exited.
