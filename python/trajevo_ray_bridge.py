@@ -50,6 +50,11 @@ def send(message, *payload):
                 view = view[_PROTOCOL.write(view) :]
 
 
+def job_line(job):
+    """A job as the node's trajevo-rs reads it: one JSON line."""
+    return json.dumps(job, separators=(",", ":")).encode() + b"\n"
+
+
 def fatal(kind, message):
     send({"op": "error", "kind": kind, "message": message})
     sys.exit(2)
@@ -62,16 +67,27 @@ def read_exact(stream, n):
     return data
 
 
+def binary_missing(binary):
+    """On a node: why `binary` cannot run there, or None. (Shipped by value with the functions that
+    call it, like them.)"""
+    import os
+    import socket
+
+    if os.path.isfile(binary) and os.access(binary, os.X_OK):
+        return None
+    return f"{binary} is not an executable file on node {socket.gethostname()}"
+
+
 # What a task runs on its node: defined here, shipped to the nodes by value (nothing of this file
 # needs to be installed there).
-def evaluate_on_node(binary, env, job_line, batch):
-    import os
+def evaluate_on_node(binary, env, line, batch):
     import socket
     import subprocess
 
-    if not (os.path.isfile(binary) and os.access(binary, os.X_OK)):
-        return ("binary_missing", f"{binary} is not an executable file on node {socket.gethostname()}")
-    proc = subprocess.run([binary, "__ray-task"], input=job_line + batch, capture_output=True, env=env)
+    missing = binary_missing(binary)
+    if missing:
+        return ("binary_missing", missing)
+    proc = subprocess.run([binary, "__ray-task"], input=line + batch, capture_output=True, env=env)
     if proc.returncode != 0:
         tail = proc.stderr.decode(errors="replace")[-2000:].strip()
         return ("task", f"{binary} __ray-task on {socket.gethostname()} exited with {proc.returncode}: {tail}")
@@ -102,14 +118,12 @@ class NodeWorker:
         self.one_job = threading.Lock()
 
     def _start(self):
-        import os
-        import socket
         import subprocess
         import tempfile
 
-        host = socket.gethostname()
-        if not (os.path.isfile(self.binary) and os.access(self.binary, os.X_OK)):
-            return ("binary_missing", f"{self.binary} is not an executable file on node {host}")
+        missing = binary_missing(self.binary)
+        if missing:
+            return ("binary_missing", missing)
         self.err = tempfile.TemporaryFile()
         proc = subprocess.Popen(
             [self.binary, "__ray-serve"],
@@ -216,8 +230,9 @@ def run_point_on_node(binary, env, argv, folder, token, packed=None):
     import ray
 
     host = socket.gethostname()
-    if not (os.path.isfile(binary) and os.access(binary, os.X_OK)):
-        return {"kind": "binary_missing", "message": f"{binary} is not an executable file on node {host}"}
+    missing = binary_missing(binary)
+    if missing:
+        return {"kind": "binary_missing", "message": missing}
     if packed is None:
         try:
             with open(os.path.join(folder, ".ray-token")) as f:
@@ -280,13 +295,13 @@ def run_point_on_node(binary, env, argv, folder, token, packed=None):
 
 
 def probe_node(binary, env):
-    import os
     import socket
     import subprocess
 
     host = socket.gethostname()
-    if not (os.path.isfile(binary) and os.access(binary, os.X_OK)):
-        return {"host": host, "error": f"{binary} is not an executable file on node {host}", "missing": True}
+    missing = binary_missing(binary)
+    if missing:
+        return {"host": host, "error": missing, "missing": True}
     try:
         proc = subprocess.run([binary, "__ray-probe"], capture_output=True, env=env, timeout=120)
     except subprocess.TimeoutExpired:
@@ -374,8 +389,7 @@ class Bridge:
                 self.queued.append((run_id, batch, job))
             self.pump()
             return
-        line = json.dumps(job, separators=(",", ":")).encode() + b"\n"
-        ref = self.evaluate.options(**self.options).remote(self.binary, self.env, line, self.batches[batch])
+        ref = self.evaluate.options(**self.options).remote(self.binary, self.env, job_line(job), self.batches[batch])
         with self.lock:
             self.pending[run_id] = ref
         # Answered the moment it finishes (no polling), in the order tasks finish.
@@ -422,8 +436,7 @@ class Bridge:
             if actor is None:
                 send({"op": "failed", "id": run_id, "kind": "cancelled", "message": "cancelled"})
                 continue
-            line = json.dumps(job, separators=(",", ":")).encode() + b"\n"
-            ref = actor.evaluate.remote(run_id, line, self.batches[batch])
+            ref = actor.evaluate.remote(run_id, job_line(job), self.batches[batch])
             with self.lock:
                 self.pending[run_id] = ref
             ref.future().add_done_callback(lambda done, a=actor, r=run_id: self.later(self.finished_on, a, r, done))
