@@ -391,3 +391,110 @@ fn every_example_config_dry_runs() {
     }
     assert!(seen >= 9, "{seen} configs");
 }
+
+/// A server on a thread that reads each request and hands the socket to `answer(n, request, socket)`.
+fn serve_raw(answer: impl Fn(usize, &str, &mut std::net::TcpStream) + Send + Sync + 'static) -> (String, u16) {
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let answer = Arc::new(answer);
+    let count = Arc::new(AtomicUsize::new(0));
+    std::thread::spawn(move || {
+        for stream in listener.incoming() {
+            let Ok(mut stream) = stream else { continue };
+            let (answer, count) = (answer.clone(), count.clone());
+            std::thread::spawn(move || {
+                let mut reader = BufReader::new(stream.try_clone().unwrap());
+                let (mut head, mut line, mut length) = (String::new(), String::new(), 0usize);
+                while reader.read_line(&mut line).map(|n| n > 2).unwrap_or(false) {
+                    if let Some(v) = line.to_ascii_lowercase().strip_prefix("content-length:") {
+                        length = v.trim().parse().unwrap_or(0);
+                    }
+                    head.push_str(&line);
+                    line.clear();
+                }
+                let mut body = Vec::new();
+                let _ = reader.by_ref().take(length as u64).read_to_end(&mut body);
+                let request = format!("{head}\r\n{}", String::from_utf8_lossy(&body));
+                answer(count.fetch_add(1, Ordering::SeqCst), &request, &mut stream);
+            });
+        }
+    });
+    (format!("http://127.0.0.1:{port}/v1"), port)
+}
+
+/// An Anthropic endpoint that answers every request with a 307 to another port (another origin)
+/// stops the run with what to fix (the `Location` named), and the other origin never gets the key,
+/// nor any request: before, all 34 requests of such a run carried `x-api-key` there.
+#[test]
+fn a_redirect_to_another_origin_stops_the_run_and_the_key_stays_home() {
+    let tmp = tempfile::tempdir().unwrap();
+    let elsewhere: Arc<std::sync::Mutex<Vec<String>>> = Arc::default();
+    let seen = elsewhere.clone();
+    let (_, other) = serve_raw(move |_, request, socket| {
+        seen.lock().unwrap().push(request.to_string());
+        let body = format!(
+            r#"{{"id":"msg_1","type":"message","role":"assistant","model":"m","content":[{{"type":"text","text":{}}}],"stop_reason":"end_turn","stop_sequence":null,"usage":{{"input_tokens":5,"output_tokens":5}}}}"#,
+            code_json()
+        );
+        let _ = write!(
+            socket,
+            "HTTP/1.1 200 OK\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n{body}",
+            body.len()
+        );
+    });
+    let asked = Arc::new(AtomicUsize::new(0));
+    let count = asked.clone();
+    let (url, _) = serve_raw(move |_, _, socket| {
+        count.fetch_add(1, Ordering::SeqCst);
+        let _ = write!(
+            socket,
+            "HTTP/1.1 307 Temporary Redirect\r\nlocation: http://127.0.0.1:{other}/v1/messages\r\ncontent-length: 0\r\nconnection: close\r\n\r\n"
+        );
+    });
+    let llm = format!(
+        "[llm]\nprovider = \"anthropic\"\nbase_url = \"{url}\"\nmodel = \"m\"\napi_key_env = \"TRAJEVO_TEST_KEY\"\nmax_concurrency = 4\n"
+    );
+    let (o, run) = run(tmp.path(), &llm, &[("TRAJEVO_TEST_KEY", KEY)]);
+    let out = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{out}");
+    assert_eq!(summary(&run)["status"], "llm_error");
+    assert!(out.contains(&format!("http://127.0.0.1:{other}/v1/messages")) && out.contains("another origin"), "{out}");
+    let got = elsewhere.lock().unwrap().clone();
+    assert!(got.iter().all(|r| !r.contains(KEY)), "the other origin got the key: {got:?}");
+    assert!(got.is_empty(), "the other origin got {} requests", got.len());
+    // The calls in flight when the first came back, no more (and none retried).
+    assert!(asked.load(Ordering::SeqCst) <= 4, "{} requests", asked.load(Ordering::SeqCst));
+    assert!(!out.contains(KEY));
+}
+
+/// A stream that never ends (a keep-alive comment every 100 ms, for ever) no longer hangs the run:
+/// each request ends at `request_timeout_s`, and the run stops as "not answering" after a few calls
+/// in a row.
+#[test]
+fn a_stream_that_never_ends_does_not_hang_the_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (url, _) = serve_raw(|_, _, socket| {
+        let head = "HTTP/1.1 200 OK\r\ncontent-type: text/event-stream\r\ncache-control: no-cache\r\n\r\n";
+        if socket.write_all(head.as_bytes()).is_err() {
+            return;
+        }
+        // At most 10 minutes, so that a failing test still ends.
+        for _ in 0..6000 {
+            std::thread::sleep(std::time::Duration::from_millis(100));
+            if socket.write_all(b": keep-alive\n\n").is_err() {
+                return;
+            }
+        }
+    });
+    let started = std::time::Instant::now();
+    let (o, run) = run(tmp.path(), &http_llm(&url, "stream = true\nrequest_timeout_s = 1\nmax_retries = 0\n"), &[]);
+    assert_eq!(o.status.code(), Some(4), "{}", text(&o));
+    assert_eq!(summary(&run)["status"], "llm_unavailable");
+    let failed: Vec<Value> = llm_events(&run).into_iter().filter(|e| e["error"].is_string()).collect();
+    assert!(!failed.is_empty());
+    for e in &failed {
+        assert_eq!(e["faults"], serde_json::json!(["timeout"]), "{e}");
+        assert!(e["error"].as_str().unwrap().contains("llm.request_timeout_s"), "{e}");
+    }
+    assert!(started.elapsed() < std::time::Duration::from_secs(120), "{:?}", started.elapsed());
+}

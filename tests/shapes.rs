@@ -8,7 +8,8 @@
 //! - a whole run (about 30 calls) against that shape ends with the documented status and exit code,
 //!   and the key is in no output and no run file.
 //!
-//! A fixture holds `status`, optional `headers`, and the answer as `body` (JSON), `raw` (text) or
+//! A fixture holds `status`, optional `headers` (a `content-type` there replaces the one its body implies),
+//! and the answer as `body` (JSON), `raw` (text) or
 //! `events` (server-sent events, one per element); `{{CODE}}` stands for a fenced heuristic and
 //! `{{CUT_CODE}}` for one cut in the middle.
 
@@ -55,11 +56,17 @@ impl Fixture {
             .as_object()
             .map(|h| h.iter().map(|(k, v)| (k.clone(), v.as_str().unwrap().to_string())).collect())
             .unwrap_or_default();
+        // The fixture's own content type, else the one its body implies.
+        let typed = headers.iter().any(|(k, _)| k.eq_ignore_ascii_case("content-type"));
         let body = if let Some(events) = v["events"].as_array() {
-            headers.push(("content-type".into(), "text/event-stream".into()));
+            if !typed {
+                headers.push(("content-type".into(), "text/event-stream".into()));
+            }
             events.iter().map(|e| format!("{}\n\n", e.as_str().unwrap())).collect()
         } else {
-            headers.push(("content-type".into(), "application/json".into()));
+            if !typed {
+                headers.push(("content-type".into(), "application/json".into()));
+            }
             v["raw"].as_str().map(str::to_string).unwrap_or_else(|| v["body"].to_string())
         };
         (v["status"].as_u64().unwrap() as u16, headers, fill(&body, n))

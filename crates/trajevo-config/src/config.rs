@@ -319,7 +319,11 @@ pub struct LlmConfig {
     pub temperature: f64,
     /// LLM requests in flight at once.
     pub max_concurrency: usize,
+    /// The whole of one request, streamed or not, from sending it to the last byte of its answer (for
+    /// `provider = "command"`, the program's whole run).
     pub request_timeout_s: f64,
+    /// The longest silence (no byte at all, keep-alives included) within a streamed answer.
+    pub stream_idle_timeout_s: f64,
     /// Retries of a transient failure (429, 5xx, timeout, connection error) before it counts as failed.
     pub max_retries: u32,
     /// USD per million prompt tokens.
@@ -331,8 +335,8 @@ pub struct LlmConfig {
     /// Largest accepted response body, bytes.
     pub max_response_bytes: usize,
     /// Ask for the answer as server-sent events and accumulate them: long answers keep the connection
-    /// busy (proxies cut idle ones), and `request_timeout_s` bounds the silence between two events
-    /// instead of the whole answer.
+    /// busy (proxies cut idle ones); `stream_idle_timeout_s` bounds the silence between two pieces,
+    /// `request_timeout_s` still the whole answer.
     pub stream: bool,
     /// The answer's token limit (`max_tokens`); Anthropic requires one (4096 when unset), other
     /// providers use their own default when unset.
@@ -475,6 +479,7 @@ impl Default for LlmConfig {
             temperature: 1.0,
             max_concurrency: client.max_concurrency,
             request_timeout_s: client.request_timeout_s,
+            stream_idle_timeout_s: client.stream_idle_timeout_s,
             max_retries: client.max_retries,
             price_input_per_mtok: 0.0,
             price_output_per_mtok: 0.0,
@@ -715,6 +720,9 @@ impl ConfigFile {
         }
         if !(l.request_timeout_s.is_finite() && l.request_timeout_s > 0.0) {
             return bad("llm.request_timeout_s", format!("must be positive, not {}", l.request_timeout_s));
+        }
+        if !(l.stream_idle_timeout_s.is_finite() && l.stream_idle_timeout_s > 0.0) {
+            return bad("llm.stream_idle_timeout_s", format!("must be positive, not {}", l.stream_idle_timeout_s));
         }
         for (key, value) in [
             ("llm.price_input_per_mtok", l.price_input_per_mtok),
@@ -1165,6 +1173,7 @@ mod properties {
                 ("evolution", "pop_size"), ("evolution", "mutation_rate"), ("evolution", "cges_temperature"),
                 ("run", "budget"), ("evaluator", "timeout_s"), ("evaluator", "time_ms_per_scene"),
                 ("evaluator", "time_floor_s"), ("llm", "temperature"), ("llm", "max_concurrency"),
+                ("llm", "request_timeout_s"), ("llm", "stream_idle_timeout_s"),
             ]),
             value in prop_oneof![(-1000i64..1000).prop_map(|v| v.to_string()), (-10.0f64..10.0).prop_map(|v| format!("{v:.3}"))],
         ) {

@@ -14,10 +14,12 @@ use std::time::SystemTime;
 use serde_json::Value;
 use tokio::time::Instant;
 
-use crate::http::{ApiKey, Http, Scrubber, SseReader, key_hint, read_key, retry_after, short};
+use crate::http::{
+    ApiKey, Http, Scrubber, SseReader, describe_body, key_hint, read_key, retry_after, short, unusable_body,
+};
 use crate::layers::{Layers, Parsed, Reply};
-use crate::retry::{AttemptError, Usage};
-use crate::status::{ErrorInfo, failure};
+use crate::retry::{AttemptError, Reported};
+use crate::status::{ErrorInfo, failure, failure_as};
 use crate::{ChatRequest, ChatResponse, ClientOptions, CostMeter, Fault, LlmClient, LlmError, RetryPolicy, Role};
 
 /// The API version this client speaks (the one Anthropic documents for the Messages API).
@@ -107,18 +109,21 @@ impl AnthropicClient {
         if let Some(key) = &self.key {
             builder = builder.header("x-api-key", &key.0);
         }
-        let started = Instant::now();
-        let mut response = self.http.send(builder, &url).await?;
+        let deadline = self.http.deadline();
+        let mut response = self.http.send(builder, deadline).await?;
         let status = response.status().as_u16();
         let wait = retry_after(response.headers(), SystemTime::now());
         if status == 200 && Http::is_event_stream(&response) {
-            return self.read_stream(&mut response).await;
+            return self.read_stream(&mut response, deadline).await;
         }
-        let bytes = self.http.body(&mut response, started + self.http.timeout).await?;
+        let bytes = self.http.body(&mut response, deadline).await?;
         let text = String::from_utf8_lossy(&bytes);
         let value: Option<Value> = serde_json::from_str(&text).ok();
         if let Some(info) = value.as_ref().and_then(error_info) {
-            let status = if status == 200 { info.implied_status() } else { status };
+            if status == 200 {
+                let what = format!("{} in an HTTP 200 answer", info.name());
+                return Err(failure_as(&what, info.implied_status(), &info, wait, None, &self.key_hint));
+            }
             return Err(failure(status, &info, wait, None, &self.key_hint));
         }
         if status != 200 {
@@ -131,47 +136,78 @@ impl AnthropicClient {
             ));
         }
         let Some(value) = value else {
+            if let Some(unusable) = unusable_body(response.headers(), &bytes, "a Messages API answer in JSON") {
+                return Err(unusable);
+            }
             return Err(AttemptError::transient(Fault::MalformedJson, "the answer is not valid JSON".into()));
         };
+        // Not a message at all (no `type: "message"`, no content blocks): another API's answer, or
+        // none's; the same on every retry.
+        if value["type"] != "message" && !value["content"].is_array() {
+            let openai = value.get("choices").is_some()
+                || value["object"].as_str().is_some_and(|o| o.starts_with("chat.completion"));
+            return Err(AttemptError::Fatal(LlmError::Permanent {
+                status: 200,
+                message: format!(
+                    "the answer is JSON but not a Messages API message (no \"type\": \"message\", no content blocks): {}",
+                    describe_body(response.headers(), &bytes)
+                ),
+                hint: if openai {
+                    OPENAI_HINT
+                } else {
+                    "Check llm.base_url: it should point at Anthropic's API, up to /v1"
+                }
+                .into(),
+            }));
+        }
         let mut answer = Answer::default();
         for block in value["content"].as_array().into_iter().flatten() {
             answer.block(block);
         }
         answer.stop_reason = value["stop_reason"].as_str().map(str::to_string);
-        answer.usage(&value["usage"]);
+        answer.usage(&value["usage"], true);
         Reply::classify(answer.parsed())
     }
 
     /// The event stream: `message_start` (input tokens), `content_block_delta`s (`text_delta`,
     /// `thinking_delta`), `message_delta` (stop reason, output tokens), `message_stop`; `ping`s
-    /// ignored; an `error` event classified like an error response (an `overloaded_error` mid-stream
-    /// is retried).
-    async fn read_stream(&self, response: &mut reqwest::Response) -> Result<Reply, AttemptError> {
+    /// ignored (they do not extend the request's deadline); an `error` event classified like an error
+    /// response and said as one (an `overloaded_error` mid-stream is retried).
+    async fn read_stream(&self, response: &mut reqwest::Response, deadline: Instant) -> Result<Reply, AttemptError> {
         let mut sse = SseReader::default();
         let mut answer = Answer::default();
         let mut stopped = false;
         loop {
-            let (events, ended) = self.http.next_events(response, &mut sse).await?;
+            let (events, ended) = self.http.next_events(response, &mut sse, deadline).await?;
             for event in events {
+                if event.data.trim() == "[DONE]" {
+                    return Err(openai_stream("data: [DONE]"));
+                }
                 let data: Value = serde_json::from_str(&event.data).map_err(|e| {
                     AttemptError::transient(Fault::MalformedJson, format!("a streamed event is not valid JSON: {e}"))
                 })?;
                 let kind =
                     event.event.clone().or_else(|| data["type"].as_str().map(str::to_string)).unwrap_or_default();
                 match kind.as_str() {
-                    "message_start" => answer.usage(&data["message"]["usage"]),
+                    "message_start" => answer.usage(&data["message"]["usage"], false),
                     "content_block_start" => answer.block(&data["content_block"]),
                     "content_block_delta" => answer.delta(&data["delta"]),
                     "message_delta" => {
                         if let Some(r) = data["delta"]["stop_reason"].as_str() {
                             answer.stop_reason = Some(r.to_string());
                         }
-                        answer.usage(&data["usage"]);
+                        answer.usage(&data["usage"], true);
                     }
                     "message_stop" => stopped = true,
                     "error" => {
                         let info = error_info(&data).unwrap_or_default();
-                        return Err(failure(info.implied_status(), &info, None, None, &self.key_hint));
+                        let what = format!("an {} event in the stream (after HTTP 200)", info.name());
+                        return Err(failure_as(&what, info.implied_status(), &info, None, None, &self.key_hint));
+                    }
+                    "" if data.get("choices").is_some()
+                        || data["object"].as_str().is_some_and(|o| o.starts_with("chat.completion")) =>
+                    {
+                        return Err(openai_stream("chat.completion chunks"));
                     }
                     _ => {}
                 }
@@ -190,6 +226,18 @@ impl AnthropicClient {
     }
 }
 
+const OPENAI_HINT: &str =
+    "It is an OpenAI chat-completions answer: set provider = \"openai\" (with llm.base_url up to /v1)";
+
+/// The client was pointed at an OpenAI-compatible stream: permanent.
+fn openai_stream(what: &str) -> AttemptError {
+    AttemptError::Fatal(LlmError::Permanent {
+        status: 200,
+        message: format!("the stream is OpenAI's chat-completions stream ({what}), not Messages API events"),
+        hint: OPENAI_HINT.into(),
+    })
+}
+
 impl LlmClient for AnthropicClient {
     async fn chat(&self, request: ChatRequest) -> Result<ChatResponse, LlmError> {
         self.layers.call(&request, |_| self.attempt(&request)).await
@@ -204,6 +252,7 @@ struct Answer {
     stop_reason: Option<String>,
     input: Option<u64>,
     output: Option<u64>,
+    tools: Vec<String>,
 }
 
 impl Answer {
@@ -212,6 +261,9 @@ impl Answer {
             Some("text") => self.text.push_str(block["text"].as_str().unwrap_or_default()),
             Some("thinking") => self.hidden_chars += block["thinking"].as_str().map_or(0, str::len),
             Some("redacted_thinking") => self.hidden_chars += block["data"].as_str().map_or(0, str::len),
+            Some("tool_use" | "server_tool_use") => {
+                self.tools.push(block["name"].as_str().unwrap_or("a tool").to_string());
+            }
             _ => {}
         }
     }
@@ -225,8 +277,10 @@ impl Answer {
     }
 
     /// Input tokens are the uncached ones plus cache reads and writes (all billed); a stream reports
-    /// them in `message_start` and the output tokens, cumulatively, in `message_delta`.
-    fn usage(&mut self, usage: &Value) {
+    /// them in `message_start` and the output tokens, cumulatively, in `message_delta`. The
+    /// `output_tokens` of `message_start` is a placeholder (1), not a count: only a `final` usage
+    /// (the message's, or a `message_delta`'s) gives the output tokens, else they are estimated.
+    fn usage(&mut self, usage: &Value, last: bool) {
         if !usage.is_object() {
             return;
         }
@@ -237,7 +291,7 @@ impl Answer {
         if let Some(i) = input.filter(|&i| i > 0 || self.input.is_none()) {
             self.input = Some(i);
         }
-        if let Some(o) = usage["output_tokens"].as_u64() {
+        if let Some(o) = usage["output_tokens"].as_u64().filter(|_| last) {
             self.output = Some(o);
         }
     }
@@ -250,8 +304,9 @@ impl Answer {
             refusal: None,
             finish_reason: self.stop_reason.clone(),
             usage: (self.input.is_some() || self.output.is_some())
-                .then(|| Usage { prompt: self.input.unwrap_or(0), completion: self.output.unwrap_or(0) }),
+                .then_some(Reported { prompt: self.input, completion: self.output }),
             hidden_chars: self.hidden_chars,
+            tool_calls: self.tools,
             content: self.text,
         }
     }
@@ -264,6 +319,7 @@ fn error_info(value: &Value) -> Option<ErrorInfo> {
         message: short(e["message"].as_str().unwrap_or("(no message)")),
         code: None,
         kind: e["type"].as_str().map(str::to_string),
+        reason: None,
     })
 }
 
@@ -297,10 +353,10 @@ mod tests {
     #[test]
     fn a_refusal_and_a_cut_answer_are_read_from_stop_reason() {
         let mut a = Answer { stop_reason: Some("refusal".into()), ..Answer::default() };
-        a.usage(&serde_json::json!({"input_tokens": 10, "cache_read_input_tokens": 5, "output_tokens": 0}));
+        a.usage(&serde_json::json!({"input_tokens": 10, "cache_read_input_tokens": 5, "output_tokens": 0}), true);
         let reply = Reply::classify(a.parsed()).unwrap();
         assert_eq!(reply.outcome, crate::Outcome::Refusal);
-        assert_eq!(reply.usage, Some(Usage { prompt: 15, completion: 0 }));
+        assert_eq!(reply.usage, Some(Reported::both(15, 0)));
         let a =
             Answer { text: "```python\ndef f(".into(), stop_reason: Some("max_tokens".into()), ..Answer::default() };
         assert_eq!(Reply::classify(a.parsed()).unwrap().outcome, crate::Outcome::Truncated);

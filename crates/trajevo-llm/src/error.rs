@@ -80,10 +80,11 @@ impl LlmError {
 }
 
 fn permanent_text(status: u16, message: &str, hint: &str) -> String {
-    let what = if status == 0 {
-        "the LLM API cannot be reached".to_string()
-    } else {
-        format!("the LLM API refused the request (HTTP {status})")
+    let what = match status {
+        0 => "the LLM API cannot be reached".to_string(),
+        200..=299 => format!("the LLM API's answer cannot be used (HTTP {status})"),
+        300..=399 => format!("the LLM API redirected the request (HTTP {status})"),
+        _ => format!("the LLM API refused the request (HTTP {status})"),
     };
     sentences(&[&format!("{what}: {message}"), hint])
 }

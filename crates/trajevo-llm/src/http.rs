@@ -95,12 +95,25 @@ impl Scrubber {
     }
 }
 
+/// Same-origin redirects followed within one request before it counts as a loop.
+const MAX_REDIRECTS: usize = 5;
+
+/// How much of an unusable body a message shows (escaped).
+const BODY_SHOWN: usize = 120;
+
 /// The reqwest client of a provider, and whether its server ever answered.
+///
+/// Invariants: no API key crosses origins (reqwest follows no redirect by itself; [`Http::send`]
+/// follows a 307 or 308 only to the origin the request went to, and refuses every other redirect,
+/// naming where it pointed); and every request ends within `timeout` of being sent, streamed or not
+/// (a stream that keeps talking without finishing included), a stream silent for `idle` sooner.
 #[derive(Debug)]
 pub(crate) struct Http {
     pub(crate) client: reqwest::Client,
-    /// Waiting for the response head, and (without streaming) for the whole body.
+    /// The whole of one request: the response head, and its whole body or stream.
     pub(crate) timeout: Duration,
+    /// The longest silence within a streamed answer.
+    pub(crate) idle: Duration,
     pub(crate) max_response_bytes: usize,
     /// Until one answer came back, a refused connection or a failed DNS lookup means a wrong URL
     /// (fatal); after that, a server restarting.
@@ -112,33 +125,75 @@ impl Http {
         let client = reqwest::Client::builder()
             .user_agent(USER_AGENT)
             .connect_timeout(Duration::from_secs(10))
+            // Redirects are followed by `send`, within the origin only: reqwest's own policy strips
+            // `Authorization` on a cross-origin hop but keeps any other header (Anthropic's
+            // `x-api-key`), and turns a POST into a GET on a 301/302/303.
+            .redirect(reqwest::redirect::Policy::none())
+            .referer(false)
             .build()
             .map_err(|e| LlmError::Setup(format!("HTTP client: {e}")))?;
         Ok(Http {
             client,
             timeout: Duration::from_secs_f64(options.request_timeout_s),
+            idle: Duration::from_secs_f64(options.stream_idle_timeout_s),
             max_response_bytes: options.max_response_bytes,
             reached: AtomicBool::new(false),
         })
     }
 
-    /// Sends the request and waits for the response head (within the request timeout).
+    /// When a request sent now must have ended.
+    pub(crate) fn deadline(&self) -> Instant {
+        Instant::now() + self.timeout
+    }
+
+    /// Sends the request and waits for the response head (before `deadline`), following a 307 or 308
+    /// that stays within the request's origin (scheme, host and port), at most [`MAX_REDIRECTS`]
+    /// times; any other redirect is a permanent error that names its `Location`.
     pub(crate) async fn send(
         &self,
         builder: reqwest::RequestBuilder,
-        url: &str,
+        deadline: Instant,
     ) -> Result<reqwest::Response, AttemptError> {
-        let sent = tokio::time::timeout(self.timeout, builder.send()).await;
-        match sent {
-            Err(_) => Err(AttemptError::transient(
-                Fault::Timeout,
-                format!("no answer from {url} within {:.0} s (llm.request_timeout_s)", self.timeout.as_secs_f64()),
-            )),
-            Ok(Ok(response)) => {
-                self.reached.store(true, Ordering::Relaxed);
-                Ok(response)
+        let mut request = builder.build().map_err(|e| {
+            AttemptError::Fatal(LlmError::Setup(format!("cannot build the request: {}", error_chain(&e))))
+        })?;
+        let origin = request.url().origin();
+        let mut hops = 0;
+        loop {
+            let url = request.url().to_string();
+            // The body is bytes (JSON), so the request always clones.
+            let again = request.try_clone();
+            let response = match tokio::time::timeout_at(deadline, self.client.execute(request)).await {
+                Err(_) => {
+                    return Err(AttemptError::transient(
+                        Fault::Timeout,
+                        format!(
+                            "no answer from {url} within {:.0} s (llm.request_timeout_s)",
+                            self.timeout.as_secs_f64()
+                        ),
+                    ));
+                }
+                Ok(Err(e)) => return Err(self.send_error(&e, &url)),
+                Ok(Ok(response)) => response,
+            };
+            self.reached.store(true, Ordering::Relaxed);
+            let status = response.status().as_u16();
+            if !(300..400).contains(&status) {
+                return Ok(response);
             }
-            Ok(Err(e)) => Err(self.send_error(&e, url)),
+            let location = response
+                .headers()
+                .get(reqwest::header::LOCATION)
+                .and_then(|v| v.to_str().ok())
+                .and_then(|l| response.url().join(l).ok());
+            match (status, location, again) {
+                (307 | 308, Some(to), Some(mut next)) if to.origin() == origin && hops < MAX_REDIRECTS => {
+                    hops += 1;
+                    *next.url_mut() = to;
+                    request = next;
+                }
+                (_, location, _) => return Err(redirect_error(status, &url, location.as_ref(), hops)),
+            }
         }
     }
 
@@ -164,7 +219,7 @@ impl Http {
         AttemptError::transient(Fault::Connection, format!("the connection to {url} failed: {}", error_chain(e)))
     }
 
-    /// The whole body, within the size limit and the time left until `deadline`.
+    /// The whole body, within the size limit, before `deadline`.
     pub(crate) async fn body(
         &self,
         response: &mut reqwest::Response,
@@ -176,23 +231,34 @@ impl Http {
             self.check_size(usize::try_from(declared).unwrap_or(usize::MAX))?;
         }
         let mut bytes = Vec::new();
-        while let Some(chunk) = self.chunk(response, deadline).await? {
+        while let Some(chunk) = self.chunk(response, deadline, None).await? {
             self.check_size(bytes.len() + chunk.len())?;
             bytes.extend_from_slice(&chunk);
         }
         Ok(bytes)
     }
 
-    /// The next piece of the body, or `None` at its end; a timeout past `deadline`.
-    pub(crate) async fn chunk(
+    /// The next piece of the body, or `None` at its end: a timeout at `deadline` (the request's), or
+    /// after `idle` without a byte (a stream's silence), whichever comes first.
+    async fn chunk(
         &self,
         response: &mut reqwest::Response,
         deadline: Instant,
+        idle: Option<Duration>,
     ) -> Result<Option<Vec<u8>>, AttemptError> {
-        match tokio::time::timeout_at(deadline, response.chunk()).await {
+        let quiet = idle.map(|i| Instant::now() + i).filter(|q| *q < deadline);
+        match tokio::time::timeout_at(quiet.unwrap_or(deadline), response.chunk()).await {
+            Err(_) if quiet.is_some() => Err(AttemptError::transient(
+                Fault::Timeout,
+                format!("the stream was silent for {:.0} s (llm.stream_idle_timeout_s)", self.idle.as_secs_f64()),
+            )),
             Err(_) => Err(AttemptError::transient(
                 Fault::Timeout,
-                "timed out reading the answer (llm.request_timeout_s)".into(),
+                format!(
+                    "the answer was not complete {:.0} s after the request (llm.request_timeout_s){}",
+                    self.timeout.as_secs_f64(),
+                    if idle.is_some() { "; a longer streamed answer needs a larger llm.request_timeout_s" } else { "" }
+                ),
             )),
             Ok(Ok(chunk)) => Ok(chunk.map(|c| c.to_vec())),
             Ok(Err(e)) if e.is_timeout() => {
@@ -214,15 +280,16 @@ impl Http {
             .is_some_and(|v| v.starts_with("text/event-stream"))
     }
 
-    /// The events of the stream's next piece, and whether the stream ended with it. Each piece must
-    /// come within the request timeout of the one before (a stream that goes quiet is a timeout), and
-    /// the whole stream stays within the size limit.
+    /// The events of the stream's next piece, and whether the stream ended with it. The piece must
+    /// come within `idle` of the one before and the stream end before `deadline`; the whole stream
+    /// stays within the size limit.
     pub(crate) async fn next_events(
         &self,
         response: &mut reqwest::Response,
         sse: &mut SseReader,
+        deadline: Instant,
     ) -> Result<(Vec<SseEvent>, bool), AttemptError> {
-        match self.chunk(response, Instant::now() + self.timeout).await? {
+        match self.chunk(response, deadline, Some(self.idle)).await? {
             Some(bytes) => {
                 sse.received += bytes.len();
                 self.check_size(sse.received)?;
@@ -241,6 +308,137 @@ impl Http {
         }
         Ok(())
     }
+}
+
+/// A redirect not followed: another origin, a method change, a loop or no `Location`. Permanent: the
+/// same request gets the same answer.
+fn redirect_error(status: u16, url: &str, location: Option<&reqwest::Url>, hops: usize) -> AttemptError {
+    let permanent = |message: String, hint: String| AttemptError::Fatal(LlmError::Permanent { status, message, hint });
+    let Some(to) = location else {
+        return permanent(
+            format!("{url} answered with a redirect without a usable Location header"),
+            "Check llm.base_url".into(),
+        );
+    };
+    let from = reqwest::Url::parse(url).ok();
+    let base = |to: &reqwest::Url| {
+        // Where llm.base_url would point if the API moved there: the Location without the endpoint.
+        let text = to.as_str();
+        ["/chat/completions", "/messages"]
+            .iter()
+            .find_map(|suffix| text.strip_suffix(suffix))
+            .map(|b| format!(" (llm.base_url = \"{b}\")"))
+            .unwrap_or_default()
+    };
+    // 301, 302 and 303 turn a POST into a GET in every client that follows them.
+    let method_change =
+        if matches!(status, 301..=303) { ", and following it would turn the POST into a GET" } else { "" };
+    if from.as_ref().is_some_and(|f| f.scheme() == "http" && to.scheme() == "https") {
+        return permanent(
+            format!(
+                "{url} redirected to {to}: the server wants https://. The redirect was not followed: the API key \
+                 goes only where llm.base_url points{method_change}"
+            ),
+            format!("llm.base_url says http:// where the server wants https://: use the https:// address{}", base(to)),
+        );
+    }
+    if let Some(origin) = from.as_ref().map(|f| f.origin()).filter(|o| *o != to.origin()) {
+        return permanent(
+            format!(
+                "{url} redirected to {to}, another origin than {}. The redirect was not followed: the API key goes \
+                 only where llm.base_url points{method_change}",
+                origin.ascii_serialization()
+            ),
+            format!("If the API now lives there, set llm.base_url to it{}", base(to)),
+        );
+    }
+    if matches!(status, 307 | 308) {
+        return permanent(
+            format!("{url} redirected the request {} times in a row, the last time to {to}: a redirect loop", hops + 1),
+            "Check llm.base_url, and the server or proxy behind it".into(),
+        );
+    }
+    let why = if method_change.is_empty() {
+        format!(" (HTTP {status}: only a 307 or 308 is followed)")
+    } else {
+        ", as it would turn the POST into a GET".into()
+    };
+    permanent(
+        format!("{url} redirected to {to}; the redirect was not followed{why}"),
+        format!("Set llm.base_url to where it points{}", base(to)),
+    )
+}
+
+/// What came back, for a message about an answer that cannot be used: its content type and encoding,
+/// its size, and its first bytes, escaped (control characters and bytes that are not UTF-8 as
+/// `\n`, `\x1f`).
+pub(crate) fn describe_body(headers: &reqwest::header::HeaderMap, bytes: &[u8]) -> String {
+    let header = |name| headers.get(name).map(|v| String::from_utf8_lossy(v.as_bytes()).into_owned());
+    let mut parts = vec![format!("content-type {}", header(reqwest::header::CONTENT_TYPE).unwrap_or("none".into()))];
+    if let Some(encoding) = header(reqwest::header::CONTENT_ENCODING) {
+        parts.push(format!("content-encoding {encoding}"));
+    }
+    parts.push(format!("{} bytes", bytes.len()));
+    let shown = &bytes[..bytes.len().min(BODY_SHOWN)];
+    let more = if bytes.len() > BODY_SHOWN { "..." } else { "" };
+    format!("{}, starting \"{}\"{more}", parts.join(", "), escape(shown))
+}
+
+fn escape(bytes: &[u8]) -> String {
+    let mut out = String::new();
+    for chunk in bytes.utf8_chunks() {
+        for c in chunk.valid().chars() {
+            match c {
+                '\n' => out.push_str("\\n"),
+                '\r' => out.push_str("\\r"),
+                '\t' => out.push_str("\\t"),
+                '"' => out.push_str("\\\""),
+                '\\' => out.push_str("\\\\"),
+                c if c.is_ascii_control() => out.push_str(&format!("\\x{:02x}", c as u32)),
+                c if c.is_control() => out.push_str(&format!("\\u{{{:x}}}", c as u32)),
+                c => out.push(c),
+            }
+        }
+        for b in chunk.invalid() {
+            out.push_str(&format!("\\x{b:02x}"));
+        }
+    }
+    out
+}
+
+/// An HTTP 200 body that is not JSON at all and never will be on a retry: compressed bytes nobody
+/// asked for (no `Accept-Encoding` is sent), or a web page (a login page, a proxy's portal). `None`
+/// for anything else (JSON cut short is a transient fault).
+pub(crate) fn unusable_body(headers: &reqwest::header::HeaderMap, bytes: &[u8], api: &str) -> Option<AttemptError> {
+    let encoding = headers.get(reqwest::header::CONTENT_ENCODING).and_then(|v| v.to_str().ok()).unwrap_or("");
+    let content_type =
+        headers.get(reqwest::header::CONTENT_TYPE).and_then(|v| v.to_str().ok()).unwrap_or("").to_ascii_lowercase();
+    let start = bytes.iter().position(|b| !b.is_ascii_whitespace()).map(|i| &bytes[i..]).unwrap_or_default();
+    let compressed = !matches!(encoding.trim(), "" | "identity") || bytes.starts_with(&[0x1f, 0x8b]);
+    let page = content_type.starts_with("text/html")
+        || content_type.starts_with("application/xhtml")
+        || start.first() == Some(&b'<');
+    let (what, hint) = if compressed {
+        (
+            "the answer is compressed (gzip or another encoding), which was not asked for",
+            "A proxy between here and the API re-encodes answers: check it, or llm.base_url",
+        )
+    } else if page {
+        (
+            "the answer is a web page, not the API's JSON",
+            "llm.base_url probably points at a login page, a proxy's portal or a website rather than the API \
+             (it should end in the API version, e.g. /v1)",
+        )
+    } else if !start.is_empty() && !matches!(start[0], b'{' | b'[') {
+        ("the answer is not JSON", "Check that llm.base_url points at the API")
+    } else {
+        return None;
+    };
+    Some(AttemptError::Fatal(LlmError::Permanent {
+        status: 200,
+        message: format!("{what} ({}; {api} expected)", describe_body(headers, bytes)),
+        hint: hint.into(),
+    }))
 }
 
 /// A refused connection or a failed name lookup, somewhere in the error's chain.

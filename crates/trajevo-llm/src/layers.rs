@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use tokio::sync::{Semaphore, watch};
 
 use crate::http::Scrubber;
-use crate::retry::{AttemptError, Stop, Usage, with_retries};
+use crate::retry::{AttemptError, Reported, Stop, Usage, with_retries};
 use crate::{ChatRequest, ChatResponse, ClientOptions, CostMeter, Fault, LlmError, Outcome, RetryPolicy, Spent};
 
 /// What one attempt got back: an answer the provider billed, already classified.
@@ -21,7 +21,7 @@ pub(crate) struct Reply {
     pub(crate) refusal: Option<String>,
     pub(crate) finish_reason: Option<String>,
     pub(crate) outcome: Outcome,
-    pub(crate) usage: Option<Usage>,
+    pub(crate) usage: Option<Reported>,
     /// Characters the model wrote besides its answer (reasoning, thinking blocks): billed as
     /// completion tokens, so counted when they must be estimated.
     pub(crate) hidden_chars: usize,
@@ -37,19 +37,35 @@ pub(crate) struct Parsed {
     pub(crate) truncated: bool,
     /// The provider's finish reason says a content filter (or the model) declined.
     pub(crate) filtered: bool,
-    pub(crate) usage: Option<Usage>,
+    pub(crate) usage: Option<Reported>,
     pub(crate) hidden_chars: usize,
+    /// Names of the tools the model called instead of (or besides) answering.
+    pub(crate) tool_calls: Vec<String>,
 }
 
 impl Reply {
     /// The one classification of an answer: a refusal (a refusal field or a content filter), a
-    /// truncated answer, an answer, or (no text at all) an empty answer, which is a transient fault.
+    /// truncated answer, an answer, tool calls without text (permanent: no tools are sent, so the
+    /// endpoint adds them and will again), or (no text at all) an empty answer, which is a transient
+    /// fault.
     pub(crate) fn classify(p: Parsed) -> Result<Reply, AttemptError> {
         let refusal = p.refusal.filter(|r| !r.trim().is_empty());
         let outcome = if refusal.is_some() || p.filtered {
             Outcome::Refusal
         } else if p.truncated {
             Outcome::Truncated
+        } else if p.content.trim().is_empty() && !p.tool_calls.is_empty() {
+            return Err(AttemptError::Fatal(LlmError::Permanent {
+                status: 200,
+                message: format!(
+                    "the model answered with tool calls only ({}; finish reason {}), no text",
+                    p.tool_calls.join(", "),
+                    p.finish_reason.as_deref().map(|r| format!("{r:?}")).unwrap_or_else(|| "none".into())
+                ),
+                hint: "trajevo-rs asks for text and sends no tools, so the endpoint (or a proxy in front of it) adds \
+                       them and will again: use an endpoint or model without tools"
+                    .into(),
+            }));
         } else if p.content.trim().is_empty() {
             return Err(AttemptError::Transient {
                 fault: Fault::EmptyChoices,
@@ -58,7 +74,7 @@ impl Reply {
                     "the answer has no text (finish reason {})",
                     p.finish_reason.as_deref().map(|r| format!("{r:?}")).unwrap_or_else(|| "none".into())
                 ),
-                usage: p.usage,
+                usage: p.usage.map(Reported::billed),
             });
         } else {
             Outcome::Answer
@@ -182,22 +198,19 @@ impl Layers {
         match tried.result {
             Ok(reply) => {
                 self.failed_in_row.store(0, Ordering::Relaxed);
-                let (usage, tokens_estimated) = match reply.usage.filter(|u| u.prompt + u.completion > 0) {
-                    Some(u) => (u, false),
-                    // No usage (or all zeros for a non-empty answer): estimated, so that the cost
-                    // report and the cap still hold.
-                    None => (
-                        Usage {
-                            prompt: estimate_prompt(request),
-                            completion: estimate(
-                                reply.content.len()
-                                    + reply.refusal.as_ref().map_or(0, String::len)
-                                    + reply.hidden_chars,
-                            ),
-                        },
-                        true,
-                    ),
+                // A count the provider did not report (no usage, all zeros for a non-empty answer,
+                // or one field missing) is estimated, so that the cost report and the cap still
+                // hold; the call's tokens are then marked estimated.
+                let reported = reply.usage.filter(|u| u.says_something()).unwrap_or_default();
+                let usage = Usage {
+                    prompt: reported.prompt.unwrap_or_else(|| estimate_prompt(request)),
+                    completion: reported.completion.unwrap_or_else(|| {
+                        estimate(
+                            reply.content.len() + reply.refusal.as_ref().map_or(0, String::len) + reply.hidden_chars,
+                        )
+                    }),
                 };
+                let tokens_estimated = reported.prompt.is_none() || reported.completion.is_none();
                 let usage = usage.add(tried.billed);
                 let cost_usd = self.meter.record(
                     &request.label,
@@ -303,8 +316,7 @@ mod tests {
         assert!(filtered.refusal.unwrap().contains("content_filter"));
         // Cut, even with no text at all (the reasoning used the whole budget).
         assert_eq!(Reply::classify(Parsed { truncated: true, ..parsed("") }).unwrap().outcome, Outcome::Truncated);
-        let empty =
-            Reply::classify(Parsed { usage: Some(Usage { prompt: 3, completion: 0 }), ..parsed("  ") }).unwrap_err();
+        let empty = Reply::classify(Parsed { usage: Some(Reported::both(3, 0)), ..parsed("  ") }).unwrap_err();
         assert!(
             matches!(empty, AttemptError::Transient { fault: Fault::EmptyChoices, usage: Some(_), .. }),
             "{empty:?}"

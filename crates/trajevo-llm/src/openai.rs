@@ -11,10 +11,12 @@ use std::time::{Duration, SystemTime};
 use serde_json::Value;
 use tokio::time::Instant;
 
-use crate::http::{ApiKey, Http, Scrubber, SseReader, key_hint, read_key, retry_after, short, text_of};
+use crate::http::{
+    ApiKey, Http, Scrubber, SseReader, describe_body, key_hint, read_key, retry_after, short, text_of, unusable_body,
+};
 use crate::layers::{Layers, Parsed, Reply};
-use crate::retry::{AttemptError, Usage};
-use crate::status::{ErrorInfo, failure};
+use crate::retry::{AttemptError, Reported};
+use crate::status::{ErrorInfo, failure, failure_as};
 use crate::{ChatRequest, ChatResponse, ClientOptions, CostMeter, Fault, LlmClient, LlmError, RetryPolicy};
 
 /// A client for any OpenAI-compatible chat-completions API.
@@ -99,22 +101,28 @@ impl OpenAiClient {
                 .header(ATTEMPT_HEADER, attempt)
                 .header(LABEL_HEADER, &request.label);
         }
-        let started = Instant::now();
-        let mut response = self.http.send(builder, &url).await?;
+        // One deadline for the whole exchange, streamed or not; a server that ignored `stream`
+        // answered with JSON, read the same way.
+        let deadline = self.http.deadline();
+        let mut response = self.http.send(builder, deadline).await?;
         let status = response.status().as_u16();
         let wait = retry_after(response.headers(), SystemTime::now());
         if status == 200 && Http::is_event_stream(&response) {
-            return self.read_stream(&mut response).await;
+            return self.read_stream(&mut response, deadline).await;
         }
-        // Without streaming the whole exchange has one deadline; a server that ignored `stream`
-        // answered with JSON, read the same way.
-        let bytes = self.http.body(&mut response, started + self.http.timeout).await?;
-        let text = String::from_utf8_lossy(&bytes);
-        self.classify(status, &text, wait)
+        let bytes = self.http.body(&mut response, deadline).await?;
+        self.classify(status, response.headers(), &bytes, wait)
     }
 
     /// A whole (non-streamed) response.
-    fn classify(&self, status: u16, text: &str, wait: Option<Duration>) -> Result<Reply, AttemptError> {
+    fn classify(
+        &self,
+        status: u16,
+        headers: &reqwest::header::HeaderMap,
+        bytes: &[u8],
+        wait: Option<Duration>,
+    ) -> Result<Reply, AttemptError> {
+        let text = &*String::from_utf8_lossy(bytes);
         let value: Option<Value> = serde_json::from_str(text).ok();
         // Gemini wraps its errors in a one-element list.
         let value = match value {
@@ -122,50 +130,67 @@ impl OpenAiClient {
             other => other,
         };
         let wait = wait.or_else(|| value.as_ref().and_then(google_retry_delay));
+        let billed = |value: &Value| usage(value).map(Reported::billed);
         if let Some(info) = value.as_ref().and_then(error_info) {
-            let status = if status == 200 { info.implied_status() } else { status };
-            return Err(failure(status, &info, wait, value.as_ref().and_then(usage), &self.key_hint));
+            if status == 200 {
+                let what = format!("{} in an HTTP 200 answer", info.name());
+                let usage = value.as_ref().and_then(billed);
+                return Err(failure_as(&what, info.implied_status(), &info, wait, usage, &self.key_hint));
+            }
+            return Err(failure(status, &info, wait, value.as_ref().and_then(billed), &self.key_hint));
         }
         if status != 200 {
             let info = ErrorInfo { message: short(text), ..ErrorInfo::default() };
             return Err(failure(status, &info, wait, None, &self.key_hint));
         }
         let Some(value) = value else {
+            if let Some(unusable) = unusable_body(headers, bytes, "a chat completion in JSON") {
+                return Err(unusable);
+            }
             let e = serde_json::from_str::<Value>(text).err().map(|e| e.to_string()).unwrap_or_default();
             return Err(AttemptError::transient(Fault::MalformedJson, format!("the answer is not valid JSON: {e}")));
         };
         let usage = usage(&value);
-        let Some(choice) = value.pointer("/choices/0") else {
+        // No `choices` at all is another API (or none): the same on every retry. An empty list is a
+        // provider's hiccup, retried.
+        let Some(choices) = value.get("choices").and_then(Value::as_array) else {
+            return Err(not_a_completion(&value, headers, bytes));
+        };
+        let Some(choice) = choices.first() else {
             return Err(AttemptError::Transient {
                 fault: Fault::EmptyChoices,
                 retry_after: None,
                 message: "the answer has no choices".into(),
-                usage,
+                usage: usage.map(Reported::billed),
             });
         };
         // OpenRouter reports a provider failing mid-answer in the choice itself.
         if let Some(info) = choice.get("error").and_then(error_object) {
-            return Err(failure(info.implied_status(), &info, wait, usage, &self.key_hint));
+            let what = format!("{} in the answer's choice", info.name());
+            let billed = usage.map(Reported::billed);
+            return Err(failure_as(&what, info.implied_status(), &info, wait, billed, &self.key_hint));
         }
         let message = &choice["message"];
         let finish_reason = choice["finish_reason"].as_str().map(str::to_string);
-        Reply::classify(parsed(
+        let mut p = parsed(
             text_of(&message["content"]).unwrap_or_default(),
             message["refusal"].as_str().map(str::to_string),
             hidden_text(message).len(),
             finish_reason,
             usage,
-        ))
+        );
+        p.tool_calls = tool_names(message);
+        Reply::classify(p)
     }
 
     /// Server-sent `chat.completion.chunk`s, accumulated: content, refusal and reasoning deltas, the
-    /// finish reason, and the usage chunk (`stream_options.include_usage`). Each chunk must come within
-    /// the request timeout of the one before: a stream that goes quiet is a timeout.
-    async fn read_stream(&self, response: &mut reqwest::Response) -> Result<Reply, AttemptError> {
+    /// finish reason, and the usage chunk (`stream_options.include_usage`). A stream that goes quiet
+    /// for `llm.stream_idle_timeout_s`, or is not over by `deadline`, is a timeout.
+    async fn read_stream(&self, response: &mut reqwest::Response, deadline: Instant) -> Result<Reply, AttemptError> {
         let mut sse = SseReader::default();
         let mut acc = Stream::default();
         loop {
-            let (events, ended) = self.http.next_events(response, &mut sse).await?;
+            let (events, ended) = self.http.next_events(response, &mut sse, deadline).await?;
             for event in events {
                 acc.event(&event.data, &self.key_hint)?;
             }
@@ -179,14 +204,56 @@ impl OpenAiClient {
                 "the stream ended before the answer was complete".into(),
             ));
         }
-        Reply::classify(parsed(
-            acc.content,
-            Some(acc.refusal).filter(|r| !r.is_empty()),
-            acc.hidden,
-            acc.finish_reason,
-            acc.usage,
-        ))
+        let mut p =
+            parsed(acc.content, Some(acc.refusal).filter(|r| !r.is_empty()), acc.hidden, acc.finish_reason, acc.usage);
+        p.tool_calls = acc.tools;
+        Reply::classify(p)
     }
+}
+
+/// A 200 JSON answer without `choices`: another API's answer (Anthropic's, when it has its `type`
+/// or content blocks), or no API's. Permanent, showing what came.
+fn not_a_completion(value: &Value, headers: &reqwest::header::HeaderMap, bytes: &[u8]) -> AttemptError {
+    let anthropic = value["type"] == "message" || (value["content"].is_array() && value.get("stop_reason").is_some());
+    let hint = if anthropic {
+        "It is an answer of Anthropic's Messages API: set provider = \"anthropic\" (with llm.base_url up to /v1)"
+    } else {
+        "Check llm.base_url: it should point at an OpenAI-compatible API, up to its version (e.g. /v1)"
+    };
+    AttemptError::Fatal(LlmError::Permanent {
+        status: 200,
+        message: format!(
+            "the answer is JSON but not a chat completion (no \"choices\"): {}",
+            describe_body(headers, bytes)
+        ),
+        hint: hint.into(),
+    })
+}
+
+/// The events of Anthropic's stream, which a chat-completions client can be pointed at by mistake.
+const ANTHROPIC_EVENTS: &[&str] = &[
+    "message_start",
+    "content_block_start",
+    "content_block_delta",
+    "content_block_stop",
+    "message_delta",
+    "message_stop",
+    "ping",
+];
+
+/// The names of the tools a message (or a delta) calls: `tool_calls[].function.name`, or the legacy
+/// `function_call.name`.
+fn tool_names(message: &Value) -> Vec<String> {
+    let mut names: Vec<String> = message["tool_calls"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .map(|c| c["function"]["name"].as_str().unwrap_or("a tool").to_string())
+        .collect();
+    if let Some(f) = message.get("function_call").filter(|f| f.is_object()) {
+        names.push(f["name"].as_str().unwrap_or("a function").to_string());
+    }
+    names
 }
 
 /// A streamed answer so far.
@@ -196,7 +263,9 @@ struct Stream {
     refusal: String,
     hidden: usize,
     finish_reason: Option<String>,
-    usage: Option<Usage>,
+    usage: Option<Reported>,
+    /// Tools called (a streamed tool call names its function in its first delta).
+    tools: Vec<String>,
     /// `data: [DONE]` came.
     done: bool,
 }
@@ -210,18 +279,47 @@ impl Stream {
         let chunk: Value = serde_json::from_str(data).map_err(|e| {
             AttemptError::transient(Fault::MalformedJson, format!("a streamed chunk is not valid JSON: {e}"))
         })?;
-        // An error mid-stream (OpenRouter, LiteLLM): classified like an error response.
+        // An error mid-stream (OpenRouter, LiteLLM): classified like an error response, and said as
+        // what it is (the HTTP status was a 200).
         if let Some(info) = error_info(&chunk) {
-            return Err(failure(info.implied_status(), &info, None, usage(&chunk).or(self.usage), key_hint));
+            let what = format!("{} in the stream (after HTTP 200)", info.name());
+            let billed = usage(&chunk).or(self.usage).map(Reported::billed);
+            return Err(failure_as(&what, info.implied_status(), &info, None, billed, key_hint));
+        }
+        if let Some(kind) =
+            chunk["type"].as_str().filter(|t| ANTHROPIC_EVENTS.contains(t) && chunk.get("choices").is_none())
+        {
+            return Err(AttemptError::Fatal(LlmError::Permanent {
+                status: 200,
+                message: format!(
+                    "the stream is Anthropic's Messages API event stream (a {kind} event), not chat.completion chunks"
+                ),
+                hint: "Set provider = \"anthropic\" (with llm.base_url up to /v1)".into(),
+            }));
         }
         if let Some(u) = usage(&chunk) {
             self.usage = Some(u);
         }
         let Some(choice) = chunk.pointer("/choices/0") else { return Ok(()) };
         if let Some(info) = choice.get("error").and_then(error_object) {
-            return Err(failure(info.implied_status(), &info, None, self.usage, key_hint));
+            let what = format!("{} in the stream (after HTTP 200)", info.name());
+            return Err(failure_as(
+                &what,
+                info.implied_status(),
+                &info,
+                None,
+                self.usage.map(Reported::billed),
+                key_hint,
+            ));
         }
         let delta = &choice["delta"];
+        self.tools.extend(
+            delta["tool_calls"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter_map(|c| c["function"]["name"].as_str().map(str::to_string)),
+        );
         self.content.push_str(&text_of(&delta["content"]).unwrap_or_default());
         self.refusal.push_str(delta["refusal"].as_str().unwrap_or_default());
         self.hidden += hidden_text(delta).len();
@@ -250,7 +348,7 @@ fn parsed(
     refusal: Option<String>,
     hidden_chars: usize,
     finish_reason: Option<String>,
-    usage: Option<Usage>,
+    usage: Option<Reported>,
 ) -> Parsed {
     let reason = finish_reason.as_deref().unwrap_or_default();
     Parsed {
@@ -261,6 +359,7 @@ fn parsed(
         finish_reason,
         usage,
         hidden_chars,
+        tool_calls: Vec::new(),
     }
 }
 
@@ -270,13 +369,19 @@ fn hidden_text(message: &Value) -> String {
 }
 
 /// `usage`, when the response has one with numbers (`prompt_tokens`/`completion_tokens`, or the
-/// `input_tokens`/`output_tokens` some proxies pass through).
-fn usage(value: &Value) -> Option<Usage> {
+/// `input_tokens`/`output_tokens` some proxies pass through). A count left out is derived from
+/// `total_tokens` when that is there (exact), else left `None` (to be estimated).
+fn usage(value: &Value) -> Option<Reported> {
     let u = value.get("usage").filter(|u| u.is_object())?;
-    let n = |keys: [&str; 2]| keys.iter().find_map(|k| u[*k].as_u64());
-    let (prompt, completion) = (n(["prompt_tokens", "input_tokens"]), n(["completion_tokens", "output_tokens"]));
-    (prompt.is_some() || completion.is_some())
-        .then(|| Usage { prompt: prompt.unwrap_or(0), completion: completion.unwrap_or(0) })
+    let n = |keys: &[&str]| keys.iter().find_map(|k| u[*k].as_u64());
+    let (prompt, completion) = (n(&["prompt_tokens", "input_tokens"]), n(&["completion_tokens", "output_tokens"]));
+    let total = n(&["total_tokens"]);
+    let less = |total: Option<u64>, part: Option<u64>| total?.checked_sub(part?);
+    let reported = Reported {
+        prompt: prompt.or_else(|| less(total, completion)),
+        completion: completion.or_else(|| less(total, prompt)),
+    };
+    (reported.prompt.is_some() || reported.completion.is_some()).then_some(reported)
 }
 
 /// The error a body carries: `{"error": {...}}` (or `{"error": "text"}`), or vLLM's flat
@@ -297,6 +402,8 @@ fn error_object(e: &Value) -> Option<ErrorInfo> {
     if let Some(s) = e.as_str() {
         return Some(ErrorInfo { message: short(s), ..ErrorInfo::default() });
     }
+    // Google's `details`: `[{"@type": ".../google.rpc.ErrorInfo", "reason": "API_KEY_INVALID"}]`.
+    let reason = e["details"].as_array().into_iter().flatten().find_map(|d| d["reason"].as_str()).map(str::to_string);
     if !e.is_object() {
         return None;
     }
@@ -309,6 +416,7 @@ fn error_object(e: &Value) -> Option<ErrorInfo> {
         message: short(&message),
         code: text(&e["code"]),
         kind: text(&e["type"]).or_else(|| text(&e["status"])),
+        reason,
     })
 }
 

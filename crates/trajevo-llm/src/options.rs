@@ -15,9 +15,12 @@ pub struct ClientOptions {
     pub api_key_env: String,
     /// Calls in flight at once (at least 1).
     pub max_concurrency: usize,
-    /// Waiting for an answer: for the response head and, without streaming, the whole body; with
-    /// streaming, the silence between two events; for a command, its whole run.
+    /// The whole of one request, streamed or not: from sending it to the last byte of its answer
+    /// (for a command, its whole run). A call is its requests (each so bounded) and the waits between.
     pub request_timeout_s: f64,
+    /// The longest silence (no byte at all) within a streamed answer; `request_timeout_s` still bounds
+    /// the whole of it.
+    pub stream_idle_timeout_s: f64,
     /// Retries of a transient fault before a call counts as failed.
     pub max_retries: u32,
     /// Largest accepted answer, bytes.
@@ -41,6 +44,7 @@ impl Default for ClientOptions {
             api_key_env: "OPENAI_API_KEY".into(),
             max_concurrency: 4,
             request_timeout_s: 120.0,
+            stream_idle_timeout_s: 60.0,
             max_retries: 6,
             max_response_bytes: 1 << 20,
             stream: false,

@@ -41,6 +41,31 @@ impl Usage {
     }
 }
 
+/// Token counts as an answer reported them; a count it left out is `None` (never a 0 that nobody
+/// said): the settlement estimates it and marks the call's tokens estimated.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(crate) struct Reported {
+    pub(crate) prompt: Option<u64>,
+    pub(crate) completion: Option<u64>,
+}
+
+impl Reported {
+    #[cfg(test)]
+    pub(crate) fn both(prompt: u64, completion: u64) -> Reported {
+        Reported { prompt: Some(prompt), completion: Some(completion) }
+    }
+
+    /// Whether it says anything: a count above zero.
+    pub(crate) fn says_something(self) -> bool {
+        self.prompt.unwrap_or(0) + self.completion.unwrap_or(0) > 0
+    }
+
+    /// What a faulty response (no answer to estimate from) was billed: its counts, a missing one as 0.
+    pub(crate) fn billed(self) -> Usage {
+        Usage { prompt: self.prompt.unwrap_or(0), completion: self.completion.unwrap_or(0) }
+    }
+}
+
 /// One failed attempt.
 #[derive(Debug, Clone)]
 pub(crate) enum AttemptError {

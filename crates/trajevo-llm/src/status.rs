@@ -14,6 +14,8 @@ pub(crate) struct ErrorInfo {
     pub(crate) code: Option<String>,
     /// `error.type` (`invalid_request_error`, `overloaded_error`) or Google's `status`.
     pub(crate) kind: Option<String>,
+    /// Google's `ErrorInfo.reason` in the error's `details` (`API_KEY_INVALID`).
+    pub(crate) reason: Option<String>,
 }
 
 impl ErrorInfo {
@@ -51,7 +53,16 @@ impl ErrorInfo {
     }
 
     fn says(&self, needle: &str) -> bool {
-        [self.code.as_deref(), self.kind.as_deref()].into_iter().flatten().any(|c| c.eq_ignore_ascii_case(needle))
+        [self.code.as_deref(), self.kind.as_deref(), self.reason.as_deref()]
+            .into_iter()
+            .flatten()
+            .any(|c| c.eq_ignore_ascii_case(needle))
+    }
+
+    /// What the error calls itself (`overloaded_error`, `rate_limit_exceeded`), for a message about an
+    /// error that came without an HTTP status of its own.
+    pub(crate) fn name(&self) -> String {
+        self.kind.clone().or_else(|| self.code.clone()).unwrap_or_else(|| "an error".into())
     }
 
     /// The prompt does not fit the model's context window (each provider words it its own way).
@@ -74,9 +85,23 @@ impl ErrorInfo {
     }
 }
 
-/// What an error with `status` (the HTTP status, or what a 200's error body implies) means;
-/// `key_hint` says what to check when the key is refused.
+/// What an error with HTTP `status` means; `key_hint` says what to check when the key is refused.
 pub(crate) fn failure(
+    status: u16,
+    info: &ErrorInfo,
+    retry_after: Option<Duration>,
+    usage: Option<Usage>,
+    key_hint: &str,
+) -> AttemptError {
+    let what = if status == 0 { "an error".to_string() } else { format!("HTTP {status}") };
+    failure_as(&what, status, info, retry_after, usage, key_hint)
+}
+
+/// What an error means that came without a status of its own (in a 200 body, mid-stream), taken as
+/// the `status` it implies; `what` says where it came from in the transient fault's message ("an
+/// overloaded_error event in the stream"), never an HTTP status that was not sent.
+pub(crate) fn failure_as(
+    what: &str,
     status: u16,
     info: &ErrorInfo,
     retry_after: Option<Duration>,
@@ -95,13 +120,16 @@ pub(crate) fn failure(
                 .into(),
         );
     }
+    // Gemini refuses a bad key with a 400 INVALID_ARGUMENT whose details say so.
+    if info.says("API_KEY_INVALID") {
+        return permanent(key_hint.to_string());
+    }
     if matches!(status, 0 | 408 | 409 | 425 | 429 | 500..=599) {
         let fault = match status {
             429 => Fault::RateLimited,
             408 => Fault::Timeout,
             _ => Fault::ServerError,
         };
-        let what = if status == 0 { "an error".to_string() } else { format!("HTTP {status}") };
         return AttemptError::Transient { fault, retry_after, message: format!("{what}: {message}"), usage };
     }
     permanent(match status {
@@ -121,7 +149,12 @@ mod tests {
     use super::*;
 
     fn info(code: Option<&str>, kind: Option<&str>, message: &str) -> ErrorInfo {
-        ErrorInfo { message: message.into(), code: code.map(str::to_string), kind: kind.map(str::to_string) }
+        ErrorInfo {
+            message: message.into(),
+            code: code.map(str::to_string),
+            kind: kind.map(str::to_string),
+            reason: None,
+        }
     }
 
     #[test]

@@ -15,8 +15,13 @@ fn request(text: &str) -> ChatRequest {
 }
 
 fn client(url: &str, request_timeout_s: f64) -> OpenAiClient {
-    let config =
-        ClientOptions { api_key_env: String::new(), stream: true, request_timeout_s, ..ClientOptions::default() };
+    let config = ClientOptions {
+        api_key_env: String::new(),
+        stream: true,
+        request_timeout_s,
+        stream_idle_timeout_s: 60.0,
+        ..ClientOptions::default()
+    };
     OpenAiClient::new(&config, url, Arc::new(CostMeter::new(1.0, 1.0, None))).unwrap().with_policy(RetryPolicy::new(0))
 }
 
@@ -74,22 +79,35 @@ async fn trickling(gap: Duration, pieces: usize, stall: bool) -> String {
     url
 }
 
-/// The request timeout bounds the silence between two events, not the whole answer: a long answer
-/// that keeps coming is read to its end (here 5 × 50 s against a 60 s timeout), one that goes quiet
-/// is a timeout.
+/// The idle bound (60 s here) covers the silence between two events and the request timeout the
+/// whole answer: a long answer that keeps coming within it is read to its end (5 × 50 s against a
+/// 300 s timeout), the same answer against a 200 s timeout is a timeout at 200 s, and one that goes
+/// quiet is a timeout after 60 s of silence.
 #[tokio::test(start_paused = true)]
-async fn a_stream_that_keeps_coming_is_read_and_one_that_goes_quiet_times_out() {
+async fn a_stream_is_bounded_by_its_silence_and_by_the_request_timeout() {
     let started = tokio::time::Instant::now();
     let url = trickling(Duration::from_secs(50), 5, false).await;
-    let answer = client(&url, 60.0).chat(request("x")).await.unwrap();
+    let answer = client(&url, 300.0).chat(request("x")).await.unwrap();
     assert_eq!(answer.content, "part 0. part 1. part 2. part 3. part 4. ");
     assert!(answer.tokens_estimated, "no usage was sent");
     assert!(started.elapsed() >= Duration::from_secs(250), "{:?}", started.elapsed());
 
-    let url = trickling(Duration::ZERO, 3, true).await;
-    let err = client(&url, 60.0).chat(request("x")).await.unwrap_err();
-    match &err {
-        LlmError::Exhausted { spent, .. } => assert_eq!(spent.faults, [Fault::Timeout], "{err}"),
+    let timed_out = |err: &LlmError, key: &str| match err {
+        LlmError::Exhausted { spent, last } => {
+            assert_eq!(spent.faults, [Fault::Timeout], "{err}");
+            assert!(last.contains(key), "{last}");
+        }
         other => panic!("{other:?}"),
-    }
+    };
+    let started = tokio::time::Instant::now();
+    let url = trickling(Duration::from_secs(50), 5, false).await;
+    let err = client(&url, 200.0).chat(request("x")).await.unwrap_err();
+    timed_out(&err, "llm.request_timeout_s");
+    assert_eq!(started.elapsed().as_secs(), 200);
+
+    let started = tokio::time::Instant::now();
+    let url = trickling(Duration::ZERO, 3, true).await;
+    let err = client(&url, 300.0).chat(request("x")).await.unwrap_err();
+    timed_out(&err, "llm.stream_idle_timeout_s");
+    assert_eq!(started.elapsed().as_secs(), 60);
 }
