@@ -1,6 +1,8 @@
-//! `provider = "command"`: any local program answers.
+//! `provider = "command"`: any local program answers. Nothing it starts outlives its call or the
+//! run (see `sys.rs` for how, and for what this machine may not allow).
 
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWriteExt};
@@ -8,7 +10,12 @@ use tokio::io::{AsyncRead, AsyncReadExt, AsyncWriteExt};
 use crate::http::Scrubber;
 use crate::layers::{Layers, Reply};
 use crate::retry::AttemptError;
+use crate::sys::{self, Containment};
 use crate::{ChatRequest, ChatResponse, ClientOptions, CostMeter, Fault, LlmClient, LlmError, Outcome, RetryPolicy};
+
+/// The environment variable that marks every process of one call (`<pid>-<n>`, unique on the host
+/// while this process lives): how the fallback finds what a call left behind.
+pub(crate) const MARKER_VAR: &str = "TRAJEVO_LLM_CALL";
 
 /// Runs the configured command once per call (retried like HTTP faults).
 #[derive(Debug, Clone)]
@@ -18,6 +25,8 @@ pub struct CommandClient {
     timeout: Duration,
     layers: Arc<Layers>,
     max_response_bytes: usize,
+    /// Try a PID namespace per call (off only to test the fallback).
+    namespace: bool,
 }
 
 impl CommandClient {
@@ -32,7 +41,27 @@ impl CommandClient {
             // A program has no key to leak; its output is its own.
             layers: Arc::new(Layers::new(options, meter, Scrubber::default())),
             max_response_bytes: options.max_response_bytes,
+            namespace: true,
         })
+    }
+
+    /// How this machine lets a command's processes be contained: runs `sh -c :` the way a call runs
+    /// its command, and tells what it got.
+    pub async fn containment() -> Containment {
+        let mut cmd = tokio::process::Command::new("sh");
+        cmd.args(["-c", ":"]).stdin(std::process::Stdio::null()).process_group(0).kill_on_drop(true);
+        let Ok(report) = sys::contain(&mut cmd, true) else { return Containment::ProcessGroup };
+        let Ok(mut child) = cmd.spawn() else { return Containment::ProcessGroup };
+        let got = sys::reported(&report).unwrap_or(Containment::ProcessGroup);
+        let _ = child.wait().await;
+        got
+    }
+
+    /// Runs calls without a namespace, as where none is allowed (to test the fallback).
+    #[cfg(test)]
+    fn without_namespace(mut self) -> CommandClient {
+        self.namespace = false;
+        self
     }
 
     /// Retries by `policy` instead of `max_retries`. Call it before cloning the client.
@@ -42,26 +71,33 @@ impl CommandClient {
     }
 
     async fn attempt(&self, request: &ChatRequest) -> Result<Reply, AttemptError> {
+        static CALLS: AtomicU64 = AtomicU64::new(0);
         let failed = |message: String| AttemptError::transient(Fault::CommandFailed, message);
-        let mut child = tokio::process::Command::new(&self.argv[0])
-            .args(&self.argv[1..])
+        let token = format!("{}-{}", std::process::id(), CALLS.fetch_add(1, Ordering::Relaxed));
+        let mut cmd = tokio::process::Command::new(&self.argv[0]);
+        cmd.args(&self.argv[1..])
             .envs(self.env.iter().cloned())
+            .env(MARKER_VAR, &token)
             .stdin(std::process::Stdio::piped())
             .stdout(std::process::Stdio::piped())
             .stderr(std::process::Stdio::piped())
-            // Its own process group, so that a pipeline or background job it starts can be killed with it.
+            // Its own process group (the relay's, which the command's namespace shares): a timeout
+            // kills it whole.
             .process_group(0)
-            .kill_on_drop(true)
-            .spawn()
-            .map_err(|e| {
-                AttemptError::Fatal(LlmError::Setup(format!(
-                    "cannot run {:?} (llm.command.argv): {e}; check the program name and PATH",
-                    self.argv[0]
-                )))
-            })?;
+            .kill_on_drop(true);
+        let setup = |e: std::io::Error| {
+            AttemptError::Fatal(LlmError::Setup(format!(
+                "cannot run {:?} (llm.command.argv): {e}; check the program name and PATH",
+                self.argv[0]
+            )))
+        };
+        let report = sys::contain(&mut cmd, self.namespace).map_err(setup)?;
+        let mut child = cmd.spawn().map_err(setup)?;
+        let contained = sys::reported(&report).unwrap_or(Containment::ProcessGroup);
         // Declared after `child`, so dropped before it: the group is killed while its leader is not
         // yet reaped (its id cannot have been reused).
-        let mut group = GroupKill(child.id());
+        let mut group =
+            Guard { pgid: child.id(), marker: (!contained.is_namespace()).then(|| format!("{MARKER_VAR}={token}")) };
         let body = serde_json::json!({
             "key": request.key,
             "messages": request.messages,
@@ -101,12 +137,13 @@ impl CommandClient {
         };
         let outcome = tokio::time::timeout(self.timeout, run).await;
         writer.abort();
+        if outcome.as_ref().is_ok_and(|o| o.is_ok()) {
+            // Reaped: its id may be reused from now on (and in a namespace, all it started is gone).
+            group.pgid = None;
+        }
+        group.end().await;
         let (stdout, stderr, status) = match outcome {
-            Ok(Ok(done)) => {
-                // Reaped: its id may be reused from now on.
-                group.0 = None;
-                done
-            }
+            Ok(Ok(done)) => done,
             Ok(Err(Stop::Read(e))) => return Err(failed(format!("reading the command's output: {e}"))),
             Ok(Err(Stop::TooLarge)) => {
                 return Err(AttemptError::transient(
@@ -173,22 +210,40 @@ async fn read_tail(mut reader: impl AsyncRead + Unpin, keep: usize) -> Vec<u8> {
     tail
 }
 
-/// SIGKILL to a command's process group when dropped (a timeout, an answer over the limit, a
-/// cancelled call), unless its leader was reaped first.
-struct GroupKill(Option<u32>);
+/// The end of a call's processes: SIGKILL to its process group unless its leader was reaped first
+/// (a timeout, an answer over the limit, a cancelled call), then, without a namespace, the sweep of
+/// what carries the call's marker. Done by [`Guard::end`], or when dropped (a cancelled call).
+struct Guard {
+    pgid: Option<u32>,
+    /// `MARKER_VAR=token`, when the call has no namespace to end its descendants.
+    marker: Option<String>,
+}
 
-impl GroupKill {
+impl Guard {
     fn kill(&self) {
-        if let Some(pgid) = self.0.and_then(|id| i32::try_from(id).ok()).filter(|&id| id > 0) {
-            // SAFETY: kill(2) takes no pointers; a negative pid names the process group.
-            unsafe { libc::kill(-pgid, libc::SIGKILL) };
+        if let Some(pgid) = self.pgid {
+            sys::kill_group(pgid);
+        }
+    }
+
+    async fn end(&mut self) {
+        self.kill();
+        self.pgid = None;
+        if let Some(marker) = self.marker.take() {
+            let _ = tokio::task::spawn_blocking(move || sys::kill_marked(&marker)).await;
         }
     }
 }
 
-impl Drop for GroupKill {
+impl Drop for Guard {
     fn drop(&mut self) {
         self.kill();
+        if let Some(marker) = self.marker.take() {
+            match tokio::runtime::Handle::try_current() {
+                Ok(runtime) => drop(runtime.spawn_blocking(move || sys::kill_marked(&marker))),
+                Err(_) => drop(sys::kill_marked(&marker)),
+            }
+        }
     }
 }
 
@@ -242,6 +297,12 @@ mod tests {
             .unwrap_or(false)
     }
 
+    /// A shell that writes its host pid to `path` (`$$` and `$!` are the namespace's own: the
+    /// shell reads its host pid from the host's /proc), then becomes `sleep 1000`.
+    fn sleeper(path: &Path) -> String {
+        format!("sh -c 'read pid rest < /proc/self/stat; echo $pid > {}; exec sleep 1000'", path.display())
+    }
+
     fn wait_for_pid_file(path: &Path) -> u32 {
         for _ in 0..100 {
             if let Some(pid) = std::fs::read_to_string(path).ok().and_then(|s| s.trim().parse().ok()) {
@@ -271,10 +332,53 @@ mod tests {
     async fn a_timeout_kills_the_whole_process_group() {
         let dir = tempfile::tempdir().unwrap();
         let pid_file = dir.path().join("pid");
-        let script = format!("sleep 1000 >/dev/null 2>&1 & echo $! > {}; sleep 1000", pid_file.display());
+        let script = format!("{} >/dev/null 2>&1 & sleep 1000", sleeper(&pid_file));
         let err = client_with_timeout(&script, 1 << 20, 0.5).chat(request()).await.unwrap_err();
         assert!(matches!(&err, LlmError::Exhausted { spent, .. } if spent.faults == [Fault::Timeout]), "{err:?}");
         assert!(!survives(&pid_file), "the command's background job outlived the timeout");
+    }
+
+    /// This machine allows a PID namespace per call (if this fails, the host forbids both `unshare`
+    /// of a PID namespace and unprivileged user namespaces: the fallback applies, see `sys.rs`), and
+    /// in it the command is PID 1, its exit status its own.
+    #[tokio::test]
+    async fn each_call_is_pid_1_of_its_own_namespace() {
+        let containment = CommandClient::containment().await;
+        assert!(containment.is_namespace(), "{containment:?}: {containment}");
+        let answer = client("cat >/dev/null; echo \"pid $$\"", 1 << 20).chat(request()).await.unwrap();
+        assert_eq!(answer.content.trim(), "pid 1");
+        let err = client("cat >/dev/null; echo gone >&2; exit 7", 1 << 20).chat(request()).await.unwrap_err();
+        assert!(err.to_string().contains("exit status: 7") && err.to_string().contains("gone"), "{err}");
+        // A program that cannot be run is still named as such (its exec fails inside the namespace).
+        let options = ClientOptions {
+            command: Some(CommandOptions { argv: vec!["no-such-program-xyz".into()], env: Default::default() }),
+            ..ClientOptions::default()
+        };
+        let err = CommandClient::new(&options, Arc::new(CostMeter::new(0.0, 0.0, None))).unwrap().chat(request()).await;
+        assert!(matches!(&err, Err(LlmError::Setup(m)) if m.contains("no-such-program-xyz")), "{err:?}");
+    }
+
+    /// Without a namespace (a host that allows none), what the command detached but kept the call's
+    /// marker is found and killed when the call ends, by an answer or a timeout.
+    #[tokio::test]
+    async fn without_a_namespace_what_carries_the_marker_is_swept() {
+        let dir = tempfile::tempdir().unwrap();
+        let pids = |name: &str| dir.path().join(name);
+        let detach = format!(
+            "setsid {} </dev/null >/dev/null 2>&1 &\n( {} </dev/null >/dev/null 2>&1 & )\n",
+            sleeper(&pids("a")),
+            sleeper(&pids("b"))
+        );
+        let answered = format!("{detach}cat >/dev/null; sleep 0.3; echo done");
+        let answer = client(&answered, 1 << 20).without_namespace().chat(request()).await.unwrap();
+        assert_eq!(answer.content.trim(), "done");
+        assert!(!survives(&pids("a")) && !survives(&pids("b")), "a detached process outlived the answer");
+        std::fs::remove_file(pids("a")).unwrap();
+        std::fs::remove_file(pids("b")).unwrap();
+        let hung = format!("{detach}cat >/dev/null; sleep 1000");
+        let err = client_with_timeout(&hung, 1 << 20, 1.0).without_namespace().chat(request()).await.unwrap_err();
+        assert!(matches!(&err, LlmError::Exhausted { spent, .. } if spent.faults == [Fault::Timeout]), "{err:?}");
+        assert!(!survives(&pids("a")) && !survives(&pids("b")), "a detached process outlived the timeout");
     }
 
     #[tokio::test]
@@ -294,11 +398,8 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let (pid_file, done) = (dir.path().join("pid"), dir.path().join("done"));
         // 200 MB against a 1 MiB limit, with a background job that would outlive the program.
-        let script = format!(
-            "sleep 1000 >/dev/null 2>&1 & echo $! > {}; head -c 200000000 /dev/zero; touch {}",
-            pid_file.display(),
-            done.display()
-        );
+        let script =
+            format!("{} >/dev/null 2>&1 & head -c 200000000 /dev/zero; touch {}", sleeper(&pid_file), done.display());
         let started = Instant::now();
         let err = client(&script, 1 << 20).chat(request()).await.unwrap_err();
         let elapsed = started.elapsed();

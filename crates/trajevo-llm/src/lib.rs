@@ -13,6 +13,10 @@
 //! `retry-after-ms`), and settlement: the answer classified once ([`Outcome`]: answer, refusal,
 //! truncated), its tokens measured from `usage` or estimated, its cost booked, the API key scrubbed
 //! from whatever leaves. Errors ([`LlmError`]) say what happened and what to do.
+//!
+//! Invariants (`docs/llm.md`): no API key crosses origins (redirects are followed only within the
+//! request's origin, `http.rs`); every request ends within `request_timeout_s`, streamed or not;
+//! nothing a [`CommandClient`] starts outlives its call or the run ([`Containment`], `sys.rs`).
 
 pub use anthropic::AnthropicClient;
 pub use client::{ChatRequest, ChatResponse, LlmClient, Message, Outcome, Role};
@@ -23,6 +27,7 @@ pub use mock::{MockServer, mock_answer};
 pub use openai::OpenAiClient;
 pub use options::{ClientOptions, CommandOptions, MockOptions};
 pub use retry::RetryPolicy;
+pub use sys::Containment;
 
 mod anthropic;
 mod client;
@@ -36,3 +41,4 @@ mod openai;
 mod options;
 mod retry;
 mod status;
+mod sys;

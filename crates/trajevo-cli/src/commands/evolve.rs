@@ -58,6 +58,9 @@ pub(crate) async fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     }
     if args.dry_run {
         print!("{}", dry_run(&config));
+        if config.llm.provider == Provider::Command {
+            println!("# command processes: {}", CommandClient::containment().await);
+        }
         return Ok(ExitCode::SUCCESS);
     }
     // Everything that can be checked is checked before the run folder exists.
