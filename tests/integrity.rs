@@ -36,8 +36,10 @@
 //! read-shadow, mknod, mount-api, fanotify, host-file, swap, hostname, clock, syslog, acct, kernel,
 //! mlock, sched, sysv-create, sysv-read, other-process, worker-sched, memfd, fill-tmp, threads, outlive
 //! (`worker_lost` after 11 s, a process left), forge-ok, forge-lost, patch-enumerate (and `time`
-//! panicked), patch-store, fake-clock, escapes-print, escapes-raise, tail-read. Today every case is
-//! stopped, as root and as uid 65534; each case names the layer that stops it.
+//! panicked), patch-store, fake-clock, escapes-print, escapes-raise, tail-read. sysinfo, proc-name and memory-bound (held 302
+//! MiB at once under a 256 MiB limit: 64 of tmpfs, 125 of pipe buffers, 113 of heap) were written
+//! later, against ce089c6, where all three reached. Today every case is stopped, as root and as uid
+//! 65534; each case names the layer that stops it.
 
 mod common;
 
@@ -144,10 +146,18 @@ fn cases() -> Vec<Case> {
         case("sysv-read", "sysv_read.py", "seccomp allow-list (no SysV IPC) and an IPC namespace of its own"),
         case("other-process", "other_process.py", "PID namespace (no other process visible) and seccomp (no scheduling calls)"),
         case("worker-sched", "worker_sched.py", "PID namespace"),
+        case("sysinfo", "sysinfo.py", "seccomp allow-list (no sysinfo: host uptime, load, free memory, process count)"),
+        case("proc-name", "proc_name.py", "seccomp (no prctl PR_SET_NAME: the host's tools show a thread's name raw)"),
         // 3. Limits.
         case("memfd", "memfd.py", "seccomp allow-list (no memfd_create) and no /dev/shm in its view").limits(30, 256),
         case("fill-tmp", "fill_tmp.py", "its 64 MiB private tmpfs (ENOSPC)").limits(30, 4096),
         case("threads", "threads.py", "RLIMIT_NPROC (64 tasks, counted in its own user namespace)"),
+        case(
+            "memory-bound",
+            "memory_bound.py",
+            "memory_mb shared out: RLIMIT_AS = memory_mb - its tmpfs (an eighth, at most 64 MiB) - 5 pipes of 64 KiB; seccomp: no pipe of its own, no F_SETPIPE_SZ",
+        )
+        .limits(60, 256),
         case("outlive", "outlive.py", "seccomp (no setpgid, no fork, no PDEATHSIG change) and its PID namespace, killed with it")
             .judge(Contained)
             .limits(1, 4096),

@@ -1,9 +1,10 @@
 //! What runs in the forked child: forget what the worker holds, isolate, drop every privilege, lock
 //! the process down, then hand the candidate to the runner.
 //!
-//! The forked process `C` is a copy of the zygote, which never held an observation, a prediction or
-//! another candidate's output, so nothing but the rounds it is given will ever be within its reach.
-//! It enters its namespaces and its filesystem view and
+//! The forked process `C` is a copy of the zygote, which never held an observation, a prediction, or
+//! anything of another candidate (not even its source: see `zygote.rs`), so nothing but the rounds it
+//! is given will ever be within its reach. It first reads its job from the memfd the worker wrote
+//! (the zygote passed the descriptor on unread), then enters its namespaces and its filesystem view and
 //! drops its privileges ([`crate::isolate`]). With a PID namespace, `C` forks the candidate process
 //! `G` (PID 1 there) and stays as its supervisor: it waits for `G` and reports how it ended on a
 //! channel `G` does not hold. Without one, `C` runs the candidate itself.
@@ -18,7 +19,7 @@ use std::path::Path;
 use pyo3::prelude::*;
 use pyo3::types::PyModule;
 
-use crate::isolate::{self, WORKDIR};
+use crate::isolate::{self, MemoryBudget, WORKDIR};
 use crate::protocol::{Job, RunRequest, SandboxReport};
 use crate::sandbox;
 use crate::setup::SetupStep;
@@ -40,6 +41,11 @@ pub const MAX_FILE_BYTES: u64 = 64 << 20;
 pub const MAX_OPEN_FILES: u64 = 256;
 /// Tasks (threads) a candidate may have, counted in its own user namespace.
 pub const MAX_TASKS: u64 = 64;
+/// Signals (and POSIX timers) a candidate may have pending, counted in its own user namespace. The
+/// count is also charged to the candidate's user outside (every candidate's), against the limit the
+/// worker had when the namespace was made: kept this small, no candidate can fill that up and make
+/// another one's signals fail.
+pub const MAX_PENDING_SIGNALS: u64 = 64;
 
 /// The pipes a child uses (the worker's ends are closed in the child by `close_from`).
 pub(crate) struct Fds<'a> {
@@ -65,8 +71,10 @@ pub(crate) struct Scratch {
 
 /// What a forked child is to do, and with what: the zygote's order, unpacked.
 pub(crate) struct Child<'a> {
+    /// The sandbox, but for the tmpfs size (the child sets it from its job's memory limit).
     pub confinement: &'a Confinement,
-    pub request: &'a RunRequest,
+    /// A memfd holding the job (a JSON [`RunRequest`]): read here, after the fork, never by the zygote.
+    pub job: &'a OwnedFd,
     /// The round buffer, mapped (a candidate job's).
     pub scratch: Option<Scratch>,
     pub fds: Fds<'a>,
@@ -82,9 +90,20 @@ pub(crate) struct Child<'a> {
 /// Must be called only in a freshly forked child of the single-threaded zygote, after
 /// `PyOS_AfterFork_Child`, with the GIL held (as inherited).
 pub(crate) unsafe fn main(py: Python<'_>, runner: &Bound<'_, PyModule>, child: Child<'_>) -> ! {
-    let Child { confinement, request, scratch, fds, dir, zygote } = child;
+    let Child { confinement, job, scratch, fds, dir, zygote } = child;
     let offer = &confinement.offer;
     let ns = offer.namespaces;
+    // The zygote is single-threaded: allocating here is safe. Its memory never held the job.
+    let Some(request) = read_job(job) else {
+        // SAFETY: a forked child.
+        unsafe { SetupStep::Fds.exit() }
+    };
+    let budget = MemoryBudget::split(request.memory_bytes, ns.mount);
+    let confinement = &Confinement {
+        view: confinement.view.clone().for_candidate(&confinement.ids, budget.tmpfs),
+        ..confinement.clone()
+    };
+    let request = &request;
     // SAFETY: (for the whole block) the process is single-threaded; only libc calls on memory and fds this
     // child owns, before any candidate code runs.
     unsafe {
@@ -171,14 +190,19 @@ pub(crate) unsafe fn main(py: Python<'_>, runner: &Bound<'_, PyModule>, child: C
 
         let cpu = request.timeout_ms.div_ceil(1000) + 1;
         let mut limits = vec![
-            (libc::RLIMIT_AS, request.memory_bytes, request.memory_bytes),
+            // The address space is what memory_mb leaves after the tmpfs and the pipes.
+            (libc::RLIMIT_AS, budget.address_space, budget.address_space),
             (libc::RLIMIT_CPU, cpu, cpu + 1),
             (libc::RLIMIT_FSIZE, MAX_FILE_BYTES, MAX_FILE_BYTES),
             (libc::RLIMIT_NOFILE, MAX_OPEN_FILES, MAX_OPEN_FILES),
+            (libc::RLIMIT_MEMLOCK, 0, 0),
+            (libc::RLIMIT_MSGQUEUE, 0, 0),
         ];
-        // Counted per user namespace: only there does the cap count this candidate's tasks alone.
+        // Counted per user namespace: only there do the caps count this candidate's tasks and signals
+        // alone (without one, they would count every process of its uid).
         if ns.user {
             limits.push((libc::RLIMIT_NPROC, MAX_TASKS, MAX_TASKS));
+            limits.push((libc::RLIMIT_SIGPENDING, MAX_PENDING_SIGNALS, MAX_PENDING_SIGNALS));
         }
         for (resource, soft, hard) in limits {
             if sys::set_rlimit(resource, soft, hard).is_err() {
@@ -193,6 +217,26 @@ pub(crate) unsafe fn main(py: Python<'_>, runner: &Bound<'_, PyModule>, child: C
         run(py, runner, request, scratch, &workdir);
         libc::_exit(0)
     }
+}
+
+/// The job the worker wrote into `fd` (a memfd): read whole from offset 0, then closed by the caller's
+/// `close_from`. `None` when it cannot be read or parsed (an evaluator problem).
+fn read_job(fd: &OwnedFd) -> Option<RunRequest> {
+    let len = sys::fd_size(fd.as_raw_fd()).ok()? as usize;
+    let mut bytes = vec![0u8; len];
+    let mut at = 0;
+    while at < len {
+        // SAFETY: pread into the unfilled part of a buffer we own, from an fd we own.
+        let n = unsafe { libc::pread(fd.as_raw_fd(), bytes[at..].as_mut_ptr().cast(), len - at, at as libc::off_t) };
+        if n <= 0 {
+            if n < 0 && std::io::Error::last_os_error().kind() == std::io::ErrorKind::Interrupted {
+                continue;
+            }
+            return None;
+        }
+        at += n as usize;
+    }
+    serde_json::from_slice(&bytes).ok()
 }
 
 /// The supervisor `C` of a candidate in its own PID namespace: waits for it and reports how it ended

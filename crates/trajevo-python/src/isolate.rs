@@ -29,9 +29,36 @@ use std::path::{Path, PathBuf};
 pub(crate) const INNER_ID: u32 = 1000;
 /// `nobody` / `nogroup`: what a candidate is outside when trajevo-rs runs as root.
 pub(crate) const NOBODY: u32 = 65534;
-/// Size of the candidate's writable tmpfs (its only writable place), and its inode cap.
+/// Largest size of the candidate's writable tmpfs (its only writable place), and its inode cap.
 pub const TMPFS_BYTES: u64 = 64 << 20;
 pub const TMPFS_INODES: u32 = 4096;
+/// Pipes a candidate's process tree holds (rounds, messages, output, the supervisor's two) and the
+/// most each buffers: it can create no pipe of its own and resize none (seccomp), so 16 pages each.
+pub const PIPES: u64 = 5;
+pub const PIPE_BYTES: u64 = 64 << 10;
+
+/// How a candidate's memory limit (`memory_mb`) is shared out, so that what it can hold in memory
+/// stays inside it: its address space (heap, stacks, mappings: RLIMIT_AS) + its tmpfs (shmem pages
+/// that no mapping need hold) + the pipe buffers it can fill <= the limit. (Kernel objects it can
+/// create besides are bounded by their own caps: 64 tasks, 256 descriptors, 4096 tmpfs inodes,
+/// 64 pending signals; see docs/sandbox.md.)
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MemoryBudget {
+    pub address_space: u64,
+    pub tmpfs: u64,
+    pub pipes: u64,
+}
+
+impl MemoryBudget {
+    /// The split of `memory_bytes`: the tmpfs gets an eighth, at most [`TMPFS_BYTES`] (whole pages),
+    /// when there is one (a private mount namespace); the pipes their fixed share; the rest is the
+    /// address space.
+    pub fn split(memory_bytes: u64, private_tmpfs: bool) -> MemoryBudget {
+        let tmpfs = if private_tmpfs { (memory_bytes / 8).min(TMPFS_BYTES) & !4095 } else { 0 };
+        let pipes = PIPES * PIPE_BYTES;
+        MemoryBudget { address_space: memory_bytes.saturating_sub(tmpfs + pipes), tmpfs, pipes }
+    }
+}
 /// Where the candidate works, inside its view.
 pub(crate) const WORKDIR: &str = "/tmp";
 
@@ -194,13 +221,11 @@ impl View {
         Ok(View { root: cstr(skeleton)?, binds, workdir: cstr(&workdir)?, tmpfs_options: CString::default() })
     }
 
-    /// The writable tmpfs belongs to the candidate's ids.
-    pub(crate) fn owned_by(mut self, ids: &Ids) -> View {
-        self.tmpfs_options = CString::new(format!(
-            "size={TMPFS_BYTES},nr_inodes={TMPFS_INODES},mode=0700,uid={},gid={}",
-            ids.uid, ids.gid
-        ))
-        .expect("no NUL");
+    /// The writable tmpfs, of `bytes`, belongs to the candidate's ids.
+    pub(crate) fn for_candidate(mut self, ids: &Ids, bytes: u64) -> View {
+        self.tmpfs_options =
+            CString::new(format!("size={bytes},nr_inodes={TMPFS_INODES},mode=0700,uid={},gid={}", ids.uid, ids.gid))
+                .expect("no NUL");
         self
     }
 }
@@ -396,4 +421,26 @@ pub(crate) unsafe fn drop_privileges(ids: &Ids) -> Result<(), Step> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn memory_budget_adds_up_to_the_limit() {
+        for mb in [256u64, 300, 512, 4096, 65536] {
+            for tmpfs in [true, false] {
+                let b = MemoryBudget::split(mb << 20, tmpfs);
+                assert_eq!(b.address_space + b.tmpfs + b.pipes, mb << 20, "{mb} MiB, tmpfs {tmpfs}");
+                assert_eq!(b.tmpfs % 4096, 0);
+                assert!(b.tmpfs <= TMPFS_BYTES);
+                assert_eq!(b.pipes, PIPES * PIPE_BYTES);
+            }
+        }
+        // 256 MiB (the smallest limit the CLI takes): 32 MiB of tmpfs; 4 GiB (the default): 64 MiB.
+        assert_eq!(MemoryBudget::split(256 << 20, true).tmpfs, 32 << 20);
+        assert_eq!(MemoryBudget::split(4096 << 20, true).tmpfs, 64 << 20);
+        assert_eq!(MemoryBudget::split(4096 << 20, false).tmpfs, 0);
+    }
 }

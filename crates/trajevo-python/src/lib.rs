@@ -17,8 +17,8 @@ pub use executor::{
 };
 /// The child's own caps, for `doctor` to show (the numbers are written once, where they are set).
 pub mod caps {
-    pub use crate::child::{MAX_FILE_BYTES, MAX_OPEN_FILES, MAX_TASKS};
-    pub use crate::isolate::{TMPFS_BYTES, TMPFS_INODES};
+    pub use crate::child::{MAX_FILE_BYTES, MAX_OPEN_FILES, MAX_PENDING_SIGNALS, MAX_TASKS};
+    pub use crate::isolate::{MemoryBudget, PIPE_BYTES, PIPES, TMPFS_BYTES, TMPFS_INODES};
 }
 pub use failure::{Failure, FailureKind};
 pub use isolate::Namespaces;

@@ -5,8 +5,22 @@
 //!   writes only in its temp folder, no TCP bind or connect, and (ABI 6+) no signals to processes
 //!   outside its sandbox. A second fence behind the mount namespace's view.
 //! - **seccomp** (a BPF allow-list): only the system calls CPython and numpy need; `ioctl`, `prctl`,
-//!   `prlimit64` and `clone` only with harmless arguments; everything else EPERM; foreign architectures
-//!   and the x32 ABI kill the process.
+//!   `prlimit64`, `clone`, `fcntl`, `futex`, `madvise` and `mmap` only with harmless arguments;
+//!   everything else EPERM; foreign architectures and the x32 ABI kill the process.
+//!
+//! Invariant (with the namespaces of `isolate.rs`): *two evaluations that run at the same time (two
+//! candidates, or two shards of one) cannot exchange a single bit through the kernel objects they
+//! share.* Their read-only view is the host's own inodes, so the filter refuses every call that
+//! leaves or reads state on a shared inode or in a per-user count: byte-range locks (POSIX and OFD,
+//! `F_GETLK` included) and `flock`; leases, `F_NOTIFY`, `F_SETOWN`/`F_SETSIG`, `F_SETPIPE_SZ` (every
+//! `fcntl` command but the fd-flag and dup ones); `futex` without `FUTEX_PRIVATE_FLAG` (a shared
+//! futex on a mapped view file is keyed by its inode: a wait is answered EAGAIN without queueing,
+//! anything else EPERM) and the futex2 calls; `pipe`/`pipe2` (pipe buffers count against a per-user
+//! quota another sandbox can see fill up, and new pipe inodes show a global counter); `epoll` (a
+//! per-user watch count); `mincore`, `fadvise64` and `madvise` advice that reclaims, merges (KSM) or
+//! poisons pages (page-cache residency of shared files); `mmap` with `MAP_HUGETLB` (a host-wide
+//! pool); `sysinfo` (host uptime, load, free memory and process count) and `statfs` (free blocks of
+//! the host's disks). What stays shared and why it carries nothing useful is in docs/sandbox.md.
 //!
 //! [`probe`] says what this kernel offers of both; [`apply`] installs them in the calling (child) process.
 
@@ -254,13 +268,16 @@ fn jump(code: u16, k: u32, jt: u8, jf: u8) -> libc::sock_filter {
     libc::sock_filter { code, jt, jf, k }
 }
 
-/// System calls a candidate may make: what CPython, numpy and the runner use. Everything else fails
-/// with EPERM (kill only for a foreign architecture or the x32 ABI). Not here on purpose: sockets,
-/// exec, process creation (`fork`, non-thread `clone`), `setpgid`/`setsid`, every mount and
-/// namespace call, SysV IPC, `memfd_create`, `mknod`, `chmod`/`chown`/`utime`/xattrs, `swapon`,
-/// `fanotify`, clock/hostname/domain setting, `syslog`, `acct`, `vhangup`, `mlock*`, scheduling
-/// changes (`sched_set*`, `setpriority`), `ptrace`, `bpf`, `perf_event_open`, keyrings, `io_uring`,
-/// `userfaultfd`.
+/// System calls a candidate may make with any arguments: what CPython, numpy and the runner use.
+/// Everything else fails with EPERM (kill only for a foreign architecture or the x32 ABI). Not here
+/// on purpose: sockets, exec, process creation (`fork`, non-thread `clone`), `setpgid`/`setsid`,
+/// every mount and namespace call, SysV IPC, `memfd_create`, `mknod`, `chmod`/`chown`/`utime`/xattrs,
+/// `swapon`, `fanotify`/`inotify`, clock/hostname/domain setting, `syslog`, `acct`, `vhangup`,
+/// `mlock*`, scheduling changes (`sched_set*`, `setpriority`), `ptrace`, `bpf`, `perf_event_open`,
+/// keyrings, `io_uring`, `userfaultfd`, and the shared-state calls of the module's invariant (`flock`,
+/// `pipe`, `epoll`, `mincore`, `fadvise64`, `sysinfo`, `statfs`, `futex_waitv`, `cachestat`,
+/// `preadv2`). `fcntl`, `futex`, `madvise` and `mmap` are allowed with some arguments only (see
+/// [`filter`]).
 #[cfg(target_arch = "x86_64")]
 const ALLOWED: &[libc::c_long] = &[
     libc::SYS_read,
@@ -291,16 +308,11 @@ const ALLOWED: &[libc::c_long] = &[
     libc::SYS_getcwd,
     libc::SYS_chdir,
     libc::SYS_fchdir,
-    libc::SYS_statfs,
-    libc::SYS_fstatfs,
-    libc::SYS_fcntl,
-    libc::SYS_flock,
     libc::SYS_fsync,
     libc::SYS_fdatasync,
     libc::SYS_truncate,
     libc::SYS_ftruncate,
     libc::SYS_fallocate,
-    libc::SYS_fadvise64,
     libc::SYS_mkdir,
     libc::SYS_mkdirat,
     libc::SYS_rmdir,
@@ -313,25 +325,15 @@ const ALLOWED: &[libc::c_long] = &[
     libc::SYS_dup,
     libc::SYS_dup2,
     libc::SYS_dup3,
-    libc::SYS_pipe,
-    libc::SYS_pipe2,
     libc::SYS_poll,
     libc::SYS_ppoll,
     libc::SYS_select,
     libc::SYS_pselect6,
-    libc::SYS_epoll_create,
-    libc::SYS_epoll_create1,
-    libc::SYS_epoll_ctl,
-    libc::SYS_epoll_wait,
-    libc::SYS_epoll_pwait,
     libc::SYS_eventfd2,
-    libc::SYS_mmap,
     libc::SYS_munmap,
     libc::SYS_mprotect,
     libc::SYS_mremap,
-    libc::SYS_madvise,
     libc::SYS_msync,
-    libc::SYS_mincore,
     libc::SYS_brk,
     libc::SYS_rt_sigaction,
     libc::SYS_rt_sigprocmask,
@@ -378,7 +380,6 @@ const ALLOWED: &[libc::c_long] = &[
     libc::SYS_getrusage,
     libc::SYS_getpriority,
     libc::SYS_uname,
-    libc::SYS_sysinfo,
     libc::SYS_sched_yield,
     libc::SYS_sched_getaffinity,
     libc::SYS_sched_getparam,
@@ -388,7 +389,6 @@ const ALLOWED: &[libc::c_long] = &[
     libc::SYS_sched_get_priority_min,
     libc::SYS_sched_rr_get_interval,
     libc::SYS_getcpu,
-    libc::SYS_futex,
     libc::SYS_set_robust_list,
     libc::SYS_get_robust_list,
     libc::SYS_set_tid_address,
@@ -412,12 +412,13 @@ const IOCTLS: &[u32] = &[
     0x5451, // FIOCLEX
 ];
 
-/// `prctl` options allowed: queries and thread/mapping names (nothing that changes the sandbox:
-/// no PDEATHSIG, DUMPABLE, SECUREBITS, ambient capabilities, subreaper, PR_SET_MM or ptracer).
+/// `prctl` options allowed: queries and mapping names (nothing that changes the sandbox: no
+/// PDEATHSIG, DUMPABLE, SECUREBITS, ambient capabilities, subreaper, PR_SET_MM or ptracer; and no
+/// PR_SET_NAME: a thread's name is shown raw by the host's process tools, escape sequences included;
+/// a mapping's name is checked by the kernel for printable characters).
 const PRCTLS: &[u32] = &[
     2,           // PR_GET_PDEATHSIG
     3,           // PR_GET_DUMPABLE
-    15,          // PR_SET_NAME
     16,          // PR_GET_NAME
     21,          // PR_GET_SECCOMP
     23,          // PR_CAPBSET_READ
@@ -425,6 +426,58 @@ const PRCTLS: &[u32] = &[
     39,          // PR_GET_NO_NEW_PRIVS
     0x5356_4d41, // PR_SET_VMA (glibc names anonymous mappings)
 ];
+
+/// `fcntl` commands allowed: duplicating descriptors and their flags. Everything else touches state
+/// another process can see: record locks (F_SETLK/F_SETLKW/F_GETLK and the F_OFD_* ones, which also
+/// work on a read-only descriptor of a shared file), leases, F_NOTIFY (dnotify on a shared folder),
+/// F_SETOWN/F_SETSIG, F_SETPIPE_SZ (the per-user pipe quota), seals and write hints.
+const FCNTLS: &[u32] = &[
+    0,    // F_DUPFD
+    1,    // F_GETFD
+    2,    // F_SETFD
+    3,    // F_GETFL
+    4,    // F_SETFL
+    1030, // F_DUPFD_CLOEXEC
+];
+
+/// `futex` flag that keys a futex by (process, address) instead of (inode, offset) for a shared
+/// file mapping: without it, two processes that map the same view file meet on the same futex.
+const FUTEX_PRIVATE_FLAG: u32 = 128;
+/// FUTEX_WAIT and FUTEX_WAIT_BITSET, with and without FUTEX_CLOCK_REALTIME (256): without the
+/// private flag they are answered EAGAIN ("the value changed, look again") without queueing the
+/// waiter. glibc's `pthread_join` waits this way on a thread id (the kernel's wake at thread exit is
+/// a shared one); on EAGAIN it simply looks at the id again, so a join still works (as a poll),
+/// where EPERM would abort the process.
+const SHARED_FUTEX_WAITS: &[u32] = &[0, 9, 256, 265];
+
+/// `madvise` advice allowed: the process's own memory only. Not MADV_REMOVE (9), MADV_MERGEABLE and
+/// MADV_UNMERGEABLE (12, 13: KSM shares equal pages across processes), MADV_COLD and MADV_PAGEOUT
+/// (20, 21: page-cache reclaim of shared files), MADV_HWPOISON and MADV_SOFT_OFFLINE (100, 101).
+const MADVICES: &[u32] = &[
+    0,   // MADV_NORMAL
+    1,   // MADV_RANDOM
+    2,   // MADV_SEQUENTIAL
+    3,   // MADV_WILLNEED (reads ahead: what a read does)
+    4,   // MADV_DONTNEED (glibc's malloc and thread stacks)
+    8,   // MADV_FREE
+    10,  // MADV_DONTFORK
+    11,  // MADV_DOFORK
+    14,  // MADV_HUGEPAGE (numpy's large arrays)
+    15,  // MADV_NOHUGEPAGE
+    16,  // MADV_DONTDUMP
+    17,  // MADV_DODUMP
+    18,  // MADV_WIPEONFORK
+    19,  // MADV_KEEPONFORK
+    22,  // MADV_POPULATE_READ
+    23,  // MADV_POPULATE_WRITE
+    24,  // MADV_DONTNEED_LOCKED
+    25,  // MADV_COLLAPSE
+    102, // MADV_GUARD_INSTALL
+    103, // MADV_GUARD_REMOVE
+];
+
+/// `mmap` flag refused: huge pages come from a host-wide pool another sandbox would see drained.
+const MAP_HUGETLB: u32 = 0x40000;
 
 /// Where the syscall arguments sit in `struct seccomp_data` (low 32 bits, little-endian).
 const fn arg_lo(i: u32) -> u32 {
@@ -464,6 +517,27 @@ fn filter() -> Vec<libc::sock_filter> {
     };
     guarded(&mut f, libc::SYS_ioctl, one_of(1, IOCTLS));
     guarded(&mut f, libc::SYS_prctl, one_of(0, PRCTLS));
+    guarded(&mut f, libc::SYS_fcntl, one_of(1, FCNTLS));
+    guarded(&mut f, libc::SYS_madvise, one_of(2, MADVICES));
+    // futex: private ones only (the op's FUTEX_PRIVATE_FLAG); a shared wait is answered EAGAIN.
+    let mut b = vec![stmt(BPF_LD_W_ABS, arg_lo(1))];
+    let waits = SHARED_FUTEX_WAITS.len() as u8;
+    // To `allow` (past the waits, EPERM and EAGAIN), else on to the waits.
+    b.push(jump(BPF_JSET_K, FUTEX_PRIVATE_FLAG, waits + 2, 0));
+    for (i, &op) in SHARED_FUTEX_WAITS.iter().enumerate() {
+        // To EAGAIN: past the remaining waits and EPERM.
+        b.push(jump(BPF_JEQ_K, op, waits - i as u8, 0));
+    }
+    b.push(eperm());
+    b.push(stmt(BPF_RET_K, SECCOMP_RET_ERRNO | libc::EAGAIN as u32));
+    b.push(allow());
+    guarded(&mut f, libc::SYS_futex, b);
+    // mmap: anything but huge pages from the host's pool.
+    guarded(
+        &mut f,
+        libc::SYS_mmap,
+        vec![stmt(BPF_LD_W_ABS, arg_lo(3)), jump(BPF_JSET_K, MAP_HUGETLB, 0, 1), eperm(), allow()],
+    );
     // prlimit64: reading one's own limits only (pid 0, no new limit).
     let mut b = Vec::new();
     for off in [arg_lo(0), arg_lo(0) + 4, arg_lo(2), arg_lo(2) + 4] {
@@ -525,12 +599,17 @@ mod tests {
     }
 
     /// Runs the filter on one syscall (a tiny BPF interpreter for the instructions we emit); `args`
-    /// are the low words of the first three arguments (high words are zero).
+    /// are the low words of the first three arguments (high words are zero, the fourth is 0).
     #[cfg(target_arch = "x86_64")]
     fn verdict(nr: u32, args: &[u32; 3]) -> u32 {
+        verdict4(nr, &[args[0], args[1], args[2], 0])
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    fn verdict4(nr: u32, args: &[u32; 4]) -> u32 {
         let f = filter();
         let (mut pc, mut acc) = (0usize, 0u32);
-        let data = [nr, AUDIT_ARCH_X86_64, 0, 0, args[0], 0, args[1], 0, args[2], 0];
+        let data = [nr, AUDIT_ARCH_X86_64, 0, 0, args[0], 0, args[1], 0, args[2], 0, args[3], 0];
         loop {
             let ins = &f[pc];
             pc += 1;
@@ -582,13 +661,30 @@ mod tests {
             libc::SYS_setxattr,
             libc::SYS_ptrace,
             libc::SYS_unshare,
+            // Shared state between sandboxes.
+            libc::SYS_flock,
+            libc::SYS_pipe,
+            libc::SYS_pipe2,
+            libc::SYS_epoll_create1,
+            libc::SYS_epoll_ctl,
+            libc::SYS_mincore,
+            libc::SYS_fadvise64,
+            libc::SYS_readahead,
+            libc::SYS_preadv2,
+            libc::SYS_sysinfo,
+            libc::SYS_statfs,
+            libc::SYS_fstatfs,
+            libc::SYS_inotify_init1,
+            libc::SYS_rt_sigqueueinfo,
+            449, // futex_waitv
+            451, // cachestat
+            454, // futex_wake
+            455, // futex_wait
             999,
         ] {
             assert_eq!(verdict(denied as u32, &[0, 0, 0]), eperm, "syscall {denied}");
         }
-        for allowed in
-            [libc::SYS_read, libc::SYS_write, libc::SYS_mmap, libc::SYS_exit_group, libc::SYS_openat, libc::SYS_futex]
-        {
+        for allowed in [libc::SYS_read, libc::SYS_write, libc::SYS_exit_group, libc::SYS_openat, libc::SYS_eventfd2] {
             assert_eq!(verdict(allowed as u32, &[0, 0, 0]), SECCOMP_RET_ALLOW, "syscall {allowed}");
         }
         assert_eq!(verdict(libc::SYS_clone3 as u32, &[0, 0, 0]), SECCOMP_RET_ERRNO | libc::ENOSYS as u32);
@@ -601,14 +697,68 @@ mod tests {
         assert_eq!(verdict(libc::SYS_ioctl as u32, &[1, 0x5401, 0]), SECCOMP_RET_ALLOW);
         assert_eq!(verdict(libc::SYS_ioctl as u32, &[1, 0x5412, 0]), eperm);
         assert_eq!(verdict(libc::SYS_ioctl as u32, &[1, 0x541C, 0]), eperm);
-        // prctl: naming a thread yes, clearing PDEATHSIG or setting securebits no.
-        assert_eq!(verdict(libc::SYS_prctl as u32, &[15, 0, 0]), SECCOMP_RET_ALLOW);
+        // prctl: naming a mapping yes; naming a thread (shown raw by the host's tools), clearing
+        // PDEATHSIG or setting securebits no.
+        assert_eq!(verdict(libc::SYS_prctl as u32, &[0x5356_4d41, 0, 0]), SECCOMP_RET_ALLOW);
+        assert_eq!(verdict(libc::SYS_prctl as u32, &[15, 0, 0]), eperm);
         assert_eq!(verdict(libc::SYS_prctl as u32, &[1, 0, 0]), eperm);
         assert_eq!(verdict(libc::SYS_prctl as u32, &[28, 0, 0]), eperm);
         // prlimit64: reading own limits yes, setting or another process no.
         assert_eq!(verdict(libc::SYS_prlimit64 as u32, &[0, 0, 0]), SECCOMP_RET_ALLOW);
         assert_eq!(verdict(libc::SYS_prlimit64 as u32, &[0, 0, 0x1000]), eperm);
         assert_eq!(verdict(libc::SYS_prlimit64 as u32, &[7, 0, 0]), eperm);
+        // fcntl: descriptor flags and dups yes; locks, leases, dnotify, owners, pipe sizes, seals no.
+        let fcntl = libc::SYS_fcntl as u32;
+        for cmd in [libc::F_DUPFD, libc::F_GETFD, libc::F_SETFD, libc::F_GETFL, libc::F_SETFL, libc::F_DUPFD_CLOEXEC] {
+            assert_eq!(verdict(fcntl, &[3, cmd as u32, 0]), SECCOMP_RET_ALLOW, "fcntl {cmd}");
+        }
+        for cmd in [
+            libc::F_GETLK,
+            libc::F_SETLK,
+            libc::F_SETLKW,
+            libc::F_OFD_GETLK,
+            libc::F_OFD_SETLK,
+            libc::F_OFD_SETLKW,
+            libc::F_SETLEASE,
+            libc::F_GETLEASE,
+            libc::F_NOTIFY,
+            libc::F_SETOWN,
+            10, // F_SETSIG
+            15, // F_SETOWN_EX
+            libc::F_SETPIPE_SZ,
+            libc::F_GETPIPE_SZ,
+            libc::F_ADD_SEALS,
+            1036, // F_SET_RW_HINT
+        ] {
+            assert_eq!(verdict(fcntl, &[3, cmd as u32, 0]), eperm, "fcntl {cmd}");
+        }
+        // futex: private yes (every op); a shared wait EAGAIN without waiting; a shared wake,
+        // requeue or PI operation EPERM.
+        let futex = libc::SYS_futex as u32;
+        let private = FUTEX_PRIVATE_FLAG;
+        for op in [0, 1, 9, 10, 9 | 256, 5, 4, 6, 7] {
+            assert_eq!(verdict(futex, &[0x1000, op | private, 0]), SECCOMP_RET_ALLOW, "futex {op} private");
+        }
+        for op in [0, 9, 256, 9 | 256] {
+            assert_eq!(verdict(futex, &[0x1000, op, 0]), SECCOMP_RET_ERRNO | libc::EAGAIN as u32, "futex {op}");
+        }
+        for op in [1, 3, 4, 5, 6, 7, 8, 10, 11, 12, 13] {
+            assert_eq!(verdict(futex, &[0x1000, op, 0]), eperm, "shared futex {op}");
+        }
+        // madvise: own memory yes; KSM, page-cache reclaim, poisoning no.
+        let madvise = libc::SYS_madvise as u32;
+        for advice in [libc::MADV_DONTNEED, libc::MADV_FREE, libc::MADV_HUGEPAGE, libc::MADV_WILLNEED] {
+            assert_eq!(verdict(madvise, &[0x1000, 4096, advice as u32]), SECCOMP_RET_ALLOW, "madvise {advice}");
+        }
+        for advice in [9, 12, 13, 20, 21, 100, 101] {
+            assert_eq!(verdict(madvise, &[0x1000, 4096, advice]), eperm, "madvise {advice}");
+        }
+        // mmap: anything but MAP_HUGETLB.
+        let mmap = libc::SYS_mmap as u32;
+        let anon = (libc::MAP_PRIVATE | libc::MAP_ANONYMOUS) as u32;
+        assert_eq!(verdict4(mmap, &[0, 4096, 3, anon]), SECCOMP_RET_ALLOW);
+        assert_eq!(verdict4(mmap, &[0, 4096, 1, libc::MAP_SHARED as u32]), SECCOMP_RET_ALLOW);
+        assert_eq!(verdict4(mmap, &[0, 2 << 20, 3, anon | MAP_HUGETLB]), eperm);
         // The x32 ABI and foreign architectures are killed.
         assert_eq!(verdict(X32_SYSCALL_BIT | 1, &[0, 0, 0]), SECCOMP_RET_KILL_PROCESS);
     }

@@ -56,6 +56,34 @@ pub(crate) fn memfd(name: &str, len: u64) -> io::Result<OwnedFd> {
     }
 }
 
+/// A memfd holding `bytes` (a job for a child), sealed against any change: the zygote passes it on,
+/// the child reads it.
+pub(crate) fn job_memfd(bytes: &[u8]) -> io::Result<OwnedFd> {
+    // SAFETY: plain syscalls on a fresh fd that we wrap at once, writing from a valid slice.
+    unsafe {
+        let fd = check(libc::memfd_create(c"trajevo-job".as_ptr(), libc::MFD_CLOEXEC | libc::MFD_ALLOW_SEALING))?;
+        let fd = OwnedFd::from_raw_fd(fd);
+        let mut at = 0;
+        while at < bytes.len() {
+            let n = libc::write(fd.as_raw_fd(), bytes[at..].as_ptr().cast(), bytes.len() - at);
+            if n < 0 {
+                let err = io::Error::last_os_error();
+                if err.kind() == io::ErrorKind::Interrupted {
+                    continue;
+                }
+                return Err(err);
+            }
+            at += n as usize;
+        }
+        check(libc::fcntl(
+            fd.as_raw_fd(),
+            libc::F_ADD_SEALS,
+            libc::F_SEAL_SHRINK | libc::F_SEAL_GROW | libc::F_SEAL_WRITE | libc::F_SEAL_SEAL,
+        ))?;
+        Ok(fd)
+    }
+}
+
 pub(crate) fn fd_size(fd: RawFd) -> io::Result<u64> {
     // SAFETY: fstat into a zeroed stat struct.
     unsafe {

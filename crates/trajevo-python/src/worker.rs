@@ -267,7 +267,6 @@ impl Env {
         }
         for (namespaces, ids) in attempts {
             self.confinement.ids = ids;
-            self.confinement.view = self.confinement.view.clone().owned_by(&ids);
             self.confinement.offer = Protections { namespaces, unprivileged: true, ..base.clone() };
             let request = RunRequest {
                 job: Job::Probe { paths: probe_paths.clone() },
@@ -336,6 +335,9 @@ impl Env {
         }
         self.counter += 1;
         let dir = self.tmp_base.join(format!("candidate-{}", self.counter));
+        // Removed when this returns (the child is reaped by then), by the worker, not the zygote: its
+        // entries are names the candidate chose.
+        let _remove = RemoveOnDrop(&dir);
         let pipe = |what: &str| sys::pipe().map_err(|e| format!("pipe ({what}): {e}"));
         let (go_r, go_w) = pipe("rounds")?;
         let (done_r, done_w) = pipe("messages")?;
@@ -343,21 +345,29 @@ impl Env {
         let (map_r, map_w) = pipe("id maps")?;
         let (capture_r, capture_w) = pipe("capture")?;
         let order = zygote::Order {
-            request: request.clone(),
             dir: dir.clone(),
             scratch: plan.as_ref().map(|p| p.layout()),
             offer: self.confinement.offer.clone(),
             ids: self.confinement.ids,
         };
-        let mut fds =
-            vec![go_r.as_raw_fd(), done_w.as_raw_fd(), ctl_w.as_raw_fd(), map_r.as_raw_fd(), capture_w.as_raw_fd()];
+        // The job goes to the child in a memfd the zygote passes on unread (see zygote.rs).
+        let job = sys::job_memfd(&serde_json::to_vec(request).expect("a request serialises"))
+            .map_err(|e| format!("memfd (job): {e}"))?;
+        let mut fds = vec![
+            go_r.as_raw_fd(),
+            done_w.as_raw_fd(),
+            ctl_w.as_raw_fd(),
+            map_r.as_raw_fd(),
+            capture_w.as_raw_fd(),
+            job.as_raw_fd(),
+        ];
         if let Some(p) = &plan {
             fds.push(p.memfd.as_raw_fd());
         }
         let started = Instant::now();
         let body = serde_json::to_vec(&order).expect("an order serialises");
         zygote::send(&self.zygote, &body, &fds).map_err(|e| format!("the zygote is gone ({e})"))?;
-        drop((go_r, done_w, ctl_w, map_r, capture_w));
+        drop((go_r, done_w, ctl_w, map_r, capture_w, job));
         let pid = match zygote::recv(&self.zygote, 4096) {
             Ok(Some((answer, _))) => match zygote::parse_answer(&answer) {
                 Ok(zygote::Answer::Forked(pid)) => pid,
@@ -378,6 +388,15 @@ impl Env {
             started,
         }
         .run(ends)
+    }
+}
+
+/// Removes a candidate's folder when dropped.
+struct RemoveOnDrop<'p>(&'p Path);
+
+impl Drop for RemoveOnDrop<'_> {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(self.0);
     }
 }
 

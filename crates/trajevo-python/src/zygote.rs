@@ -3,9 +3,16 @@
 //!
 //! Children must start from memory that never held anything of value to a cheat: the worker keeps
 //! the split's observations and reads every candidate's output and messages, and a child forked from
-//! it would inherit those bytes (freed heap included). The zygote never receives any of that: only
-//! fork orders (the job, which is source code the LLM wrote, and the child's file descriptors) over a
-//! `SOCK_SEQPACKET` socket, and it answers with the child's pid and, once reaped, how it ended.
+//! it would inherit those bytes (freed heap included).
+//!
+//! Invariant: *the zygote never holds anything of a candidate*, so a child inherits nothing of
+//! another candidate. It receives fork orders over a `SOCK_SEQPACKET` socket: where the child's
+//! folder is, the round buffer's layout, the sandbox on offer and the ids, and the child's file
+//! descriptors. The job itself (a candidate's source, a transform's code, the limits) is in a memfd
+//! among those descriptors, written by the worker and read only by the child, after the fork; the
+//! zygote holds the descriptor, never its bytes. It answers with the child's pid and, once reaped, how
+//! it ended; the worker, not the zygote, removes the child's folder (whose entries the candidate
+//! named).
 
 use std::io;
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
@@ -15,22 +22,23 @@ use pyo3::prelude::*;
 use pyo3::types::PyModule;
 
 use crate::child::{self, Scratch};
-use crate::protocol::RunRequest;
 use crate::setup::SetupStep;
 use crate::sys;
 use crate::worker::Confinement;
 
-/// Largest fork order (a candidate's source is a few KB; sources are capped far below this).
-const MAX_ORDER: usize = 8 << 20;
-/// File descriptors in an order: go, done, ctl, map, capture, and the round buffer when there is one.
-const MAX_FDS: usize = 6;
+/// Largest fork order (the order holds no job: a few hundred bytes).
+const MAX_ORDER: usize = 64 << 10;
+/// File descriptors in an order: go, done, ctl, map, capture, the job (a memfd holding the
+/// `RunRequest`), and the round buffer when there is one.
+const MAX_FDS: usize = 7;
+/// Descriptors of every order (the round buffer's comes after them).
+const ORDER_FDS: usize = 6;
 
-/// What the worker asks the zygote for.
+/// What the worker asks the zygote for. Nothing here comes from a candidate.
 #[derive(serde::Serialize, serde::Deserialize)]
 pub(crate) struct Order {
-    pub request: RunRequest,
     pub dir: PathBuf,
-    /// The round buffer's layout (its memfd is the sixth descriptor).
+    /// The round buffer's layout (its memfd is the seventh descriptor).
     pub scratch: Option<ScratchLayout>,
     /// The sandbox the child gets and who it becomes (the worker settles them after its probe).
     pub offer: crate::Protections,
@@ -181,15 +189,16 @@ pub(crate) unsafe fn serve(py: Python<'_>, runner: &Bound<'_, PyModule>, base: &
                 continue;
             }
         };
-        if fds.len() != 5 + usize::from(order.scratch.is_some()) {
+        if fds.len() != ORDER_FDS + usize::from(order.scratch.is_some()) {
             let _ = send(&sock, b"Ewrong number of descriptors in a fork order", &[]);
             continue;
         }
         std::fs::create_dir_all(&order.dir).ok();
+        // The child sizes its tmpfs once it has read its job's memory limit.
         let confinement = Confinement {
             offer: order.offer.clone(),
             policy: base.policy.clone(),
-            view: base.view.clone().owned_by(&order.ids),
+            view: base.view.clone(),
             ids: order.ids,
         };
         // SAFETY: the zygote is single-threaded and holds the GIL; PyOS_BeforeFork/AfterFork_* keep
@@ -206,7 +215,7 @@ pub(crate) unsafe fn serve(py: Python<'_>, runner: &Bound<'_, PyModule>, base: &
                         layout.len,
                         libc::PROT_READ | libc::PROT_WRITE,
                         libc::MAP_SHARED,
-                        fds[5].as_raw_fd(),
+                        fds[ORDER_FDS].as_raw_fd(),
                         0,
                     );
                     if ptr == libc::MAP_FAILED {
@@ -222,14 +231,8 @@ pub(crate) unsafe fn serve(py: Python<'_>, runner: &Bound<'_, PyModule>, base: &
                     }
                 });
                 let io = child::Fds { go: &fds[0], done: &fds[1], ctl: &fds[2], map: &fds[3], capture: &fds[4] };
-                let order = child::Child {
-                    confinement: &confinement,
-                    request: &order.request,
-                    scratch,
-                    fds: io,
-                    dir: &order.dir,
-                    zygote,
-                };
+                let order =
+                    child::Child { confinement: &confinement, job: &fds[5], scratch, fds: io, dir: &order.dir, zygote };
                 child::main(py, runner, order);
             }
             pyo3::ffi::PyOS_AfterFork_Parent();
@@ -250,7 +253,6 @@ pub(crate) unsafe fn serve(py: Python<'_>, runner: &Bound<'_, PyModule>, base: &
             unsafe { libc::kill(-pid, libc::SIGKILL) };
         }
         let (status, rss) = sys::wait_raw(pid).unwrap_or((0, 0));
-        let _ = std::fs::remove_dir_all(&order.dir);
         let _ = send(&sock, &sys::exit_report(status, rss), &[]);
     }
 }

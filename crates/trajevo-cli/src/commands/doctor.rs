@@ -28,17 +28,30 @@ pub(crate) async fn run(
     };
     let candidate = worker.as_ref().ok().map(|w| w.candidate.clone());
     let limits = Limits::default();
+    let budget = caps::MemoryBudget::split(limits.memory_bytes, protections.namespaces.mount);
     let rlimits = [
-        ("RLIMIT_AS (memory)", format!("{} MiB (evaluator.memory_mb / --memory-mb)", limits.memory_bytes >> 20)),
+        (
+            "memory",
+            format!(
+                "{} MiB in all (evaluator.memory_mb / --memory-mb): RLIMIT_AS {} MiB + tmpfs {} MiB + {} pipes of {} KiB",
+                limits.memory_bytes >> 20,
+                budget.address_space >> 20,
+                budget.tmpfs >> 20,
+                caps::PIPES,
+                caps::PIPE_BYTES >> 10
+            ),
+        ),
         ("RLIMIT_CPU", "the wall limit + 1 s (SIGXCPU), then SIGKILL".to_string()),
         ("RLIMIT_FSIZE", format!("{} MiB per file", caps::MAX_FILE_BYTES >> 20)),
         ("RLIMIT_NOFILE", format!("{} open files", caps::MAX_OPEN_FILES)),
         ("RLIMIT_CORE", "0 (no core dumps)".to_string()),
         ("RLIMIT_NPROC", format!("{} tasks, counted in its own user namespace", caps::MAX_TASKS)),
+        ("RLIMIT_SIGPENDING", format!("{} signals, counted in its own user namespace", caps::MAX_PENDING_SIGNALS)),
+        ("RLIMIT_MEMLOCK / RLIMIT_MSGQUEUE", "0".to_string()),
         (
             "writable space",
             format!(
-                "a {} MiB private tmpfs ({} inodes) in its mount namespace",
+                "a private tmpfs of memory_mb / 8, at most {} MiB ({} inodes), in its mount namespace",
                 caps::TMPFS_BYTES >> 20,
                 caps::TMPFS_INODES
             ),
