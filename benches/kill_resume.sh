@@ -14,7 +14,7 @@ rm -rf "$out" && mkdir -p "$out"
 sed 's/latency_ms = 50/latency_ms = 5/; s/cache = true/cache = false/' configs/quickstart.toml > "$out/run.toml"
 folder() { find "$1" -mindepth 1 -maxdepth 1 -type d -name 'quickstart-*' 2> /dev/null | head -n 1 || true; }
 comparable() {
-  python3 -c 'import json,sys; s=json.load(open(sys.argv[1])); [s.pop(k) for k in ("run_dir","wall_seconds","invocations")]; print(json.dumps(s, sort_keys=True))' "$1/summary.json"
+  python3 -c 'import json,sys; s=json.load(open(sys.argv[1])); [s.pop(k, None) for k in ("run_dir","wall_seconds","invocations","journal")]; print(json.dumps(s, sort_keys=True))' "$1/summary.json"
 }
 "$bin" run "$out/run.toml" --output-dir "$out/reference" > /dev/null 2>&1
 expected=$(comparable "$(folder "$out/reference")")

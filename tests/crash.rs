@@ -23,8 +23,9 @@ fn keys(events: &[Value], kind: &str, field: &str) -> Vec<String> {
 /// the number of invocations.
 fn comparable(run: &Path) -> Value {
     let mut s: Value = serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
-    // Times, and what is computed from measured speeds (the fitness-speed front), differ by run.
-    for key in ["run_dir", "wall_seconds", "invocations", "front", "fastest_within_5pct"] {
+    // Times, and what is computed from measured speeds (the fitness-speed front), differ by run; so
+    // does how far the journal goes (its lines, and its last `h`, which covers the times).
+    for key in ["run_dir", "wall_seconds", "invocations", "front", "fastest_within_5pct", "journal"] {
         s.as_object_mut().unwrap().remove(key);
     }
     s

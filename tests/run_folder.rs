@@ -364,8 +364,9 @@ fn resuming_a_completed_run_changes_nothing_and_restores_lost_files() {
 fn comparable(run: &Path) -> String {
     let text = std::fs::read_to_string(run.join("summary.json")).unwrap();
     let mut s: serde_json::Value = serde_json::from_str(&text).unwrap();
-    // The times, and what is computed from measured speeds (the fitness-speed front), differ by run.
-    for key in ["run_dir", "wall_seconds", "front", "fastest_within_5pct"] {
+    // The times, and what is computed from measured speeds (the fitness-speed front), differ by run;
+    // so does how far the journal goes (its last line's `h` covers its times).
+    for key in ["run_dir", "wall_seconds", "front", "fastest_within_5pct", "journal"] {
         assert!(s.as_object_mut().unwrap().remove(key).is_some(), "summary.json has no {key}");
     }
     serde_json::to_string_pretty(&s).unwrap()
@@ -484,4 +485,264 @@ fn a_full_disk_ends_with_one_message_and_no_temp_files() {
     let o = trajevo(&["resume", dir.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     assert_eq!(summary(&dir)["status"], "completed");
+}
+
+/// The journal's lines, without their newlines.
+fn journal_lines(dir: &Path) -> Vec<Vec<u8>> {
+    let bytes = std::fs::read(dir.join("events.jsonl")).unwrap();
+    bytes.split(|&b| b == b'\n').filter(|l| !l.is_empty()).map(<[u8]>::to_vec).collect()
+}
+
+fn write_journal(dir: &Path, lines: &[Vec<u8>]) {
+    let bytes: Vec<u8> = lines.iter().flat_map(|l| l.iter().copied().chain([b'\n'])).collect();
+    std::fs::write(dir.join("events.jsonl"), bytes).unwrap();
+}
+
+fn contains(line: &[u8], what: &str) -> bool {
+    line.windows(what.len()).any(|w| w == what.as_bytes())
+}
+
+/// `line` with the number after the first `"key":` replaced by `value` (an edit in place, as by hand).
+fn with_number(line: &[u8], key: &str, value: &str) -> Vec<u8> {
+    let text = String::from_utf8(line.to_vec()).unwrap();
+    let at = text.find(&format!("\"{key}\":")).unwrap_or_else(|| panic!("no {key} in {text}")) + key.len() + 3;
+    let end = at + text[at..].find([',', '}']).unwrap();
+    format!("{}{value}{}", &text[..at], &text[end..]).into_bytes()
+}
+
+/// `line` without its `"h"` (the last field).
+fn without_h(line: &[u8]) -> Vec<u8> {
+    let text = String::from_utf8(line.to_vec()).unwrap();
+    let at = text.rfind(",\"h\":\"").unwrap_or_else(|| panic!("no h in {text}"));
+    format!("{}}}", &text[..at]).into_bytes()
+}
+
+/// Issue 23, 8: CRLF, a trailing space on every line, or every `"h"` removed made the journal read as
+/// one of a version without checksums, so an edited test figure reached the restored summary.json and
+/// an edited objective steered the resumed search. A run folder whose journal is chained refuses any
+/// line that is not, with its line number and what to do (exit 2), in `resume`, `report` and `export`.
+#[test]
+fn a_chained_journal_refuses_any_unchained_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = completed_run(tmp.path(), FAST);
+    let dir_arg = dir.to_str().unwrap();
+    let intact = journal_lines(&dir);
+    let test = intact.iter().position(|l| contains(l, "\"event\":\"test\"")).expect("a test line");
+    type Unchain = fn(&[u8]) -> Vec<u8>;
+    let cases: [(&str, Unchain); 3] =
+        [("CRLF", |l| [l, b"\r"].concat()), ("a trailing space", |l| [l, b" "].concat()), ("no \"h\"", without_h)];
+    for (what, unchain) in cases {
+        // A better test figure, every line unchained, and the summary removed: resume would restore it
+        // from the journal.
+        let mut lines = intact.clone();
+        lines[test] = with_number(&lines[test], "objective", "0.01");
+        let lines: Vec<Vec<u8>> = lines.iter().map(|l| unchain(l)).collect();
+        write_journal(&dir, &lines);
+        let _ = std::fs::remove_file(dir.join("summary.json"));
+        let o = trajevo(&["resume", dir_arg]);
+        assert_eq!(o.status.code(), Some(2), "{what}: {}", stderr(&o));
+        assert!(stderr(&o).contains("events.jsonl:1:"), "{what}: {}", stderr(&o));
+        assert!(!dir.join("summary.json").exists(), "{what}: a summary was restored from an unchained journal");
+        for command in ["report", "export"] {
+            let o = trajevo(&[command, dir_arg]);
+            assert_eq!(o.status.code(), Some(2), "{what}, {command}: {}", stderr(&o));
+            assert!(stderr(&o).contains("events.jsonl:1:"), "{what}, {command}: {}", stderr(&o));
+        }
+    }
+    // What each case says to do.
+    write_journal(&dir, &intact.iter().map(|l| [l.as_slice(), b"\r"].concat()).collect::<Vec<_>>());
+    let err = stderr(&trajevo(&["resume", dir_arg]));
+    assert!(err.contains("carriage return") || err.contains("CRLF"), "{err}");
+    write_journal(&dir, &intact.iter().map(|l| without_h(l)).collect::<Vec<_>>());
+    let err = stderr(&trajevo(&["resume", dir_arg]));
+    assert!(err.contains("no checksum"), "{err}");
+
+    // A killed run whose candidate objectives are edited and every line ends in CRLF: the search
+    // is not steered by them.
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = killed_run(tmp.path(), 6);
+    let lines: Vec<Vec<u8>> = journal_lines(&dir)
+        .iter()
+        .map(|l| if contains(l, "\"objective\":") { with_number(l, "objective", "0.01") } else { l.clone() })
+        .map(|l| [l.as_slice(), b"\r"].concat())
+        .collect();
+    write_journal(&dir, &lines);
+    let o = trajevo(&["resume", dir.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("events.jsonl:1:"), "{}", stderr(&o));
+}
+
+/// A folder as a version without checksums left it: no manifest, no lock, no high-water mark, and
+/// journal lines without `at`, `h` or the fields only chained versions write. It is read as it is,
+/// and resumed to the end (the protection starts with its first resume).
+#[test]
+fn a_folder_of_a_version_before_checksums_still_resumes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = killed_run(tmp.path(), 6);
+    let old: Vec<Vec<u8>> = common::journal_so_far(&dir)
+        .0
+        .into_iter()
+        .map(|mut e| {
+            let o = e.as_object_mut().unwrap();
+            for key in ["at", "h", "invocation", "command", "pid", "host", "manifest_sha256", "high_water"] {
+                o.remove(key);
+            }
+            serde_json::to_vec(&e).unwrap()
+        })
+        .collect();
+    write_journal(&dir, &old);
+    for file in ["manifest.json", "lock", "high_water.json"] {
+        let _ = std::fs::remove_file(dir.join(file));
+    }
+    let o = trajevo(&["resume", dir.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert!(stderr(&o).contains("without checksums"), "{}", stderr(&o));
+    assert_eq!(summary(&dir)["status"], "completed");
+    assert!(dir.join("manifest.json").is_file());
+    // From then on, its chained part is protected: a CRLF on its last line is refused.
+    let mut lines = journal_lines(&dir);
+    let last = lines.len() - 1;
+    lines[last].push(b'\r');
+    lines.push(b"{}".to_vec());
+    write_journal(&dir, &lines);
+    let o = trajevo(&["report", dir.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains(&format!("events.jsonl:{}:", last + 1)), "{}", stderr(&o));
+}
+
+/// Issue 23, 9: a journal cut at a line boundary was resumed silently, under a summary.json that says
+/// `completed` with more calls: the cut calls were paid again and the summary forgot them. The run
+/// records how far its journal goes (high_water.json after every line, summary.json at every end);
+/// `resume`, `report` and `export` refuse a journal shorter than that, with what was expected, what
+/// is there and what to do; `resume --allow-truncated` goes on from the cut, journaled.
+#[test]
+fn a_journal_shorter_than_the_run_recorded_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = completed_run(tmp.path(), FAST);
+    let dir_arg = dir.to_str().unwrap();
+    let intact = journal_lines(&dir);
+    let n = intact.len();
+    let calls = summary(&dir)["llm_calls"].as_u64().unwrap();
+    let refused = |what: &str| {
+        for command in ["resume", "report", "export"] {
+            let o = trajevo(&[command, dir_arg]);
+            assert_eq!(o.status.code(), Some(2), "{what}, {command}: {}", stderr(&o));
+            let err = stderr(&o);
+            assert!(
+                err.contains(&format!("{} lines", n - 7))
+                    && err.contains(&n.to_string())
+                    && err.contains("--allow-truncated"),
+                "{what}, {command}: {err}"
+            );
+        }
+    };
+    write_journal(&dir, &intact[..n - 7]);
+    refused("7 lines cut");
+    // The summary gone too: the high-water mark still says how far the journal went.
+    std::fs::remove_file(dir.join("summary.json")).unwrap();
+    refused("and the summary removed");
+    // The mark gone too: the manifest says the run keeps one.
+    std::fs::remove_file(dir.join("high_water.json")).unwrap();
+    let o = trajevo(&["resume", dir_arg]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("high_water.json") && stderr(&o).contains("--allow-truncated"), "{}", stderr(&o));
+    // Accepted when asked: journaled, and the run goes on from the cut to the end.
+    let o = trajevo(&["resume", dir_arg, "--allow-truncated"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let events = common::journal(&dir);
+    assert_eq!(of_kind(&events, "journal_truncated").len(), 1);
+    assert_eq!(summary(&dir)["status"], "completed");
+    assert_eq!(summary(&dir)["llm_calls"].as_u64().unwrap(), calls);
+    let o = trajevo(&["report", dir_arg]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+
+    // A killed run: its mark follows every line.
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = killed_run(tmp.path(), 6);
+    let lines = journal_lines(&dir);
+    write_journal(&dir, &lines[..lines.len() - 3]);
+    let o = trajevo(&["resume", dir.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains(&format!("{} lines", lines.len() - 3)), "{}", stderr(&o));
+}
+
+/// Sets `path`'s modification time `seconds` back.
+fn age(path: &Path, seconds: u64) {
+    let t = std::time::SystemTime::now() - Duration::from_secs(seconds);
+    std::fs::File::open(path).unwrap().set_modified(t).unwrap();
+}
+
+/// Issue 23, 10: a run SIGKILLed while its folder is made leaves `.NAME.new` behind (made whole, then
+/// renamed, it is never half there under its own name). The next run in that output_dir removes
+/// the ones whose creator is gone (their lock is free) and leaves one whose lock a live process holds.
+#[test]
+fn a_run_removes_half_made_folders_of_killed_runs_and_no_live_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("runs");
+    let half_made = |name: &str| {
+        let dir = out.join(name);
+        std::fs::create_dir_all(dir.join("candidates")).unwrap();
+        std::fs::write(dir.join("config.toml"), "[run]\n").unwrap();
+        std::fs::write(dir.join("lock"), "{\"pid\": 1, \"host\": \"h\", \"since\": \"t\", \"command\": \"run\"}\n")
+            .unwrap();
+        dir
+    };
+    let dead = half_made(".quickstart-20260101-000000.new");
+    let live = half_made(".quickstart-20260101-000001.new");
+    let mut holder = Command::new("flock")
+        .args(["--no-fork", live.join("lock").to_str().unwrap(), "sh", "-c", "echo locked; exec sleep 60"])
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("util-linux `flock` runs this test");
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut std::io::BufReader::new(holder.stdout.take().unwrap()), &mut line).unwrap();
+    assert_eq!(line, "locked\n");
+    for dir in [&dead, &live] {
+        age(&dir.join("lock"), 7200);
+        age(dir, 7200);
+    }
+    let cfg = quickstart(tmp.path(), FAST);
+    let o = trajevo(&["run", cfg.to_str().unwrap(), "--output-dir", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert!(!dead.exists(), "the half-made folder of a dead run is still there");
+    assert!(live.join("config.toml").is_file(), "a folder another process holds was touched");
+    assert!(stderr(&o).contains(&format!("removed {}", dead.display())), "{}", stderr(&o));
+    kill(holder);
+}
+
+/// Issue 23, 10: the default evaluation cache lives beside the run folder; a folder copied elsewhere
+/// and resumed writes its cache beside the copy, not into the output_dir its config.toml recorded.
+#[test]
+fn a_copied_run_folder_resumes_with_its_cache_beside_the_copy() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = killed_run(tmp.path(), 4);
+    let original = tmp.path().join("runs");
+    assert!(original.join("cache").is_dir(), "the run had no cache beside it");
+    let elsewhere = tmp.path().join("elsewhere");
+    std::fs::create_dir_all(&elsewhere).unwrap();
+    let copy = elsewhere.join(dir.file_name().unwrap());
+    let o = Command::new("cp").args(["-a", dir.to_str().unwrap(), copy.to_str().unwrap()]).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    // The original place is gone (another machine, a deleted scratch disk).
+    std::fs::remove_dir_all(&original).unwrap();
+    let o = trajevo(&["resume", copy.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert_eq!(summary(&copy)["status"], "completed");
+    assert!(!original.exists(), "the resumed copy wrote into the original output_dir");
+    let entries = std::fs::read_dir(elsewhere.join("cache")).unwrap().count();
+    assert!(entries > 0, "no cache beside the copy");
+}
+
+/// Issue 23, 15: an output_dir that is a file is said as such (exit 2), not as "File exists".
+#[test]
+fn an_output_dir_that_is_a_file_is_said_as_such() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("runs");
+    std::fs::write(&file, "not a folder\n").unwrap();
+    let cfg = quickstart(tmp.path(), FAST);
+    let o = trajevo(&["run", cfg.to_str().unwrap(), "--output-dir", file.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(err.contains(&format!("{} is a file", file.display())) && err.contains("--output-dir"), "{err}");
+    assert!(!err.contains("File exists"), "{err}");
 }

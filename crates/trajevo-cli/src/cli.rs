@@ -156,6 +156,11 @@ pub(crate) struct ResumeArgs {
     /// and evaluations on other scenes are done again); without it such a resume is refused.
     #[arg(long)]
     pub allow_changed: bool,
+    /// Go on although the journal is shorter than the run recorded (lines cut: their work is done
+    /// again), or is not the one it recorded, or its high_water.json is missing; journaled. Without
+    /// it such a resume is refused.
+    #[arg(long)]
+    pub allow_truncated: bool,
 }
 
 /// The mock's defaults, which its flags share with `[llm.mock]`.

@@ -226,7 +226,9 @@ pub struct EvaluatorConfig {
     pub metric: MetricMode,
     /// Keep evaluation results on disk, so identical code is never scored twice (across runs too).
     pub cache: bool,
-    /// Where; default `<run.output_dir>/cache`, shared by the runs of that folder.
+    /// Where; default `cache` beside the run folder (`<run.output_dir>/cache` for a new run), shared by
+    /// the runs of that folder: a run folder copied elsewhere and resumed uses the one beside its copy.
+    /// A path set here is kept as it is, copied or not.
     pub cache_dir: Option<PathBuf>,
     /// Early stop for hopeless candidates (off when absent): score this many scenes (a fixed, seeded
     /// subset) first, and stop a candidate whose partial J exceeds `early_stop_factor` × the worst J of

@@ -22,6 +22,9 @@ pub const EVALUATOR_VERSION: &str = concat!("trajevo-eval ", env!("CARGO_PKG_VER
 /// An entry larger than this is not one we wrote (reports are a few KiB; output is capped at 64 KiB).
 const MAX_ENTRY_BYTES: u64 = 16 << 20;
 
+/// A temp file of an entry being written is this old only if its writer died before renaming it.
+const STALE_TEMP_AFTER: Duration = Duration::from_secs(3600);
+
 /// The sha256 (hex) of exactly the source that runs. Nothing is normalised: a `#` line or trailing
 /// spaces inside a string literal, or a `\r`, can change what the program does.
 pub fn code_hash(code: &str) -> String {
@@ -166,8 +169,10 @@ pub struct EvalCache {
 impl EvalCache {
     /// A cache for evaluations under `limits`, which must be those of the evaluator it is given to:
     /// they are part of every key ([`Evaluator`](crate::Evaluator) passes only the seed per call).
+    /// Temp files that writers killed mid-write left are removed (see [`remove_stale_temps`]).
     pub fn new(dir: &Path, limits: &Limits) -> std::io::Result<EvalCache> {
         std::fs::create_dir_all(dir)?;
+        remove_stale_temps(dir);
         Ok(EvalCache {
             dir: dir.to_path_buf(),
             limits: limits.into(),
@@ -246,13 +251,34 @@ impl EvalCache {
         let stem = key.file_stem();
         let tmp = self.dir.join(format!("{stem}.json.{}.tmp", std::process::id()));
         let entry = Entry { key: key.clone(), report: report.clone() };
-        if std::fs::write(&tmp, serde_json::to_vec(&entry).expect("an entry serialises")).is_ok() {
-            let _ = std::fs::rename(&tmp, &path);
+        // Best effort (the candidate is scored again without it); a write or rename that fails (a
+        // full disk) takes its temp file with it.
+        let stored = std::fs::write(&tmp, serde_json::to_vec(&entry).expect("an entry serialises"))
+            .and_then(|_| std::fs::rename(&tmp, &path));
+        if stored.is_err() {
+            let _ = std::fs::remove_file(&tmp);
         }
     }
 
     fn path(&self, key: &CacheKey) -> PathBuf {
         self.dir.join(format!("{}.json", key.file_stem()))
+    }
+}
+
+/// Removes the temp files (`<stem>.json.<pid>.tmp`) in `dir` whose writer is gone: its process no
+/// longer exists here, or the file is an hour old (a write takes milliseconds). A wrong guess costs
+/// nothing but one entry (a writer whose temp file went finds its rename failing, and stores nothing).
+fn remove_stale_temps(dir: &Path) {
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let Some(rest) = name.strip_suffix(".tmp") else { continue };
+        let pid = rest.rsplit_once('.').and_then(|(_, pid)| pid.parse::<u32>().ok());
+        let writer_gone = pid.is_none_or(|pid| !Path::new("/proc").join(pid.to_string()).exists());
+        let old = || entry.metadata().and_then(|m| m.modified()).ok().and_then(|t| t.elapsed().ok());
+        if writer_gone || old().is_some_and(|age| age >= STALE_TEMP_AFTER) {
+            let _ = std::fs::remove_file(entry.path());
+        }
     }
 }
 
@@ -383,6 +409,53 @@ mod tests {
         assert!(matches!(cache.lookup(&b), Err(CacheEntryError::Malformed { .. })));
         // The evaluator's path ignores it too.
         assert!(cache.get(&EvalCache::key("x = 1\n", &target(), MetricMode::Joint, 3)).is_none());
+    }
+
+    fn temps(dir: &Path) -> Vec<String> {
+        let mut names: Vec<String> = std::fs::read_dir(dir)
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.ends_with(".tmp"))
+            .collect();
+        names.sort();
+        names
+    }
+
+    /// Issue 23, 10: an entry that cannot be stored (here its rename fails: a folder is in the way)
+    /// leaves no temp file behind.
+    #[test]
+    fn a_failed_store_leaves_no_temp_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let cache = EvalCache::new(dir.path(), &Limits::default()).unwrap();
+        let key = CacheKey::new(CODE, &target(), MetricMode::Joint, &Limits::default());
+        std::fs::create_dir(cache.path(&key)).unwrap();
+        cache.store(&key, &report());
+        assert_eq!(temps(dir.path()), Vec::<String>::new());
+    }
+
+    /// Temp files of writers that are gone (a pid that no longer runs, or an hour old) are removed
+    /// when a cache opens the folder; a live writer's is left.
+    #[test]
+    fn stale_temp_files_go_and_a_live_writers_stays() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        let dead = child.id();
+        child.wait().unwrap();
+        let me = std::process::id();
+        let touch = |name: &str| std::fs::write(dir.path().join(name), b"{").unwrap();
+        touch(&format!("a.json.{dead}.tmp"));
+        touch(&format!("b.json.{me}.tmp"));
+        touch(&format!("c.json.{me}.tmp"));
+        let old = std::time::SystemTime::now() - Duration::from_secs(7200);
+        std::fs::File::options()
+            .write(true)
+            .open(dir.path().join(format!("c.json.{me}.tmp")))
+            .unwrap()
+            .set_modified(old)
+            .unwrap();
+        EvalCache::new(dir.path(), &Limits::default()).unwrap();
+        assert_eq!(temps(dir.path()), [format!("b.json.{me}.tmp")]);
     }
 
     #[test]

@@ -24,13 +24,15 @@ use trajevo_types::{Fitness, GroupFigures, Part};
 use crate::extract::{code_hash, extract_code};
 use crate::failure::CandidateFailure;
 use crate::lock::FolderLock;
-use crate::manifest::RunManifest;
+use crate::manifest::{JournalRecord, RunManifest};
 use crate::status::RunStatus;
 use crate::variation::Operator;
 use crate::{EvolveError, RunSummary};
 
 pub const JOURNAL_FILE: &str = "events.jsonl";
 pub const MANIFEST_FILE: &str = "manifest.json";
+/// How far the journal goes ([`Extent`]), rewritten (synced, renamed) after every line.
+pub const HIGH_WATER_FILE: &str = "high_water.json";
 
 /// How an individual came to be.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -63,6 +65,10 @@ pub enum Event {
         /// The sha256 of `manifest.json` this invocation works under.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         manifest_sha256: Option<String>,
+        /// This invocation keeps `high_water.json` after every line: from then on the folder must have
+        /// one (absent in journals of versions before it).
+        #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+        high_water: bool,
     },
     /// A change of the config or data, accepted by `resume --allow-changed`; `manifest.json` now
     /// records the new state.
@@ -70,6 +76,13 @@ pub enum Event {
         time: String,
         changes: Vec<String>,
         manifest_sha256: String,
+    },
+    /// `resume --allow-truncated` went on from a journal shorter than the run had recorded (or with
+    /// its mark missing): `lines` lines were there, and `why` says what was recorded.
+    JournalTruncated {
+        time: String,
+        lines: usize,
+        why: String,
     },
     /// A torn last line (a crash in the middle of a write) was cut off before this invocation went on.
     TornLineRemoved {
@@ -451,12 +464,70 @@ pub struct Journal {
     /// A torn last line: its number and length in bytes.
     pub torn: Option<(usize, usize)>,
     pub exists: bool,
+    /// The number of the last good line (blank and skipped legacy lines count): how far the journal
+    /// goes, as [`Extent::lines`] counts.
+    pub lines: usize,
+    /// The lines of its unchained head, as kept (a torn last line excluded).
+    pub legacy_head_lines: usize,
+    /// Each chained line's number and `h`, in order.
+    links: Vec<(usize, String)>,
     /// The chain value the next line continues from.
     next_link: String,
     /// Bytes up to the end of the last good line.
     good_len: u64,
     /// The last line verified but lacks its newline (a crash just before it).
     missing_newline: bool,
+}
+
+/// What a run folder says about the form of its journal; [`Chain::of`] reads it from the manifest.
+///
+/// Invariant: a folder whose journal is chained refuses every line that is not, but for the
+/// unchained head of a journal started by a version before checksums (which the manifest written at
+/// its first resume counts). And no line that holds what only chained versions write (an `h` or `at`
+/// field, an invocation's start with its number, pid, host, command or manifest) is ever read as
+/// unchained, whatever the folder: CRLF line endings, a trailing space or a removed `h` do not turn
+/// the chain off.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Chain {
+    /// No `manifest.json`: a folder of a version before checksums (they came with manifests). Its
+    /// lines are read as written up to its first chained line.
+    Unknown,
+    /// A manifest that does not record the journal's form (written before it did): the journal is
+    /// chained, since every version that writes manifests chains its journal; unchained lines only at
+    /// its head, and at least one chained line.
+    Implied,
+    /// The manifest's record: every line after the first `legacy_lines` is chained.
+    Recorded { legacy_lines: usize },
+}
+
+impl Chain {
+    pub fn of(manifest: Option<&RunManifest>) -> Chain {
+        match manifest.map(|m| m.journal) {
+            None => Chain::Unknown,
+            Some(None) => Chain::Implied,
+            Some(Some(r)) => Chain::Recorded { legacy_lines: r.legacy_lines },
+        }
+    }
+
+    /// Whether line `number` may be one without a checksum (before the first chained line).
+    fn allows_unchained(self, number: usize) -> bool {
+        match self {
+            Chain::Unknown | Chain::Implied => true,
+            Chain::Recorded { legacy_lines } => number <= legacy_lines,
+        }
+    }
+}
+
+/// How far a journal goes: what `high_water.json` (after every line) and `summary.json` (at every
+/// end of an invocation) record, and what `resume` and [`crate::RunRecord`] hold the journal to.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Extent {
+    /// The number of its last line.
+    pub lines: usize,
+    /// Its bytes, up to the end of that line.
+    pub bytes: u64,
+    /// That line's `h`; none for a journal that has no chained line yet.
+    pub h: Option<String>,
 }
 
 /// `,"h":"` + 32 hex digits + `"}`.
@@ -481,6 +552,71 @@ fn has_checksum(line: &[u8]) -> bool {
     n > SUFFIX_LEN && line.ends_with(b"\"}") && &line[n - SUFFIX_LEN..n - SUFFIX_LEN + 6] == b",\"h\":\""
 }
 
+fn contains(haystack: &[u8], needle: &[u8]) -> bool {
+    haystack.windows(needle.len()).any(|w| w == needle)
+}
+
+/// The fields of an invocation's start that only versions that chain their journal write.
+const CHAINED_START_FIELDS: [&str; 6] = ["invocation", "command", "pid", "host", "manifest_sha256", "high_water"];
+
+/// Why a line without a valid checksum was written by a version that chains its lines (so it is not a
+/// legacy line whatever it looks like now), or `None`. Inside a JSON string every `"` is escaped, so
+/// the bytes `"h":"` or `"at":"` are a field, never text.
+fn chained_trace(line: &[u8]) -> Option<&'static str> {
+    if has_checksum(line.trim_ascii_end()) {
+        return Some("its checksum");
+    }
+    match serde_json::from_slice::<serde_json::Value>(line) {
+        Ok(serde_json::Value::Object(o)) => {
+            if o.contains_key("h") {
+                Some("an \"h\" field")
+            } else if o.contains_key("at") {
+                Some("an \"at\" field")
+            } else if o.get("event").and_then(|e| e.as_str()) == Some("run_started")
+                && CHAINED_START_FIELDS.iter().any(|k| o.contains_key(*k))
+            {
+                Some("an invocation's start with its number, pid, host or manifest")
+            } else {
+                None
+            }
+        }
+        _ if contains(line, b"\"h\":\"") => Some("an \"h\" field"),
+        _ if contains(line, b"\"at\":\"") => Some("an \"at\" field"),
+        _ => None,
+    }
+}
+
+/// Why `line` (which does not verify) is not the line that was written, in words that say what to do
+/// where the cause is a known one.
+fn diagnose(line: &[u8], fallback: String) -> String {
+    let trimmed = line.trim_ascii_end();
+    if trimmed.len() < line.len() && has_checksum(trimmed) {
+        let tail = &line[trimmed.len()..];
+        return if tail.contains(&b'\r') {
+            "ends in a carriage return after its checksum: the file was given CRLF line endings (an editor, a copy \
+             in text mode, git's autocrlf). Undo it (`sed -i 's/\\r$//' events.jsonl`: the chain verifies again if \
+             nothing else changed) or restore events.jsonl from a backup"
+                .into()
+        } else {
+            "ends in whitespace after its checksum (an editor?). Remove it (`sed -i 's/[[:space:]]*$//' \
+             events.jsonl`: the chain verifies again if nothing else changed) or restore events.jsonl from a backup"
+                .into()
+        };
+    }
+    if std::str::from_utf8(line).is_err() {
+        return "is not UTF-8".into();
+    }
+    if !has_checksum(line) {
+        if let Some(trace) = chained_trace(line) {
+            return format!(
+                "has no checksum (\"h\"), though it was written by a version that chains its lines (it has {trace}): \
+                 its checksum was removed or its end changed. Restore events.jsonl from a backup"
+            );
+        }
+    }
+    fallback
+}
+
 /// A checked line's event, time and link; `Err` says why it does not verify.
 fn verify(line: &[u8], previous: &str) -> Result<(Entry, String), String> {
     if !has_checksum(line) {
@@ -503,8 +639,9 @@ fn verify(line: &[u8], previous: &str) -> Result<(Entry, String), String> {
 }
 
 impl Journal {
-    /// Reads and verifies `events.jsonl` (a missing file is an empty journal with `exists` false).
-    pub fn read(path: &Path) -> Result<Journal, EvolveError> {
+    /// Reads and verifies `events.jsonl` (a missing file is an empty journal with `exists` false) as
+    /// a journal of the form `chain` says (see [`Chain`]).
+    pub fn read(path: &Path, chain: Chain) -> Result<Journal, EvolveError> {
         let mut journal = Journal::default();
         let bytes = match std::fs::read(path) {
             Ok(b) => b,
@@ -512,7 +649,9 @@ impl Journal {
             Err(e) => return Err(EvolveError::io(path, e)),
         };
         journal.exists = true;
-        let mut chain: Option<String> = None;
+        let damaged =
+            |line: usize, reason: String| EvolveError::JournalDamaged { path: path.to_path_buf(), line, reason };
+        let mut link_now: Option<String> = None;
         let (mut pos, mut number) = (0usize, 0usize);
         while pos < bytes.len() {
             number += 1;
@@ -520,7 +659,8 @@ impl Journal {
             let line = &bytes[pos..newline.unwrap_or(bytes.len())];
             let next = newline.map_or(bytes.len(), |i| i + 1);
             let complete = newline.is_some();
-            if chain.is_none() && !has_checksum(line) {
+            let unchained_here = link_now.is_none() && chain.allows_unchained(number);
+            if unchained_here && !has_checksum(line) && chained_trace(line).is_none() {
                 // A legacy line (or the torn last line of a legacy journal).
                 let blank = line.iter().all(u8::is_ascii_whitespace);
                 match serde_json::from_slice::<Event>(line) {
@@ -535,27 +675,49 @@ impl Journal {
                 }
                 if complete || journal.missing_newline {
                     journal.good_len = next as u64;
+                    journal.lines = number;
+                    journal.legacy_head_lines = number;
                 }
                 pos = next;
                 continue;
             }
-            let previous = chain.clone().unwrap_or_else(|| legacy_link(&bytes[..pos]));
+            let previous = link_now.clone().unwrap_or_else(|| legacy_link(&bytes[..pos]));
             match verify(line, &previous) {
                 Ok((entry, h)) => {
                     journal.entries.push(entry);
-                    chain = Some(h);
+                    journal.links.push((number, h.clone()));
+                    link_now = Some(h);
                     journal.good_len = next as u64;
+                    journal.lines = number;
                     journal.missing_newline = !complete;
                 }
                 Err(_) if !complete => journal.torn = Some((number, line.len())),
                 Err(reason) => {
-                    let reason = if std::str::from_utf8(line).is_err() { "is not UTF-8".to_string() } else { reason };
-                    return Err(EvolveError::JournalDamaged { path: path.to_path_buf(), line: number, reason });
+                    let reason = match chain {
+                        Chain::Recorded { legacy_lines } if link_now.is_none() && !has_checksum(line) => diagnose(
+                            line,
+                            format!(
+                                "{reason}: every line after line {legacy_lines} of this journal is chained (manifest.json says so)"
+                            ),
+                        ),
+                        _ => diagnose(line, reason),
+                    };
+                    return Err(damaged(number, reason));
                 }
             }
             pos = next;
         }
-        journal.next_link = chain.unwrap_or_else(|| {
+        if chain == Chain::Implied && link_now.is_none() && journal.lines > 0 {
+            return Err(damaged(
+                1,
+                "has no checksum, and neither has any line after it, though manifest.json says the journal is chained \
+                 (every version that writes manifests chains its journal): its checksums were removed. Restore \
+                 events.jsonl from a backup (if this folder really is one of a version without checksums whose first \
+                 resume was killed at once, remove its manifest.json)"
+                    .into(),
+            ));
+        }
+        journal.next_link = link_now.unwrap_or_else(|| {
             // The legacy lines as they will stand: with the newline a continued run adds.
             let mut prefix = bytes[..journal.good_len as usize].to_vec();
             if journal.missing_newline {
@@ -589,11 +751,157 @@ impl Journal {
             _ => None,
         })
     }
+
+    /// How far the journal goes now.
+    pub fn extent(&self) -> Extent {
+        Extent { lines: self.lines, bytes: self.good_len, h: self.links.last().map(|(_, h)| h.clone()) }
+    }
+
+    /// Whether a version that keeps `high_water.json` wrote any of its lines.
+    fn keeps_high_water(&self) -> bool {
+        self.entries.iter().any(|e| matches!(e.event, Event::RunStarted { high_water: true, .. }))
+    }
+
+    /// Why this journal does not go as far as `recorded` (read from `by`), if it does not: it is
+    /// shorter, or its line there is another.
+    fn short_of(&self, recorded: &Extent, by: &Path) -> Option<Shortfall> {
+        if self.lines < recorded.lines {
+            return Some(Shortfall::Cut { lines: self.lines, recorded: recorded.lines, by: by.to_path_buf() });
+        }
+        let here = self.links.iter().find(|(n, _)| *n == recorded.lines).map(|(_, h)| h);
+        match &recorded.h {
+            Some(h) if here != Some(h) => Some(Shortfall::Replaced { line: recorded.lines, by: by.to_path_buf() }),
+            _ => None,
+        }
+    }
 }
 
-/// Reads `events.jsonl`'s replay (verifying it).
+/// How a journal falls short of what its folder recorded of it.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Shortfall {
+    /// It has `lines` lines; `by` recorded `recorded`.
+    Cut { lines: usize, recorded: usize, by: PathBuf },
+    /// Its line `line` is not the one `by` recorded there.
+    Replaced { line: usize, by: PathBuf },
+    /// `high_water.json` is gone, though the run keeps one.
+    MarkMissing { path: PathBuf },
+}
+
+impl std::fmt::Display for Shortfall {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Shortfall::Cut { lines, recorded, by } => write!(
+                f,
+                "has {lines} lines, but the run recorded {recorded} ({}): its last {} line(s) were cut (a partial copy, \
+                 an older backup, an edit), and their work would be done again",
+                by.display(),
+                recorded - lines
+            ),
+            Shortfall::Replaced { line, by } => write!(
+                f,
+                "is not the journal the run wrote: its line {line} is not the one {} recorded there (another run's \
+                 journal copied over it, or one rewritten)",
+                by.display()
+            ),
+            Shortfall::MarkMissing { path } => write!(
+                f,
+                "cannot be checked for cut lines: {} is missing, though the run keeps it (manifest.json, or the \
+                 journal's own invocations, say so)",
+                path.display()
+            ),
+        }
+    }
+}
+
+/// A run folder's journal, read and checked against what the folder records of it: the manifest
+/// (the journal's form; its own sha256 is in the journal), `high_water.json` and the summary's
+/// [`Extent`] (how far the journal went). The mark is read before the journal (and the caller reads
+/// the summary before that): a live writer only makes the journal grow after them, so a reader
+/// beside a running invocation is never refused.
+pub(crate) struct Folder {
+    pub journal: Journal,
+    pub manifest: Option<RunManifest>,
+    /// How the journal falls short of what was recorded, when the caller accepts that.
+    pub shortfall: Option<Shortfall>,
+}
+
+pub(crate) fn read_folder(dir: &Path, summary: Option<Extent>, accept_short: bool) -> Result<Folder, EvolveError> {
+    let mark_path = dir.join(HIGH_WATER_FILE);
+    let mark = match std::fs::read(&mark_path) {
+        Ok(bytes) => match serde_json::from_slice::<Extent>(&bytes) {
+            Ok(extent) => Some(extent),
+            // Written whole (synced, renamed): an unreadable mark was written by someone else.
+            Err(_) if accept_short => None,
+            Err(e) => {
+                return Err(EvolveError::Unreadable {
+                    path: mark_path,
+                    message: format!("{e}; {}", RESTORE_OR_ACCEPT),
+                });
+            }
+        },
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+        Err(e) => return Err(EvolveError::io(&mark_path, e)),
+    };
+    let manifest_path = dir.join(MANIFEST_FILE);
+    let manifest_bytes = match std::fs::read(&manifest_path) {
+        Ok(bytes) => Some(bytes),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+        Err(e) => return Err(EvolveError::io(&manifest_path, e)),
+    };
+    let parsed = manifest_bytes.as_deref().map(serde_json::from_slice::<RunManifest>);
+    // An unreadable manifest still says the journal is chained.
+    let chain = match &parsed {
+        None => Chain::Unknown,
+        Some(Ok(m)) => Chain::of(Some(m)),
+        Some(Err(_)) => Chain::Implied,
+    };
+    let journal = Journal::read(&dir.join(JOURNAL_FILE), chain)?;
+    let manifest =
+        match (manifest_bytes, parsed) {
+            (Some(bytes), Some(parsed)) => {
+                if journal.manifest_sha256().is_some_and(|h| h != sha256_hex(&bytes)) {
+                    return Err(EvolveError::ManifestChanged { path: manifest_path });
+                }
+                Some(parsed.map_err(|e| EvolveError::ManifestUnreadable {
+                    path: manifest_path.clone(),
+                    message: e.to_string(),
+                })?)
+            }
+            _ => {
+                // A mark is written only in a folder that has its manifest.
+                if journal.manifest_sha256().is_some() || mark.is_some() {
+                    return Err(EvolveError::ManifestMissing { path: manifest_path });
+                }
+                None
+            }
+        };
+    // An empty or missing journal is the caller's to name (it knows whether the run had started).
+    if journal.entries.is_empty() {
+        return Ok(Folder { journal, manifest, shortfall: None });
+    }
+    let keeps_mark =
+        manifest.as_ref().and_then(|m| m.journal).is_some_and(|r| r.high_water) || journal.keeps_high_water();
+    let summary_path = dir.join(crate::SUMMARY_FILE);
+    let shortfall = match &mark {
+        Some(m) => journal.short_of(m, &mark_path),
+        None if keeps_mark => Some(Shortfall::MarkMissing { path: mark_path }),
+        None => None,
+    }
+    .or_else(|| summary.and_then(|s| journal.short_of(&s, &summary_path)));
+    match shortfall {
+        Some(s) if !accept_short => Err(EvolveError::JournalShort { path: dir.join(JOURNAL_FILE), shortfall: s }),
+        shortfall => Ok(Folder { journal, manifest, shortfall }),
+    }
+}
+
+const RESTORE_OR_ACCEPT: &str =
+    "restore it from a backup, or go on with the journal as it is: `trajevo-rs resume RUN_DIR --allow-truncated`";
+
+/// Reads the replay of the journal `path` of a run folder, verified and checked against the folder
+/// (see [`RunRecord`](crate::RunRecord)).
 pub fn read_journal(path: &Path) -> Result<Replay, EvolveError> {
-    Ok(Journal::read(path)?.replay())
+    let dir = path.parent().unwrap_or(Path::new("."));
+    Ok(read_folder(dir, None, false)?.journal.replay())
 }
 
 /// The open journal of a run folder.
@@ -601,6 +909,8 @@ struct Writer {
     file: File,
     link: String,
     len: u64,
+    /// The number of the last line.
+    lines: usize,
     entries: Vec<Entry>,
     /// A write failed (its error): nothing more is appended, the journal ends at its last good line.
     failed: Option<(Option<i32>, String)>,
@@ -612,6 +922,7 @@ pub struct RunDir {
     _lock: FolderLock,
     journal: Mutex<Writer>,
     started: Instant,
+    removed: Vec<PathBuf>,
 }
 
 /// A run folder opened to resume: locked, its journal verified, not yet written to.
@@ -621,12 +932,16 @@ pub struct ExistingRun {
     pub journal: Journal,
     /// `manifest.json`, absent in folders of versions before it.
     pub manifest: Option<RunManifest>,
+    /// How the journal falls short of what the run recorded, accepted (`--allow-truncated`): the run
+    /// goes on from the journal as it is, and journals that it did.
+    pub shortfall: Option<Shortfall>,
 }
 
 impl RunDir {
     /// Creates `<output_dir>/<name>-<timestamp>/` with the resolved config, the manifest and the
     /// journal's first line, all in a hidden folder renamed into place when complete: a run folder
-    /// never exists half-made.
+    /// never exists half-made. Half-made folders that killed runs left in `output_dir` are removed
+    /// first (see [`remove_abandoned`]).
     pub fn create(
         output_dir: &Path,
         name: &str,
@@ -634,7 +949,8 @@ impl RunDir {
         manifest: &RunManifest,
         command: &str,
     ) -> Result<RunDir, EvolveError> {
-        std::fs::create_dir_all(output_dir).map_err(|e| EvolveError::io(output_dir, e))?;
+        make_output_dir(output_dir)?;
+        let removed = remove_abandoned(output_dir);
         let stamp = chrono::Utc::now().format("%Y%m%d-%H%M%S");
         let mut n = 1;
         let (path, temp) = loop {
@@ -654,14 +970,15 @@ impl RunDir {
             let lock = FolderLock::acquire(&temp, command)?;
             std::fs::create_dir(temp.join("candidates")).map_err(|e| EvolveError::io(&temp, e))?;
             write_atomic(&temp.join("config.toml"), config_toml.as_bytes())?;
-            let manifest_sha256 = write_manifest(&temp, manifest)?;
+            let manifest = RunManifest { journal: Some(JournalRecord::chained_after(0)), ..manifest.clone() };
+            let manifest_sha256 = write_manifest(&temp, &manifest)?;
             let file = temp.join(JOURNAL_FILE);
             let events =
                 OpenOptions::new().create_new(true).append(true).open(&file).map_err(|e| EvolveError::io(&file, e))?;
             let run = RunDir::with_writer(temp.clone(), lock, events, Journal::default());
             run.append(&run.started_event(1, command, false, manifest_sha256))?;
             std::fs::rename(&temp, &path).map_err(|e| EvolveError::io(&path, e))?;
-            Ok(RunDir { path: path.clone(), ..run })
+            Ok(RunDir { path: path.clone(), removed, ..run })
         })();
         if made.is_err() {
             let _ = std::fs::remove_dir_all(&temp);
@@ -670,33 +987,26 @@ impl RunDir {
     }
 
     /// Opens an existing run folder to resume it: takes its lock, verifies its journal and checks
-    /// that nothing the journal stands on is missing. Nothing is written yet.
-    pub fn open(path: &Path, command: &str) -> Result<ExistingRun, EvolveError> {
+    /// that nothing the journal stands on is missing, and that the journal goes as far as the run
+    /// recorded (`high_water.json`, `summary.json`; with `accept_short`, a shortfall is kept in
+    /// [`ExistingRun::shortfall`] instead of refused). Nothing is written yet.
+    pub fn open(path: &Path, command: &str, accept_short: bool) -> Result<ExistingRun, EvolveError> {
         if !path.join("config.toml").is_file() {
             return Err(EvolveError::NotARun(path.to_path_buf()));
         }
         let lock = FolderLock::acquire(path, command)?;
-        let journal = Journal::read(&path.join(JOURNAL_FILE))?;
-        let manifest_path = path.join(MANIFEST_FILE);
-        let manifest = match std::fs::read(&manifest_path) {
-            Ok(bytes) => {
-                let recorded = journal.manifest_sha256();
-                if recorded.is_some_and(|h| h != sha256_hex(&bytes)) {
-                    return Err(EvolveError::ManifestChanged { path: manifest_path });
-                }
-                Some(serde_json::from_slice::<RunManifest>(&bytes).map_err(|e| EvolveError::ManifestUnreadable {
-                    path: manifest_path.clone(),
-                    message: e.to_string(),
-                })?)
-            }
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-                if journal.manifest_sha256().is_some() {
-                    return Err(EvolveError::ManifestMissing { path: manifest_path });
-                }
-                None
-            }
-            Err(e) => return Err(EvolveError::io(&manifest_path, e)),
-        };
+        // The summary's extent, read before the journal; a summary that does not read is left to
+        // `restore_files` and the end of the run to replace.
+        #[derive(Deserialize)]
+        struct Recorded {
+            #[serde(default)]
+            journal: Option<Extent>,
+        }
+        let summary = std::fs::read(path.join(crate::SUMMARY_FILE))
+            .ok()
+            .and_then(|b| serde_json::from_slice::<Recorded>(&b).ok())
+            .and_then(|r| r.journal);
+        let Folder { journal, manifest, shortfall } = read_folder(path, summary, accept_short)?;
         // Work was done (a manifest is written with the journal's first line, candidates and the
         // summary after it): without its journal, the run cannot go on, nor start again unseen.
         let worked = manifest.is_some()
@@ -705,13 +1015,19 @@ impl RunDir {
         if journal.entries.is_empty() && worked {
             return Err(EvolveError::JournalMissing { path: path.join(JOURNAL_FILE), exists: journal.exists });
         }
-        Ok(ExistingRun { path: path.to_path_buf(), lock, journal, manifest })
+        Ok(ExistingRun { path: path.to_path_buf(), lock, journal, manifest, shortfall })
     }
 
     fn with_writer(path: PathBuf, lock: FolderLock, file: File, journal: Journal) -> RunDir {
-        let writer =
-            Writer { file, link: journal.next_link, len: journal.good_len, entries: journal.entries, failed: None };
-        RunDir { path, _lock: lock, journal: Mutex::new(writer), started: Instant::now() }
+        let writer = Writer {
+            file,
+            link: journal.next_link,
+            len: journal.good_len,
+            lines: journal.lines,
+            entries: journal.entries,
+            failed: None,
+        };
+        RunDir { path, _lock: lock, journal: Mutex::new(writer), started: Instant::now(), removed: Vec::new() }
     }
 
     fn started_event(&self, invocation: u32, command: &str, resumed: bool, manifest_sha256: String) -> Event {
@@ -724,11 +1040,14 @@ impl RunDir {
             pid: Some(std::process::id()),
             host: crate::lock::hostname().into(),
             manifest_sha256: Some(manifest_sha256),
+            high_water: true,
         }
     }
 
-    /// Appends one event, synced. After a failed write the journal is cut back to its last good
-    /// line and nothing more is appended: no line is ever left torn in the middle.
+    /// Appends one event, synced, then records how far the journal goes in `high_water.json`
+    /// (synced, renamed: the mark never names a line the journal does not durably hold). After a
+    /// failed write the journal is cut back to its last good line (the mark still names it) and
+    /// nothing more is appended: no line is ever left torn in the middle.
     pub fn append(&self, event: &Event) -> Result<(), EvolveError> {
         let file = self.path.join(JOURNAL_FILE);
         let mut w = self.journal.lock().expect("journal lock");
@@ -746,17 +1065,39 @@ impl RunDir {
         let h = link(&w.link, &body);
         body.pop();
         body.extend_from_slice(format!(",\"h\":\"{h}\"}}\n").as_bytes());
-        let written = w.file.write_all(&body).and_then(|_| w.file.sync_data());
+        let extent = Extent { lines: w.lines + 1, bytes: w.len + body.len() as u64, h: Some(h.clone()) };
+        let written = w
+            .file
+            .write_all(&body)
+            .and_then(|_| w.file.sync_data())
+            .map_err(|e| EvolveError::io(&file, e))
+            .and_then(|_| write_high_water(&self.path, &extent));
         if let Err(e) = written {
             let len = w.len;
             let _ = w.file.set_len(len);
-            w.failed = Some((e.raw_os_error(), e.to_string()));
-            return Err(EvolveError::io(&file, e));
+            let os = match &e {
+                EvolveError::Io { error, .. } => (error.raw_os_error(), error.to_string()),
+                other => (None, other.to_string()),
+            };
+            w.failed = Some(os);
+            return Err(e);
         }
         w.link = h;
-        w.len += body.len() as u64;
+        w.len = extent.bytes;
+        w.lines = extent.lines;
         w.entries.push(Entry { event: event.clone(), at: Some(at) });
         Ok(())
+    }
+
+    /// How far the journal goes now (what `summary.json` records).
+    pub fn extent(&self) -> Extent {
+        let w = self.journal.lock().expect("journal lock");
+        Extent { lines: w.lines, bytes: w.len, h: Some(w.link.clone()) }
+    }
+
+    /// Half-made run folders of killed runs that [`RunDir::create`] removed from `output_dir`.
+    pub fn removed_abandoned(&self) -> &[PathBuf] {
+        &self.removed
     }
 
     /// Every entry of the journal, from its first line (earlier invocations included).
@@ -792,9 +1133,10 @@ impl RunDir {
 }
 
 impl ExistingRun {
-    /// Whether the run is over: its last invocation completed it. `resume` leaves it as it is.
+    /// Whether the run is over: its last invocation completed it. `resume` leaves it as it is. A run
+    /// whose journal falls short of what it recorded (accepted) is not: it goes on from the journal.
     pub fn is_complete(&self) -> bool {
-        self.journal.last_status() == Some(RunStatus::Completed)
+        self.shortfall.is_none() && self.journal.last_status() == Some(RunStatus::Completed)
     }
 
     /// What the reader of the journal should be told (once each).
@@ -814,6 +1156,12 @@ impl ExistingRun {
                 "{}: skipped {} unreadable line(s) without checksums (last: {last}), torn by crashes of an earlier version",
                 self.path.join(JOURNAL_FILE).display(),
                 j.skipped_lines.len()
+            ));
+        }
+        if let Some(shortfall) = &self.shortfall {
+            out.push(format!(
+                "{} {shortfall}; going on from it as it is (--allow-truncated), journaled",
+                self.path.join(JOURNAL_FILE).display()
             ));
         }
         if let Some((line, bytes)) = j.torn {
@@ -874,6 +1222,7 @@ impl ExistingRun {
                         config: &manifest.config,
                         fitness_scenes: manifest.fitness.scenes,
                         best_id: self.best_id().as_deref(),
+                        journal: Some(self.journal.extent()),
                     },
                 );
                 write_atomic(&summary, &s.to_json())?;
@@ -883,9 +1232,10 @@ impl ExistingRun {
         Ok(restored)
     }
 
-    /// Goes on writing the run: cuts a torn last line, records `manifest` when it is new (a folder of
-    /// a version before manifests, or a change `--allow-changed` accepted, journaled with `changes`),
-    /// and journals this invocation's start.
+    /// Goes on writing the run: cuts a torn last line, records how far the journal goes, records
+    /// `manifest` when it is new (a folder of a version before manifests, or a change
+    /// `--allow-changed` accepted, journaled with `changes`), and journals this invocation's start
+    /// (and an accepted shortfall of the journal).
     pub fn continue_run(
         self,
         manifest: &RunManifest,
@@ -908,16 +1258,32 @@ impl ExistingRun {
             1 + self.journal.entries.iter().filter(|e| matches!(e.event, Event::RunStarted { .. })).count() as u32;
         let mut journal = self.journal;
         journal.good_len += u64::from(journal.missing_newline);
-        // The recorded manifest stands unless there is none yet or a change was accepted.
+        // The journal as it stands, before a manifest that says the run keeps a mark is written.
+        write_high_water(&self.path, &journal.extent())?;
+        let found = journal.lines;
+        if self.shortfall.is_some() {
+            // It describes a journal that is no more; the run's end writes the new one.
+            let summary = self.path.join(crate::SUMMARY_FILE);
+            match std::fs::remove_file(&summary) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(EvolveError::io(&summary, e)),
+                _ => {}
+            }
+        }
+        // The recorded manifest stands unless there is none yet or a change was accepted; a new one
+        // records the journal's unchained head (a folder of a version before checksums).
         let manifest_sha256 = if self.manifest.is_some() && changes.is_empty() {
             let path = self.path.join(MANIFEST_FILE);
             sha256_hex(&std::fs::read(&path).map_err(|e| EvolveError::io(&path, e))?)
         } else {
-            write_manifest(&self.path, manifest)?
+            let record = JournalRecord::chained_after(journal.legacy_head_lines);
+            write_manifest(&self.path, &RunManifest { journal: Some(record), ..manifest.clone() })?
         };
         let run = RunDir::with_writer(self.path, self.lock, events, journal);
         // The invocation's start first: what it does to the journal belongs to its time.
         run.append(&run.started_event(invocation, command, true, manifest_sha256.clone()))?;
+        if let Some(shortfall) = &self.shortfall {
+            run.append(&Event::JournalTruncated { time: now(), lines: found, why: shortfall.to_string() })?;
+        }
         if let Some((line, bytes)) = torn {
             run.append(&Event::TornLineRemoved { time: now(), line, bytes })?;
         }
@@ -940,6 +1306,61 @@ pub fn llm_key(id: &str) -> Option<String> {
     } else {
         rest.strip_prefix('m').map(|m| format!("g{g}/mutate/{m}"))
     }
+}
+
+fn write_high_water(dir: &Path, extent: &Extent) -> Result<(), EvolveError> {
+    write_atomic(&dir.join(HIGH_WATER_FILE), &serde_json::to_vec(extent).expect("an extent serialises"))
+}
+
+/// Makes `output_dir` (and the folders above it) unless it is there; a file in the way is said as
+/// such, with what to do, not as the OS's "File exists".
+fn make_output_dir(output_dir: &Path) -> Result<(), EvolveError> {
+    let Err(e) = std::fs::create_dir_all(output_dir) else { return Ok(()) };
+    let in_the_way = output_dir.ancestors().find(|a| a.exists()).filter(|a| !a.is_dir());
+    match in_the_way {
+        Some(file) => {
+            Err(EvolveError::OutputNotAFolder { output_dir: output_dir.to_path_buf(), file: file.to_path_buf() })
+        }
+        None => Err(EvolveError::io(output_dir, e)),
+    }
+}
+
+/// A half-made run folder must have been left alone this long (its creator makes it whole, and
+/// renames it, within a second) before its lock is tried.
+const ABANDONED_AFTER: std::time::Duration = std::time::Duration::from_secs(60);
+
+/// Removes the half-made run folders (`.NAME.new`) in `output_dir` that a run killed while creating
+/// its folder left. Invariant: only a folder whose creator is gone is removed: untouched for a minute
+/// and its lock free (the kernel releases a lock when its process dies, however it dies) or absent
+/// (its creator died between making it and locking it, microseconds apart). A folder whose lock is
+/// held is being made by a live process (or one stopped): left as it is. Returns what it removed.
+fn remove_abandoned(output_dir: &Path) -> Vec<PathBuf> {
+    let Ok(entries) = std::fs::read_dir(output_dir) else { return Vec::new() };
+    let mut removed = Vec::new();
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let path = entry.path();
+        let half_made = name.starts_with('.') && name.ends_with(".new") && entry.file_type().is_ok_and(|t| t.is_dir());
+        let idle = || {
+            let modified = |p: &Path| std::fs::symlink_metadata(p).and_then(|m| m.modified()).ok();
+            let last = modified(&path).max(modified(&path.join(crate::LOCK_FILE)));
+            last.and_then(|t| t.elapsed().ok()).is_some_and(|age| age >= ABANDONED_AFTER)
+        };
+        if !half_made || !idle() {
+            continue;
+        }
+        // Held while the folder goes, so that no one takes it meanwhile.
+        match FolderLock::take_if_free(&path) {
+            Ok(Some(_held)) => {}
+            Ok(None) => continue,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound && path.is_dir() => {}
+            Err(_) => continue,
+        }
+        if std::fs::remove_dir_all(&path).is_ok() {
+            removed.push(path);
+        }
+    }
+    removed
 }
 
 fn write_manifest(dir: &Path, manifest: &RunManifest) -> Result<String, EvolveError> {
@@ -1024,6 +1445,11 @@ mod tests {
         run.path.join(JOURNAL_FILE)
     }
 
+    /// The journal `path` as its folder says it is written.
+    fn read(path: &Path) -> Result<Journal, EvolveError> {
+        read_folder(path.parent().unwrap(), None, false).map(|f| f.journal)
+    }
+
     fn lines(path: &Path) -> Vec<Vec<u8>> {
         std::fs::read(path).unwrap().split(|&b| b == b'\n').filter(|l| !l.is_empty()).map(<[u8]>::to_vec).collect()
     }
@@ -1036,7 +1462,7 @@ mod tests {
     fn lines_carry_a_chain_and_read_back() {
         let dir = tempfile::tempdir().unwrap();
         let path = folder(dir.path());
-        let journal = Journal::read(&path).unwrap();
+        let journal = read(&path).unwrap();
         assert_eq!(journal.entries.len(), 4);
         assert!(journal.entries.iter().all(|e| e.at.is_some()));
         assert_eq!((journal.legacy_lines, journal.torn), (0, None));
@@ -1063,11 +1489,11 @@ mod tests {
             let mut l = intact.clone();
             damage(&mut l);
             write_lines(&path, &l);
-            match Journal::read(&path) {
+            match read(&path) {
                 Err(EvolveError::JournalDamaged { line, reason, .. }) => assert_eq!(line, at, "{what}: {reason}"),
                 other => panic!("{what}: {other:?}"),
             }
-            let message = Journal::read(&path).unwrap_err().to_string();
+            let message = read(&path).unwrap_err().to_string();
             assert!(message.contains(&format!("events.jsonl:{at}:")) && message.contains("head -n"), "{message}");
         }
     }
@@ -1085,14 +1511,14 @@ mod tests {
             let mut bytes = std::fs::read(&path).unwrap();
             bytes.extend_from_slice(&tail[..tail.len() - 1]);
             std::fs::write(&path, &bytes).unwrap();
-            let journal = Journal::read(&path).unwrap();
+            let journal = read(&path).unwrap();
             assert_eq!((journal.entries.len(), journal.torn), (4, Some((5, tail.len() - 1))));
-            let existing = RunDir::open(path.parent().unwrap(), "resume").unwrap();
+            let existing = RunDir::open(path.parent().unwrap(), "resume", false).unwrap();
             assert!(existing.notices().iter().any(|n| n.contains(":5: a torn last line")), "{:?}", existing.notices());
             let run = existing.continue_run(&RunManifest::sample(), &[], "resume").unwrap();
             run.append(&record("d")).unwrap();
             drop(run);
-            let journal = Journal::read(&path).unwrap();
+            let journal = read(&path).unwrap();
             assert_eq!(journal.torn, None);
             let kinds: Vec<bool> =
                 journal.entries.iter().map(|e| matches!(e.event, Event::TornLineRemoved { line: 5, .. })).collect();
@@ -1113,19 +1539,233 @@ mod tests {
         // does not glue onto it.
         let text = format!("{}\n{{\"event\":\"candidate\",\"gen\n{}", legacy("a"), legacy("b"));
         std::fs::write(run.join(JOURNAL_FILE), &text).unwrap();
-        let existing = RunDir::open(&run, "resume").unwrap();
+        let existing = RunDir::open(&run, "resume", false).unwrap();
         assert!(existing.manifest.is_none());
         assert_eq!((existing.journal.legacy_lines, existing.journal.skipped_lines.clone()), (2, vec![2]));
         assert_eq!(existing.notices().len(), 2, "{:?}", existing.notices());
         let continued = existing.continue_run(&RunManifest::sample(), &[], "resume").unwrap();
         continued.append(&record("c")).unwrap();
         drop(continued);
-        let journal = Journal::read(&run.join(JOURNAL_FILE)).unwrap();
+        let journal = read(&run.join(JOURNAL_FILE)).unwrap();
         assert_eq!((journal.entries.len(), journal.legacy_lines), (4, 2));
         assert!(run.join(MANIFEST_FILE).is_file());
         let changed = std::fs::read_to_string(run.join(JOURNAL_FILE)).unwrap().replacen("\"a\"", "\"z\"", 1);
         std::fs::write(run.join(JOURNAL_FILE), changed).unwrap();
-        assert!(matches!(Journal::read(&run.join(JOURNAL_FILE)), Err(EvolveError::JournalDamaged { line: 4, .. })));
+        assert!(matches!(read(&run.join(JOURNAL_FILE)), Err(EvolveError::JournalDamaged { line: 4, .. })));
+    }
+
+    /// Issue 23, 8: every line given a CRLF, a trailing space, or no `h` is refused at line 1 with
+    /// what to do, whatever the folder says of its journal (the lines hold what only chained versions
+    /// write); a manifest without the journal's record still means a chained journal.
+    #[test]
+    fn unchained_copies_of_chained_lines_are_refused_in_every_kind_of_folder() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = folder(dir.path());
+        let intact = lines(&path);
+        let strip_h = |l: &[u8]| {
+            let n = l.len();
+            [&l[..n - SUFFIX_LEN], b"}"].concat()
+        };
+        type Unchain = Box<dyn Fn(&[u8]) -> Vec<u8>>;
+        let cases: Vec<(&str, Unchain, &str)> = vec![
+            ("CRLF", Box::new(|l: &[u8]| [l, b"\r"].concat()), "carriage return"),
+            ("a trailing space", Box::new(|l: &[u8]| [l, b" "].concat()), "whitespace after its checksum"),
+            ("no h", Box::new(strip_h), "has no checksum"),
+        ];
+        for (what, unchain, says) in cases {
+            write_lines(&path, &intact.iter().map(|l| unchain(l)).collect::<Vec<_>>());
+            for chain in [Chain::Recorded { legacy_lines: 0 }, Chain::Implied, Chain::Unknown] {
+                match Journal::read(&path, chain) {
+                    Err(e @ EvolveError::JournalDamaged { line: 1, .. }) => {
+                        assert!(e.to_string().contains(says), "{what}, {chain:?}: {e}")
+                    }
+                    other => panic!("{what}, {chain:?}: {other:?}"),
+                }
+            }
+            assert!(matches!(read(&path), Err(EvolveError::JournalDamaged { line: 1, .. })), "{what}");
+        }
+        // Every trace of the chain removed (h, at, the invocation's fields): only a folder without a
+        // manifest reads it as one of a version before checksums (the documented limit).
+        let bare: Vec<Vec<u8>> = intact
+            .iter()
+            .map(|l| {
+                let mut v: serde_json::Value = serde_json::from_slice(l).unwrap();
+                let o = v.as_object_mut().unwrap();
+                for key in ["h", "at"].iter().chain(&CHAINED_START_FIELDS) {
+                    o.remove(*key);
+                }
+                serde_json::to_vec(&v).unwrap()
+            })
+            .collect();
+        write_lines(&path, &bare);
+        assert!(matches!(
+            Journal::read(&path, Chain::Recorded { legacy_lines: 0 }),
+            Err(EvolveError::JournalDamaged { line: 1, .. })
+        ));
+        let implied = Journal::read(&path, Chain::Implied).unwrap_err().to_string();
+        assert!(implied.contains("manifest.json says the journal is chained"), "{implied}");
+        assert_eq!(Journal::read(&path, Chain::Unknown).unwrap().legacy_lines, 4);
+    }
+
+    /// A journal whose manifest records an unchained head of 2 lines: those are read as they are,
+    /// an unchained line after them is refused, naming the record.
+    #[test]
+    fn only_the_recorded_head_may_be_unchained() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("old");
+        std::fs::create_dir_all(run.join("candidates")).unwrap();
+        std::fs::write(run.join("config.toml"), "x = 1\n").unwrap();
+        let legacy = |id: &str| serde_json::to_string(&record(id)).unwrap();
+        std::fs::write(run.join(JOURNAL_FILE), format!("{}\n{}\n", legacy("a"), legacy("b"))).unwrap();
+        let continued =
+            RunDir::open(&run, "resume", false).unwrap().continue_run(&RunManifest::sample(), &[], "resume").unwrap();
+        drop(continued);
+        let manifest: RunManifest = serde_json::from_slice(&std::fs::read(run.join(MANIFEST_FILE)).unwrap()).unwrap();
+        assert_eq!(manifest.journal, Some(JournalRecord::chained_after(2)));
+        assert_eq!(read(&run.join(JOURNAL_FILE)).unwrap().legacy_lines, 2);
+        // An unchained line after the head: before the chained lines, and after them.
+        let mut l = lines(&run.join(JOURNAL_FILE));
+        l.insert(2, legacy("c").into_bytes());
+        write_lines(&run.join(JOURNAL_FILE), &l);
+        let err = read(&run.join(JOURNAL_FILE)).unwrap_err();
+        assert!(matches!(err, EvolveError::JournalDamaged { line: 3, .. }), "{err}");
+        assert!(err.to_string().contains("every line after line 2"), "{err}");
+        l.remove(2);
+        l.push(legacy("c").into_bytes());
+        write_lines(&run.join(JOURNAL_FILE), &l);
+        let err = read(&run.join(JOURNAL_FILE)).unwrap_err();
+        assert!(matches!(err, EvolveError::JournalDamaged { line: 4, .. }), "{err}");
+    }
+
+    /// Issue 23, 9: the mark follows every line; a journal cut short of it, one whose line there is
+    /// another, or a missing mark in a folder that keeps one is refused, or kept as a shortfall when
+    /// accepted, journaled when the run goes on, after which the folder reads clean.
+    #[test]
+    fn a_journal_short_of_its_mark_is_refused_or_accepted_and_journaled() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = folder(dir.path());
+        let run = path.parent().unwrap().to_path_buf();
+        let mark = |run: &Path| -> Extent {
+            serde_json::from_slice(&std::fs::read(run.join(HIGH_WATER_FILE)).unwrap()).unwrap()
+        };
+        let journal = read(&path).unwrap();
+        assert_eq!(mark(&run), journal.extent());
+        assert_eq!((journal.extent().lines, journal.extent().bytes), (4, std::fs::metadata(&path).unwrap().len()));
+        let intact = lines(&path);
+
+        write_lines(&path, &intact[..2]);
+        match RunDir::open(&run, "resume", false) {
+            Err(e @ EvolveError::JournalShort { shortfall: Shortfall::Cut { lines: 2, recorded: 4, .. }, .. }) => {
+                let text = e.to_string();
+                assert!(
+                    text.contains("has 2 lines, but the run recorded 4") && text.contains("--allow-truncated"),
+                    "{text}"
+                )
+            }
+            other => panic!("{:?}", other.err()),
+        }
+        // Another journal of the same length: its last line is not the one recorded.
+        let other = tempfile::tempdir().unwrap();
+        std::fs::copy(folder(other.path()), &path).unwrap();
+        assert!(matches!(
+            RunDir::open(&run, "resume", false).err(),
+            Some(EvolveError::JournalShort { shortfall: Shortfall::Replaced { line: 4, .. }, .. })
+                | Some(EvolveError::ManifestChanged { .. })
+        ));
+        write_lines(&path, &intact);
+        std::fs::remove_file(run.join(HIGH_WATER_FILE)).unwrap();
+        assert!(matches!(
+            RunDir::open(&run, "resume", false).err(),
+            Some(EvolveError::JournalShort { shortfall: Shortfall::MarkMissing { .. }, .. })
+        ));
+
+        // Accepted: kept, journaled, and the mark follows the journal as it is.
+        write_lines(&path, &intact[..3]);
+        let existing = RunDir::open(&run, "resume", true).unwrap();
+        assert!(matches!(existing.shortfall, Some(Shortfall::MarkMissing { .. })));
+        assert!(!existing.is_complete());
+        let continued = existing.continue_run(&RunManifest::sample(), &[], "resume").unwrap();
+        drop(continued);
+        let journal = read(&path).unwrap();
+        assert!(matches!(journal.entries.last().unwrap().event, Event::JournalTruncated { lines: 3, .. }));
+        assert_eq!(mark(&run), journal.extent());
+    }
+
+    /// A mark that cannot be written cuts its journal line back: the mark never names less than the
+    /// journal durably holds, nor more.
+    #[test]
+    fn a_mark_that_cannot_be_written_cuts_its_line_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = folder(dir.path());
+        let run = path.parent().unwrap().to_path_buf();
+        let before = std::fs::read(&path).unwrap();
+        let run_dir =
+            RunDir::open(&run, "resume", false).unwrap().continue_run(&RunManifest::sample(), &[], "resume").unwrap();
+        let len = std::fs::metadata(&path).unwrap().len();
+        std::fs::remove_file(run.join(HIGH_WATER_FILE)).unwrap();
+        std::fs::create_dir(run.join(HIGH_WATER_FILE)).unwrap();
+        assert!(run_dir.append(&record("d")).is_err());
+        assert!(run_dir.append(&record("e")).is_err(), "nothing more is appended");
+        assert_eq!(std::fs::metadata(&path).unwrap().len(), len);
+        assert!(std::fs::read(&path).unwrap().starts_with(&before));
+    }
+
+    fn age(path: &Path, seconds: u64) {
+        let t = std::time::SystemTime::now() - std::time::Duration::from_secs(seconds);
+        File::open(path).unwrap().set_modified(t).unwrap();
+    }
+
+    /// Issue 23, 10: the half-made folders of killed runs go at the next run in the folder; one
+    /// whose lock is held (a live creator), or that was touched within the minute, stays.
+    #[test]
+    fn half_made_folders_of_dead_creators_are_removed_and_live_ones_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path();
+        let make = |name: &str, lock: bool| {
+            let p = out.join(name);
+            std::fs::create_dir(&p).unwrap();
+            if lock {
+                std::fs::write(p.join(crate::LOCK_FILE), b"{}").unwrap();
+                age(&p.join(crate::LOCK_FILE), 7200);
+            }
+            std::fs::write(p.join("config.toml"), b"x").unwrap();
+            p
+        };
+        let dead = make(".t-1.new", true);
+        let no_lock = make(".t-2.new", false);
+        let held = make(".t-3.new", true);
+        let fresh = make(".t-4.new", true);
+        let not_ours = make(".t-5.old", true);
+        let _holder = FolderLock::take_if_free(&held).unwrap().unwrap();
+        for p in [&dead, &no_lock, &held, &not_ours] {
+            age(p, 7200);
+        }
+        let run = RunDir::create(out, "t", "x = 1\n", &RunManifest::sample(), "run").unwrap();
+        let mut removed = run.removed_abandoned().to_vec();
+        removed.sort();
+        assert_eq!(removed, [dead.clone(), no_lock.clone()]);
+        assert!(!dead.exists() && !no_lock.exists());
+        assert!(held.is_dir() && fresh.is_dir() && not_ours.is_dir());
+    }
+
+    /// Issue 23, 15: an output_dir that is a file (or lies under one) is said as such.
+    #[test]
+    fn an_output_dir_that_is_a_file_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("runs");
+        std::fs::write(&file, b"").unwrap();
+        for out in [file.clone(), file.join("below")] {
+            match RunDir::create(&out, "t", "x = 1\n", &RunManifest::sample(), "run") {
+                Err(e @ EvolveError::OutputNotAFolder { .. }) => {
+                    let text = e.to_string();
+                    assert!(
+                        text.contains(&format!("{} is a file", file.display())) && text.contains("--output-dir"),
+                        "{text}"
+                    )
+                }
+                other => panic!("{:?}", other.err()),
+            }
+        }
     }
 
     #[test]
@@ -1134,9 +1774,9 @@ mod tests {
         let path = folder(dir.path());
         let run = path.parent().unwrap();
         std::fs::write(&path, b"").unwrap();
-        assert!(matches!(RunDir::open(run, "resume"), Err(EvolveError::JournalMissing { exists: true, .. })));
+        assert!(matches!(RunDir::open(run, "resume", false), Err(EvolveError::JournalMissing { exists: true, .. })));
         std::fs::remove_file(&path).unwrap();
-        assert!(matches!(RunDir::open(run, "resume"), Err(EvolveError::JournalMissing { exists: false, .. })));
+        assert!(matches!(RunDir::open(run, "resume", false), Err(EvolveError::JournalMissing { exists: false, .. })));
 
         let dir = tempfile::tempdir().unwrap();
         let path = folder(dir.path());
@@ -1147,15 +1787,15 @@ mod tests {
             std::fs::read_to_string(&manifest).unwrap().replace("\"format\": 1", "\"format\": 1 "),
         )
         .unwrap();
-        assert!(matches!(RunDir::open(run, "resume"), Err(EvolveError::ManifestChanged { .. })));
+        assert!(matches!(RunDir::open(run, "resume", false), Err(EvolveError::ManifestChanged { .. })));
         std::fs::remove_file(&manifest).unwrap();
-        assert!(matches!(RunDir::open(run, "resume"), Err(EvolveError::ManifestMissing { .. })));
+        assert!(matches!(RunDir::open(run, "resume", false), Err(EvolveError::ManifestMissing { .. })));
     }
 
     #[test]
     fn opening_a_folder_that_is_not_a_run_is_an_error() {
         let dir = tempfile::tempdir().unwrap();
-        assert!(matches!(RunDir::open(dir.path(), "resume"), Err(EvolveError::NotARun(_))));
+        assert!(matches!(RunDir::open(dir.path(), "resume", false), Err(EvolveError::NotARun(_))));
     }
 
     /// Issue 16, 8: a write that fails leaves no temp file behind.

@@ -19,12 +19,12 @@ pub use data::{fitness_scenes, load_part, part_scenes};
 pub use extract::{LEGACY_HASH_LEN, code_hash, extract_code, is_hash_of, legacy_code_hash};
 pub use failure::{CandidateFailure, CandidateFailureKind};
 pub use journal::{
-    CandidateRecord, Entry, Event, ExistingRun, FailedCall, JOURNAL_FILE, Journal, MANIFEST_FILE, Origin,
-    ReferenceRecord, Replay, RunDir, TestRecord, ValidationRecord, aggregations, final_best_id, llm_key, read_journal,
-    value_of,
+    CandidateRecord, Chain, Entry, Event, ExistingRun, Extent, FailedCall, HIGH_WATER_FILE, JOURNAL_FILE, Journal,
+    MANIFEST_FILE, Origin, ReferenceRecord, Replay, RunDir, Shortfall, TestRecord, ValidationRecord, aggregations,
+    final_best_id, llm_key, read_journal, value_of,
 };
 pub use lock::{FolderLock, Holder, LOCK_FILE};
-pub use manifest::{Comparison, RunManifest};
+pub use manifest::{Comparison, JournalRecord, RunManifest};
 pub use plan::{Plan, plan};
 pub use record::{BEST_FILE, CONFIG_FILE, RunRecord, SUMMARY_FILE};
 pub use rng::Rng;

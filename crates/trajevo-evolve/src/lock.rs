@@ -69,6 +69,21 @@ impl FolderLock {
     }
 }
 
+impl FolderLock {
+    /// The lock of `dir` if no one holds it, taken without writing a holder (`Ok(None)`: it is held;
+    /// `NotFound`: `dir` has no lock file). For telling whether a folder's writer is gone.
+    pub(crate) fn take_if_free(dir: &Path) -> std::io::Result<Option<FolderLock>> {
+        let path = dir.join(LOCK_FILE);
+        let file = OpenOptions::new().read(true).open(&path)?;
+        // SAFETY: flock on a descriptor this function owns.
+        if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+            let err = std::io::Error::last_os_error();
+            return if err.raw_os_error() == Some(libc::EWOULDBLOCK) { Ok(None) } else { Err(err) };
+        }
+        Ok(Some(FolderLock { _file: file, path }))
+    }
+}
+
 pub(crate) fn hostname() -> String {
     let mut buf = [0u8; 256];
     // SAFETY: the buffer is writable for its length.

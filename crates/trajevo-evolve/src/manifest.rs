@@ -37,6 +37,30 @@ pub struct RunManifest {
     /// written before it existed).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub validation: Option<ValidationPart>,
+    /// How the journal is written and kept (absent in manifests written before it was recorded: such
+    /// a folder's journal is still taken as chained, see [`crate::Chain`]). Not compared by `resume`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub journal: Option<JournalRecord>,
+}
+
+/// What `manifest.json` records of the journal beside it: the manifest's sha256 is in the journal's
+/// `run_started` lines, so this record cannot be changed unseen any more than the journal can.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct JournalRecord {
+    /// Every line after the first `legacy_lines` is hash-chained.
+    pub chained: bool,
+    /// Lines at the head of the journal written without checksums by a version before them: 0 for a
+    /// run started by a version that chains its journal.
+    pub legacy_lines: usize,
+    /// The run keeps `high_water.json` (how far its journal goes) after every line it journals.
+    pub high_water: bool,
+}
+
+impl JournalRecord {
+    /// The record of a journal whose first `legacy_lines` are unchained.
+    pub fn chained_after(legacy_lines: usize) -> JournalRecord {
+        JournalRecord { chained: true, legacy_lines, high_water: true }
+    }
 }
 
 /// The validation part's scenes and its files' sha256 (kept apart from `data.files`, so that a
@@ -132,6 +156,7 @@ impl RunManifest {
             fitness: ScenesRecord::of(fitness),
             test: ScenesRecord::of(test),
             validation,
+            journal: Some(JournalRecord::chained_after(0)),
         })
     }
 
@@ -311,6 +336,7 @@ mod tests {
                 fingerprint: "f".into(),
             },
             test: ScenesRecord { split: Split::Zara1, part: Part::Test, scenes: 2, agents: 5, fingerprint: "t".into() },
+            journal: Some(JournalRecord::chained_after(0)),
         }
     }
 

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use trajevo_config::Config;
 
-use crate::journal::{CandidateRecord, Event, JOURNAL_FILE, Journal, MANIFEST_FILE};
+use crate::journal::{CandidateRecord, Event, Folder, Journal, read_folder};
 use crate::manifest::RunManifest;
 use crate::{EvolveError, RunSummary};
 
@@ -30,7 +30,9 @@ pub struct RunRecord {
 
 impl RunRecord {
     /// Reads the folder `dir`: [`EvolveError::NotARun`] without a `config.toml`; a file that is there
-    /// but does not read is an error naming it.
+    /// but does not read is an error naming it. The journal is verified as its folder says it is
+    /// written ([`crate::Chain`]) and held to the manifest the journal recorded and to how far the run
+    /// recorded it goes (`high_water.json`, `summary.json`): as strictly as `resume` holds it.
     pub fn load(dir: &Path) -> Result<RunRecord, EvolveError> {
         let config_path = dir.join(CONFIG_FILE);
         if !config_path.is_file() {
@@ -39,9 +41,10 @@ impl RunRecord {
         // Resolved when it was written; a folder from before configs were resolved has paths relative
         // to the working directory, as `resume` reads them.
         let config = Config::load_relative_to(&config_path, Path::new(""))?;
-        let manifest = read_json::<RunManifest>(&dir.join(MANIFEST_FILE))?;
+        // The summary before the journal (see `read_folder`).
         let summary = read_json::<RunSummary>(&dir.join(SUMMARY_FILE))?;
-        let journal = Journal::read(&dir.join(JOURNAL_FILE))?;
+        let Folder { journal, manifest, .. } =
+            read_folder(dir, summary.as_ref().and_then(|s| s.journal.clone()), false)?;
         Ok(RunRecord { path: dir.to_path_buf(), config, manifest, summary, journal })
     }
 
@@ -102,7 +105,7 @@ fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<Option<T>, E
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::journal::Origin;
+    use crate::journal::{JOURNAL_FILE, Origin};
 
     fn candidate(id: &str) -> Event {
         Event::Candidate(CandidateRecord {

@@ -9,7 +9,7 @@ use trajevo_python::Failure;
 use crate::failure::CandidateFailure;
 use crate::status::RunStatus;
 
-use crate::journal::{CandidateRecord, Entry, Event, value_of};
+use crate::journal::{CandidateRecord, Entry, Event, Extent, Shortfall, value_of};
 use trajevo_types::{Fitness, GroupFigures};
 
 /// `summary.json`: what a run achieved and what it cost, computed from its whole journal (every
@@ -105,6 +105,10 @@ pub struct RunSummary {
     /// The fastest candidate whose fitness is within 5% of the best (`pareto::fastest_within`).
     #[serde(default)]
     pub fastest_within_5pct: Option<SpeedPoint>,
+    /// How far the journal went when this summary was written (its lines, bytes and last `h`):
+    /// `resume` and `RunRecord` refuse a journal shorter than that (absent in summaries before it).
+    #[serde(default)]
+    pub journal: Option<Extent>,
 }
 
 /// A candidate's fitness and measured speed.
@@ -143,6 +147,8 @@ pub struct SummaryInput<'a> {
     /// The run's best, when the caller knows it; else the last generation's elitist, else the
     /// candidate of lowest J.
     pub best_id: Option<&'a str>,
+    /// How far the journal goes ([`crate::RunDir::extent`]).
+    pub journal: Option<Extent>,
 }
 
 impl RunSummary {
@@ -328,6 +334,7 @@ impl RunSummary {
             }),
             front,
             fastest_within_5pct,
+            journal: input.journal.clone(),
         }
     }
 
@@ -394,6 +401,7 @@ mod tests {
             pid: None,
             host: None,
             manifest_sha256: None,
+            high_water: false,
         }
     }
 
@@ -473,6 +481,7 @@ mod tests {
             config: &config,
             fitness_scenes: 1,
             best_id: None,
+            journal: None,
         };
         let s = RunSummary::from_entries(&entries, &input);
         assert_eq!((s.wall_seconds, s.invocations), (1.5 + 2.0, 2));
@@ -505,13 +514,20 @@ pub enum EvolveError {
     NotARun(PathBuf),
     #[error("{path} is in use: locked by {holder}; wait until it ends (or stop it), then try again")]
     Busy { path: PathBuf, holder: String },
-    #[error(
-        "{path}:{line}: the line {reason}. The journal cannot be trusted from this line on: restore events.jsonl \
-         from a backup, or keep only the lines before it (`head -n {} events.jsonl > kept && mv kept events.jsonl`) \
-         to resume from there, losing what came after",
-        .line - 1
-    )]
+    #[error("{path}:{line}: the line {reason}. {}", damaged_hint(*.line))]
     JournalDamaged { path: PathBuf, line: usize, reason: String },
+    #[error(
+        "{path} {shortfall}. Restore events.jsonl from a copy that holds those lines; or go on from the journal as it \
+         is, its work done again and journaled: trajevo-rs resume {} --allow-truncated",
+        .path.parent().unwrap_or(std::path::Path::new(".")).display()
+    )]
+    JournalShort { path: PathBuf, shortfall: Shortfall },
+    #[error(
+        "run.output_dir {} cannot be a folder: {} is a file. Point run.output_dir (or --output-dir) at a folder, or \
+         move the file away",
+        .output_dir.display(), .file.display()
+    )]
+    OutputNotAFolder { output_dir: PathBuf, file: PathBuf },
     #[error(
         "{path} is {}, but the run had started (it has a manifest, candidates or a summary): resuming would \
          start it again from nothing. Restore events.jsonl from a backup, or start a new run with `trajevo-rs run`",
@@ -543,6 +559,19 @@ pub enum EvolveError {
     Eval(#[from] trajevo_eval::EvalError),
     #[error(transparent)]
     Data(#[from] trajevo_data::DataError),
+}
+
+/// What to do about a damaged journal line.
+fn damaged_hint(line: usize) -> String {
+    if line <= 1 {
+        return "The journal cannot be trusted from its first line on: restore events.jsonl from a backup".into();
+    }
+    format!(
+        "The journal cannot be trusted from this line on: restore events.jsonl from a backup, or keep only the lines \
+         before it (`head -n {} events.jsonl > kept && mv kept events.jsonl`) and resume from there with \
+         `--allow-truncated`, losing what came after",
+        line - 1
+    )
 }
 
 fn empty_or_missing(exists: &bool) -> &'static str {

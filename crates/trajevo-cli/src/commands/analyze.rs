@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use trajevo_data::{Part, Split};
 use trajevo_eval::{BASELINES, EVALUATOR_VERSION, EvalReport, EvalTarget, Evaluator, code_hash};
 use trajevo_evolve::fitness::{self, Fitness, GroupFigures};
-use trajevo_evolve::{CandidateRecord, Event, JOURNAL_FILE, Journal, fitness_scenes, is_hash_of};
+use trajevo_evolve::{CandidateRecord, Event, JOURNAL_FILE, fitness_scenes, is_hash_of};
 use trajevo_metrics::MetricMode;
 use trajevo_python::ForkServer;
 
@@ -127,7 +127,9 @@ pub(crate) async fn run(args: AnalyzeArgs) -> anyhow::Result<ExitCode> {
     let dir = &args.run_dir;
     let config = trajevo_config::Config::load(&dir.join("config.toml"))
         .map_err(|e| usage(format!("{e} (is {} a `trajevo-rs run` folder?)", dir.display())))?;
-    let journal = Journal::read(&dir.join(JOURNAL_FILE))?;
+    // Read as `report` reads it: verified, and held to how far the run recorded it goes.
+    let record = super::run_record(dir)?;
+    let journal = &record.journal;
     if !journal.exists || journal.entries.is_empty() {
         return Err(usage(format!("{} has no journal ({JOURNAL_FILE}): nothing to analyse", dir.display())));
     }

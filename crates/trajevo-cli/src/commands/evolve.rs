@@ -67,6 +67,9 @@ pub(crate) async fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     // The backend too (a Ray cluster that cannot run candidates is a config error).
     let evaluator = super::backend_evaluator(&config.evaluator).await?;
     let run_dir = RunDir::create(&config.run.output_dir, &config.run.name, &config.to_toml(), &manifest, "run")?;
+    for path in run_dir.removed_abandoned() {
+        eprintln!("removed {}: a run folder half-made by a run killed while creating it", path.display());
+    }
     eprintln!("run folder: {}", run_dir.path.display());
     execute(config, seed_code, targets, run_dir, evaluator, stops).await
 }
@@ -74,7 +77,7 @@ pub(crate) async fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
 pub(crate) async fn resume(args: ResumeArgs) -> anyhow::Result<ExitCode> {
     let stops = Stops::listen()?;
     // The lock first: nothing is read for a decision while another process may write it.
-    let existing = RunDir::open(&args.run_dir, "resume")?;
+    let existing = RunDir::open(&args.run_dir, "resume", args.allow_truncated)?;
     for notice in existing.notices() {
         eprintln!("warning: {}", render::one_line(notice));
     }
@@ -344,7 +347,12 @@ async fn execute(
     };
     let ev = &config.evaluator;
     if ev.cache {
-        let dir = ev.cache_dir.clone().unwrap_or_else(|| config.run.output_dir.join("cache"));
+        // The default cache is the one beside the run folder, wherever the folder is now: a copied
+        // folder resumed elsewhere writes beside its copy, not into the `output_dir` its config
+        // recorded. An explicit `evaluator.cache_dir` is an intent (one cache shared by many runs):
+        // kept as recorded.
+        let beside = run_dir.path.parent().map(|p| p.join("cache"));
+        let dir = ev.cache_dir.clone().or(beside).unwrap_or_else(|| config.run.output_dir.join("cache"));
         let cache = trajevo_eval::EvalCache::new(&dir, evaluator.limits())
             .with_context(|| format!("cannot create the cache folder {}", dir.display()))?;
         evaluator = evaluator.with_cache(cache);

@@ -374,6 +374,7 @@ impl<V: Variation, E: CandidateExecutor> Search<V, E> {
                 config: &self.config,
                 fitness_scenes: self.scorer.fitness().scenes.len(),
                 best_id,
+                journal: Some(self.run.extent()),
             },
         );
         self.run.write_file("summary.json", &summary.to_json())?;

@@ -404,7 +404,8 @@ async fn a_resumed_search_takes_every_answer_and_evaluation_from_the_journal() {
 
     // Resumed: nothing is asked and nothing runs again but the test (a completed test is kept).
     let again = Harness::new();
-    let run = RunDir::open(&path, "resume").unwrap().continue_run(&RunManifest::sample(), &[], "resume").unwrap();
+    let run =
+        RunDir::open(&path, "resume", false).unwrap().continue_run(&RunManifest::sample(), &[], "resume").unwrap();
     let search = again.search(&config, Unreachable, run);
     let after = search.run().await.unwrap();
     assert_eq!(again.fake.total(), 0, "ran again: {:?}", again.fake.runs.lock().unwrap());
@@ -512,7 +513,8 @@ async fn the_final_best_is_the_finalist_best_on_validation() {
     let path = search.run_dir().path.clone();
     drop(search);
     let again = Harness::new();
-    let run = RunDir::open(&path, "resume").unwrap().continue_run(&RunManifest::sample(), &[], "resume").unwrap();
+    let run =
+        RunDir::open(&path, "resume", false).unwrap().continue_run(&RunManifest::sample(), &[], "resume").unwrap();
     let resumed = again.search(&config, Unreachable, run).run().await.unwrap();
     assert_eq!(resumed.best_id, "g0-init1");
     assert_eq!(again.fake.total(), 0, "evaluated again: {:?}", again.fake.runs.lock().unwrap());
