@@ -233,3 +233,120 @@ fn eval_scores_on_a_config_s_custom_dataset() {
         assert!((v["min_fde"].as_f64().unwrap() - fde).abs() < 2e-5, "{v}");
     }
 }
+
+/// `trajevo-rs data check --format csv` on `dir` with these lengths, as `wrapper` runs it (empty: as is).
+fn data_check(wrapper: &[&str], dir: &Path, obs: usize, pred: usize) -> std::process::Output {
+    let (obs, pred) = (obs.to_string(), pred.to_string());
+    let args = [
+        "data",
+        "check",
+        "--data-dir",
+        dir.to_str().unwrap(),
+        "--format",
+        "csv",
+        "--obs-len",
+        &obs,
+        "--pred-len",
+        &pred,
+    ];
+    match wrapper {
+        [] => common::trajevo(&args),
+        [program, rest @ ..] => {
+            Command::new(program).args(rest).arg(common::worker_program()).args(args).output().unwrap()
+        }
+    }
+}
+
+/// Issue 23, 15: `data check` skipped dangling and looping symbolic links unsaid, and passed a data
+/// set that gives no scene; each is now an error that names the path, or says why there is no scene.
+#[test]
+fn data_check_names_broken_links_and_a_data_set_without_scenes() {
+    let data = synthetic();
+    let dir = data.path().join("csv/test");
+    std::os::unix::fs::symlink(dir.join("gone.csv"), dir.join("dangling.csv")).unwrap();
+    std::os::unix::fs::symlink(dir.join("loop.csv"), dir.join("loop.csv")).unwrap();
+    let o = data_check(&[], &dir, OBS, PRED);
+    let out = common::stdout(&o);
+    assert_eq!(o.status.code(), Some(2), "{out}{}", common::stderr(&o));
+    assert!(out.contains(&format!("{}: is a symbolic link to", dir.join("dangling.csv").display())), "{out}");
+    assert!(out.contains(&format!("{}: is a symbolic link in a loop", dir.join("loop.csv").display())), "{out}");
+    assert!(common::stderr(&o).contains("2 of 4 file(s) cannot be read"), "{}", common::stderr(&o));
+    std::fs::remove_file(dir.join("dangling.csv")).unwrap();
+    std::fs::remove_file(dir.join("loop.csv")).unwrap();
+    assert_eq!(data_check(&[], &dir, OBS, PRED).status.code(), Some(0));
+
+    // Lengths no track is long enough for: no scene, said with the longest track.
+    let o = data_check(&[], &dir, 60, 60);
+    assert_eq!(o.status.code(), Some(2), "{}", common::stdout(&o));
+    let err = common::stderr(&o);
+    assert!(
+        err.contains("no scene") && err.contains("120 consecutive frames") && err.contains("longest track"),
+        "{err}"
+    );
+}
+
+/// Issue 23, 15: a header naming a position twice was accepted; bytes that are not UTF-8 had no line;
+/// a file that cannot be read was said to have "malformed rows"; a 2 GB sparse file was read whole
+/// before it was rejected. Each is now said for what it is, with the file (and line, and byte).
+#[test]
+fn data_check_says_what_is_wrong_with_a_file_it_cannot_take() {
+    let tmp = tempfile::tempdir().unwrap();
+    let rows: String = (0..20).flat_map(|f| [1, 2].map(|a| format!("{f},{a},{f}.0,{a}.0\n"))).collect();
+    let folder = |name: &str, file: &str, bytes: &[u8]| {
+        let dir = tmp.path().join(name);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join(file), bytes).unwrap();
+        dir
+    };
+
+    let dir = folder("dup", "a.csv", format!("frame,agent,x,x,y\n{}", rows.replace(".0,", ".0,9,")).as_bytes());
+    let o = data_check(&[], &dir, 3, 2);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(common::stdout(&o).contains("names \"x\" 2 times (columns 3 and 4)"), "{}", common::stdout(&o));
+
+    let mut latin = format!("frame,agent,x,y\n{rows}").into_bytes();
+    // Line 2 ("0,1,0.0,1.0"), its third byte.
+    let at = latin.iter().position(|&b| b == b'\n').unwrap() + 1;
+    latin[at + 2] = 0xe9;
+    let dir = folder("latin", "a.csv", &latin);
+    let o = data_check(&[], &dir, 3, 2);
+    assert_eq!(o.status.code(), Some(2));
+    let expected = format!("{}:2: byte {} of the file", dir.join("a.csv").display(), at + 2);
+    assert!(common::stdout(&o).contains(&expected), "{expected} not in {}", common::stdout(&o));
+
+    // A file nobody but root may read, checked as uid 65534.
+    let dir = folder("locked", "a.csv", format!("frame,agent,x,y\n{rows}").as_bytes());
+    std::fs::write(dir.join("b.csv"), format!("frame,agent,x,y\n{rows}")).unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    for (path, mode) in
+        [(tmp.path(), 0o755), (dir.as_path(), 0o755), (&dir.join("a.csv"), 0o000), (&dir.join("b.csv"), 0o644)]
+    {
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode)).unwrap();
+    }
+    let o = data_check(&["/bin/sh", concat!(env!("CARGO_MANIFEST_DIR"), "/tests/unprivileged.sh")], &dir, 3, 2);
+    let (out, err) = (common::stdout(&o), common::stderr(&o));
+    assert_eq!(o.status.code(), Some(2), "{out}{err}");
+    assert!(out.contains(&format!("cannot read {}: Permission denied", dir.join("a.csv").display())), "{out}");
+    assert!(err.contains("1 of 2 file(s) cannot be read") && !err.contains("malformed"), "{err}");
+
+    // A sparse file over the limit: refused from its size, not read (the process stays small).
+    let dir = tmp.path().join("big");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::File::create(dir.join("a.csv")).unwrap().set_len(300 << 20).unwrap();
+    // Reaped by wait4 below, which also gives its peak memory.
+    #[allow(clippy::zombie_processes)]
+    let mut child = common::command(&["data", "check", "--data-dir", dir.to_str().unwrap(), "--format", "csv"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut out = String::new();
+    std::io::Read::read_to_string(&mut child.stdout.take().unwrap(), &mut out).unwrap();
+    // SAFETY: rusage is plain data; all zeros is a valid value.
+    let (mut status, mut usage) = (0, unsafe { std::mem::zeroed::<libc::rusage>() });
+    // SAFETY: waits for our own child, with valid pointers.
+    assert_eq!(unsafe { libc::wait4(child.id() as i32, &mut status, 0, &mut usage) }, child.id() as i32);
+    assert_eq!(libc::WEXITSTATUS(status), 2, "{out}");
+    assert!(out.contains("is 314572800 bytes, over the 256 MiB"), "{out}");
+    let peak_mb = usage.ru_maxrss / 1024;
+    assert!(peak_mb < 150, "data check peaked at {peak_mb} MB on a file it refuses");
+}

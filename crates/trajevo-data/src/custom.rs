@@ -54,8 +54,39 @@ struct Parsed {
 }
 
 /// The files of `entries` (a file is itself; a folder gives its files of the format's extensions,
-/// not recursing), in the order given, each folder's in sorted name order.
+/// not recursing), in the order given, each folder's in sorted name order. A name of the format's
+/// extensions that is not a file to read (a symbolic link that leads nowhere or loops, a FIFO or a
+/// device) is an error naming it: nothing the folder holds is skipped unsaid.
 pub fn list_files(entries: &[PathBuf], format: DataFormat) -> Result<Vec<PathBuf>, DataError> {
+    list(entries, format)?.into_iter().collect()
+}
+
+/// Why `path` (whose metadata does not follow) is not a data file, if it is a link that leads
+/// nowhere, one in a loop, or not a regular file.
+fn not_readable(path: &Path) -> Option<DataError> {
+    let bad = |reason: String| DataError::BadLink { path: path.to_path_buf(), reason };
+    match std::fs::metadata(path) {
+        Ok(m) if m.is_file() || m.is_dir() => None,
+        Ok(_) => Some(DataError::Custom {
+            path: path.to_path_buf(),
+            message: "is not a regular file (a FIFO, a socket or a device), so it is not read; remove it or \
+                      replace it with the file"
+                .into(),
+        }),
+        Err(e) if std::fs::symlink_metadata(path).is_ok_and(|m| m.file_type().is_symlink()) => {
+            let target = std::fs::read_link(path).map(|t| t.display().to_string()).unwrap_or_else(|_| "?".into());
+            Some(if e.raw_os_error() == Some(libc::ELOOP) {
+                bad(format!("is a symbolic link in a loop (to {target}, which leads back to a link)"))
+            } else {
+                bad(format!("is a symbolic link to {target}, which does not exist ({e})"))
+            })
+        }
+        Err(source) => Some(DataError::Io { path: path.to_path_buf(), source }),
+    }
+}
+
+/// [`list_files`], with each entry that is not a file to read kept as its error (for `data check`).
+fn list(entries: &[PathBuf], format: DataFormat) -> Result<Vec<Result<PathBuf, DataError>>, DataError> {
     let mut files = Vec::new();
     for entry in entries {
         if entry.is_dir() {
@@ -64,8 +95,14 @@ pub fn list_files(entries: &[PathBuf], format: DataFormat) -> Result<Vec<PathBuf
             for item in read {
                 let path = item.map_err(|source| DataError::Io { path: entry.clone(), source })?.path();
                 let ext = path.extension().map(|e| e.to_string_lossy().to_ascii_lowercase());
-                if path.is_file() && ext.is_some_and(|e| format.extensions().contains(&e.as_str())) {
-                    found.push(path);
+                if !ext.is_some_and(|e| format.extensions().contains(&e.as_str())) {
+                    continue;
+                }
+                match not_readable(&path) {
+                    Some(problem) => found.push(Err(problem)),
+                    // Folders are not searched inside a folder.
+                    None if path.is_file() => found.push(Ok(path)),
+                    None => {}
                 }
             }
             if found.is_empty() {
@@ -77,10 +114,12 @@ pub fn list_files(entries: &[PathBuf], format: DataFormat) -> Result<Vec<PathBuf
                     ),
                 });
             }
-            found.sort();
+            found.sort_by(|a, b| entry_path(a).cmp(entry_path(b)));
             files.extend(found);
         } else if entry.is_file() {
-            files.push(entry.clone());
+            files.push(Ok(entry.clone()));
+        } else if let Some(problem) = not_readable(entry) {
+            return Err(problem);
         } else {
             return Err(DataError::Custom {
                 path: entry.clone(),
@@ -89,6 +128,21 @@ pub fn list_files(entries: &[PathBuf], format: DataFormat) -> Result<Vec<PathBuf
         }
     }
     Ok(files)
+}
+
+fn entry_path(entry: &Result<PathBuf, DataError>) -> &Path {
+    match entry {
+        Ok(path) => path,
+        Err(problem) => problem_path(problem),
+    }
+}
+
+/// The path a listing problem ([`not_readable`]) names.
+fn problem_path(problem: &DataError) -> &Path {
+    match problem {
+        DataError::BadLink { path, .. } | DataError::Custom { path, .. } | DataError::Io { path, .. } => path,
+        _ => Path::new(""),
+    }
 }
 
 /// Loads `files` into one [`SceneSet`] by `spec`. A rejected row or scene line (malformed, NaN, a
@@ -107,7 +161,7 @@ pub fn load_files(files: &[PathBuf], spec: &CustomSpec) -> Result<SceneSet, Data
 
 /// One file's scenes and what was rejected (rows, scene lines, and for TrajNet++ whole scenes).
 fn read_file(path: &Path, spec: &CustomSpec) -> Result<(SceneSet, Vec<Rejection>), DataError> {
-    let text = std::fs::read_to_string(path).map_err(|source| DataError::Io { path: path.to_path_buf(), source })?;
+    let text = crate::read_text(path)?;
     let mut parsed = parse(&text, path, spec.format)?;
     for row in &mut parsed.rows {
         row.x *= spec.scale;
@@ -194,8 +248,22 @@ fn parse_csv(text: &str) -> Parsed {
     let names: Vec<String> = header.split(',').map(|h| h.trim().to_ascii_lowercase()).collect();
     let mut columns = [0usize; 4];
     for (slot, want) in columns.iter_mut().zip(["frame", "agent", "x", "y"]) {
-        match names.iter().position(|n| n == want) {
-            Some(i) => *slot = i,
+        let at: Vec<usize> = names.iter().enumerate().filter(|(_, n)| *n == want).map(|(i, _)| i + 1).collect();
+        if at.len() > 1 {
+            let columns: Vec<String> = at.iter().map(usize::to_string).collect();
+            out.rejected.push(Rejection {
+                line: header_index + 1,
+                reason: format!(
+                    "the header {header:?} names {want:?} {} times (columns {}): which one is it? Rename or remove \
+                     all but one",
+                    at.len(),
+                    columns.join(" and ")
+                ),
+            });
+            return out;
+        }
+        match at.first() {
+            Some(&i) => *slot = i - 1,
             None => {
                 out.rejected.push(Rejection {
                     line: header_index + 1,
@@ -397,30 +465,49 @@ pub struct FileCheck {
     /// Rows, scene lines and scenes not taken, with their lines, in line order; each agent's gaps
     /// (its consecutive rows more than one frame step apart) are listed too.
     pub rejected: Vec<Rejection>,
-    /// The file could not be read at all (missing, empty, unreadable).
+    /// The file could not be read at all (missing, empty, unreadable, a broken link).
     pub error: Option<DataError>,
+    /// The most consecutive frames any one agent is tracked for (a gap of more than the frame step
+    /// ends a track): a window needs `obs_len + pred_len`.
+    pub longest_track: usize,
 }
 
 /// Reads every file of `entries` by `spec` and says what it holds and what was rejected.
 pub fn check_files(entries: &[PathBuf], spec: &CustomSpec) -> Result<Vec<FileCheck>, DataError> {
-    let files = list_files(entries, spec.format)?;
-    Ok(files.into_iter().map(|path| check_file(path, spec)).collect())
+    let files = list(entries, spec.format)?;
+    Ok(files
+        .into_iter()
+        .map(|entry| match entry {
+            Ok(path) => check_file(path, spec),
+            Err(problem) => {
+                let path = problem_path(&problem).to_path_buf();
+                FileCheck { error: Some(problem), ..FileCheck::empty(path) }
+            }
+        })
+        .collect())
+}
+
+impl FileCheck {
+    fn empty(path: PathBuf) -> FileCheck {
+        FileCheck {
+            path,
+            rows: 0,
+            agents: 0,
+            scenes: 0,
+            scene_agents: 0,
+            rejected: Vec::new(),
+            error: None,
+            longest_track: 0,
+        }
+    }
 }
 
 fn check_file(path: PathBuf, spec: &CustomSpec) -> FileCheck {
-    let mut check = FileCheck {
-        path: path.clone(),
-        rows: 0,
-        agents: 0,
-        scenes: 0,
-        scene_agents: 0,
-        rejected: Vec::new(),
-        error: None,
-    };
-    let text = match std::fs::read_to_string(&path) {
+    let mut check = FileCheck::empty(path.clone());
+    let text = match crate::read_text(&path) {
         Ok(text) => text,
-        Err(source) => {
-            check.error = Some(DataError::Io { path, source });
+        Err(e) => {
+            check.error = Some(e);
             return check;
         }
     };
@@ -436,7 +523,10 @@ fn check_file(path: PathBuf, spec: &CustomSpec) -> FileCheck {
     ids.sort_by(f64::total_cmp);
     ids.dedup();
     check.agents = ids.len();
+    check.longest_track = longest_track(&parsed.rows, spec.frame_step);
     let mut gaps = gaps(&parsed.rows, spec.frame_step);
+    // The text is read once; its rows are scaled and cut as a load does.
+    drop(text);
     match read_file(&path, spec) {
         Ok((scenes, rejected)) => {
             check.scenes = scenes.len();
@@ -448,6 +538,33 @@ fn check_file(path: PathBuf, spec: &CustomSpec) -> FileCheck {
     check.rejected.append(&mut gaps);
     check.rejected.sort_by_key(|r| r.line);
     check
+}
+
+/// The most consecutive frames of the file (its distinct frame ids, sorted: the windows' time axis)
+/// one agent has rows in, a step of more than `frame_step` (when given) ending a track.
+fn longest_track(rows: &[Row], frame_step: Option<f64>) -> usize {
+    let mut frames: Vec<f64> = rows.iter().map(|r| r.frame).collect();
+    frames.sort_by(f64::total_cmp);
+    frames.dedup();
+    let index: HashMap<u64, usize> = frames.iter().enumerate().map(|(i, f)| (f.to_bits(), i)).collect();
+    let mut by_agent: HashMap<u64, Vec<usize>> = HashMap::new();
+    for r in rows {
+        by_agent.entry(r.ped.to_bits()).or_default().push(index[&r.frame.to_bits()]);
+    }
+    let mut longest = 0;
+    for track in by_agent.values_mut() {
+        track.sort_unstable();
+        track.dedup();
+        let mut run = 0;
+        for (k, &i) in track.iter().enumerate() {
+            let follows = k > 0
+                && track[k - 1] + 1 == i
+                && frame_step.is_none_or(|step| on_step(frames[i] - frames[i - 1], step));
+            run = if follows { run + 1 } else { 1 };
+            longest = longest.max(run);
+        }
+    }
+    longest
 }
 
 /// Each agent's gaps: consecutive rows of one agent more than one step apart. The step is
@@ -600,6 +717,46 @@ mod tests {
         assert_eq!((set.scenes[0].start_index, set.scenes[1].start_index), (0, 2));
         assert_eq!(&set.obs(1)[..4], &[2.5, 3.0, 3.5, 3.0]);
         assert_eq!(&set.fut(1)[..2], &[4.5, 3.0]);
+    }
+
+    /// Issue 23, 15: a header naming a column twice is rejected, naming both columns.
+    #[test]
+    fn a_header_naming_a_column_twice_is_rejected_naming_both() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = write(dir.path(), "a.csv", "frame,agent,x,y,X\n0,1,0,0,5\n");
+        let err = load_files(std::slice::from_ref(&path), &spec(DataFormat::Csv, 2, 2)).unwrap_err().to_string();
+        assert!(err.starts_with(&format!("{}:1:", path.display())) && err.contains("columns 3 and 5"), "{err}");
+    }
+
+    /// Issue 23, 15: a dangling or looping link in a folder is an error naming it, for a load (a run)
+    /// and for `data check` (which lists it beside the files it read); a FIFO too.
+    #[test]
+    fn links_that_lead_nowhere_are_errors_naming_them() {
+        let dir = tempfile::tempdir().unwrap();
+        write(dir.path(), "a.csv", &csv(7));
+        std::os::unix::fs::symlink(dir.path().join("gone.csv"), dir.path().join("b.csv")).unwrap();
+        let err = list_files(&[dir.path().to_path_buf()], DataFormat::Csv).unwrap_err();
+        assert!(matches!(&err, DataError::BadLink { path, .. } if path.ends_with("b.csv")), "{err}");
+        std::os::unix::fs::symlink("c.csv", dir.path().join("c.csv")).unwrap();
+        let checks = check_files(&[dir.path().to_path_buf()], &spec(DataFormat::Csv, 3, 2)).unwrap();
+        let errors: Vec<String> = checks.iter().filter_map(|c| c.error.as_ref().map(|e| e.to_string())).collect();
+        assert_eq!(checks.len(), 3);
+        assert!(
+            errors[0].contains("b.csv: is a symbolic link to") && errors[0].contains("does not exist"),
+            "{errors:?}"
+        );
+        assert!(errors[1].contains("c.csv: is a symbolic link in a loop"), "{errors:?}");
+        assert_eq!(checks[0].scenes, 3);
+        // A link given as the entry itself.
+        let err = list_files(&[dir.path().join("c.csv")], DataFormat::Csv).unwrap_err().to_string();
+        assert!(err.contains("in a loop"), "{err}");
+        let fifo = std::ffi::CString::new(dir.path().join("d.csv").into_os_string().into_encoded_bytes()).unwrap();
+        // SAFETY: a valid path.
+        assert_eq!(unsafe { libc::mkfifo(fifo.as_ptr(), 0o644) }, 0);
+        std::fs::remove_file(dir.path().join("b.csv")).unwrap();
+        std::fs::remove_file(dir.path().join("c.csv")).unwrap();
+        let err = list_files(&[dir.path().to_path_buf()], DataFormat::Csv).unwrap_err().to_string();
+        assert!(err.contains("d.csv: is not a regular file"), "{err}");
     }
 
     #[test]

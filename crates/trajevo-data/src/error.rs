@@ -29,6 +29,19 @@ pub enum DataError {
     #[error("cannot read {path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },
     #[error(
+        "{path} is {bytes} bytes, over the {} MiB a data file may have (it is not read); split it at a frame \
+         boundary into smaller files (scenes never span files)",
+        .max >> 20
+    )]
+    TooLarge { path: PathBuf, bytes: u64, max: u64 },
+    #[error(
+        "{path}:{line}: byte {offset} of the file (from 0; 0x{byte:02x}) is not UTF-8; save the file as UTF-8 \
+         (e.g. `iconv -f latin1 -t utf-8`)"
+    )]
+    NotUtf8 { path: PathBuf, line: usize, offset: usize, byte: u8 },
+    #[error("{path}: {reason}; fix the link or remove it")]
+    BadLink { path: PathBuf, reason: String },
+    #[error(
         "data folder {path} does not exist; download the benchmark with `trajevo-rs data fetch`, \
          or point --data-dir / TRAJEVO_DATA at a folder that has it"
     )]

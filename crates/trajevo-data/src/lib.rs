@@ -15,7 +15,7 @@ pub use error::DataError;
 pub use fetch::{FetchEvent, FetchReport, fetch};
 pub use groups::{ETH_UCY_GROUPS, SceneGroup, scene_group};
 pub use manifest::{FileStatus, Manifest, ManifestEntry, sha256_file};
-pub use parse::{Row, parse_file, parse_str};
+pub use parse::{MAX_DATA_FILE_BYTES, Row, parse_file, parse_str, read_text};
 pub use scenes::{SceneMeta, SceneSet, build_scenes, build_windows, load_split, split_dir};
 // The vocabulary lives in trajevo-types; these paths keep working.
 pub use trajevo_types::{DataFormat, FUT_LEN, OBS_LEN, Part, SEQ_LEN, Shape, Split, UnknownName};

@@ -1,6 +1,37 @@
+use std::io::Read;
 use std::path::Path;
 
 use crate::DataError;
+
+/// The largest data file read (benchmark or one's own): the largest benchmark file is under 1 MiB, and
+/// a file's rows take about three times its size in memory. A larger file is refused from its
+/// metadata, before any of it is read, and reading stops past this many bytes whatever the metadata
+/// said (a file that grows, a special file).
+pub const MAX_DATA_FILE_BYTES: u64 = 256 << 20;
+
+/// A data file's text, read with a bounded reader: [`DataError::TooLarge`] over
+/// [`MAX_DATA_FILE_BYTES`], [`DataError::NotUtf8`] (with the line and the byte offset) for bytes that
+/// are not UTF-8, [`DataError::Io`] (with the OS error) for a file that cannot be read.
+pub fn read_text(path: &Path) -> Result<String, DataError> {
+    let io = |source| DataError::Io { path: path.to_path_buf(), source };
+    let file = std::fs::File::open(path).map_err(io)?;
+    let bytes = file.metadata().map_err(io)?.len();
+    let too_large = |bytes| DataError::TooLarge { path: path.to_path_buf(), bytes, max: MAX_DATA_FILE_BYTES };
+    if bytes > MAX_DATA_FILE_BYTES {
+        return Err(too_large(bytes));
+    }
+    let mut data = Vec::with_capacity(bytes as usize);
+    file.take(MAX_DATA_FILE_BYTES + 1).read_to_end(&mut data).map_err(io)?;
+    if data.len() as u64 > MAX_DATA_FILE_BYTES {
+        return Err(too_large(data.len() as u64));
+    }
+    String::from_utf8(data).map_err(|e| {
+        let offset = e.utf8_error().valid_up_to();
+        let bytes = e.as_bytes();
+        let line = 1 + bytes[..offset].iter().filter(|&&b| b == b'\n').count();
+        DataError::NotUtf8 { path: path.to_path_buf(), line, offset, byte: bytes[offset] }
+    })
+}
 
 /// One observation: pedestrian `ped` at (`x`, `y`) in `frame`. `line` is 1-based, for error messages.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -19,8 +50,7 @@ const COLUMNS: [&str; 4] = ["frame", "ped_id", "x", "y"];
 /// row lost) and anything else malformed is an error naming the file and line. Positions must fit
 /// float32, the type candidates get them in.
 pub fn parse_file(path: &Path) -> Result<Vec<Row>, DataError> {
-    let text = std::fs::read_to_string(path).map_err(|source| DataError::Io { path: path.to_path_buf(), source })?;
-    parse_str(&text, path)
+    parse_str(&read_text(path)?, path)
 }
 
 /// [`parse_file`] on text already in memory; `path` is only used in messages.
@@ -133,6 +163,32 @@ mod tests {
         for bad in ["nan", "inf", "-inf", "NaN"] {
             let err = parse(&format!("10\t1\t2\t{bad}\n")).unwrap_err();
             assert!(matches!(err, DataError::NotFinite { column: 4, .. }), "{bad}: {err:?}");
+        }
+    }
+
+    /// Issue 23, 15: bytes that are not UTF-8 are named with their line and offset.
+    #[test]
+    fn a_file_that_is_not_utf8_names_its_line_and_byte() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.txt");
+        std::fs::write(&path, b"10\t1\t2\t3\n20\t1\t2\xe9\t3\n").unwrap();
+        match parse_file(&path) {
+            Err(e @ DataError::NotUtf8 { line: 2, offset: 15, byte: 0xe9, .. }) => {
+                assert!(e.to_string().starts_with(&format!("{}:2: byte 15", path.display())), "{e}")
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    /// A file over the limit is refused from its size, before it is read (a sparse file: no disk).
+    #[test]
+    fn a_file_over_the_limit_is_refused_unread() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("big.txt");
+        std::fs::File::create(&path).unwrap().set_len(MAX_DATA_FILE_BYTES + 1).unwrap();
+        match read_text(&path) {
+            Err(e @ DataError::TooLarge { .. }) => assert!(e.to_string().contains("256 MiB"), "{e}"),
+            other => panic!("{other:?}"),
         }
     }
 

@@ -116,15 +116,18 @@ fn check(root: &std::path::Path, as_json: bool) -> anyhow::Result<ExitCode> {
 const SHOWN: usize = 20;
 
 /// `data check --format F`: what each file of a dataset of one's own holds, and what was rejected.
-/// Gaps only shorten the scenes; malformed rows, NaN and duplicates would stop a run (which reads
-/// the same files strictly), so they make the exit status a failure.
+/// Gaps only shorten the scenes; a file that cannot be read (a broken link, no permission, too large,
+/// not UTF-8), malformed rows, NaN and duplicates would stop a run (which reads the same files
+/// strictly), and so would a data set that gives no scene: each makes the exit status a failure,
+/// said for what it is.
 fn check_custom(root: &std::path::Path, spec: &CustomSpec, as_json: bool, all: bool) -> anyhow::Result<ExitCode> {
     if spec.shape.obs_len < 2 || spec.shape.fut_len < 1 {
         return Err(usage("--obs-len must be at least 2 and --pred-len at least 1".to_string()));
     }
     let checks = trajevo_data::check_files(&[root.to_path_buf()], spec)?;
     let fatal = |r: &trajevo_data::Rejection| !r.reason.starts_with("gap");
-    let failing = checks.iter().filter(|c| c.error.is_some() || c.rejected.iter().any(fatal)).count();
+    let unreadable = checks.iter().filter(|c| c.error.is_some()).count();
+    let malformed = checks.iter().filter(|c| c.error.is_none() && c.rejected.iter().any(fatal)).count();
     let (scenes, agents): (usize, usize) = checks.iter().fold((0, 0), |(s, a), c| (s + c.scenes, a + c.scene_agents));
     if as_json {
         let files: Vec<_> = checks
@@ -182,13 +185,58 @@ fn check_custom(root: &std::path::Path, spec: &CustomSpec, as_json: bool, all: b
         }
         println!("total: {scenes} scenes, {agents} agents in scenes");
     }
-    if failing == 0 {
+    let mut problems = Vec::new();
+    if unreadable > 0 {
+        problems.push(format!(
+            "{unreadable} of {} file(s) cannot be read (each error above names the file and why: fix it, or remove it \
+             from the folder)",
+            checks.len()
+        ));
+    }
+    if malformed > 0 {
+        problems.push(format!(
+            "{malformed} of {} file(s) have malformed, non-finite or duplicate rows (listed above with their lines): \
+             fix or delete those lines",
+            checks.len()
+        ));
+    }
+    if scenes == 0 {
+        problems.push(no_scenes(&checks, spec));
+    }
+    if problems.is_empty() {
         Ok(ExitCode::SUCCESS)
     } else {
-        Err(usage(format!(
-            "{failing} of {} file(s) have malformed, non-finite or duplicate rows (listed above with their lines), \
-             which stop a run: fix or delete those lines",
-            checks.len()
-        )))
+        Err(usage(format!("{}; each would stop a run", problems.join("; "))))
+    }
+}
+
+/// Why a data set gives no scene, and what to change.
+fn no_scenes(checks: &[trajevo_data::FileCheck], spec: &CustomSpec) -> String {
+    let seq = spec.shape.seq_len();
+    let (obs, pred) = (spec.shape.obs_len, spec.shape.fut_len);
+    let read = checks.iter().filter(|c| c.error.is_none()).count();
+    if read == 0 {
+        return "no scene: no file could be read".into();
+    }
+    if spec.format == trajevo_data::DataFormat::Trajnet {
+        return format!(
+            "no scene: no TrajNet++ scene line of the {read} file(s) read fits {obs} observed + {pred} predicted frames \
+             (each rejected one is listed above with why)"
+        );
+    }
+    let longest = checks.iter().map(|c| c.longest_track).max().unwrap_or(0);
+    let step = spec.frame_step.map(|s| format!(" (frame step {s}: a larger step ends a track)")).unwrap_or_default();
+    if longest < seq {
+        format!(
+            "no scene: a scene needs agents tracked for {seq} consecutive frames (--obs-len {obs} + --pred-len {pred}), \
+             and the longest track of any agent is {longest} frames{step}: lower --obs-len / --pred-len (data.obs_len, \
+             data.pred_len), or check --frame-step"
+        )
+    } else {
+        format!(
+            "no scene: no window of {seq} consecutive frames (--obs-len {obs} + --pred-len {pred}) has 2 agents present \
+             in all of its frames (the longest track is {longest} frames{step}, but no other agent is there with it); a \
+             scene needs at least 2 agents"
+        )
     }
 }
