@@ -78,7 +78,7 @@ fn not_readable(path: &Path) -> Option<DataError> {
             Some(if e.raw_os_error() == Some(libc::ELOOP) {
                 bad(format!("is a symbolic link in a loop (to {target}, which leads back to a link)"))
             } else {
-                bad(format!("is a symbolic link to {target}, which does not exist ({e})"))
+                bad(format!("is a symbolic link to {target}, which does not exist"))
             })
         }
         Err(source) => Some(DataError::Io { path: path.to_path_buf(), source }),
