@@ -1244,6 +1244,10 @@ impl ExistingRun {
     ) -> Result<RunDir, EvolveError> {
         let candidates = self.path.join("candidates");
         std::fs::create_dir_all(&candidates).map_err(|e| EvolveError::io(&candidates, e))?;
+        // Under the lock, no one else writes here: a temp file is one a killed writer left.
+        for dir in [&self.path, &candidates] {
+            remove_temp_files(dir);
+        }
         let file = self.path.join(JOURNAL_FILE);
         let io = |e| EvolveError::io(&file, e);
         let mut events = OpenOptions::new().create(true).append(true).open(&file).map_err(io)?;
@@ -1305,6 +1309,16 @@ pub fn llm_key(id: &str) -> Option<String> {
         Some(format!("g{g}/crossover/{p}"))
     } else {
         rest.strip_prefix('m').map(|m| format!("g{g}/mutate/{m}"))
+    }
+}
+
+/// Removes the temp files of [`write_atomic`] (`.<name>.tmp`) in `dir`.
+fn remove_temp_files(dir: &Path) {
+    for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if name.starts_with('.') && name.ends_with(".tmp") && entry.file_type().is_ok_and(|t| t.is_file()) {
+            let _ = std::fs::remove_file(entry.path());
+        }
     }
 }
 
@@ -1689,6 +1703,21 @@ mod tests {
         let journal = read(&path).unwrap();
         assert!(matches!(journal.entries.last().unwrap().event, Event::JournalTruncated { lines: 3, .. }));
         assert_eq!(mark(&run), journal.extent());
+    }
+
+    /// Temp files a writer killed in the middle of an atomic write left are removed when the run goes on.
+    #[test]
+    fn temp_files_of_a_killed_writer_go_when_the_run_goes_on() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = folder(dir.path());
+        let run = path.parent().unwrap();
+        for leftover in [".high_water.json.tmp", ".summary.json.tmp", "candidates/.g0-init1.py.tmp"] {
+            std::fs::write(run.join(leftover), b"half").unwrap();
+        }
+        drop(RunDir::open(run, "resume", false).unwrap().continue_run(&RunManifest::sample(), &[], "resume").unwrap());
+        for leftover in [".high_water.json.tmp", ".summary.json.tmp", "candidates/.g0-init1.py.tmp"] {
+            assert!(!run.join(leftover).exists(), "{leftover}");
+        }
     }
 
     /// A mark that cannot be written cuts its journal line back: the mark never names less than the
