@@ -53,9 +53,11 @@ pub(crate) fn escape_untrusted(text: &str, shape: Shape) -> String {
     out
 }
 
-/// A one-line field from outside (see [`escape_untrusted`]).
+/// A one-line field from outside (see [`escape_untrusted`]), capped at `MAX_FAILURE_CHARS` characters
+/// (its start and end kept: [`trajevo_types::cap_text`]): a failure's text is the candidate's, of any
+/// length, and a record written before the cap may still hold one whole.
 pub(crate) fn one_line(text: impl std::fmt::Display) -> String {
-    escape_untrusted(&text.to_string(), Shape::OneLine)
+    escape_untrusted(&trajevo_types::cap_text(&text.to_string()), Shape::OneLine)
 }
 
 pub(crate) fn eval_report(heuristic: &str, r: &EvalReport) -> String {

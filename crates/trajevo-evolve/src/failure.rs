@@ -71,9 +71,12 @@ impl<'de> serde::Deserialize<'de> for CandidateFailureKind {
 }
 
 /// A candidate's failure: the kind and a message that shows what was expected and what happened.
+/// The message is capped when written and read, as the executor's ([`Failure`]): no journal line or
+/// summary holds more than `MAX_FAILURE_CHARS` characters of it.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CandidateFailure {
     pub kind: CandidateFailureKind,
+    #[serde(with = "trajevo_types::capped")]
     pub message: String,
 }
 

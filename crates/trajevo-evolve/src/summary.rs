@@ -253,7 +253,9 @@ impl RunSummary {
                     fitness: record.map(|r| r.fitness_value(aggregation)).filter(|v| v.is_finite()),
                     validation_objective: val.and_then(|v| v.0.summary()).map(|s| s.objective),
                     validation: val.map(|v| v.1).filter(|v| v.is_finite()),
-                    validation_failure: val.and_then(|v| v.0.failure()).map(|f| f.to_string()),
+                    validation_failure: val
+                        .and_then(|v| v.0.failure())
+                        .map(|f| trajevo_types::cap_text(&f.to_string()).into_owned()),
                     test_min_ade: test.map(|t| t.min_ade),
                     test_min_fde: test.map(|t| t.min_fde),
                     test_objective: test.map(|t| t.objective),

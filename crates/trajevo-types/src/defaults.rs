@@ -27,6 +27,10 @@ pub const ENTRY: &str = "predict_trajectory";
 pub const MAX_CAPTURE_BYTES: usize = 64 << 10;
 /// A candidate's stdout/stderr past this kills it (`output_limit`), bytes.
 pub const MAX_OUTPUT_BYTES: u64 = 8 << 20;
+/// The most characters of a failure's text (a candidate writes its own, of any length): a longer one
+/// keeps its start and its end, with `… N characters cut …` between, wherever it is stored (journal,
+/// summary, evaluation cache) or printed (`eval`, `analyze`, reports). See `Failure::cap_text`.
+pub const MAX_FAILURE_CHARS: usize = 8 << 10;
 /// The Ray cluster a `backend = "ray"` evaluator joins (`evaluator.ray.address`): "auto" finds the
 /// cluster this machine belongs to (`ray start` ran here, or `RAY_ADDRESS`).
 pub const RAY_ADDRESS: &str = "auto";

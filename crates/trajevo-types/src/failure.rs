@@ -3,6 +3,8 @@
 
 use std::fmt;
 
+use crate::defaults;
+
 /// Why a candidate's run failed. Every kind is distinct so that reports and the LLM feedback can say
 /// what went wrong; the string forms are stable (they appear in JSON output, the evaluation cache and
 /// journals). The search adds kinds of its own (no code, a failed LLM call, an early stop) in
@@ -113,10 +115,56 @@ impl fmt::Display for FailureKind {
 }
 
 /// A failed run: the kind and a message that shows what was expected and what happened.
+///
+/// The message is the candidate's to write (its exception's text, or a failure report it forged) and
+/// may be of any length: it is capped ([`cap_text`]) whenever it is written or read, so that no
+/// journal, summary, cache entry or worker reply holds more than [`defaults::MAX_FAILURE_CHARS`]
+/// characters of it, whatever wrote it, and a file written before the cap reads back capped.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Failure {
     pub kind: FailureKind,
+    #[serde(with = "capped")]
     pub message: String,
+}
+
+/// `text` cut to at most [`defaults::MAX_FAILURE_CHARS`] characters, its start and its end kept with
+/// `… N characters cut …` between (N: how many were left out). A text within the cap is returned as
+/// is, and a capped text is within it, so capping twice changes nothing (a record read and written
+/// again stays the same).
+pub fn cap_text(text: &str) -> std::borrow::Cow<'_, str> {
+    cap_text_at(text, defaults::MAX_FAILURE_CHARS)
+}
+
+/// [`cap_text`] at `max` characters (at least 64, the marker's room).
+pub fn cap_text_at(text: &str, max: usize) -> std::borrow::Cow<'_, str> {
+    let max = max.max(64);
+    // Bytes bound characters from above: most texts are short and need no counting.
+    if text.len() <= max || text.chars().count() <= max {
+        return std::borrow::Cow::Borrowed(text);
+    }
+    let total = text.chars().count();
+    // Room for the marker: "\n… " + up to 20 digits + " characters cut …\n" is under 48 characters.
+    let keep = max - 48;
+    let (head, tail) = (keep / 2, keep - keep / 2);
+    let head_end = text.char_indices().nth(head).map_or(text.len(), |(i, _)| i);
+    let tail_start = text.char_indices().nth(total - tail).map_or(text.len(), |(i, _)| i);
+    let cut = total - head - tail;
+    std::borrow::Cow::Owned(format!("{}\n… {cut} characters cut …\n{}", &text[..head_end], &text[tail_start..]))
+}
+
+/// Serde for a failure's message: capped both ways (see [`Failure`]).
+pub mod capped {
+    pub fn serialize<S: serde::Serializer>(text: &str, serializer: S) -> Result<S::Ok, S::Error> {
+        serializer.serialize_str(&super::cap_text(text))
+    }
+
+    pub fn deserialize<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<String, D::Error> {
+        let text = <String as serde::Deserialize>::deserialize(deserializer)?;
+        Ok(match super::cap_text(&text) {
+            std::borrow::Cow::Borrowed(_) => text,
+            std::borrow::Cow::Owned(capped) => capped,
+        })
+    }
 }
 
 impl fmt::Display for Failure {
@@ -269,6 +317,36 @@ mod tests {
         {
             assert!(serde_json::from_str::<Outcome<u32>>(bad).is_err(), "{bad}");
         }
+    }
+
+    #[test]
+    fn a_long_text_keeps_its_ends_within_the_cap_and_capping_twice_changes_nothing() {
+        let text = format!("HEAD{}TAIL", "é".repeat(900_000));
+        let capped = cap_text_at(&text, 1000);
+        assert!(capped.chars().count() <= 1000, "{}", capped.chars().count());
+        assert!(capped.starts_with("HEAD") && capped.ends_with("TAIL"));
+        assert!(capped.contains("\n… 899056 characters cut …\n"), "{capped}");
+        assert_eq!(cap_text_at(&capped, 1000), capped);
+        let short = "a short text";
+        assert!(matches!(cap_text_at(short, 1000), std::borrow::Cow::Borrowed(_)));
+        // Exactly at the cap: kept whole.
+        let exact = "x".repeat(1000);
+        assert_eq!(cap_text_at(&exact, 1000), exact);
+    }
+
+    #[test]
+    fn a_failure_is_capped_when_written_and_when_read() {
+        let huge = format!("start {} end", "x".repeat(2 * defaults::MAX_FAILURE_CHARS));
+        let failure = Failure { kind: FailureKind::PythonError, message: huge.clone() };
+        let json = serde_json::to_string(&failure).unwrap();
+        assert!(json.len() < defaults::MAX_FAILURE_CHARS + 100, "{}", json.len());
+        let read: Failure = serde_json::from_str(&json).unwrap();
+        assert!(read.message.starts_with("start ") && read.message.ends_with(" end"));
+        // A file written before the cap reads back capped.
+        let old = serde_json::json!({"kind": "python_error", "message": huge}).to_string();
+        let read_old: Failure = serde_json::from_str(&old).unwrap();
+        assert_eq!(read_old, read);
+        assert_eq!(serde_json::to_string(&read_old).unwrap(), json, "stable once capped");
     }
 
     #[test]

@@ -5,7 +5,7 @@
 //! seeded generator ([`SplitMix64`]).
 
 pub use budget::{Limit, PROVEN_HEADROOM, TimeBudget};
-pub use failure::{Failure, FailureKind, Outcome};
+pub use failure::{Failure, FailureKind, Outcome, cap_text, cap_text_at, capped};
 pub use fitness::{Fitness, FitnessError, GroupFigures};
 pub use format::{DataFormat, UnknownFormat};
 pub use metric::MetricMode;
