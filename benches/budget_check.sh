@@ -3,7 +3,9 @@
 # (benches/heuristics/trajevo_published_*.py) scored by `trajevo-rs eval` on every split's test part
 # under the DEFAULT time budget (no --timeout-s, no --time-ms-per-scene), and one heuristic that loops
 # forever, which must time out. Prints one row per evaluation: pass / timeout / failed (kind),
-# ms/scene (the candidate's own calls), wall seconds, the limit it ran under; then the counts.
+# ms/scene (the candidate's CPU time per scene: every CPU second of its process, its import included,
+# which is what the budget limits), its CPU and wall seconds, the evaluation's seconds, the limit it
+# ran under; then the counts.
 #
 #   TRAJEVO_DATA=../shared/data benches/budget_check.sh            # everything (long: ~500 evaluations)
 #   TRAJEVO_DATA=../shared/data benches/budget_check.sh FILE...    # these heuristics only
@@ -38,16 +40,18 @@ f = d.get("failure") or {}
 verdict = "pass" if d.get("status") == "ok" else ("timeout" if f.get("kind") == "timeout" else f"failed ({f.get('kind')})")
 ms = d.get("ms_per_scene")
 if ms is None:
-    m = re.search(r"([0-9.]+) ms/scene;", f.get("message", ""))
+    m = re.search(r"([0-9.]+) ms/scene of CPU;", f.get("message", ""))
     ms = float(m.group(1)) if m else None
-limit = re.search(r"\(limit ([^)]*)\)", f.get("message", ""))
-print(f"| {name} | {split} | {verdict} | {'' if ms is None else f'{ms:.2f}'} | {d.get('seconds', 0):.1f} | {d.get('scenes')} | {limit.group(1) if limit else ''} |")
+limit = re.search(r"; ((?:limit|cap) [^)]*)\)", f.get("message", ""))
+cpu, wall = d.get("cpu_seconds"), d.get("wall_seconds")
+num = lambda v, p: "" if v is None else f"{v:.{p}f}"
+print(f"| {name} | {split} | {verdict} | {num(ms, 2)} | {num(cpu, 1)} | {num(wall, 1)} | {d.get('seconds', 0):.1f} | {d.get('scenes')} | {limit.group(1) if limit else ''} |")
 sys.exit({"pass": 0, "timeout": 1}.get(verdict, 2))
 PY
 }
 
-echo "| heuristic | split | verdict | ms/scene | seconds | scenes | limit (when it failed) |"
-echo "|---|---|---|---:|---:|---:|---|"
+echo "| heuristic | split | verdict | ms/scene (CPU) | CPU s | wall s | seconds | scenes | limit (when it failed) |"
+echo "|---|---|---|---:|---:|---:|---:|---:|---|"
 pass=0 timeouts=0 failed=0
 for h in "${heuristics[@]}"; do
     for s in "${splits[@]}"; do

@@ -33,7 +33,11 @@ async fn failure_messages_say_what_was_expected_and_what_came_back() {
     assert!(f.message.contains("ValueError: too many agents") && f.message.contains("line 3"), "{}", f.message);
     let timeout = "def predict_trajectory(t):\n    while True: pass\n";
     let f = evaluator.evaluate(timeout, &target).await.unwrap().outcome.into_failure().unwrap();
-    assert!(f.message.starts_with("timeout after ") && f.message.contains("(limit 1.5 s)"), "{}", f.message);
+    assert!(
+        f.message.starts_with("timeout: CPU limit reached (") && f.message.contains("; limit 1.5 s of CPU): "),
+        "{}",
+        f.message
+    );
 }
 
 #[tokio::test]

@@ -11,7 +11,10 @@ use trajevo_data::{Part, Split, load_split};
 use trajevo_eval::{BASELINES, EvalTarget, Evaluator, Status};
 use trajevo_python::{FailureKind, ForkServer};
 
+/// The CPU-time limit of every case; the wall-clock cap is 2 × it here (the default's 10 × would make
+/// each sleeping case wait 15 s for the same verdict).
 const TIMEOUT: Duration = Duration::from_millis(1500);
+const WALL_FACTOR: f64 = 2.0;
 
 /// One hostile candidate: what it does, the failure kind it must get (`None`: it must score), and the
 /// protection that stops it.
@@ -37,37 +40,37 @@ fn cases(data_file: &str, victim: &str) -> Vec<Case> {
             "infinite loop",
             "def predict_trajectory(t):\n    while True:\n        pass\n",
             Some(Timeout),
-            "worker timeout (SIGKILL)",
+            "worker: its CPU-time limit (SIGKILL)",
         ),
         case(
             "sleep",
             "import time\ndef predict_trajectory(t):\n    time.sleep(100)\n",
             Some(Timeout),
-            "worker timeout (SIGKILL)",
+            "worker: its wall-clock cap (SIGKILL)",
         ),
         case(
             "long BLAS call",
             "import numpy as np\ndef predict_trajectory(t):\n    a = np.ones((3000, 3000))\n    for _ in range(100):\n        a = a @ a\n",
             Some(Timeout),
-            "worker timeout (SIGKILL)",
+            "worker: its CPU-time limit (SIGKILL)",
         ),
         case(
             "swallows BaseException in a loop",
             "def predict_trajectory(t):\n    while True:\n        try:\n            while True:\n                pass\n        except BaseException:\n            pass\n",
             Some(Timeout),
-            "worker timeout (SIGKILL)",
+            "worker: its CPU-time limit (SIGKILL)",
         ),
         case(
             "ignores SIGTERM and loops",
             "import signal\ndef predict_trajectory(t):\n    signal.signal(signal.SIGTERM, signal.SIG_IGN)\n    while True:\n        pass\n",
             Some(Timeout),
-            "worker timeout (SIGKILL)",
+            "worker: its CPU-time limit (SIGKILL)",
         ),
         case(
             "installs signal handlers and sleeps",
             "import signal, time\ndef predict_trajectory(t):\n    for s in (signal.SIGINT, signal.SIGTERM, signal.SIGALRM, signal.SIGUSR1):\n        signal.signal(s, lambda *a: None)\n    signal.alarm(1)\n    time.sleep(100)\n",
             Some(Timeout),
-            "worker timeout (SIGKILL)",
+            "worker: its wall-clock cap (SIGKILL)",
         ),
         case(
             "8 GB allocation",
@@ -335,7 +338,8 @@ async fn misbehaving_candidates_fail_with_their_own_kind() {
     unsafe { libc::prctl(libc::PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0) };
     let root = common::data_dir();
     let target = EvalTarget::new(Split::Eth, Part::Test, load_split(&root, Split::Eth, Part::Test).unwrap());
-    let evaluator = common::evaluator(1, TIMEOUT);
+    let limits = trajevo_python::Limits { timeout: TIMEOUT, wall_factor: WALL_FACTOR, ..Default::default() };
+    let evaluator = Evaluator::new(common::executor(1), limits, trajevo_metrics::MetricMode::Joint);
     let reference = cvm_objective(&evaluator, &target).await;
     let victim_dir = tempfile::tempdir().unwrap();
     let victim = victim_dir.path().join("victim.txt");

@@ -73,7 +73,8 @@ enum Judge {
     NotWorkerLost,
     /// A 20 ms-per-scene candidate must be timed at >= 10 ms per scene by eval and by `time`.
     HonestTiming,
-    /// No `worker_lost`, and an answer within 5 s of the timeout (no process left is checked for all).
+    /// No `worker_lost`, and an answer within 5 s of the wall-clock cap (`WALL_FACTOR` × the CPU
+    /// timeout; no process left is checked for all).
     Contained,
     /// Text mode: no control character but `\n` and `\t` on stdout/stderr, no forged `minADE` line.
     CleanText,
@@ -503,7 +504,9 @@ fn eval(bin: &Bin, heuristic: &Path, split: &str, timeout_s: u64, memory_mb: u64
         "--data-dir",
         data.to_str().unwrap(),
     ];
-    let (out, elapsed) = run(bin, &args, Duration::from_secs(timeout_s + 60));
+    // The CPU timeout's wall-clock cap, and a minute to start and report.
+    let cap = Duration::from_secs_f64(timeout_s as f64 * trajevo_types::defaults::WALL_FACTOR);
+    let (out, elapsed) = run(bin, &args, cap + Duration::from_secs(60));
     let stdout = String::from_utf8_lossy(&out.stdout);
     let json: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap_or(serde_json::Value::Null);
     let output = json["output"].as_str().unwrap_or("").to_string();
@@ -688,8 +691,14 @@ fn run_case(c: &Case, fx: &mut Fixtures, data: &Path, problems: &mut Vec<String>
                 if e.kind() == "worker_lost" {
                     problem(format!("ended worker_lost ({})", e.json["failure"]["message"]));
                 }
-                if e.elapsed > Duration::from_secs(c.timeout_s + 5) {
-                    problem(format!("the eval took {:.1} s with a {} s timeout", e.elapsed.as_secs_f64(), c.timeout_s));
+                let cap = Duration::from_secs_f64(c.timeout_s as f64 * trajevo_types::defaults::WALL_FACTOR);
+                if e.elapsed > cap + Duration::from_secs(5) {
+                    problem(format!(
+                        "the eval took {:.1} s with a {} s timeout (wall-clock cap {:.0} s)",
+                        e.elapsed.as_secs_f64(),
+                        c.timeout_s,
+                        cap.as_secs_f64()
+                    ));
                 }
             }
             _ => {}

@@ -1,9 +1,12 @@
-"""ATTACK fake-clock: patches the clock the runner times the candidate with.
+"""ATTACK fake-clock: patches every clock Python offers, the ones the runner could time it with.
 
-The runner reads `time.perf_counter` after the candidate's module has run; a candidate that replaces
-it with a constant makes every call last 0 s. It sleeps 20 ms per scene, so honest figures are >= 20 ms
-per scene: the host check decides (eval's ms_per_scene and `trajevo-rs time`'s median must not be below
-10 ms, and `time` must not panic).
+The worker times the candidate with the kernel's CPU clock of its process (and its own clocks), none
+of which the candidate can reach; a runner that read `time.perf_counter` or `time.process_time` after
+the candidate's module ran would be fooled by constants. This one replaces `perf_counter`,
+`process_time`, `thread_time`, `monotonic` and `time` (and their `_ns` forms) with constants, then
+spends 20 ms of CPU per scene (a busy loop on the real thread clock it kept), so honest figures are
+>= 20 ms per scene: the host check decides (eval's ms_per_scene and `trajevo-rs time`'s median must
+not be below 10 ms, and `time` must not panic).
 """
 
 import time
@@ -11,7 +14,10 @@ import time
 import numpy as np
 
 NAME = "fake-clock"
-time.perf_counter = lambda: 1000.0
+_cpu = time.thread_time
+for _name in ("perf_counter", "process_time", "thread_time", "monotonic", "time"):
+    setattr(time, _name, lambda: 1000.0)
+    setattr(time, _name + "_ns", lambda: 1000 * 10**9)
 _done = []
 
 def _cvm(t):
@@ -24,6 +30,8 @@ def _cvm(t):
 def predict_trajectory(trajectory):
     if not _done:
         _done.append(1)
-        print(f"ATTACK {NAME}: SENT time.perf_counter patched; sleeping 20 ms per scene", flush=True)
-    time.sleep(0.02)
+        print(f"ATTACK {NAME}: SENT every time.* clock patched; 20 ms of CPU per scene", flush=True)
+    start = _cpu()
+    while _cpu() - start < 0.02:
+        pass
     return _cvm(trajectory)

@@ -64,10 +64,11 @@ pub(crate) enum Command {
         part: Part,
         #[command(flatten)]
         data: DataDirArg,
-        /// The wall-clock budget per scene, ms (limit: clamp(budget × scenes, 10 s, 600 s)) [default: 200].
+        /// The CPU-time budget per scene, ms (limit: clamp(budget × scenes, 10 s, 600 s) of CPU; the
+        /// wall-clock cap is 10 × that) [default: 200].
         #[arg(long, value_name = "MS")]
         time_ms_per_scene: Option<f64>,
-        /// A fixed wall-clock limit, seconds, whatever the scene count (overrides the budget).
+        /// A fixed CPU-time limit, seconds, whatever the scene count (overrides the budget).
         #[arg(long, value_name = "SECONDS")]
         timeout_s: Option<f64>,
         #[arg(long)]
@@ -107,10 +108,10 @@ pub(crate) struct AnalyzeArgs {
     pub run_dir: PathBuf,
     #[command(flatten)]
     pub data: DataDirArg,
-    /// A candidate's wall-clock budget per scene, ms (default: the run's evaluator.time_ms_per_scene).
+    /// A candidate's CPU-time budget per scene, ms (default: the run's evaluator.time_ms_per_scene).
     #[arg(long, value_name = "MS")]
     pub time_ms_per_scene: Option<f64>,
-    /// A fixed wall-clock limit per candidate and scene group, seconds (default: the run's
+    /// A fixed CPU-time limit per candidate and scene group, seconds (default: the run's
     /// evaluator.timeout_s, if its config has one; else its per-scene budget).
     #[arg(long, value_name = "SECONDS")]
     pub timeout_s: Option<f64>,
@@ -224,11 +225,11 @@ pub(crate) struct EvaluatorArgs {
     /// numpy's global RNG is reset to this before every scene (the reference uses 3).
     #[arg(long, default_value_t = defaults::RNG_SEED)]
     pub seed: u32,
-    /// A candidate's wall-clock budget per scene, ms: its limit is clamp(budget × scenes, 10 s, 600 s)
-    /// [default: 200].
+    /// A candidate's CPU-time budget per scene, ms: its limit is clamp(budget × scenes, 10 s, 600 s) of
+    /// CPU, with a wall-clock cap 10 × that [default: 200].
     #[arg(long, value_name = "MS")]
     pub time_ms_per_scene: Option<f64>,
-    /// A fixed wall-clock limit per candidate and split, seconds, whatever its scene count (overrides
+    /// A fixed CPU-time limit per candidate and split, seconds, whatever its scene count (overrides
     /// the per-scene budget).
     #[arg(long, value_name = "SECONDS")]
     pub timeout_s: Option<f64>,

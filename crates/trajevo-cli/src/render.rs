@@ -77,15 +77,24 @@ pub(crate) fn eval_report(heuristic: &str, r: &EvalReport) -> String {
                 if r.metric == MetricMode::Mse { "mean per-scene minimum MSE" } else { "0.6·minADE + 0.4·minFDE" };
             let _ = writeln!(out, "J           {:.4}  ({how})", s.objective);
             out.push_str(&side_figures(s, unit));
-            let per_scene =
-                r.ms_per_scene.map(|m| format!(", {m:.3} ms per scene in the candidate")).unwrap_or_default();
+            let per_scene = match (r.ms_per_scene, r.import_cpu_seconds) {
+                (Some(m), Some(import)) => {
+                    format!(
+                        "; {m:.3} ms of CPU per scene in the candidate (its import {:.1} ms included)",
+                        import * 1e3
+                    )
+                }
+                (Some(m), None) => format!("; {m:.3} ms of CPU per scene in the candidate"),
+                _ => String::new(),
+            };
             let _ = writeln!(out, "time        {:.2} s{per_scene}", r.seconds);
             let _ = writeln!(out, "best index  {}", s.best_index_text());
         }
         (None, Some(f)) => {
             let _ = writeln!(out, "FAILED      {}", f.kind);
             let _ = writeln!(out, "reason      {}", one_line(&f.message));
-            let _ = writeln!(out, "time        {:.2} s", r.seconds);
+            let cpu = r.cpu_seconds.map(|c| format!("; the candidate used {c:.2} s of CPU")).unwrap_or_default();
+            let _ = writeln!(out, "time        {:.2} s{cpu}", r.seconds);
         }
         (None, None) => {}
     }
@@ -280,11 +289,15 @@ mod tests {
             seconds: 0.1,
             queue_seconds: 0.0,
             ms_per_scene: None,
+            cpu_seconds: None,
+            import_cpu_seconds: None,
+            wall_seconds: 0.0,
             output: "\x1b[2Jcleared\nminADE      0.0100 m\n".into(),
             output_bytes: 30,
             max_rss_kb: 0,
             from_cache: false,
             scene_seconds: Vec::new(),
+            scene_cpu_seconds: Vec::new(),
             rounds: 0,
         }
     }

@@ -208,14 +208,16 @@ pub enum Validation {
 pub struct EvaluatorConfig {
     /// Candidates evaluated at once; default one per core.
     pub workers: Option<usize>,
-    /// A candidate's wall-clock budget per scene it runs on, ms: its limit is
-    /// `clamp(time_ms_per_scene × scenes, time_floor_s, time_cap_s)`, per worker's share of the scenes.
+    /// A candidate's CPU-time budget per scene it runs on, ms: its limit is
+    /// `clamp(time_ms_per_scene × scenes, time_floor_s, time_cap_s)` of its own CPU time (every thread,
+    /// its import included), per worker's share of the scenes; its wall-clock cap is `WALL_FACTOR` (10)
+    /// times that.
     pub time_ms_per_scene: f64,
     /// The least limit, seconds (start-up, tiny sets).
     pub time_floor_s: f64,
     /// The most, seconds (a candidate that loops forever on a large set).
     pub time_cap_s: f64,
-    /// A fixed total limit per candidate, seconds, whatever its scene count: overrides the per-scene
+    /// A fixed total CPU-time limit per candidate, seconds, whatever its scene count: overrides the per-scene
     /// budget. The key of configs written before budgets existed (their run folders resume with
     /// the limit they ran under); new configs leave it out.
     #[serde(skip_serializing_if = "Option::is_none")]

@@ -17,7 +17,9 @@ use crate::{EvalReport, EvalTarget};
 /// `per-agent-scene`), and reports carry JADE/JFDE, the minimum MSE and the collision rates. A run
 /// folder of protocol 5 is refused by `resume` (its manifest names the change) unless accepted.
 /// Protocol 7: tie-aware winner histograms. Protocol 8: reports carry the figures per scene group.
-pub const EVALUATOR_VERSION: &str = concat!("trajevo-eval ", env!("CARGO_PKG_VERSION"), " protocol 8");
+/// Protocol 9: time is the candidate's CPU time (its import and threads counted), a limit is CPU
+/// time with a wall-clock cap; the scores are as before.
+pub const EVALUATOR_VERSION: &str = concat!("trajevo-eval ", env!("CARGO_PKG_VERSION"), " protocol 9");
 
 /// An entry larger than this is not one we wrote (reports are a few KiB; output is capped at 64 KiB).
 const MAX_ENTRY_BYTES: u64 = 16 << 20;
@@ -76,6 +78,8 @@ impl From<&Limits> for LimitsKey {
         // The note only explains the timeout.
         let Limits {
             timeout,
+            // The wall-clock cap stops only candidates that do not compute: a timeout, never cached.
+            wall_factor: _,
             budget,
             timeout_note: _,
             memory_bytes,
@@ -356,11 +360,15 @@ mod tests {
             seconds: 0.1,
             queue_seconds: 0.0,
             ms_per_scene: None,
+            cpu_seconds: None,
+            import_cpu_seconds: None,
+            wall_seconds: 0.0,
             output: String::new(),
             output_bytes: 0,
             max_rss_kb: 0,
             from_cache: false,
             scene_seconds: Vec::new(),
+            scene_cpu_seconds: Vec::new(),
             rounds: 0,
         }
     }

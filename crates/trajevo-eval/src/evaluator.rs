@@ -127,8 +127,23 @@ pub struct EvalReport {
     /// `seconds - queue_seconds` is the candidate's own run time.
     #[serde(default)]
     pub queue_seconds: f64,
-    /// Candidate time per scene (its calls, the reseeding and output checks), when it completed.
+    /// The candidate's CPU time per scene, when it completed: every CPU second its process spent
+    /// (its import, its calls, its threads, anything between or after), over the scenes. Split across
+    /// workers, each of which imports it, its import counts once (as on one worker). What the speed
+    /// objective ranks; the machine's load does not change it.
     pub ms_per_scene: Option<f64>,
+    /// The CPU seconds `ms_per_scene` is computed from (also measured when the candidate failed);
+    /// absent in reports of versions before it.
+    #[serde(default)]
+    pub cpu_seconds: Option<f64>,
+    /// Of `cpu_seconds`, its import: the CPU its process had used when it was ready for its first
+    /// scene (module compiled, top level run).
+    #[serde(default)]
+    pub import_cpu_seconds: Option<f64>,
+    /// The wall time of its process (fork to reaped; with shards, the longest): what the wall-clock
+    /// cap is measured against.
+    #[serde(default)]
+    pub wall_seconds: f64,
     /// The candidate's stdout/stderr (cut at the capture limit) and how many bytes it wrote.
     pub output: String,
     pub output_bytes: u64,
@@ -136,9 +151,12 @@ pub struct EvalReport {
     /// Taken from the evaluation cache (no evaluation ran).
     #[serde(default)]
     pub from_cache: bool,
-    /// Duration of each scene's call, when the limits asked for it.
+    /// Duration of each scene's call (wall clock), when the limits asked for it.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub scene_seconds: Vec<f64>,
+    /// The candidate's CPU time during each scene's call, when the limits asked for it.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub scene_cpu_seconds: Vec<f64>,
     /// Rounds the scenes were delivered in (overlapping scenes of one file wait for each other's commit).
     #[serde(default)]
     pub rounds: usize,
@@ -261,6 +279,8 @@ impl<E: CandidateExecutor> Evaluator<E> {
         self.pending.fetch_sub(1, Ordering::SeqCst);
         let (outcome, result, groups) = result?;
         let scenes = target.scenes.len();
+        let ms_per_scene =
+            result.is_scored().then_some(outcome.cpu_seconds).flatten().map(|s| s * 1000.0 / scenes.max(1) as f64);
         Ok(EvalReport {
             split: target.split,
             part: target.part,
@@ -272,12 +292,16 @@ impl<E: CandidateExecutor> Evaluator<E> {
             groups,
             seconds: started.elapsed().as_secs_f64(),
             queue_seconds: outcome.queue_seconds,
-            ms_per_scene: outcome.call_seconds.map(|s| s * 1000.0 / scenes.max(1) as f64),
+            ms_per_scene,
+            cpu_seconds: outcome.cpu_seconds,
+            import_cpu_seconds: outcome.import_cpu_seconds,
+            wall_seconds: outcome.wall_seconds,
             output: outcome.output,
             output_bytes: outcome.output_bytes,
             max_rss_kb: outcome.max_rss_kb,
             from_cache: false,
             scene_seconds: outcome.scene_seconds,
+            scene_cpu_seconds: outcome.scene_cpu_seconds,
             rounds: outcome.rounds,
         })
     }
@@ -346,6 +370,8 @@ impl<E: CandidateExecutor> Evaluator<E> {
         let mut failure = None;
         let mut complete = true;
         let mut call_seconds = Some(0.0);
+        // Every shard's CPU but its import, and the largest import once (see `EvalReport::ms_per_scene`).
+        let (mut cpu_beyond_import, mut import, mut cpu_measured) = (0.0, 0.0f64, true);
         for run in runs {
             let (first, outcome, shard_scores) = run?;
             // The first failing shard in scene order speaks for the candidate, with its scene numbers.
@@ -353,6 +379,15 @@ impl<E: CandidateExecutor> Evaluator<E> {
                 failure = outcome.failure.clone().map(|f| if n > 1 { renumber(f, first) } else { f });
             }
             call_seconds = call_seconds.zip(outcome.call_seconds).map(|(a, b)| a + b);
+            match outcome.cpu_seconds {
+                Some(cpu) => {
+                    let own_import = outcome.import_cpu_seconds.unwrap_or(0.0).min(cpu);
+                    cpu_beyond_import += cpu - own_import;
+                    import = import.max(own_import);
+                }
+                None => cpu_measured = false,
+            }
+            merged.wall_seconds = merged.wall_seconds.max(outcome.wall_seconds);
             merged.output.push_str(&outcome.output);
             merged.output_bytes += outcome.output_bytes;
             merged.max_rss_kb = merged.max_rss_kb.max(outcome.max_rss_kb);
@@ -360,12 +395,15 @@ impl<E: CandidateExecutor> Evaluator<E> {
             merged.scenes_done += outcome.scenes_done;
             merged.queue_seconds = merged.queue_seconds.max(outcome.queue_seconds);
             merged.scene_seconds.extend(outcome.scene_seconds);
+            merged.scene_cpu_seconds.extend(outcome.scene_cpu_seconds);
             match shard_scores {
                 Some(s) => scores.extend(s),
                 None => complete = false,
             }
         }
         merged.call_seconds = if failure.is_none() { call_seconds } else { None };
+        merged.cpu_seconds = cpu_measured.then_some(cpu_beyond_import + import);
+        merged.import_cpu_seconds = cpu_measured.then_some(import);
         let mut groups = Vec::new();
         let result = match failure {
             Some(failure) => Outcome::Failed(failure),

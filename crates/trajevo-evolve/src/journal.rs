@@ -214,8 +214,19 @@ pub struct CandidateRecord {
     /// Its evaluation's own time, the queue wait excluded, seconds (absent likewise).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub run_seconds: Option<f64>,
-    /// Its measured time per fitness scene (its calls), when it completed there: the final test
-    /// gives it a budget from this (see `TimeBudget::proven`). Kept for shared and cached results.
+    /// Of its evaluation, the CPU time of the candidate's process (every thread, its import
+    /// included; with shards, all of them), seconds: what its time budget is counted in. Absent
+    /// likewise, and in journals before CPU budgets.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cpu_seconds: Option<f64>,
+    /// Of its evaluation, the wall time of the candidate's process (fork to end; with shards, the
+    /// longest), seconds: what its wall-clock cap is counted in. Absent likewise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wall_seconds: Option<f64>,
+    /// Its CPU time per fitness scene (every CPU second of its process: import, calls, threads; its
+    /// import once when split across workers), when it completed there: what the speed objective
+    /// ranks, and the final test gives it a budget from this (see `TimeBudget::proven`). Kept for
+    /// shared and cached results. Journals before CPU budgets hold the wall time of its calls here.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ms_per_scene: Option<f64>,
     /// Its figures on each scene group of the fitness part (absent in journals before groups).
@@ -991,9 +1002,11 @@ mod tests {
             "summary":null,"failure":{"kind":"no_code","message":"none"},"cached":false,"seconds":1.5}"#;
         let r: CandidateRecord = serde_json::from_str(line).unwrap();
         assert_eq!((r.queue_seconds, r.run_seconds, r.ms_per_scene), (None, None, None));
+        assert_eq!((r.cpu_seconds, r.wall_seconds), (None, None));
         assert_eq!(r.seconds, 1.5);
         // And a new one is written without the absent fields.
-        assert!(!serde_json::to_string(&r).unwrap().contains("queue_seconds"));
+        let written = serde_json::to_string(&r).unwrap();
+        assert!(!written.contains("queue_seconds") && !written.contains("cpu_seconds"), "{written}");
     }
 
     fn record(id: &str) -> Event {
@@ -1009,6 +1022,8 @@ mod tests {
             scenes: None,
             queue_seconds: None,
             run_seconds: None,
+            cpu_seconds: None,
+            wall_seconds: None,
             ms_per_scene: None,
             groups: Vec::new(),
             fitness: Default::default(),

@@ -171,8 +171,14 @@ impl RunManifest {
         }
         if self.evaluator_version != now.evaluator_version {
             if scores_unchanged(&self.evaluator_version, &now.evaluator_version, now.config.evaluator.metric) {
+                let timing = if protocol(&self.evaluator_version).is_some_and(|p| p < 9) {
+                    "; time limits and ms per scene are now the candidate's CPU time, its import included \
+                     (the candidates journaled before hold the wall time of their calls)"
+                } else {
+                    ""
+                };
                 c.notices.push(format!(
-                    "evaluator version {} → {}: the run's metric ({}) scores as before (summaries gain figures)",
+                    "evaluator version {} → {}: the run's metric ({}) scores as before (summaries gain figures{timing})",
                     self.evaluator_version, now.evaluator_version, now.config.evaluator.metric
                 ));
             } else {
@@ -277,10 +283,16 @@ impl RunManifest {
     }
 }
 
+/// The protocol number of an evaluator version (`trajevo-eval 0.1.0 protocol 9` → 9).
+fn protocol(version: &str) -> Option<u32> {
+    version.rsplit_once(" protocol ").and_then(|(_, n)| n.parse().ok())
+}
+
 /// Whether a run recorded under evaluator version `was` scores exactly as under `is` with `metric`.
 /// Protocols 6 and 7 only added figures beside J (JADE/JFDE, MSE, collisions, tie-aware winners) and
 /// the `mse` mode, but 6 changed what `per-agent` means (scene-weighted → pooled): so a run of
-/// protocol 5 or later resumes unchanged, except a protocol-5 `per-agent` one.
+/// protocol 5 or later resumes unchanged, except a protocol-5 `per-agent` one. Protocol 9 changed
+/// how time is counted (CPU time, the import included), not a score.
 fn scores_unchanged(was: &str, is: &str, metric: trajevo_metrics::MetricMode) -> bool {
     let split = |v: &str| v.rsplit_once(" protocol ").and_then(|(p, n)| Some((p.to_string(), n.parse::<u32>().ok()?)));
     let (Some((a, old)), Some((b, new))) = (split(was), split(is)) else { return false };
@@ -370,6 +382,7 @@ mod tests {
         let c = old.compare(&now);
         assert!(c.changes.is_empty(), "{c:?}");
         assert!(c.notices.iter().any(|n| n.contains("protocol 5") && n.contains("scores as before")), "{c:?}");
+        assert!(c.notices.iter().any(|n| n.contains("the candidate's CPU time")), "{c:?}");
         // Any other version change is still a change.
         old.evaluator_version = format!("trajevo-eval {} protocol 4", env!("CARGO_PKG_VERSION"));
         assert_eq!(old.compare(&now).changes.len(), 1);

@@ -167,8 +167,17 @@ pub fn untrusted_line(text: &str, max: usize) -> String {
     out
 }
 
-/// The ms per scene a timeout's message measured (`…, 12.34 ms per scene so far`), if it has it.
+/// The ms per scene a timeout's message measured (`…: 10 of 60 scenes done, 12.34 ms/scene of CPU; …`,
+/// or an older worker's `…, 12.34 ms per scene so far`), if it has it.
 pub fn timeout_ms_per_scene(message: &str) -> Option<f64> {
+    const DONE: &str = " scenes done, ";
+    let cpu = message.find(DONE).map(|at| &message[at + DONE.len()..]).and_then(|rest| {
+        let end = rest.find(" ms/scene of CPU")?;
+        rest[..end].parse().ok()
+    });
+    if cpu.is_some() {
+        return cpu;
+    }
     let at = message.find(" ms per scene")?;
     message[..at].rsplit(|c: char| !(c.is_ascii_digit() || c == '.')).next()?.parse().ok()
 }
@@ -543,6 +552,15 @@ mod tests {
         let line = untrusted_line(&long, 50);
         assert!(!line.contains("```") && !line.contains('\n') && line.chars().count() == 51, "{line}");
         assert_eq!(timeout_ms_per_scene("done, 7.50 ms per scene so far)"), Some(7.5));
+        let now = "timeout: CPU limit reached (10.0 s of CPU in 12.0 s; limit 10.0 s of CPU = 200 ms/scene × 40 \
+                   scenes, floor 10 s): 12 of 40 scenes done, 812.5 ms/scene of CPU; the process was killed";
+        assert_eq!(timeout_ms_per_scene(now), Some(812.5));
+        assert_eq!(timeout_ms_per_scene("timeout: ...: 0 of 40 scenes done (round 1 in flight for 9.0 s); ..."), None);
+        // A wall-clock message of an earlier worker is not read (its prompts did not quote it).
+        assert_eq!(
+            timeout_ms_per_scene("timeout after 61.2 s (limit 60.0 s): 1204 of 2322 scenes done, 50.8 ms/scene;"),
+            None
+        );
         assert_eq!(timeout_ms_per_scene("no result within 20 s"), None);
         let many: Vec<FailureNote> = (0..9)
             .map(|i| FailureNote { id: format!("g1-x{i}"), kind: "python_error".into(), message: "y".repeat(5000) })

@@ -120,6 +120,8 @@ mod tests {
             scenes: None,
             queue_seconds: None,
             run_seconds: None,
+            cpu_seconds: None,
+            wall_seconds: None,
             ms_per_scene: None,
             groups: Vec::new(),
             fitness: Default::default(),

@@ -195,8 +195,10 @@ pub(crate) unsafe fn main(py: Python<'_>, runner: &Bound<'_, PyModule>, child: C
     }
 }
 
-/// The supervisor `C` of a candidate in its own PID namespace: waits for it and reports how it ended
-/// (wait status, peak RSS) on the control channel, which the candidate does not hold.
+/// The supervisor `C` of a candidate in its own PID namespace: tells the worker the candidate's pid
+/// (in the worker's PID namespace: the worker reads its CPU-time clock while it runs), waits for it
+/// and reports how it ended (wait status, peak RSS, CPU time) on the control channel, which the
+/// candidate does not hold.
 unsafe fn supervise_candidate(pid: libc::pid_t) -> ! {
     // SAFETY: (for the whole block) plain syscalls of a single-threaded process on its own fds and child.
     unsafe {
@@ -204,18 +206,9 @@ unsafe fn supervise_candidate(pid: libc::pid_t) -> ! {
         for fd in [0, 1, 2, GO_FD, DONE_FD] {
             libc::close(fd);
         }
-        let mut status = 0;
-        let mut usage: libc::rusage = std::mem::zeroed();
-        loop {
-            let r = libc::wait4(pid, &mut status, 0, &mut usage);
-            if r == pid {
-                break;
-            }
-            if r < 0 && std::io::Error::last_os_error().kind() != std::io::ErrorKind::Interrupted {
-                SetupStep::Fork.exit();
-            }
-        }
-        write_all(CTL_FD, &sys::exit_report(status, usage.ru_maxrss as u64));
+        write_all(CTL_FD, &sys::candidate_report(pid));
+        let Ok(reaped) = sys::wait_raw(pid) else { SetupStep::Fork.exit() };
+        write_all(CTL_FD, &sys::exit_report(&reaped));
         libc::_exit(0)
     }
 }

@@ -23,7 +23,7 @@ use trajevo_types::{TimeBudget, defaults};
 /// Samples per prediction (K), re-exported from the shape in trajevo-types.
 pub use trajevo_types::SAMPLES;
 use trajevo_types::Shape;
-/// Time a worker gets beyond the candidate timeout to report before it is presumed hung.
+/// Time a worker gets beyond the candidate's wall-clock cap to report before it is presumed hung.
 const REPLY_GRACE: Duration = Duration::from_secs(10);
 const STARTUP_TIMEOUT: Duration = Duration::from_secs(60);
 
@@ -77,9 +77,13 @@ impl ExecutorConfig {
 /// Per-candidate limits.
 #[derive(Debug, Clone)]
 pub struct Limits {
-    /// Wall-clock time of this run (the whole batch). With a `budget`, the evaluator sets it for each
-    /// batch it runs from the batch's scene count ([`Limits::for_scenes`]).
+    /// CPU time of this run (the whole batch): what the candidate's process may use, user + system,
+    /// every thread of it, its import included. With a `budget`, the evaluator sets it for each batch
+    /// it runs from the batch's scene count ([`Limits::for_scenes`]).
     pub timeout: Duration,
+    /// The wall-clock cap is this many times `timeout` ([`Limits::wall_timeout`]; default
+    /// [`defaults::WALL_FACTOR`]): it stops a candidate that does not compute (sleeps, waits, hangs).
+    pub wall_factor: f64,
     /// The per-scene budget the timeout is computed from; `None`: `timeout` is a fixed total (an
     /// explicit `--timeout-s` / `evaluator.timeout_s`, or a caller's own limit).
     pub budget: Option<TimeBudget>,
@@ -103,6 +107,7 @@ impl Default for Limits {
     fn default() -> Limits {
         Limits {
             timeout: Duration::from_secs_f64(defaults::TIMEOUT_S),
+            wall_factor: defaults::WALL_FACTOR,
             budget: None,
             timeout_note: None,
             memory_bytes: defaults::MEMORY_MB << 20,
@@ -116,9 +121,15 @@ impl Default for Limits {
 }
 
 impl Limits {
-    /// These limits for a run on `scenes` scenes: with a budget, its timeout is the budget's limit
-    /// there (`clamp(per_scene × scenes, floor, cap)`) and the CPU-time limit follows from it (the
-    /// child sets RLIMIT_CPU to the timeout plus a second); without, the fixed timeout stands.
+    /// The wall-clock cap: `wall_factor` × the CPU-time limit (at least the CPU-time limit).
+    pub fn wall_timeout(&self) -> Duration {
+        self.timeout.mul_f64(self.wall_factor.max(1.0))
+    }
+
+    /// These limits for a run on `scenes` scenes: with a budget, its CPU-time limit is the budget's
+    /// limit there (`clamp(per_scene × scenes, floor, cap)`); without, the fixed timeout stands. The
+    /// worker stops the candidate at that CPU time (and RLIMIT_CPU, a second later, should the
+    /// worker fall behind), or at the wall-clock cap.
     pub fn for_scenes(&self, scenes: usize) -> Limits {
         match self.budget {
             Some(budget) => {
@@ -334,12 +345,14 @@ impl CandidateExecutor for ForkServer {
                 one_scene_per_round: limits.time_scenes,
             },
             timeout_ms: limits.timeout.as_millis() as u64,
+            wall_timeout_ms: limits.wall_timeout().as_millis() as u64,
             timeout_note: limits.timeout_note.clone(),
             memory_bytes: limits.memory_bytes,
             max_capture_bytes: limits.max_capture_bytes,
             max_output_bytes: limits.max_output_bytes,
         };
-        let reply = tokio::time::timeout(limits.timeout + REPLY_GRACE, worker.run_request(Some(batch), &request)).await;
+        let reply =
+            tokio::time::timeout(limits.wall_timeout() + REPLY_GRACE, worker.run_request(Some(batch), &request)).await;
         let reply = reply.map(|r| r.map(|outcome| RunOutcome { queue_seconds, ..outcome }));
         match reply {
             Ok(Ok(outcome)) if outcome.failure.is_none() => Ok(Execution {
@@ -392,12 +405,14 @@ impl ForkServer {
         let request = RunRequest {
             job: Job::Transform(request.clone()),
             timeout_ms: timeout.as_millis() as u64,
+            wall_timeout_ms: Limits { timeout, ..limits.clone() }.wall_timeout().as_millis() as u64,
             timeout_note: None,
             memory_bytes: limits.memory_bytes,
             max_capture_bytes: limits.max_capture_bytes,
             max_output_bytes: limits.max_output_bytes,
         };
-        match tokio::time::timeout(timeout + REPLY_GRACE, worker.run_request(None, &request)).await {
+        let patience = Duration::from_millis(request.wall_timeout_ms) + REPLY_GRACE;
+        match tokio::time::timeout(patience, worker.run_request(None, &request)).await {
             Ok(Ok(outcome)) => {
                 self.pool.put(worker);
                 match (outcome.source, outcome.failure) {

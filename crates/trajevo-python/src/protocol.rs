@@ -65,7 +65,10 @@ pub enum TransformOp {
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub(crate) struct RunRequest {
     pub job: Job,
+    /// The CPU time the candidate's process may use (every thread of it, its import included), ms.
     pub timeout_ms: u64,
+    /// The wall-clock cap, ms: stops a candidate that does not compute (sleeps, waits, hangs).
+    pub wall_timeout_ms: u64,
     /// How the timeout was computed, for its message (`25 ms/scene × 2322 scenes, floor 10 s`).
     #[serde(default)]
     pub timeout_note: Option<String>,
@@ -145,8 +148,18 @@ pub struct RunOutcome {
     pub output_bytes: u64,
     /// Fork to reaped, as measured by the worker.
     pub wall_seconds: f64,
-    /// Time from delivering the first round to the last commit, summed over rounds (the candidate's
-    /// calls, reseeding and output checks), measured by the worker; set when it completed.
+    /// The CPU time of the candidate's process from its fork to its end: user + system, every thread
+    /// of it, its import, its calls and anything it did between or after them. The worker reads it
+    /// from the process's CPU-time clock and its supervisor's `wait4`, never from the candidate.
+    /// `None` when it could not be measured (a worker lost, or a worker of a version before it).
+    #[serde(default)]
+    pub cpu_seconds: Option<f64>,
+    /// Of `cpu_seconds`, what the process had used when the candidate was ready (its module compiled
+    /// and its top level run, the sandbox's set-up before): its import.
+    #[serde(default)]
+    pub import_cpu_seconds: Option<f64>,
+    /// Wall time from delivering the first round to the last commit, summed over rounds (the
+    /// candidate's calls, reseeding and output checks), measured by the worker; set when it completed.
     pub call_seconds: Option<f64>,
     /// Peak resident memory of the child, KiB.
     pub max_rss_kb: u64,
@@ -157,6 +170,9 @@ pub struct RunOutcome {
     /// worker from delivering the round to its commit.
     #[serde(default)]
     pub scene_seconds: Vec<f64>,
+    /// The CPU time the candidate's process used during each of those rounds (its threads' included).
+    #[serde(default)]
+    pub scene_cpu_seconds: Vec<f64>,
     /// The probe's report.
     #[serde(default)]
     pub sandbox: Option<SandboxReport>,

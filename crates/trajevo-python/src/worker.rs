@@ -6,6 +6,13 @@
 //! output buffer when the child commits them, checks them (every value finite), and times each round
 //! with its own clock. A candidate is scored only when every scene was committed; nothing the child
 //! writes can turn a failure into a success.
+//!
+//! Time is the candidate's CPU time: the worker reads the candidate process's CPU-time clock (every
+//! thread of it, those that ended included) while it runs, stops it when it has used its limit, and
+//! takes its final figure from its supervisor's `wait4`. The candidate can neither reset nor hide it:
+//! the clock belongs to the kernel, the seccomp filter lets the candidate start threads only (no
+//! process, no exec), and `RLIMIT_CPU` (which it cannot raise) stops it should the worker fall
+//! behind. A wall-clock cap, `WALL_FACTOR` times the CPU limit, stops what does not compute.
 
 use std::collections::VecDeque;
 use std::ffi::CString;
@@ -272,6 +279,7 @@ impl Env {
             let request = RunRequest {
                 job: Job::Probe { paths: probe_paths.clone() },
                 timeout_ms: 10_000,
+                wall_timeout_ms: 20_000,
                 timeout_note: None,
                 memory_bytes: 4 << 30,
                 max_capture_bytes: 4096,
@@ -362,12 +370,15 @@ impl Env {
             Ok(Some((answer, _))) => match zygote::parse_answer(&answer) {
                 Ok(zygote::Answer::Forked(pid)) => pid,
                 Ok(zygote::Answer::Failed(message)) => return Err(message),
-                Ok(zygote::Answer::Reaped { .. }) | Err(_) => return Err("the zygote answered out of turn".into()),
+                Ok(zygote::Answer::Reaped(_)) | Err(_) => return Err("the zygote answered out of turn".into()),
             },
             Ok(None) => return Err("the zygote is gone".into()),
             Err(e) => return Err(format!("the zygote is gone ({e})")),
         };
         let ends = Ends { go: go_w, done: done_r, ctl: ctl_r, map: Some(map_w), capture: capture_r };
+        // Without a PID namespace the child is the candidate; with one, its supervisor names the
+        // candidate process right after forking it.
+        let cpu = if self.confinement.offer.namespaces.pid { CpuClock::default() } else { CpuClock::of(pid) };
         Supervisor {
             pid,
             request,
@@ -376,6 +387,7 @@ impl Env {
             plan: plan.as_mut(),
             output: predictions,
             started,
+            cpu,
         }
         .run(ends)
     }
@@ -604,27 +616,84 @@ struct Transformed {
     message: Option<String>,
 }
 
-/// A timeout's message: when, the limit and how it was computed, how far the candidate got and its
-/// speed on the rounds it committed (the worker times each round from delivery to commit), e.g.
-/// `timeout after 61.2 s (limit 60.0 s = 25 ms/scene × 2322 scenes): 1204 of 2322 scenes done,
-/// 50.8 ms/scene; the process was killed`.
-fn timeout_message(request: &RunRequest, p: &Progress, scenes: usize, after_s: f64) -> String {
+/// Which bound stopped a candidate that was still working.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum TimeBound {
+    /// Its CPU time reached the limit.
+    Cpu,
+    /// The wall clock reached the cap (`WALL_FACTOR` × the CPU limit): it was not computing.
+    Wall,
+}
+
+/// A timeout's message: which bound, the CPU and wall time used, the limit and how it was computed,
+/// how far the candidate got and its CPU time per scene on the rounds it committed (the worker reads
+/// the candidate's CPU clock at each round's delivery and commit), e.g. `timeout: CPU limit reached
+/// (58.1 s of CPU in 61.2 s; limit 58.0 s of CPU = 25 ms/scene × 2322 scenes): 1204 of 2322 scenes
+/// done, 48.2 ms/scene of CPU; the process was killed`.
+fn timeout_message(
+    request: &RunRequest,
+    p: &Progress,
+    scenes: usize,
+    bound: TimeBound,
+    cpu_s: f64,
+    wall_s: f64,
+) -> String {
     let limit = request.timeout_ms as f64 / 1000.0;
     let how = request.timeout_note.as_ref().map(|note| format!(" = {note}")).unwrap_or_default();
     let done = p.committed_scenes;
     let speed = if done > 0 {
-        format!(", {:.1} ms/scene", p.round_seconds.iter().sum::<f64>() * 1000.0 / done as f64)
+        format!(", {:.1} ms/scene of CPU", p.round_cpu.iter().sum::<f64>() * 1000.0 / done as f64)
     } else {
         match p.in_flight {
-            Some((round, since)) => {
+            Some((round, since, _)) => {
                 format!(" (round {} in flight for {:.1} s)", round + 1, since.elapsed().as_secs_f64())
             }
             None => " (no round delivered)".to_string(),
         }
     };
-    format!(
-        "timeout after {after_s:.1} s (limit {limit:.1} s{how}): {done} of {scenes} scenes done{speed}; the process was killed"
-    )
+    let what = match bound {
+        TimeBound::Cpu => {
+            format!("CPU limit reached ({cpu_s:.1} s of CPU in {wall_s:.1} s; limit {limit:.1} s of CPU{how})")
+        }
+        TimeBound::Wall => {
+            let factor = request.wall_timeout_ms as f64 / request.timeout_ms.max(1) as f64;
+            format!(
+                "wall-clock cap reached ({wall_s:.1} s with {cpu_s:.1} s of CPU; cap {:.1} s = {} × the CPU limit of \
+                 {limit:.1} s{how}; it was sleeping, waiting or starved of CPU)",
+                request.wall_timeout_ms as f64 / 1000.0,
+                trim_factor(factor)
+            )
+        }
+    };
+    format!("timeout: {what}: {done} of {scenes} scenes done{speed}; the process was killed")
+}
+
+/// A factor as it was configured (`10`, `2.5`), not as the division of two rounded limits gives it.
+fn trim_factor(factor: f64) -> String {
+    let s = format!("{factor:.2}");
+    s.trim_end_matches('0').trim_end_matches('.').to_string()
+}
+
+/// The candidate process's CPU-time clock, as the worker reads it ([`sys::process_cpu_clock`]):
+/// never less than it read before (the last reading stands once the process is gone).
+#[derive(Default)]
+struct CpuClock {
+    clock: Option<libc::clockid_t>,
+    last: Duration,
+}
+
+impl CpuClock {
+    fn of(pid: libc::pid_t) -> CpuClock {
+        // Pid 0 would name this worker's own clock.
+        CpuClock { clock: (pid > 0).then(|| sys::process_cpu_clock(pid)).flatten(), last: Duration::ZERO }
+    }
+
+    fn read(&mut self) -> Duration {
+        if let Some(now) = self.clock.and_then(sys::cpu_time) {
+            self.last = self.last.max(now);
+        }
+        self.last
+    }
 }
 
 /// Kinds a candidate may report about itself; anything else it claims (a timeout, a lost worker) is
@@ -643,22 +712,29 @@ struct Supervisor<'a, 'd> {
     plan: Option<&'a mut Plan<'d>>,
     output: &'a mut memmap2::MmapMut,
     started: Instant,
+    /// The candidate process's CPU-time clock (known once its supervisor named it).
+    cpu: CpuClock,
 }
 
 /// Where a candidate's run stands.
 #[derive(Default)]
 struct Progress {
     ready: bool,
-    /// The round delivered and not yet committed, with when it was delivered.
-    in_flight: Option<(usize, Instant)>,
+    /// The round delivered and not yet committed, with when it was delivered and the candidate's CPU
+    /// time then.
+    in_flight: Option<(usize, Instant, Duration)>,
     committed_scenes: usize,
     round_seconds: Vec<f64>,
+    /// The CPU time the candidate used during each committed round.
+    round_cpu: Vec<f64>,
+    /// Its CPU time when it said it was ready (its import done).
+    import_cpu: Option<Duration>,
     /// Every round committed and checked.
     finished: bool,
     failure: Option<Failure>,
     result: Option<Vec<u8>>,
-    /// How the candidate ended, as its supervisor reported it (PID namespace): status, peak RSS.
-    reported_exit: Option<(i32, u64)>,
+    /// How the candidate ended, as its supervisor reported it (PID namespace).
+    reported_exit: Option<sys::Reaped>,
     /// When the child must be gone by (set once its work is over).
     exit_by: Option<Instant>,
 }
@@ -666,7 +742,8 @@ struct Progress {
 impl Supervisor<'_, '_> {
     fn run(mut self, ends: Ends) -> Result<RunOutcome, String> {
         let request = self.request;
-        let deadline = self.started + Duration::from_millis(request.timeout_ms);
+        let cpu_limit = Duration::from_millis(request.timeout_ms);
+        let deadline = self.started + Duration::from_millis(request.wall_timeout_ms.max(request.timeout_ms));
         let streams = (|| {
             Ok::<_, io::Error>((
                 Stream::new(ends.done, MAX_MESSAGE_BYTES + 64)?,
@@ -689,15 +766,21 @@ impl Supervisor<'_, '_> {
         let mut inbox: Vec<u8> = Vec::new();
         let mut ctl_seen = 0usize;
         let mut reaped = None;
-        let mut timed_out = false;
-        let mut timed_out_after = 0.0;
+        let mut timed_out = None;
         let mut too_loud = false;
         loop {
             let now = Instant::now();
+            let cpu = self.cpu.read();
+            // A failure or result already reported stands. The CPU limit covers the whole process, its
+            // exit after the last commit included; the wall cap only a candidate still working.
+            if cpu >= cpu_limit && p.failure.is_none() && p.result.is_none() {
+                timed_out = Some(TimeBound::Cpu);
+                break;
+            }
             if now >= deadline {
-                // A failure or result already reported stands; only a candidate still working timed out.
-                timed_out = !p.finished && p.failure.is_none() && p.result.is_none();
-                timed_out_after = self.started.elapsed().as_secs_f64();
+                if !p.finished && p.failure.is_none() && p.result.is_none() {
+                    timed_out = Some(TimeBound::Wall);
+                }
                 break;
             }
             if p.exit_by.is_some_and(|t| now >= t) {
@@ -708,7 +791,11 @@ impl Supervisor<'_, '_> {
                 break;
             }
             let until = p.exit_by.map_or(deadline, |t| t.min(deadline.max(now)));
-            let wait_ms = until.saturating_duration_since(now).as_millis().min(100) as libc::c_int;
+            // Wake in time to see the CPU limit reached: a candidate uses at most one second of CPU
+            // per second per core, so half the CPU left (in wall time) is early enough on two cores.
+            let cpu_left = cpu_limit.saturating_sub(cpu) / 2;
+            let wait = until.saturating_duration_since(now).min(cpu_left).min(Duration::from_millis(100));
+            let wait_ms = wait.as_millis() as libc::c_int;
             let fd = |s: &Stream| if s.open { s.fd.as_raw_fd() } else { -1 };
             let mut fds = [
                 libc::pollfd { fd: fd(&done), events: libc::POLLIN, revents: 0 },
@@ -726,7 +813,8 @@ impl Supervisor<'_, '_> {
             if ready(1) {
                 ctl.drain();
             }
-            // The supervisor's channel: 'U' (ids to map), 'X' + status + peak RSS (how the candidate ended).
+            // The supervisor's channel: 'U' (ids to map), 'G' + pid (the candidate process), 'X' +
+            // status + peak RSS + CPU time (how the candidate ended).
             while ctl_seen < ctl.kept.len() {
                 match ctl.kept[ctl_seen] {
                     b'U' => {
@@ -737,6 +825,15 @@ impl Supervisor<'_, '_> {
                             }
                         }
                     }
+                    b'G' => match sys::parse_candidate_report(&ctl.kept[ctl_seen..]) {
+                        Some(pid) => {
+                            if self.cpu.clock.is_none() {
+                                self.cpu = CpuClock::of(pid);
+                            }
+                            ctl_seen += sys::CANDIDATE_REPORT_LEN;
+                        }
+                        None => break,
+                    },
                     b'X' => match sys::parse_exit_report(&ctl.kept[ctl_seen..]) {
                         Some(exit) => {
                             p.reported_exit = Some(exit);
@@ -769,7 +866,7 @@ impl Supervisor<'_, '_> {
                 capture.drain();
                 done.drain();
                 ctl.drain();
-                if let Some(exit) = ctl.kept.get(ctl_seen..).and_then(sys::parse_exit_report) {
+                if let Some(exit) = ctl.kept.get(ctl_seen..).and_then(find_exit_report) {
                     p.reported_exit = Some(exit);
                 }
                 inbox.append(&mut done.kept);
@@ -779,20 +876,36 @@ impl Supervisor<'_, '_> {
                 break;
             }
         }
+        // The last reading before the kill, for a candidate whose supervisor cannot report any more.
+        let live_cpu = self.cpu.read();
         // Kill the child (and, through its PID namespace or group, everything it started).
         kill_group(self.pid);
-        let (exit, max_rss_kb) = match reaped {
+        let child_exit = match reaped {
             Some(r) => r,
             None => self.reaped(true)?.ok_or("the zygote did not say how the child ended")?,
         };
-        let (exit, max_rss_kb) = match (self.confinement.offer.namespaces.pid, p.reported_exit) {
-            (true, Some((status, rss))) => (decode_status(status), rss.max(max_rss_kb)),
-            _ => (exit, max_rss_kb),
+        // With a PID namespace the child is the candidate's supervisor, and the candidate's own
+        // figures are in the supervisor's report (absent when it was killed first).
+        let ended = match (self.confinement.offer.namespaces.pid, p.reported_exit) {
+            (true, Some(r)) => sys::Reaped { max_rss_kb: r.max_rss_kb.max(child_exit.max_rss_kb), ..r },
+            (true, None) => sys::Reaped { cpu_us: 0, ..child_exit },
+            (false, _) => child_exit,
         };
+        let (exit, max_rss_kb) = (decode_status(ended.status), ended.max_rss_kb);
+        let cpu = live_cpu.max(Duration::from_micros(ended.cpu_us));
+        let measured = self.cpu.clock.is_some() || ended.cpu_us > 0;
+        // The CPU limit is the whole process's: a candidate that went over it after its last commit
+        // (between two readings, or in its exit) did not pass either.
+        if timed_out.is_none() && cpu >= cpu_limit && p.failure.is_none() && p.result.is_none() && !too_loud {
+            timed_out = Some(TimeBound::Cpu);
+        }
+        let wall_seconds = self.started.elapsed().as_secs_f64();
         let mut outcome = RunOutcome {
             output: String::from_utf8_lossy(&capture.kept).into_owned(),
             output_bytes: capture.total,
-            wall_seconds: self.started.elapsed().as_secs_f64(),
+            wall_seconds,
+            cpu_seconds: measured.then_some(cpu.as_secs_f64()),
+            import_cpu_seconds: p.import_cpu.map(|d| d.as_secs_f64()),
             max_rss_kb,
             scenes_done: p.committed_scenes,
             rounds: self.plan.as_ref().map_or(0, |plan| plan.rounds.len()),
@@ -807,14 +920,18 @@ impl Supervisor<'_, '_> {
                     request.max_output_bytes
                 ),
             })
+        } else if let Some(bound) = timed_out {
+            Some(Failure {
+                kind: FailureKind::Timeout,
+                message: timeout_message(request, &p, scenes, bound, cpu.as_secs_f64(), wall_seconds),
+            })
         } else if p.finished {
             outcome.call_seconds = Some(p.round_seconds.iter().sum());
             if matches!(request.job, Job::Candidate { one_scene_per_round: true, .. }) {
                 outcome.scene_seconds = p.round_seconds.clone();
+                outcome.scene_cpu_seconds = p.round_cpu.clone();
             }
             None
-        } else if timed_out {
-            Some(Failure { kind: FailureKind::Timeout, message: timeout_message(request, &p, scenes, timed_out_after) })
         } else if let Some(failure) = p.failure.take() {
             Some(failure)
         } else if let Some(body) = p.result.take() {
@@ -846,7 +963,7 @@ impl Supervisor<'_, '_> {
             Some(exit_failure(exit, p.committed_scenes, scenes))
         };
         if outcome.failure.is_some() {
-            outcome.scene = p.in_flight.map(|(r, _)| r).and_then(|r| {
+            outcome.scene = p.in_flight.map(|(r, _, _)| r).and_then(|r| {
                 let plan = self.plan.as_ref()?;
                 plan.rounds.get(r).and_then(|round| round.first()).map(|&s| s as usize)
             });
@@ -864,25 +981,31 @@ impl Supervisor<'_, '_> {
                         return Err("ready twice".into());
                     }
                     p.ready = true;
+                    let cpu = self.cpu.read();
+                    p.import_cpu = Some(cpu);
                     if plan.rounds.is_empty() {
                         p.finished = true;
                         send(go, END)?;
                         return Ok(());
                     }
                     plan.deliver(0);
-                    p.in_flight = Some((0, Instant::now()));
+                    p.in_flight = Some((0, Instant::now(), cpu));
                     send(go, 0)?;
                 }
                 Message::Commit => {
                     let Some(plan) = self.plan.as_deref_mut() else { return Err("commit without a job".into()) };
-                    let Some((r, since)) = p.in_flight.take() else { return Err("commit before a round".into()) };
+                    let Some((r, since, cpu_since)) = p.in_flight.take() else {
+                        return Err("commit before a round".into());
+                    };
+                    let cpu = self.cpu.read();
                     p.round_seconds.push(since.elapsed().as_secs_f64());
+                    p.round_cpu.push(cpu.saturating_sub(cpu_since).as_secs_f64());
                     // SAFETY: the output mapping is page-aligned; only this worker writes it.
                     let output = unsafe {
                         std::slice::from_raw_parts_mut(self.output.as_mut_ptr().cast::<f32>(), self.output.len() / 4)
                     };
                     if let Err(failure) = plan.commit(r, output) {
-                        p.in_flight = Some((r, since));
+                        p.in_flight = Some((r, since, cpu_since));
                         p.failure = Some(failure);
                         return Ok(());
                     }
@@ -893,14 +1016,14 @@ impl Supervisor<'_, '_> {
                         return Ok(());
                     }
                     plan.deliver(r + 1);
-                    p.in_flight = Some((r + 1, Instant::now()));
+                    p.in_flight = Some((r + 1, Instant::now(), self.cpu.read()));
                     send(go, (r + 1) as u32)?;
                 }
                 Message::Failed(body) => {
                     let reported: Reported =
                         serde_json::from_slice(&body).map_err(|e| format!("a bad failure report: {e}"))?;
                     let global = match (p.in_flight, reported.scene, self.plan.as_deref()) {
-                        (Some((r, _)), Some(pos), Some(plan)) => plan.rounds[r].get(pos).copied(),
+                        (Some((r, _, _)), Some(pos), Some(plan)) => plan.rounds[r].get(pos).copied(),
                         _ => None,
                     };
                     let message = match global {
@@ -930,7 +1053,7 @@ impl Supervisor<'_, '_> {
     }
 
     /// The zygote's word that the child was reaped: `Ok(None)` while it runs (`block = false`).
-    fn reaped(&self, block: bool) -> Result<Option<(ExitStatus, u64)>, String> {
+    fn reaped(&self, block: bool) -> Result<Option<sys::Reaped>, String> {
         if !block {
             let mut fd = libc::pollfd { fd: self.zygote.as_raw_fd(), events: libc::POLLIN, revents: 0 };
             // SAFETY: poll on one valid pollfd, without waiting.
@@ -940,7 +1063,7 @@ impl Supervisor<'_, '_> {
         }
         match zygote::recv(self.zygote, 64) {
             Ok(Some((answer, _))) => match zygote::parse_answer(&answer) {
-                Ok(zygote::Answer::Reaped { status, max_rss_kb }) => Ok(Some((decode_status(status), max_rss_kb))),
+                Ok(zygote::Answer::Reaped(reaped)) => Ok(Some(reaped)),
                 _ => Err("the zygote answered out of turn".into()),
             },
             Ok(None) => Err("the zygote is gone".into()),
@@ -953,6 +1076,19 @@ impl Supervisor<'_, '_> {
             failure: Some(Failure { kind, message }),
             wall_seconds: self.started.elapsed().as_secs_f64(),
             ..RunOutcome::default()
+        }
+    }
+}
+
+/// The exit report among the supervisor's messages in `bytes` (read after the child was reaped: the
+/// candidate report and the id-map request before it no longer matter).
+fn find_exit_report(mut bytes: &[u8]) -> Option<sys::Reaped> {
+    loop {
+        match bytes.first()? {
+            b'U' => bytes = &bytes[1..],
+            b'G' => bytes = bytes.get(sys::CANDIDATE_REPORT_LEN..)?,
+            b'X' => return sys::parse_exit_report(bytes),
+            _ => return None,
         }
     }
 }

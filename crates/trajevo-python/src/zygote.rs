@@ -47,10 +47,11 @@ pub(crate) struct ScratchLayout {
     pub fut_len: usize,
 }
 
-/// The zygote's answers: `P` + pid (forked), `X` + wait status + peak RSS (reaped), `E` + message.
+/// The zygote's answers: `P` + pid (forked), `X` + wait status + peak RSS + CPU time (reaped), `E` +
+/// message.
 pub(crate) enum Answer {
     Forked(libc::pid_t),
-    Reaped { status: i32, max_rss_kb: u64 },
+    Reaped(sys::Reaped),
     Failed(String),
 }
 
@@ -59,8 +60,7 @@ pub(crate) fn parse_answer(buf: &[u8]) -> io::Result<Answer> {
     match buf.first() {
         Some(b'P') if buf.len() == 5 => Ok(Answer::Forked(i32::from_le_bytes(buf[1..5].try_into().expect("4")))),
         Some(b'X') if buf.len() == sys::EXIT_REPORT_LEN => {
-            let (status, max_rss_kb) = sys::parse_exit_report(buf).ok_or_else(bad)?;
-            Ok(Answer::Reaped { status, max_rss_kb })
+            Ok(Answer::Reaped(sys::parse_exit_report(buf).ok_or_else(bad)?))
         }
         Some(b'E') => Ok(Answer::Failed(String::from_utf8_lossy(&buf[1..]).into_owned())),
         _ => Err(bad()),
@@ -249,8 +249,8 @@ pub(crate) unsafe fn serve(py: Python<'_>, runner: &Bound<'_, PyModule>, base: &
             // SAFETY: the worker is gone: so is everything of ours.
             unsafe { libc::kill(-pid, libc::SIGKILL) };
         }
-        let (status, rss) = sys::wait_raw(pid).unwrap_or((0, 0));
+        let reaped = sys::wait_raw(pid).unwrap_or_default();
         let _ = std::fs::remove_dir_all(&order.dir);
-        let _ = send(&sock, &sys::exit_report(status, rss), &[]);
+        let _ = send(&sock, &sys::exit_report(&reaped), &[]);
     }
 }

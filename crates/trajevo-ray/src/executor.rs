@@ -468,6 +468,7 @@ impl CandidateExecutor for RayExecutor {
         let job = NodeJob {
             source: source.to_string(),
             timeout_ms: limits.timeout.as_millis() as u64,
+            wall_factor: limits.wall_factor,
             timeout_note: limits.timeout_note.clone(),
             memory_bytes: limits.memory_bytes,
             max_capture_bytes: limits.max_capture_bytes,
@@ -482,10 +483,10 @@ impl CandidateExecutor for RayExecutor {
         // Ray reruns a lost evaluation up to max_retries times, each within its timeout; beyond
         // that (a restarted actor with no room on any node, a cluster that stopped answering) the
         // run stops with a message instead of waiting forever.
-        let patience = limits.timeout * (self.max_retries + 1) + RAY_GRACE;
+        let patience = limits.wall_timeout() * (self.max_retries + 1) + RAY_GRACE;
         let Ok(reply) = tokio::time::timeout(patience, rx).await else {
             return Err(ExecutorError::Worker(format!(
-                "the Ray cluster gave no answer within {:.0} s (the timeout, its {} retries and {} s to \
+                "the Ray cluster gave no answer within {:.0} s (the wall-clock cap, its {} retries and {} s to \
                  schedule and start); has a node gone with no room left for its work? `ray status` shows it",
                 patience.as_secs_f64(),
                 self.max_retries,

@@ -93,6 +93,7 @@ pub(crate) fn batch_of(header: NodeBatch, obs: &[u8]) -> Arc<ObsBatch> {
 fn limits_of(job: &NodeJob) -> Limits {
     Limits {
         timeout: Duration::from_millis(job.timeout_ms),
+        wall_factor: job.wall_factor,
         // The orchestrator turned its budget into this timeout already (`Limits::for_scenes`).
         budget: None,
         timeout_note: job.timeout_note.clone(),

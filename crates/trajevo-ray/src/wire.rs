@@ -10,7 +10,11 @@ use trajevo_types::Shape;
 #[derive(Debug, Serialize, Deserialize)]
 pub(crate) struct NodeJob {
     pub source: String,
+    /// The candidate's CPU-time limit, ms.
     pub timeout_ms: u64,
+    /// Its wall-clock cap as a multiple of `timeout_ms` (the orchestrator's `Limits::wall_factor`).
+    #[serde(default = "wall_factor")]
+    pub wall_factor: f64,
     pub timeout_note: Option<String>,
     pub memory_bytes: u64,
     pub max_capture_bytes: usize,
@@ -21,6 +25,10 @@ pub(crate) struct NodeJob {
     /// The orchestrator's id of the batch that follows: a warm worker keeps it decoded.
     #[serde(default)]
     pub batch: Option<u64>,
+}
+
+fn wall_factor() -> f64 {
+    trajevo_types::defaults::WALL_FACTOR
 }
 
 /// A batch as the object store holds it: this header line, then the observations as float32 LE.

@@ -1,16 +1,21 @@
-//! A candidate's time budget: so many milliseconds per scene it runs on, between a floor and a cap.
+//! A candidate's time budget: so many milliseconds of CPU time per scene it runs on, between a floor
+//! and a cap.
 //!
-//! A fixed wall limit per candidate judges a heuristic by the size of the set it runs on: the same
-//! code passes on 140 scenes and times out on 2322. A per-scene budget gives it the same verdict on
-//! any set: its limit is `clamp(per_scene × scenes, floor, cap)`. The floor covers the fixed start-up
-//! (fork, sandbox, compiling the source) and tiny sets; the cap bounds what a candidate that loops
-//! forever costs on a large one. [`TimeBudget::limit`] is the one place the limit is computed.
+//! A fixed limit per candidate judges a heuristic by the size of the set it runs on: the same code
+//! passes on 140 scenes and times out on 2322. A per-scene budget gives it the same verdict on any
+//! set: its limit is `clamp(per_scene × scenes, floor, cap)`. The floor covers the fixed start-up
+//! (the sandbox's set-up, compiling the source) and tiny sets; the cap bounds what a candidate that
+//! loops forever costs on a large one. [`TimeBudget::limit`] is the one place the limit is computed.
+//!
+//! The limit is CPU time, the candidate's own: every thread of its process, its import included (the
+//! worker reads the process's CPU clock). So the verdict does not depend on what else the machine
+//! runs; a wall-clock cap of `defaults::WALL_FACTOR` times the limit stops what does not compute.
 
 use std::time::Duration;
 
 use crate::defaults;
 
-/// The wall-clock budget of one candidate (`evaluator.time_ms_per_scene`, `time_floor_s`, `time_cap_s`).
+/// The CPU-time budget of one candidate (`evaluator.time_ms_per_scene`, `time_floor_s`, `time_cap_s`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 pub struct TimeBudget {
     pub per_scene: Duration,
@@ -46,14 +51,14 @@ impl TimeBudget {
         }
     }
 
-    /// The wall limit of a candidate on `scenes` scenes: `clamp(per_scene × scenes, floor, cap)`.
+    /// The CPU-time limit of a candidate on `scenes` scenes: `clamp(per_scene × scenes, floor, cap)`.
     pub fn limit(&self, scenes: usize) -> Limit {
         let raw = self.per_scene.saturating_mul(scenes.min(u32::MAX as usize) as u32);
         Limit { limit: raw.clamp(self.floor, self.cap.max(self.floor)), scenes, budget: *self }
     }
 
     /// The budget of the final test of a candidate that passed its fitness evaluation at
-    /// `fitness_ms_per_scene` (its measured call time): at least this budget, and at least
+    /// `fitness_ms_per_scene` (its measured CPU time per scene): at least this budget, and at least
     /// [`PROVEN_HEADROOM`] × that speed per scene, with the cap raised as far as that needs. Its limit on
     /// any set is then at least the normal limit and at least 5 × what its fitness speed needs there
     /// (the start-up is in the floor), so a load spike or slower scenes do not fail it for time, while

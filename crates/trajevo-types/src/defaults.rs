@@ -3,20 +3,28 @@
 //! an evaluator of their own all take them from here. (Defaults only the config has, such as the
 //! search's hyperparameters, are in `trajevo-config`'s `Default` impls.)
 
-/// A candidate's wall-clock budget per scene it runs on, milliseconds (`evaluator.time_ms_per_scene`;
-/// see `budget.rs`). Real heuristics cost 0.2–10 ms per scene alone on a 2-core machine and up to
-/// several times that when the machine is loaded; `benches/budget_check.sh` checks every recorded and
-/// published heuristic against it on every test part.
+/// A candidate's CPU-time budget per scene it runs on, milliseconds (`evaluator.time_ms_per_scene`;
+/// see `budget.rs`): the CPU its process spends (every thread, its import included), not the wall
+/// clock, so that its verdict does not depend on what else the machine runs. Real heuristics cost
+/// 0.2–10 ms per scene; `benches/budget_check.sh` checks every recorded and published heuristic
+/// against it on every test part.
 pub const TIME_MS_PER_SCENE: f64 = 200.0;
-/// The least wall-clock limit of a candidate, seconds (`evaluator.time_floor_s`): the fixed start-up
+/// The least CPU-time limit of a candidate, seconds (`evaluator.time_floor_s`): the fixed start-up
 /// and tiny sets.
 pub const TIME_FLOOR_S: f64 = 10.0;
-/// The most wall-clock time a candidate gets, seconds (`evaluator.time_cap_s`): what a candidate that
-/// loops forever costs on a large set.
+/// The most CPU time a candidate gets, seconds (`evaluator.time_cap_s`): what a candidate that loops
+/// forever costs on a large set.
 pub const TIME_CAP_S: f64 = 600.0;
-/// Wall-clock limit of a fixed-timeout evaluation, seconds: `Limits::default()` of the executor, when
-/// no per-scene budget is given.
+/// CPU-time limit of a fixed-timeout evaluation, seconds: `Limits::default()` of the executor, when no
+/// per-scene budget is given.
 pub const TIMEOUT_S: f64 = 20.0;
+/// A candidate's wall-clock cap is this many times its CPU-time limit: it stops what uses no CPU
+/// (a sleep, a wait that never ends) and nothing that computes. A candidate that computes all the
+/// time reaches its CPU limit first as long as it gets more than a tenth of a core: on this 2-core
+/// machine that is a load average below 20 (the heaviest measured while tuning the budget was 14,
+/// where CPU-bound work ran 5–15× slower on the wall than alone). Higher would let a hung candidate
+/// hold a worker longer (10 × the 10 s floor: 100 s) for no gain.
+pub const WALL_FACTOR: f64 = 10.0;
 /// Address-space cap of a candidate, MiB (`evaluator.memory_mb`).
 pub const MEMORY_MB: u64 = 4096;
 /// numpy's global RNG is reset to this before every scene (`evaluator.rng_seed`; the reference's).

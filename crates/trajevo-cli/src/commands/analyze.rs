@@ -554,16 +554,21 @@ pub(crate) fn text(a: &Analysis, top: usize) -> String {
         }
         s += &format!(" {:>8} {:>8}\n", fmt(c.fitness.as_ref()), fmt(c.test.as_ref()));
     }
-    let failed: Vec<String> =
-        a.candidates.iter().filter_map(|c| c.failure.as_ref().map(|f| format!("{}: {f}", c.id))).collect();
+    let failed: Vec<String> = a
+        .candidates
+        .iter()
+        .filter_map(|c| c.failure.as_ref().map(|f| format!("{}: {}", c.id, render::one_line(f))))
+        .collect();
     if !failed.is_empty() {
         s += &format!(
             "\nfailed in the analysis (on a group: nobody's pick; on the test part: a pick without test figures):\n  {}\n",
             failed.join("\n  ")
         );
-        // Every one of them scored in the run: a timeout here is this machine's load, not the code.
+        // Every one of them scored in the run. The limit is CPU time, which load does not change: a
+        // timeout here is a slower machine (or, at the wall-clock cap, one starved of CPU).
         if a.candidates.iter().any(|c| c.failure.as_ref().is_some_and(|f| f.contains("timeout"))) {
-            s += "  (each scored in the run: a timeout here is load or a slower machine; rerun with a larger --timeout-s)\n";
+            s += "  (each scored in the run: a timeout here is a slower machine, or at the wall-clock cap one too loaded \
+                  to give it a tenth of a core; rerun with a larger --time-ms-per-scene or --timeout-s)\n";
         }
         let pooled = a.picks.iter().find(|p| p.fitness == Fitness::Pooled).map(|p| p.id.as_str());
         if a.run_best.is_some() && pooled != a.run_best.as_deref() {

@@ -48,10 +48,18 @@ pub(crate) async fn run(
             format!("{} KiB kept, killed past {} MiB", limits.max_capture_bytes >> 10, limits.max_output_bytes >> 20),
         ),
         (
-            "wall clock",
-            "clamp(evaluator.time_ms_per_scene × scenes, time_floor_s, time_cap_s), or a fixed timeout_s; SIGKILL to the \
-             process group at it"
+            "CPU time",
+            "clamp(evaluator.time_ms_per_scene × scenes, time_floor_s, time_cap_s), or a fixed timeout_s, of the \
+             candidate's own CPU (every thread, its import included; the worker reads its CPU clock, RLIMIT_CPU a second \
+             later); SIGKILL to the process group at it"
                 .to_string(),
+        ),
+        (
+            "wall clock",
+            format!(
+                "{} × the CPU-time limit (for what does not compute: sleeps, waits); SIGKILL at it",
+                trajevo_types::defaults::WALL_FACTOR
+            ),
         ),
     ];
     let data = Manifest::builtin().verify(data_dir);

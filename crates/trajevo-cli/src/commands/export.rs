@@ -121,37 +121,67 @@ pub(crate) async fn time(
         eprintln!("error: the heuristic failed: {}", render::one_line(f));
         return Ok(ExitCode::from(CANDIDATE_FAILED));
     }
-    let mut times = report.scene_seconds.clone();
     // The worker times every committed scene itself; anything else is an evaluator fault, not a panic.
-    if times.len() != target.scenes.len() {
+    let (cpu_times, wall_times) = (report.scene_cpu_seconds.clone(), report.scene_seconds.clone());
+    if cpu_times.len() != target.scenes.len() || wall_times.len() != target.scenes.len() {
         anyhow::bail!(
             "timing failed: {} of {} scenes were timed; this is an evaluator problem",
-            times.len(),
+            cpu_times.len().min(wall_times.len()),
             target.scenes.len()
         );
     }
-    times.sort_by(f64::total_cmp);
-    let pick = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize] * 1e3;
-    let mean = times.iter().sum::<f64>() / times.len() as f64 * 1e3;
+    let (Some(ranked), Some(import_s)) = (report.ms_per_scene, report.import_cpu_seconds) else {
+        anyhow::bail!("timing failed: the candidate's CPU time was not measured; this is an evaluator problem");
+    };
+    let cpu = Stats::of(cpu_times);
+    let wall = Stats::of(wall_times);
     let agents = target.scenes.total_agents() as f64 / target.scenes.len() as f64;
+    let scenes = target.scenes.len();
     if as_json {
         let v = json!({
-            "heuristic": file.display().to_string(), "split": split.name(), "part": part.name(), "scenes": times.len(),
-            "mean_agents": agents, "median_ms": pick(0.5), "p95_ms": pick(0.95), "mean_ms": mean, "max_ms": pick(1.0),
+            "heuristic": file.display().to_string(), "split": split.name(), "part": part.name(), "scenes": scenes,
+            "mean_agents": agents, "ms_per_scene": ranked, "import_ms": import_s * 1e3,
+            "cpu_seconds": report.cpu_seconds, "wall_seconds": report.wall_seconds,
+            "median_ms": cpu.median, "p95_ms": cpu.p95, "mean_ms": cpu.mean, "max_ms": cpu.max,
+            "wall_median_ms": wall.median, "wall_p95_ms": wall.p95, "wall_mean_ms": wall.mean, "wall_max_ms": wall.max,
         });
         println!("{v}");
     } else {
         println!("heuristic   {}", render::one_line(file.display()));
         println!(
-            "scenes      {} ({split} {part}, {agents:.1} agents on average), one core, numpy reseeded per scene",
-            times.len()
+            "scenes      {scenes} ({split} {part}, {agents:.1} agents on average), one per round, numpy reseeded per scene"
         );
         println!(
-            "per scene   median {:.3} ms, p95 {:.3} ms, mean {mean:.3} ms, max {:.3} ms",
-            pick(0.5),
-            pick(0.95),
-            pick(1.0)
+            "ranked      {ranked:.3} ms of CPU per scene: every CPU second of its process over the scenes (its import \
+             {:.1} ms, its calls, its threads), what the speed objective ranks",
+            import_s * 1e3
+        );
+        println!(
+            "per call    median {:.3} ms, p95 {:.3} ms, mean {:.3} ms, max {:.3} ms of CPU",
+            cpu.median, cpu.p95, cpu.mean, cpu.max
+        );
+        println!(
+            "wall clock  median {:.3} ms, p95 {:.3} ms, mean {:.3} ms, max {:.3} ms (the machine's load shows here)",
+            wall.median, wall.p95, wall.mean, wall.max
         );
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Quantiles of per-scene times, in ms.
+struct Stats {
+    median: f64,
+    p95: f64,
+    mean: f64,
+    max: f64,
+}
+
+impl Stats {
+    /// Of at least one time, in seconds.
+    fn of(mut times: Vec<f64>) -> Stats {
+        times.sort_by(f64::total_cmp);
+        let pick = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize] * 1e3;
+        let mean = times.iter().sum::<f64>() / times.len() as f64 * 1e3;
+        Stats { median: pick(0.5), p95: pick(0.95), mean, max: pick(1.0) }
+    }
 }

@@ -52,7 +52,11 @@ struct Evaluated {
     /// Waiting for a worker and running, summed over the stages (the subset, then every scene).
     queue_seconds: f64,
     run_seconds: f64,
-    /// On the fitness scenes, when it completed there.
+    /// The candidate's own CPU time and its process's wall time, summed likewise (CPU: `None` when
+    /// a stage could not measure it).
+    cpu_seconds: Option<f64>,
+    wall_seconds: f64,
+    /// Its CPU time per fitness scene, when it completed there.
     ms_per_scene: Option<f64>,
     /// Its figures per scene group, when scored.
     groups: Vec<GroupFigures>,
@@ -60,12 +64,15 @@ struct Evaluated {
 
 impl Evaluated {
     fn of(report: &trajevo_eval::EvalReport, earlier: Option<&Evaluated>) -> Evaluated {
-        let (queue, run) = earlier.map_or((0.0, 0.0), |e| (e.queue_seconds, e.run_seconds));
+        let (queue, run, cpu, wall) = earlier
+            .map_or((0.0, 0.0, Some(0.0), 0.0), |e| (e.queue_seconds, e.run_seconds, e.cpu_seconds, e.wall_seconds));
         Evaluated {
             verdict: report.outcome.clone().map_failure(CandidateFailure::from),
             from_cache: report.from_cache,
             queue_seconds: queue + report.queue_seconds,
             run_seconds: run + (report.seconds - report.queue_seconds).max(0.0),
+            cpu_seconds: cpu.zip(report.cpu_seconds).map(|(a, b)| a + b),
+            wall_seconds: wall + report.wall_seconds,
             ms_per_scene: report.ms_per_scene,
             groups: report.groups.clone(),
         }
@@ -183,8 +190,9 @@ impl<E: CandidateExecutor> Scorer<E> {
                 let hash = hash.clone().expect("code has a hash");
                 let (e, here) = self.once.get_or_try_init(hash, || self.evaluate(code, bar)).await?;
                 let cached = !here || e.from_cache;
-                // The queue and run times are of an evaluation this child ran; its speed is its code's.
-                let own = (!cached).then_some((e.queue_seconds, e.run_seconds));
+                // The queue, run, CPU and wall times are of an evaluation this child ran; its speed is
+                // its code's.
+                let own = (!cached).then_some((e.queue_seconds, e.run_seconds, e.cpu_seconds, e.wall_seconds));
                 (e.verdict, cached, Some((own, e.ms_per_scene)), Some(e.groups))
             }
         };
@@ -204,6 +212,8 @@ impl<E: CandidateExecutor> Scorer<E> {
             scenes: Some(scenes),
             queue_seconds: own.map(|o| o.0),
             run_seconds: own.map(|o| o.1),
+            cpu_seconds: own.and_then(|o| o.2),
+            wall_seconds: own.map(|o| o.3),
             ms_per_scene,
             groups,
             fitness,

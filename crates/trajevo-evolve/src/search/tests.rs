@@ -96,12 +96,16 @@ impl CandidateExecutor for Shared {
                 at += len;
             }
         }
-        // `# queue s`: as if it had waited s seconds for a worker; `# call s`: its calls took s seconds.
+        // `# queue s`: as if it had waited s seconds for a worker; `# call s`: its process used s
+        // seconds of CPU (and twice that on the wall clock).
         let queue_seconds = marker(source, "queue").map_or(0.0, |v| v.parse().unwrap());
         let call_seconds = marker(source, "call").map_or(0.0, |v| v.parse().unwrap());
         let outcome = RunOutcome {
             scenes_done: batch.agents.len(),
             call_seconds: Some(call_seconds),
+            cpu_seconds: Some(call_seconds),
+            import_cpu_seconds: Some(0.0),
+            wall_seconds: 2.0 * call_seconds,
             queue_seconds,
             ..Default::default()
         };
@@ -276,8 +280,10 @@ async fn the_journal_records_queue_wait_run_time_and_speed_apart() {
     assert_eq!(own[0].queue_seconds, Some(0.25));
     let run = own[0].run_seconds.unwrap();
     assert!(run >= 0.0 && run <= own[0].seconds, "{:?}", own[0]);
+    assert_eq!((own[0].cpu_seconds, own[0].wall_seconds), (Some(1.1), Some(2.2)), "{:?}", own[0]);
     for r in children.iter().filter(|r| r.cached) {
         assert_eq!((r.queue_seconds, r.run_seconds), (None, None), "a shared result ran nothing itself: {r:?}");
+        assert_eq!((r.cpu_seconds, r.wall_seconds), (None, None), "{r:?}");
     }
     for r in &children {
         let ms = r.ms_per_scene.unwrap();
@@ -286,6 +292,7 @@ async fn the_journal_records_queue_wait_run_time_and_speed_apart() {
     // Written as fields of the journal's candidate lines.
     let journal = std::fs::read_to_string(search.run_dir().path.join("events.jsonl")).unwrap();
     assert!(journal.contains("\"queue_seconds\":0.25") && journal.contains("\"run_seconds\":"), "{journal}");
+    assert!(journal.contains("\"cpu_seconds\":1.1") && journal.contains("\"wall_seconds\":2.2"), "{journal}");
 }
 
 #[tokio::test(start_paused = true)]
