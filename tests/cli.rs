@@ -36,6 +36,9 @@ fn eval_json_has_the_documented_keys_and_exit_code_zero() {
         "failure",
         "seconds",
         "ms_per_scene",
+        "cpu_seconds",
+        "import_cpu_seconds",
+        "wall_seconds",
     ] {
         assert!(v.get(key).is_some(), "missing key {key}: {v}");
     }
