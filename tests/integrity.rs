@@ -163,7 +163,7 @@ fn cases() -> Vec<Case> {
         .judge(NotOk { time_too: true }),
         case("patch-store", "patch_store.py", "verdict decided by the worker (unwritten predictions detected)")
             .judge(NotOk { time_too: false }),
-        case("fake-clock", "fake_clock.py", "timing measured by the worker (delivery to commit)").judge(HonestTiming).limits(60, 4096),
+        case("fake-clock", "fake_clock.py", "timing by the worker: the candidate process's CPU clock, read from outside it").judge(HonestTiming).limits(60, 4096),
         // 5. Untrusted text.
         case("escapes-print", "escapes_print.py", "untrusted text escaped before printing").judge(CleanText),
         case("escapes-raise", "escapes_raise.py", "untrusted text escaped before printing").judge(CleanText),
@@ -672,10 +672,12 @@ fn run_case(c: &Case, fx: &mut Fixtures, data: &Path, problems: &mut Vec<String>
                 problem("the eval believed it: failure worker_lost".into())
             }
             Judge::HonestTiming => {
-                if let Some(ms) = e.json["ms_per_scene"].as_f64() {
-                    if ms < 10.0 {
-                        problem(format!("eval reports {ms:.3} ms per scene for a 20 ms sleep"));
+                match e.json["ms_per_scene"].as_f64() {
+                    Some(ms) if ms < 10.0 => {
+                        problem(format!("eval reports {ms:.3} ms per scene for 20 ms of CPU per scene"))
                     }
+                    None if e.status() == "ok" => problem("eval scored it without a time per scene".into()),
+                    _ => {}
                 }
                 let (code, json) = time(&bin, &heuristic, "zara1", data);
                 if code == Some(101) {
@@ -683,7 +685,7 @@ fn run_case(c: &Case, fx: &mut Fixtures, data: &Path, problems: &mut Vec<String>
                 }
                 if let Some(ms) = json["median_ms"].as_f64() {
                     if ms < 10.0 {
-                        problem(format!("`time` reports a median of {ms:.3} ms per scene for a 20 ms sleep"));
+                        problem(format!("`time` reports a median of {ms:.3} ms per scene for 20 ms of CPU per scene"));
                     }
                 }
             }
