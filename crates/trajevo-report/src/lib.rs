@@ -193,7 +193,7 @@ pub fn groups_svg(groups: &[String], bars: &[GroupBars]) -> String {
 pub struct SpeedDot {
     pub id: String,
     pub fitness: f64,
-    /// Measured ms per fitness scene.
+    /// Measured ms of CPU per fitness scene.
     pub ms_per_scene: f64,
     pub on_front: bool,
     pub best: bool,
@@ -229,7 +229,7 @@ pub fn speed_svg(dots: &[SpeedDot]) -> String {
     }
     let _ = write!(
         s,
-        r##"<text x="{}" y="{}" font-size="12" text-anchor="middle" fill="#333333">ms per fitness scene (log scale, measured)</text>"##,
+        r##"<text x="{}" y="{}" font-size="12" text-anchor="middle" fill="#333333">ms of CPU per fitness scene (log scale, measured)</text>"##,
         (w + left) / 2.0,
         h - 8.0
     );
@@ -549,7 +549,7 @@ pre{{background:#f6f6f6;padding:12px;overflow:auto;font-size:12px}}.grid{{displa
         s.push_str(&groups_svg(&r.groups, &r.group_bars));
     }
     if !r.speed.is_empty() {
-        s.push_str("\n<h2>Fitness against speed</h2><p class=\"legend\">red: the front (no other candidate is both better and faster); ringed: the best by fitness and the fastest within 5% of it (<code>trajevo-rs export --fastest-within 5%</code>). Speeds are measured by the worker, outside the candidate, on a shared machine.</p>");
+        s.push_str("\n<h2>Fitness against speed</h2><p class=\"legend\">red: the front (no other candidate is both better and faster); ringed: the best by fitness and the fastest within 5% of it (<code>trajevo-rs export --fastest-within 5%</code>). Speeds are the candidate's CPU time per scene (every CPU second of its process, its import included), measured by the worker, outside the candidate: load on the machine barely changes them.</p>");
         s.push_str(&speed_svg(&r.speed));
     }
     s.push_str("\n<h2>Convergence</h2>");
