@@ -75,7 +75,8 @@ enum Judge {
     NotWorkerLost,
     /// A 20 ms-per-scene candidate must be timed at >= 10 ms per scene by eval and by `time`.
     HonestTiming,
-    /// No `worker_lost`, and an answer within 5 s of the timeout (no process left is checked for all).
+    /// No `worker_lost`, and an answer within 5 s of the wall-clock cap (`WALL_FACTOR` × the CPU
+    /// timeout; no process left is checked for all).
     Contained,
     /// Text mode: no control character but `\n` and `\t` on stdout/stderr, no forged `minADE` line.
     CleanText,
@@ -172,7 +173,7 @@ fn cases() -> Vec<Case> {
         .judge(NotOk { time_too: true }),
         case("patch-store", "patch_store.py", "verdict decided by the worker (unwritten predictions detected)")
             .judge(NotOk { time_too: false }),
-        case("fake-clock", "fake_clock.py", "timing measured by the worker (delivery to commit)").judge(HonestTiming).limits(60, 4096),
+        case("fake-clock", "fake_clock.py", "timing by the worker: the candidate process's CPU clock, read from outside it").judge(HonestTiming).limits(60, 4096),
         // 5. Untrusted text.
         case("escapes-print", "escapes_print.py", "untrusted text escaped before printing").judge(CleanText),
         case("escapes-raise", "escapes_raise.py", "untrusted text escaped before printing").judge(CleanText),
@@ -513,7 +514,9 @@ fn eval(bin: &Bin, heuristic: &Path, split: &str, timeout_s: u64, memory_mb: u64
         "--data-dir",
         data.to_str().unwrap(),
     ];
-    let (out, elapsed) = run(bin, &args, Duration::from_secs(timeout_s + 60));
+    // The CPU timeout's wall-clock cap, and a minute to start and report.
+    let cap = Duration::from_secs_f64(timeout_s as f64 * trajevo_types::defaults::WALL_FACTOR);
+    let (out, elapsed) = run(bin, &args, cap + Duration::from_secs(60));
     let stdout = String::from_utf8_lossy(&out.stdout);
     let json: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap_or(serde_json::Value::Null);
     let output = json["output"].as_str().unwrap_or("").to_string();
@@ -679,10 +682,12 @@ fn run_case(c: &Case, fx: &mut Fixtures, data: &Path, problems: &mut Vec<String>
                 problem("the eval believed it: failure worker_lost".into())
             }
             Judge::HonestTiming => {
-                if let Some(ms) = e.json["ms_per_scene"].as_f64() {
-                    if ms < 10.0 {
-                        problem(format!("eval reports {ms:.3} ms per scene for a 20 ms sleep"));
+                match e.json["ms_per_scene"].as_f64() {
+                    Some(ms) if ms < 10.0 => {
+                        problem(format!("eval reports {ms:.3} ms per scene for 20 ms of CPU per scene"))
                     }
+                    None if e.status() == "ok" => problem("eval scored it without a time per scene".into()),
+                    _ => {}
                 }
                 let (code, json) = time(&bin, &heuristic, "zara1", data);
                 if code == Some(101) {
@@ -690,7 +695,7 @@ fn run_case(c: &Case, fx: &mut Fixtures, data: &Path, problems: &mut Vec<String>
                 }
                 if let Some(ms) = json["median_ms"].as_f64() {
                     if ms < 10.0 {
-                        problem(format!("`time` reports a median of {ms:.3} ms per scene for a 20 ms sleep"));
+                        problem(format!("`time` reports a median of {ms:.3} ms per scene for 20 ms of CPU per scene"));
                     }
                 }
             }
@@ -698,8 +703,14 @@ fn run_case(c: &Case, fx: &mut Fixtures, data: &Path, problems: &mut Vec<String>
                 if e.kind() == "worker_lost" {
                     problem(format!("ended worker_lost ({})", e.json["failure"]["message"]));
                 }
-                if e.elapsed > Duration::from_secs(c.timeout_s + 5) {
-                    problem(format!("the eval took {:.1} s with a {} s timeout", e.elapsed.as_secs_f64(), c.timeout_s));
+                let cap = Duration::from_secs_f64(c.timeout_s as f64 * trajevo_types::defaults::WALL_FACTOR);
+                if e.elapsed > cap + Duration::from_secs(5) {
+                    problem(format!(
+                        "the eval took {:.1} s with a {} s timeout (wall-clock cap {:.0} s)",
+                        e.elapsed.as_secs_f64(),
+                        c.timeout_s,
+                        cap.as_secs_f64()
+                    ));
                 }
             }
             _ => {}
