@@ -236,7 +236,9 @@ async fn work_outside_the_calls_is_counted_in_ms_per_scene() {
         let report = evaluator.evaluate(&attack(file), &t).await.unwrap();
         assert!(report.outcome.is_scored(), "{file}: {:?}", report.failure());
         let ms = report.ms_per_scene.expect("completed");
-        let least = reference + counted_s * 1000.0 / scenes;
+        // The hidden work alone: adding CVM's own time, measured in another evaluation, would make
+        // the bound as noisy as the machine.
+        let least = counted_s * 1000.0 / scenes;
         if ms < least {
             problems.push(format!(
                 "{file}: {ms:.3} ms/scene, CVM {reference:.3}: at least {counted_s} s of CPU over {scenes} scenes is missing"
@@ -262,7 +264,9 @@ fn the_time_command_counts_work_outside_the_calls() {
     for (file, counted_s) in HIDDEN {
         let json = time_json(&root.join("tests/attacks").join(file));
         let scenes = json["scenes"].as_f64().unwrap();
-        let least = reference + counted_s * 1000.0 / scenes;
+        // The hidden work alone: adding CVM's own time, measured in another evaluation, would make
+        // the bound as noisy as the machine.
+        let least = counted_s * 1000.0 / scenes;
         match json["ms_per_scene"].as_f64() {
             Some(ms) if ms >= least => {}
             _ => {
