@@ -209,12 +209,13 @@ fn failed_calls_keep_their_attempts_and_faults_through_a_resume() {
         assert_eq!((e["attempts"].as_u64(), e["faults"].as_array().map(Vec::len)), (Some(2), Some(2)), "{e}");
         assert!(e["latency_s"].as_f64().unwrap() > 0.0, "{e}");
     }
-    // Resume from the journal alone: every call is replayed.
+    // Resume from the journal alone, cut before its end (so the run goes on, said with
+    // --allow-truncated, as a journal shorter than the run recorded is refused): every call is replayed.
     std::fs::remove_file(run.join("summary.json")).unwrap();
     let journal = std::fs::read_to_string(run.join("events.jsonl")).unwrap();
     let kept: Vec<&str> = journal.lines().filter(|l| !l.contains("\"run_finished\"")).collect();
     std::fs::write(run.join("events.jsonl"), kept.join("\n") + "\n").unwrap();
-    let o = trajevo(&["resume", run.to_str().unwrap()]);
+    let o = trajevo(&["resume", "--allow-truncated", run.to_str().unwrap()]);
     let again = summary(&run);
     for key in ["llm_calls", "llm_failed_calls", "retries", "faults_by_kind", "prompt_tokens"] {
         assert_eq!(first[key], again[key], "{key} after resume: {}", text(&o));
