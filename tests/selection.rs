@@ -189,13 +189,14 @@ fn a_run_with_each_aggregation_selects_by_it_completes_and_resumes_to_the_same_e
             assert_eq!(v["fitness"][aggregation], *value, "{aggregation} {id}");
         }
 
-        // Cut the journal before the final pick and resume: the same pick, test and summary.
+        // Cut the journal before the final pick and resume (said with --allow-truncated: a journal
+        // shorter than the run recorded is refused): the same pick, test and summary.
         let text = std::fs::read_to_string(run.join("events.jsonl")).unwrap();
         let keep: Vec<&str> = text.lines().take_while(|l| !l.contains("\"event\":\"validation\"")).collect();
         assert!(keep.len() < text.lines().count());
         std::fs::write(run.join("events.jsonl"), keep.join("\n") + "\n").unwrap();
         std::fs::remove_file(run.join("summary.json")).unwrap();
-        let o = common::trajevo(&["resume", run.to_str().unwrap()]);
+        let o = common::trajevo(&["resume", "--allow-truncated", run.to_str().unwrap()]);
         assert_eq!(o.status.code(), Some(0), "{aggregation}: {}", common::stderr(&o));
         let again = summary(&run);
         for key in ["best_id", "best_fitness", "test_objective", "final_pick", "finalists", "evaluations"] {
