@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Independent kill-and-resume trials against an uninterrupted run (the README's reliability figure):
+# Independent kill-and-resume trials against an uninterrupted run (the figure in docs/reliability.md, "Crash safety"):
 # the quickstart with the built-in mock is run once uninterrupted, then TRIALS times killed with SIGKILL
 # at a pseudo-random moment (0.3 to 4.5 s in) and resumed to the end; each trial's summary.json must
 # equal the uninterrupted one but for the folder, the times and the number of invocations.

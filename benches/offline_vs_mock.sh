@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The README's control table: the offline (LLM-free) search against the mock LLM, three seeds each, with
+# The control table of docs/results.md: the offline (LLM-free) search against the mock LLM, three seeds each, with
 # ZARA1 and ETH held out, budget 50, 100 scenes per fitness file. Prints a markdown table of means and
 # standard deviations over the seeds. usage: benches/offline_vs_mock.sh [OUTPUT_DIR]
 set -euo pipefail
