@@ -11,5 +11,7 @@ pub use exit::{ExitCode, main};
 
 mod cli;
 mod commands;
+#[cfg(test)]
+mod docs_check;
 mod exit;
 mod render;
